@@ -1,0 +1,22 @@
+"""Errors and warnings raised by dspolicy.
+
+Every input problem is a :class:`ValueError` subclass, so that callers can
+catch one type, and the command line can turn it into a one-line message
+with exit status 2.
+"""
+
+
+class DSPolicyError(ValueError):
+    """Base class of dspolicy's input errors."""
+
+
+class DataError(DSPolicyError):
+    """Demonstrations that cannot be used (NaN, too short, bad file, ...)."""
+
+
+class ModelFileError(DSPolicyError):
+    """A model file that is corrupt, truncated, or of an unknown version."""
+
+
+class OutlierDemoWarning(UserWarning):
+    """A demonstration ends far from where the others end."""
