@@ -76,9 +76,23 @@ def stability_report(A, b, attractor, eps=0.0):
 
 def precision_factors(covariances):
     """Lower-triangular ``P_k`` with ``S_k^-1 = P_k^T P_k``, shape (K, d, d)."""
+    import scipy.linalg
+
     L = np.linalg.cholesky(covariances)
-    d = L.shape[-1]
-    return np.linalg.solve(L, np.broadcast_to(np.eye(d), L.shape))
+    eye = np.eye(L.shape[-1])
+    return np.stack([scipy.linalg.solve_triangular(Lk, eye, lower=True) for Lk in L])
+
+
+def demo_positions(X):
+    """Positions per demonstration, (n_demos, n_steps, d), from any fit input.
+
+    A 2-D array is one demonstration.  Ragged Demonstrations are padded by
+    holding the end point.
+    """
+    if hasattr(X, "stacked") and hasattr(X, "positions"):
+        return np.asarray(X.positions, float)
+    X = np.asarray(X, float)
+    return X if X.ndim == 3 else X[None]
 
 
 def as_fit_data(X, Xdot=None, attractor=None):

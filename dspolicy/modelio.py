@@ -156,6 +156,8 @@ def load_model(path):
             doc = json.load(fh)
     except FileNotFoundError:
         raise ModelFileError(f"no such model file: {path}") from None
+    except OSError as exc:
+        raise ModelFileError(f"cannot read model file {path}: {exc.strerror or exc}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(f"{path}: corrupt model file (not valid JSON: {exc})") from None
     return model_from_dict(doc, where=path)

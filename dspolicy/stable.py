@@ -39,15 +39,14 @@ import scipy.optimize
 
 from . import gmr
 from ._jax import jax, jnp
-from .ds import MixtureDS, as_fit_data, precision_factors, resolve_n_components
+from .ds import MixtureDS, as_fit_data, demo_positions, precision_factors, resolve_n_components
 from .gmm import GMM
 
 logger = logging.getLogger(__name__)
 
-OBJECTIVES = ("mse", "likelihood")
+OBJECTIVES = ("mse", "likelihood", "rmse")
 
-#: floor on the diagonal of the Cholesky factors of S_k^xx and Q_k, in the
-#: scaled coordinates (a fraction of the data's RMS radius)
+#: floor on the standard deviations of Q_k (velocity noise), in scaled units
 CHOL_FLOOR = 1e-3
 
 
@@ -122,29 +121,46 @@ def chart_from_A(A, eps, slack=1e-9):
     return Lm[..., rows, cols], skew[..., urows, ucols]
 
 
-def _prec_from_packed(v, d):
-    """Precision factors ``P`` (lower triangular) with diagonal ``1 / (CHOL_FLOOR + exp(raw))``.
+#: bounds that keep every S_k^xx and Q_k well conditioned, for any parameter
+#: values: standard deviations at most ``floor + exp(RAW_MAX)`` and the
+#: correlation factors ``M`` in (-M_MAX, M_MAX)
+RAW_MAX = 5.0
+M_MAX = 10.0
 
-    ``S = (P^T P)^-1``; the floor keeps every standard deviation of ``S``
-    above about ``CHOL_FLOOR``, so components cannot collapse onto a point.
+
+def _prec_from_packed(v, d, floor):
+    """Precision factors ``P = D (I + M)`` from packed parameters (..., d(d+1)/2).
+
+    ``S = (P^T P)^-1``.  ``D`` is diagonal with entries
+    ``1 / (floor + exp(min(raw, RAW_MAX)))``, so the standard deviations stay
+    above about ``floor`` (components cannot collapse onto a point) and
+    below ``floor + exp(RAW_MAX)``; ``M`` is strictly lower triangular with
+    entries ``M_MAX tanh(m / M_MAX)``.  Any finite parameters give a
+    well-conditioned positive definite ``S``.
     """
     Pm = _tril_to_matrix(v, d)
-    diag = 1.0 / (CHOL_FLOOR + jnp.exp(jnp.diagonal(Pm, axis1=-2, axis2=-1)))
-    eye = jnp.eye(d, dtype=bool)
-    return jnp.where(eye, diag[..., None, :] * jnp.eye(d), Pm)
+    raw = jnp.minimum(jnp.diagonal(Pm, axis1=-2, axis2=-1), RAW_MAX)
+    D = 1.0 / (floor + jnp.exp(raw))
+    M = M_MAX * jnp.tanh(jnp.tril(Pm, k=-1) / M_MAX)
+    return D[..., :, None] * (jnp.eye(d) + M)
 
 
-def _packed_from_cov(S):
+def _packed_from_cov(S, floor):
     """Inverse of :func:`_prec_from_packed` for covariances ``S`` (K, d, d)."""
     d = S.shape[-1]
     P = np.array(precision_factors(S))
     idx = np.arange(d)
-    P[..., idx, idx] = np.log(np.maximum(1.0 / P[..., idx, idx] - CHOL_FLOOR, 1e-12))
+    D = P[..., idx, idx]
+    raw = np.log(np.maximum(1.0 / D - floor, 1e-12))
+    M = np.tril(P / D[..., :, None], k=-1)
+    m = M_MAX * np.arctanh(np.clip(M / M_MAX, -0.999, 0.999))
+    out = np.array(m)
+    out[..., idx, idx] = np.minimum(raw, RAW_MAX)
     rows, cols = np.tril_indices(d)
-    return P[..., rows, cols]
+    return out[..., rows, cols]
 
 
-def unpack(params, d, eps):
+def unpack(params, d, eps, min_std):
     """Model arrays from a parameter tree (scaled, goal-centred coordinates).
 
     ``params`` is a dict with ``logits`` (K,), ``mu`` (K, d), ``P`` and ``R``
@@ -153,24 +169,42 @@ def unpack(params, d, eps):
     ``log_priors, mu, prec_S, A, prec_Q`` (``prec_Q`` is None without ``R``).
     """
     log_priors = jax.nn.log_softmax(params["logits"])
-    prec_S = _prec_from_packed(params["P"], d)
+    prec_S = _prec_from_packed(params["P"], d, min_std)
     A = A_from_chart(params["L"], params["N"], eps)
-    prec_Q = _prec_from_packed(params["R"], d) if "R" in params else None
+    prec_Q = _prec_from_packed(params["R"], d, CHOL_FLOOR) if "R" in params else None
     return log_priors, params["mu"], prec_S, A, prec_Q
 
 
 _unpack_jit = jax.jit(unpack, static_argnames=("d",))
+_weights_jit = jax.jit(gmr.weights)
 
 
-def _mse_loss(params, z, zdot, d, eps):
-    log_priors, mu, prec_S, A, _ = unpack(params, d, eps)
+def _velocity_error(params, z, zdot, d, eps, min_std):
+    log_priors, mu, prec_S, A, _ = unpack(params, d, eps, min_std)
     w = gmr.weights(z, log_priors, mu, prec_S)
     v = jnp.sum(w[:, :, None] * gmr._stacked_matvec(A, z), axis=1)
-    return jnp.mean(jnp.sum((v - zdot) ** 2, axis=1)) / jnp.mean(jnp.sum(zdot**2, axis=1))
+    return jnp.sum((v - zdot) ** 2, axis=1), jnp.mean(jnp.sum(zdot**2, axis=1))
 
 
-def _nll_loss(params, z, zdot, d, eps):
-    log_priors, mu, prec_S, A, prec_Q = unpack(params, d, eps)
+def _mse_loss(params, z, zdot, d, eps, min_std):
+    """Mean squared velocity error, normalised by the mean squared speed."""
+    err2, speed2 = _velocity_error(params, z, zdot, d, eps, min_std)
+    return jnp.mean(err2) / speed2
+
+
+def _rmse_loss(params, z, zdot, d, eps, min_std):
+    """Mean over points of the per-point RMS velocity error (the LASA ``rmse`` metric).
+
+    An L1-type loss: points that (41) cannot fit (motion away from the goal)
+    weigh in linearly, not quadratically.  Smoothed at 1e-3 of the RMS speed
+    so that the gradient exists where the error is zero.
+    """
+    err2, speed2 = _velocity_error(params, z, zdot, d, eps, min_std)
+    return jnp.mean(jnp.sqrt(err2 / d + 1e-6 * speed2)) / jnp.sqrt(speed2)
+
+
+def _nll_loss(params, z, zdot, d, eps, min_std):
+    log_priors, mu, prec_S, A, prec_Q = unpack(params, d, eps, min_std)
     logp_x = gmr.component_log_density(z, log_priors, mu, prec_S)  # (n, K)
     resid = zdot[:, None, :] - gmr._stacked_matvec(A, z)  # (n, K, d)
     y = jnp.einsum("kij,nkj->nki", prec_Q, resid)
@@ -179,32 +213,39 @@ def _nll_loss(params, z, zdot, d, eps):
     return -jnp.mean(jax.scipy.special.logsumexp(logp_x + logp_v, axis=1))
 
 
-_LOSSES = {"mse": _mse_loss, "likelihood": _nll_loss}
+_LOSSES = {"mse": _mse_loss, "likelihood": _nll_loss, "rmse": _rmse_loss}
 
 
-@partial(jax.jit, static_argnames=("objective", "d"))
-def _value_and_grad(params, z, zdot, eps, objective, d):
-    """Objective and its exact gradient; compiled once per (objective, shapes)."""
-    return jax.value_and_grad(_LOSSES[objective])(params, z, zdot, d, eps)
+@partial(jax.jit, static_argnames=("objective", "d", "layout"))
+def _value_and_grad(theta, z, zdot, eps, min_std, objective, d, layout):
+    """Objective and exact gradient at the flat vector ``theta``.
+
+    ``layout`` is the static ``((key, shape), ...)`` of the parameter tree;
+    unflattening happens inside the compiled function.  Compiled once per
+    (objective, K, d, number of samples).
+    """
+
+    def loss(t):
+        return _LOSSES[objective](_unflatten(t, layout), z, zdot, d, eps, min_std)
+
+    return jax.value_and_grad(loss)(theta)
 
 
-class _Flat:
-    """Flatten a dict of arrays to one float64 vector and back (for scipy)."""
+def _layout(tree):
+    return tuple((k, tuple(np.shape(tree[k]))) for k in sorted(tree))
 
-    def __init__(self, tree):
-        self.keys = sorted(tree)
-        self.shapes = [np.shape(tree[k]) for k in self.keys]
-        self.sizes = [int(np.prod(s)) for s in self.shapes]
 
-    def ravel(self, tree):
-        return np.concatenate([np.asarray(tree[k], float).ravel() for k in self.keys])
+def _flatten(tree):
+    return np.concatenate([np.asarray(tree[k], float).ravel() for k in sorted(tree)])
 
-    def unravel(self, v):
-        out, i = {}, 0
-        for k, shape, size in zip(self.keys, self.shapes, self.sizes):
-            out[k] = v[i:i + size].reshape(shape)
-            i += size
-        return out
+
+def _unflatten(theta, layout):
+    out, i = {}, 0
+    for key, shape in layout:
+        size = int(np.prod(shape))
+        out[key] = theta[i:i + size].reshape(shape)
+        i += size
+    return out
 
 
 # --- initialisation -------------------------------------------------------------
@@ -220,21 +261,26 @@ def _least_squares_A(W, z, zdot, ridge=1e-6):
     return coef.reshape(K, d, d).transpose(0, 2, 1)
 
 
-def _initial_params(z, zdot, K, eps, objective, seed):
-    """EM on ``[z; zdot]``, least-squares A_k, projection onto the stable set."""
+def _initial_params(z, zdot, K, eps, min_std, objective, seed):
+    """Initial chart parameters from EM on ``[z; zdot]`` (seeded by ``seed``).
+
+    The position marginal gives the weights; all A_k are then solved jointly
+    by least squares and projected onto the stable set.
+    """
     d = z.shape[1]
     gmm = GMM(n_components=K, reg_covar=1e-4, random_state=seed).fit(np.hstack([z, zdot]))
-    mu = gmm.means_[:, :d]
-    S = gmm.covariances_[:, :d, :d] + CHOL_FLOOR**2 * np.eye(d)
+    priors, means, covs = gmm.priors_, gmm.means_, gmm.covariances_
+    mu = means[:, :d]
+    S = covs[:, :d, :d] + min_std**2 * np.eye(d)
     W = GMM(n_components=K)  # weights of the position marginal
-    W.priors_, W.means_, W.covariances_ = gmm.priors_, mu, S
+    W.priors_, W.means_, W.covariances_ = priors, mu, S
     Wn = W.predict_proba(z)
     A = _least_squares_A(Wn, z, zdot)
     L, N = chart_from_A(A, eps, slack=1e-3 * np.median(np.abs(np.linalg.eigvals(A))) + 1e-9)
     params = {
-        "logits": np.log(gmm.priors_),
+        "logits": np.log(priors),
         "mu": mu,
-        "P": _packed_from_cov(S),
+        "P": _packed_from_cov(S, min_std),
         "L": L,
         "N": N,
     }
@@ -243,8 +289,16 @@ def _initial_params(z, zdot, K, eps, objective, seed):
         resid = zdot[:, None, :] - np.einsum("kij,nj->nki", A_s, z)
         Q = np.einsum("nk,nki,nkj->kij", Wn, resid, resid) / (Wn.sum(0)[:, None, None] + 1e-12)
         Q += (4 * CHOL_FLOOR) ** 2 * np.eye(d)
-        params["R"] = _packed_from_cov(Q)
+        params["R"] = _packed_from_cov(Q, CHOL_FLOOR)
     return {k: np.asarray(v, float) for k, v in params.items()}
+
+
+def _neighbourhood(starts, X, radius=0.05):
+    """Starts and, around each, 2d perturbed copies at ``radius`` x the data's extent."""
+    d = starts.shape[1]
+    extent = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0))) or 1.0
+    offsets = radius * extent * np.vstack([np.eye(d), -np.eye(d)])
+    return np.vstack([starts, (starts[:, None, :] + offsets[None]).reshape(-1, d)])
 
 
 # --- the estimator ------------------------------------------------------------
@@ -262,46 +316,84 @@ class StableDS(MixtureDS):
         Number of Gaussians ``K``, or ``"bic"`` to pick it in
         ``1..max_components`` by the BIC of EM on ``[x; xdot]`` (as in the
         ds-opt evaluation of SEDS).
-    objective : {"mse", "likelihood"}
+    objective : {"mse", "likelihood", "rmse"}
+        ``"mse"``: mean squared velocity error (the SEDS default).
+        ``"likelihood"``: joint log-likelihood of ``[x; xdot]``, paper (44).
+        ``"rmse"``: the mean over points of the per-point RMS velocity error,
+        i.e. the LASA benchmark's ``rmse`` metric itself (an L1-type loss
+        that lets the points (41) cannot fit weigh in less).
     eps : float
         Stability margin in 1/s: the largest eigenvalue of ``A_k + A_k^T``
         is at most ``-eps``.
+    min_std : float
+        Floor on the standard deviations of the position marginals
+        ``S_k^xx``, as a fraction of the data's RMS distance to the
+        attractor.  Wider components give smoother fields that generalise
+        better to new demonstrations.
     n_restarts : int
         Independent initialisations (EM seeds); the best objective wins.
     max_iter : int
         L-BFGS iterations per restart.
     max_components : int
         Largest K tried by BIC.
+    convergence : dict or None
+        If given, e.g. ``{"dt": 0.01, "n_steps": 3000, "tol": 0.1}``, the
+        fit checks that Euler reproductions from every demonstration's start
+        (sample ``start_index``, default 0), and from points 5% of the data's
+        extent around each start, come within ``tol`` of the attractor in
+        ``n_steps``.  While one does not, the margin is raised
+        (x4, at most 5 times) and the fit continues from where it was.  (41)
+        guarantees convergence, but not its speed: a tiny margin can leave
+        slow regions where a reproduction crawls.
     random_state : int or None
 
     Attributes
     ----------
     priors_, means_x_, covariances_x_, A_, b_, attractor_
         See :class:`~dspolicy.ds.MixtureDS`.
+    eps_ : float
+        The margin of the returned model (``eps``, or larger after the
+        convergence check).
     means_ : array (K, 2d), covariances_ : array (K, 2d, 2d)
-        The joint GMM over ``[x; xdot]`` (for ``"mse"`` the velocity
-        covariance ``Q_k`` is the weighted residual covariance after the fit).
+        The joint GMM over ``[x; xdot]`` (for ``"mse"`` and ``"rmse"`` the
+        velocity covariance ``Q_k`` is the weighted residual covariance).
     objective_value_ : float
-        Final objective: normalised MSE, or mean negative log-likelihood in
-        the scaled coordinates.
+        Final objective (normalised, in the scaled coordinates).
     fit_info_ : dict
-        ``K``, ``seconds``, ``n_iter``, ``restarts`` (objective per restart).
+        ``K``, ``seconds``, ``n_iter``, ``restarts`` (objective per restart),
+        ``eps`` (the margins tried).
     """
 
-    _default_eps = None  # set per instance from ``eps``
-
-    def __init__(self, n_components=5, *, objective="mse", eps=1e-3, n_restarts=2, max_iter=400,
-                 max_components=10, random_state=None):
+    def __init__(self, n_components=5, *, objective="mse", eps=1e-3, min_std=0.05, n_restarts=2,
+                 max_iter=400, max_components=10, convergence=None, random_state=None):
         self.n_components = n_components
         self.objective = objective
         self.eps = eps
+        self.min_std = min_std
         self.n_restarts = n_restarts
         self.max_iter = max_iter
         self.max_components = max_components
+        self.convergence = convergence
         self.random_state = random_state
 
     def check_stability(self, eps=None):
-        return super().check_stability(self.eps if eps is None else eps)
+        if eps is None:
+            eps = getattr(self, "eps_", self.eps)
+        return super().check_stability(eps)
+
+    def _validate(self):
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        if not (np.isfinite(self.eps) and self.eps > 0):
+            raise ValueError(f"eps must be a positive number, got {self.eps}")
+        if not (np.isfinite(self.min_std) and self.min_std > 0):
+            raise ValueError(f"min_std must be a positive number, got {self.min_std}")
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
+        if self.convergence is not None:
+            unknown = set(self.convergence) - {"dt", "n_steps", "tol", "start_index"}
+            if unknown:
+                raise ValueError(f"unknown convergence settings: {sorted(unknown)}")
 
     def fit(self, X, Xdot=None, attractor=None):
         """Fit under (41).
@@ -317,11 +409,9 @@ class StableDS(MixtureDS):
         -------
         self
         """
-        if self.objective not in OBJECTIVES:
-            raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
-        if not (np.isfinite(self.eps) and self.eps > 0):
-            raise ValueError(f"eps must be a positive number, got {self.eps}")
+        self._validate()
         t0 = time.perf_counter()
+        starts_all = demo_positions(X)
         X, Xdot, attractor = as_fit_data(X, Xdot, attractor)
         d = X.shape[1]
         scale = float(np.sqrt(np.mean(np.sum((X - attractor) ** 2, axis=1)))) or 1.0
@@ -329,47 +419,70 @@ class StableDS(MixtureDS):
         zdot = Xdot / scale
         seed0 = 0 if self.random_state is None else int(self.random_state)
         K = resolve_n_components(self.n_components, np.hstack([z, zdot]), self.max_components, seed0)
-
         zj, zdotj = jnp.asarray(z), jnp.asarray(zdot)
+
         best, restarts, n_iter = None, [], 0
+        eps = float(self.eps)
         for r in range(max(1, int(self.n_restarts))):
-            init = _initial_params(z, zdot, K, self.eps, self.objective, seed0 + 7919 * r)
-            flat = _Flat(init)
-
-            def fun(t, flat=flat):
-                v, g = _value_and_grad(flat.unravel(t), zj, zdotj, self.eps, self.objective, d)
-                v = float(v)
-                g = flat.ravel(g)
-                if not (np.isfinite(v) and np.all(np.isfinite(g))):
-                    return 1e30, np.zeros_like(g)
-                return v, g
-
-            res = scipy.optimize.minimize(fun, flat.ravel(init), jac=True, method="L-BFGS-B",
-                                          options={"maxiter": int(self.max_iter), "gtol": 1e-9,
-                                                   "ftol": 1e-12})
-            restarts.append(float(res.fun))
-            n_iter += int(res.nit)
-            logger.debug("restart %d: objective %.6g after %d iterations (%s)", r, res.fun, res.nit,
-                         res.message)
-            if best is None or res.fun < best[0]:
-                best = (float(res.fun), flat.unravel(res.x))
-
-        self.objective_value_ = best[0]
+            init = _initial_params(z, zdot, K, eps, self.min_std, self.objective, seed0 + 7919 * r)
+            value, params, nit = self._minimize(init, zj, zdotj, eps, d)
+            restarts.append(value)
+            n_iter += nit
+            if best is None or value < best[0]:
+                best = (value, params)
+        tried = [eps]
+        self.eps_ = eps
         self._set_from_params(best[1], d, scale, attractor, z, zdot)
+        if self.convergence is not None:
+            conv = dict(self.convergence)
+            starts = _neighbourhood(starts_all[:, int(conv.get("start_index", 0))], X)
+            for _ in range(5):
+                if self._reproductions_converge(starts, conv):
+                    break
+                eps *= 4.0
+                tried.append(eps)
+                logger.info("reproductions too slow to converge; raising the margin to eps=%.3g", eps)
+                value, params, nit = self._minimize(best[1], zj, zdotj, eps, d)
+                n_iter += nit
+                best = (value, params)
+                self.eps_ = eps
+                self._set_from_params(params, d, scale, attractor, z, zdot)
+        self.objective_value_ = best[0]
         self.fit_info_ = {"K": K, "seconds": time.perf_counter() - t0, "n_iter": n_iter,
-                          "restarts": restarts, "scale": scale}
+                          "restarts": restarts, "eps": tried, "scale": scale}
         return self
+
+    def _minimize(self, init, zj, zdotj, eps, d):
+        layout = _layout(init)
+
+        def fun(t):
+            v, g = _value_and_grad(t, zj, zdotj, eps, self.min_std, self.objective, d, layout)
+            v = float(v)
+            g = np.array(g, dtype=float)  # a copy: scipy must not hold JAX's buffer
+            if not (np.isfinite(v) and np.all(np.isfinite(g))):
+                return 1e30, np.zeros_like(g)
+            return v, g
+
+        res = scipy.optimize.minimize(fun, _flatten(init), jac=True, method="L-BFGS-B",
+                                      options={"maxiter": int(self.max_iter), "gtol": 1e-9,
+                                               "ftol": 1e-12})
+        logger.debug("objective %.6g after %d iterations (%s)", res.fun, res.nit, res.message)
+        return float(res.fun), _unflatten(res.x, layout), int(res.nit)
+
+    def _reproductions_converge(self, starts, conv):
+        traj = self.simulate(starts, float(conv.get("dt", 0.01)), int(conv.get("n_steps", 3000)))
+        dist = np.linalg.norm(traj - self.attractor_, axis=2).min(axis=1)
+        return bool(np.all(dist < float(conv.get("tol", 0.1))))
 
     def _set_from_params(self, params, d, scale, attractor, z, zdot):
         params = {k: jnp.asarray(v) for k, v in params.items()}
         log_priors, mu, prec_S, A, prec_Q = (None if a is None else np.asarray(a)
-                                             for a in _unpack_jit(params, d, self.eps))
+                                             for a in _unpack_jit(params, d, getattr(self, 'eps_', self.eps), self.min_std))
         P_inv = np.linalg.inv(prec_S)
         S = P_inv @ np.swapaxes(P_inv, 1, 2)  # (P^T P)^-1 = P^-1 P^-T
-        if prec_Q is None:  # mse: residual covariance of each component
-            gmm = GMM(n_components=len(log_priors))
-            gmm.priors_, gmm.means_, gmm.covariances_ = np.exp(log_priors), mu, S
-            w = gmm.predict_proba(z)
+        if prec_Q is None:  # mse, rmse: residual covariance of each component
+            w = np.asarray(_weights_jit(jnp.asarray(z), jnp.asarray(log_priors), jnp.asarray(mu),
+                                        jnp.asarray(prec_S)))
             resid = zdot[:, None, :] - np.einsum("kij,nj->nki", A, z)
             Q = np.einsum("nk,nki,nkj->kij", w, resid, resid) / (w.sum(0)[:, None, None] + 1e-12)
             Q += CHOL_FLOOR**2 * np.eye(d)
@@ -398,6 +511,7 @@ class StableDS(MixtureDS):
         """
         params = {k: jnp.asarray(v) for k, v in params.items()}
         model = cls(n_components=int(params["logits"].shape[0]), eps=eps)
+        model.eps_ = float(eps)
         attractor = np.asarray(attractor, float)
         d = attractor.shape[0]
         z = np.zeros((1, d))
@@ -405,7 +519,8 @@ class StableDS(MixtureDS):
         return model
 
     def _extra_state(self):
-        state = {"means": self.means_.tolist(), "covariances": self.covariances_.tolist()}
+        state = {"means": self.means_.tolist(), "covariances": self.covariances_.tolist(),
+                 "eps": self.eps_}
         if hasattr(self, "objective_value_"):
             state["objective_value"] = self.objective_value_
         if hasattr(self, "fit_info_"):
@@ -415,6 +530,7 @@ class StableDS(MixtureDS):
     def _set_extra_state(self, state):
         self.means_ = np.asarray(state["means"], float)
         self.covariances_ = np.asarray(state["covariances"], float)
+        self.eps_ = float(state.get("eps", self.eps))
         if "objective_value" in state:
             self.objective_value_ = float(state["objective_value"])
         if "fit_info" in state:

@@ -1,0 +1,113 @@
+"""dspolicy benchmarks: ``make bench`` runs them all and writes JSON to benchmarks/results/.
+
+Each benchmark measures a baseline in the same run and reports the ratio, so
+that numbers from a shared, noisy machine stay comparable.
+
+    python benchmarks/run.py            # everything
+    python benchmarks/run.py gradient   # one of: gradient, lasa
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+RESULTS = os.path.join(HERE, "results")
+
+
+def _write(name, doc):
+    os.makedirs(RESULTS, exist_ok=True)
+    doc = {"benchmark": name, "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                                          "platform": platform.platform()}, **doc}
+    path = os.path.join(RESULTS, f"{name}.json")
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(doc, fh, indent=1)
+        fh.write("\n")
+    print(f"wrote {os.path.relpath(path)}")
+    return doc
+
+
+def bench_gradient():
+    """Exact JAX gradient of the stable fit's objective vs. a finite-difference numpy gradient.
+
+    The baseline is what one assembles by hand without autodiff: the same
+    objective in numpy, differentiated by scipy's forward differences.
+    """
+    import scipy.optimize
+
+    from dspolicy import gmr, stable
+    from dspolicy._jax import jnp
+    from dspolicy.lasa_benchmark import split_shape
+
+    train, _ = split_shape("Sine")
+    X, Xdot = train.stacked()
+    scale = float(np.sqrt(np.mean(np.sum(X**2, axis=1))))
+    z, zdot = X / scale, Xdot / scale
+    K, d, eps, min_std = 10, 2, 1e-3, 0.05
+    init = stable._initial_params(z, zdot, K, eps, min_std, "mse", 0)
+    layout = stable._layout(init)
+    theta = stable._flatten(init)
+    zj, zdj = jnp.asarray(z), jnp.asarray(zdot)
+
+    def exact(t):
+        v, g = stable._value_and_grad(t, zj, zdj, eps, min_std, "mse", d, layout)
+        return float(v), np.asarray(g)
+
+    def numpy_objective(t):
+        p = {k: np.asarray(v) for k, v in stable._unflatten(t, layout).items()}
+        log_priors, mu, prec, A, _ = (np.asarray(a) if a is not None else None
+                                      for a in stable.unpack(p, d, eps, min_std))
+        w = np.asarray(gmr.weights(jnp.asarray(z), log_priors, mu, prec))
+        v = np.einsum("nk,kij,nj->ni", w, A, z)
+        return float(np.mean(np.sum((v - zdot) ** 2, axis=1)) / np.mean(np.sum(zdot**2, axis=1)))
+
+    exact(theta)  # compile
+    n = 50
+    t0 = time.perf_counter()
+    for _ in range(n):
+        exact(theta)
+    t_exact = (time.perf_counter() - t0) / n
+    n_fd = 3
+    t0 = time.perf_counter()
+    for _ in range(n_fd):
+        scipy.optimize.approx_fprime(theta, numpy_objective, 1e-7)
+    t_fd = (time.perf_counter() - t0) / n_fd
+    doc = {"n_parameters": int(theta.size), "n_samples": int(z.shape[0]), "K": K,
+           "exact_gradient_ms": 1e3 * t_exact, "finite_difference_ms": 1e3 * t_fd,
+           "ratio": t_fd / t_exact}
+    print(f"gradient: exact {doc['exact_gradient_ms']:.2f} ms, finite differences "
+          f"{doc['finite_difference_ms']:.1f} ms -> {doc['ratio']:.0f}x")
+    return _write("gradient", doc)
+
+
+def bench_lasa():
+    """The full LASA protocol (26 shapes), as ``dspolicy benchmark lasa``."""
+    from dspolicy import lasa_benchmark as lb
+
+    def progress(i, n, name, row):
+        print(f"  [{i + 1:2d}/{n}] {name:18s} rmse {row['rmse_train']:.2f}/{row['rmse_test']:.2f} "
+              f"conv {row['converged_fraction']:.2f} {row['fit_seconds']:.2f} s", flush=True)
+
+    t0 = time.perf_counter()
+    doc = lb.run(progress=progress)
+    doc["wall_seconds"] = time.perf_counter() - t0
+    s = doc["summary"]
+    print(f"lasa: rmse {s['rmse_train_mean']:.2f}/{s['rmse_test_mean']:.2f} (published SEDS 3.58/6.34), "
+          f"median fit {s['fit_seconds_median']:.2f} s")
+    return _write("lasa", doc)
+
+
+BENCHMARKS = {"gradient": bench_gradient, "lasa": bench_lasa}
+
+if __name__ == "__main__":
+    names = sys.argv[1:] or list(BENCHMARKS)
+    for name in names:
+        if name not in BENCHMARKS:
+            sys.exit(f"unknown benchmark {name!r}; choose from {sorted(BENCHMARKS)}")
+        BENCHMARKS[name]()

@@ -1,0 +1,329 @@
+"""The ``dspolicy`` command line.
+
+Subcommands: ``fit``, ``plot``, ``benchmark lasa`` and ``demo``.  Input
+errors exit with status 2 and a one-line message on stderr, without a
+traceback.  Only this module configures logging output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+
+logger = logging.getLogger("dspolicy.cli")
+
+EXIT_INPUT_ERROR = 2
+
+
+class _CLIFormatter(logging.Formatter):
+    def format(self, record):
+        msg = record.getMessage()
+        if record.levelno >= logging.WARNING:
+            return f"dspolicy: {record.levelname.lower()}: {msg}"
+        return msg
+
+
+def _configure_logging(verbose, quiet):
+    level = logging.DEBUG if verbose else (logging.WARNING if quiet else logging.INFO)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_CLIFormatter())
+    root = logging.getLogger("dspolicy")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        root.warning("%s", message)
+
+    warnings.showwarning = showwarning
+
+
+def _n_components(text):
+    if text.lower() == "bic":
+        return "bic"
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or 'bic', got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"K must be >= 1, got {value}")
+    return value
+
+
+def _add_model_args(p, default_objective="mse"):
+    p.add_argument("--objective", choices=["mse", "likelihood", "rmse"], default=default_objective,
+                   help="fit objective (default: %(default)s)")
+    p.add_argument("-K", "--K", "--n-components", dest="K", type=_n_components, default=None,
+                   help="number of Gaussians, or 'bic' (default: bic for fit, 10 for benchmark)")
+    p.add_argument("--eps", type=float, default=1e-3, help="stability margin in 1/s (default: %(default)s)")
+    p.add_argument("--min-std", type=float, default=0.05,
+                   help="floor on component widths, fraction of the data's RMS radius (default: %(default)s)")
+    p.add_argument("--restarts", type=int, default=2, help="independent initialisations (default: %(default)s)")
+    p.add_argument("--max-iter", type=int, default=400, help="L-BFGS iterations (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+
+
+def _add_data_args(p, required=True):
+    p.add_argument("--data", required=required,
+                   help="lasa:NAME, synthetic[:Nd], or a .csv / .npz file (see docs/data_format.md)")
+    p.add_argument("--subsample", type=int, default=1, help="keep every N-th sample (default: 1)")
+    p.add_argument("--smooth", type=int, default=0, metavar="WINDOW",
+                   help="Savitzky-Golay smoothing window in samples (default: off)")
+    p.add_argument("--trim-rest", action="store_true", help="trim the resting tail of each demo")
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="dspolicy", description=__doc__.split("\n")[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug output")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("fit", help="fit a stable DS to demonstrations")
+    _add_data_args(p)
+    _add_model_args(p)
+    p.add_argument("--model", choices=["stable", "gmr"], default="stable",
+                   help="StableDS (constrained) or GMRDS (unconstrained EM baseline)")
+    p.add_argument("--out", default="runs/fit", help="output directory (default: %(default)s)")
+
+    p = sub.add_parser("plot", help="streamlines of a fitted model with demos and reproductions")
+    p.add_argument("model", help="model JSON written by 'dspolicy fit'")
+    _add_data_args(p, required=False)
+    p.add_argument("--out", default=None, help="PNG path (default: next to the model)")
+    p.add_argument("--no-repro", action="store_true", help="do not draw reproductions")
+
+    p = sub.add_parser("benchmark", help="benchmarks")
+    bsub = p.add_subparsers(dest="benchmark", required=True)
+    b = bsub.add_parser("lasa", help="the LASA handwriting benchmark, ds-opt protocol")
+    _add_model_args(b, default_objective="rmse")
+    b.add_argument("--repetitions", type=int, default=1, help="fits per shape (default: %(default)s)")
+    b.add_argument("--shapes", default=None, help="comma-separated subset of shapes (default: all 26)")
+    b.add_argument("--json", default=None, metavar="PATH", help="write the results as JSON")
+    b.add_argument("--markdown", default=None, metavar="PATH", help="write the tables as Markdown")
+    b.add_argument("--plot", default=None, metavar="PATH", help="write a PNG grid of all shapes")
+
+    p = sub.add_parser("demo", help="the main job on built-in data")
+    p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
+    p.add_argument("--shape", default="Sshape", help="LASA shape to learn (default: %(default)s)")
+    return parser
+
+
+# --- helpers -------------------------------------------------------------------
+
+def _load_data(args):
+    from .data import load_demonstrations
+
+    demos = load_demonstrations(args.data)
+    if args.subsample and args.subsample > 1:
+        demos = demos.subsample(args.subsample)
+    if args.smooth:
+        demos = demos.smooth(window=args.smooth)
+    if args.trim_rest:
+        demos = demos.trim_rest()
+    return demos
+
+
+def _make_model(args, kind="stable"):
+    from .ds import GMRDS
+    from .stable import StableDS
+
+    K = "bic" if args.K is None else args.K
+    if kind == "gmr":
+        return GMRDS(K, random_state=args.seed)
+    return StableDS(K, objective=args.objective, eps=args.eps, min_std=args.min_std,
+                    n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed)
+
+
+def reproduction_settings(demos):
+    """Integration step, horizon and arrival tolerance for reproducing ``demos``."""
+    X, _ = demos.stacked()
+    extent = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0))) or 1.0
+    dt = float(demos.dt)
+    n_steps = int(3 * demos.n_steps)
+    return dt, n_steps, 0.01 * extent
+
+
+def evaluate_fit(model, demos):
+    """Training metrics and reproductions from every demonstration's start."""
+    from . import metrics
+
+    X, Xdot = demos.stacked()
+    pred = model.predict(X)
+    dt, n_steps, tol = reproduction_settings(demos)
+    traj = model.simulate(demos.positions[:, 0], dt, n_steps)
+    goal = model.attractor_
+    trimmed = [metrics.trim_at_arrival(t, goal, tol) for t in traj]
+    refs = [demos.trajectory(i)[0] for i in range(demos.n_demos)]
+    report = model.check_stability()
+    result = {
+        "model": type(model).__name__,
+        "n_components": model.n_components_,
+        "n_dims": model.n_dims_,
+        "n_demos": demos.n_demos,
+        "rmse": metrics.rmse(pred, Xdot),
+        "edot": metrics.edot(pred, Xdot),
+        "dtwd_mean": float(np.mean([metrics.dtw_distance(r, g) for r, g in zip(trimmed, refs)])),
+        "converged_fraction": metrics.converged_fraction(traj, goal, tol),
+        "reproduction": {"dt": dt, "n_steps": n_steps, "tol": tol},
+        "final_distance_max": float(np.max(np.linalg.norm(traj[:, -1] - goal, axis=1))),
+        "stability": report.as_dict(),
+    }
+    if demos.n_dims >= 2:
+        result["sea_mean"] = float(np.mean([metrics.swept_error_area(r, g) for r, g in zip(trimmed, refs)]))
+    if hasattr(model, "fit_info_"):
+        result["fit_seconds"] = model.fit_info_["seconds"]
+    return result, traj
+
+
+def _write_json(path, doc):
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(doc, fh, indent=1)
+        fh.write("\n")
+
+
+def _figure(path, model, demos, traj, title):
+    from .plotting import save_ds_figure
+
+    save_ds_figure(path, model, demos, traj, title=title)
+
+
+def _fit_to_dir(demos, model, out, title):
+    os.makedirs(out, exist_ok=True)
+    t0 = time.perf_counter()
+    model.fit(demos)
+    seconds = time.perf_counter() - t0
+    metrics_doc, traj = evaluate_fit(model, demos)
+    metrics_doc["fit_seconds"] = seconds
+    metrics_doc["data"] = demos.name
+    model.save(os.path.join(out, "model.json"))
+    _write_json(os.path.join(out, "metrics.json"), metrics_doc)
+    _figure(os.path.join(out, "figure.png"), model, demos, traj, title)
+    return metrics_doc
+
+
+def _summary_line(m):
+    s = m["stability"]
+    return (f"{m['model']} K={m['n_components']} d={m['n_dims']}: rmse {m['rmse']:.3g}, edot {m['edot']:.3g}, "
+            f"converged {m['converged_fraction']:.0%}, max eig(A+A^T) {s['max_sym_eig']:.3g} "
+            f"({'stable' if s['stable'] else 'NOT stable'}), fit {m['fit_seconds']:.2f} s")
+
+
+# --- commands ------------------------------------------------------------------
+
+def cmd_fit(args):
+    demos = _load_data(args)
+    model = _make_model(args, args.model)
+    logger.info("fitting %s to %s: %d demos x %d steps, d=%d", type(model).__name__, demos.name,
+                demos.n_demos, demos.n_steps, demos.n_dims)
+    m = _fit_to_dir(demos, model, args.out, f"{type(model).__name__} on {demos.name}")
+    print(_summary_line(m))
+    print(f"wrote {args.out}/model.json, metrics.json, figure.png")
+    return 0
+
+
+def cmd_plot(args):
+    from .modelio import load_model
+
+    model = load_model(args.model)
+    demos = _load_data(args) if args.data else None
+    traj = None
+    if demos is not None and not args.no_repro:
+        dt, n_steps, _ = reproduction_settings(demos)
+        traj = model.simulate(demos.positions[:, 0], dt, n_steps)
+    out = args.out or os.path.splitext(args.model)[0] + ".png"
+    _figure(out, model, demos, traj, os.path.basename(args.model))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_benchmark_lasa(args):
+    from . import lasa_benchmark as lb
+    from .data import LASA_SINGLE_PATTERN, load_lasa
+
+    shapes = None
+    if args.shapes:
+        shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
+        for s in shapes:
+            load_lasa(s)  # validates the name before any fitting
+    K = 10 if args.K is None else args.K
+    n = len(shapes or LASA_SINGLE_PATTERN)
+    print(f"LASA benchmark (ds-opt protocol): {n} shapes, objective={args.objective}, K={K}, "
+          f"repetitions={args.repetitions}")
+
+    def progress(i, total, name, row):
+        print(f"[{i + 1:2d}/{total}] {name:18s} K={row['K']:2d} rmse {row['rmse_train']:6.3f} / "
+              f"{row['rmse_test']:6.3f}  dtwd {row['dtwd_train']:7.0f} / {row['dtwd_test']:7.0f}  "
+              f"conv {row['converged_fraction']:.2f}  eig {row['max_sym_eig']:.2g}  {row['fit_seconds']:.2f} s",
+              flush=True)
+
+    kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter)
+    if args.restarts != 2:
+        kwargs["n_restarts"] = args.restarts
+    result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
+                    seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot))
+    doc, kept = result if args.plot else (result, None)
+    print()
+    print(lb.markdown_table(doc).split("\n\n", 1)[1])
+    if args.json:
+        _write_json(args.json, doc)
+        print(f"wrote {args.json}")
+    if args.markdown:
+        with open(args.markdown, "w", encoding="utf-8") as fh:
+            fh.write(lb.markdown_table(doc) + "\n")
+        print(f"wrote {args.markdown}")
+    if args.plot:
+        from .plotting import plot_lasa_grid
+
+        plot_lasa_grid(kept, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def cmd_demo(args):
+    from .data import load_lasa
+    from .stable import StableDS
+
+    t0 = time.perf_counter()
+    demos = load_lasa(args.shape).subsample(2)
+    print(f"dspolicy demo: learning a stable DS from the LASA '{args.shape}' shape "
+          f"({demos.n_demos} demos x {demos.n_steps} samples)")
+    model = StableDS(10, objective="rmse", n_restarts=1, random_state=0,
+                     convergence={"dt": 0.01, "n_steps": 3000, "tol": 0.1})
+    m = _fit_to_dir(demos, model, args.out, f"StableDS on LASA {args.shape}")
+    print(_summary_line(m))
+    print(f"wrote {args.out}/model.json, {args.out}/metrics.json, {args.out}/figure.png "
+          f"({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _configure_logging(args.verbose, args.quiet)
+    from .exceptions import DSPolicyError
+
+    handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo}
+    try:
+        if args.command == "benchmark":
+            return cmd_benchmark_lasa(args)
+        return handlers[args.command](args)
+    except (DSPolicyError, ValueError, OSError) as exc:
+        if args.verbose:
+            raise
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"dspolicy: error: {msg}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    except KeyboardInterrupt:
+        print("dspolicy: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
