@@ -110,7 +110,7 @@ def build_parser():
 
     p = sub.add_parser("demo", help="the main job on built-in data")
     p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
-    p.add_argument("--shape", default="Sshape", help="LASA shape to learn (default: %(default)s)")
+    p.add_argument("--shape", default="GShape", help="LASA shape to learn (default: %(default)s)")
     return parser
 
 

@@ -1,0 +1,276 @@
+"""Rollout costs, paper (14), (61)-(62) as corrected in NOTES.md.
+
+A rollout from a start ``x_0`` integrates ``x_{t+1} = x_t + dt xdot_t`` with
+the commanded velocity ``xdot_t = f(x_t)`` for ``t = 0..T-1``
+(``T = n_steps``), unless it collides first (below).  Its named cost
+components, *unweighted* ("raw"), are
+
+=================  ============================================================
+``terminal``       ``|x_g - x_T|^2``; after a collision ``x_T`` is the point
+                   where the rollout stopped
+``via_point``      ``sum_n min_{t=0..T} |x_n^via - x_t|^2`` (0 without via points)
+``acceleration``   ``sum_{t=1}^{T-1} |xdot_t - xdot_{t-1}| dt`` (differences of
+                   consecutive commands; no jump from rest at t = 0)
+``velocity``       ``sum_{t=0}^{T-1} |xdot_t| dt`` (the path length)
+``control``        ``1/2 sum_{t=0}^{T-1} |xdot_t|^2 dt``; with ``R = alpha_3 I``
+                   the weighted term is ``alpha_3/2 |xdot|^2``: R used once,
+                   not twice as (61) prints it
+``collision``      ``C (1 + (T - t_c) / T)`` if the rollout collided at step
+                   ``t_c`` (the index of the first state inside an obstacle,
+                   ``1..T``; ``0`` if it started inside), else 0
+=================  ============================================================
+
+The total is ``sum_c weight_c * raw_c`` with :class:`CostWeights`; the
+weights of ``acceleration``, ``velocity`` and ``control`` are the paper's
+``alpha_1, alpha_2, alpha_3``.  The defaults are those of the obstacle task,
+(62): ``alpha = (1e-5, 0.1, 1e-3)``.
+
+Collision (Section VI-A; the penalty is our choice, documented here): when a
+state ``x_t`` lies inside an obstacle (``sdf < 0``) the rollout stops there:
+the state freezes at that first point inside, and no further running cost
+accrues (the command that led into the obstacle is counted).  The collision
+component is ``C`` for having collided plus ``C`` times the fraction of the
+horizon left, so that among colliding rollouts, colliding later is better,
+and any collision costs at least ``C``.  ``C`` is
+``CostWeights.collision_penalty``, by default ``1e3 * scale^2`` with
+``scale = max_s |x_0,s - x_g|`` (the distance to travel; the terminal cost
+of a policy that never moves is ``scale^2``, so a collision always costs
+more than giving up).
+
+Several start states ``s = 1..S``: every component is computed per start, in
+JAX inside the batched rollout (:mod:`dspolicy.rollout`), as arrays
+(P, S); the reported components and total are the **mean over starts**
+(P,).
+
+NaN or inf anywhere in a rollout (a state, or any component) makes that
+start's total, hence the policy's total, ``+inf``: it ranks last.
+
+User-defined costs: a callable ``f(traj, xdot) -> float or dict`` of one
+rollout, ``traj`` (T+1, d) and ``xdot`` (T+1, d) numpy arrays (``xdot[t] =
+f(x_t)`` while the rollout runs, 0 after it stopped, and ``xdot[T] = 0``),
+is evaluated in numpy after the batched rollout; a float is added under the
+callable's name (or its key in a dict of callables), a dict under its keys.
+User costs enter the total with weight 1, averaged over starts like the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from ._jax import jnp
+
+__all__ = ["CostWeights", "COMPONENTS", "collision_penalty_default", "reference_costs", "normalize_user_costs",
+           "evaluate_user_costs", "nonfinite_to_inf"]
+
+#: the built-in components, in this order everywhere
+COMPONENTS = ("terminal", "via_point", "acceleration", "velocity", "control", "collision")
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the cost components; ``total = sum_c weight_c * component_c``.
+
+    Parameters
+    ----------
+    terminal, via_point : float
+        Weights of ``|x_g - x_T|^2`` and of the via-point term.
+    acceleration, velocity, control : float
+        The paper's ``alpha_1, alpha_2, alpha_3`` (defaults: (62)).
+    collision : float
+        Weight of the collision component.
+    collision_penalty : float or None
+        ``C`` in the collision component; None: ``1e3 * scale^2`` (see the
+        module docstring).
+
+    Raises
+    ------
+    ValueError
+        A negative or non-finite weight, naming the field.
+    """
+
+    terminal: float = 1.0
+    via_point: float = 1.0
+    acceleration: float = 1e-5
+    velocity: float = 0.1
+    control: float = 1e-3
+    collision: float = 1.0
+    collision_penalty: float | None = None
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None and f.name == "collision_penalty":
+                continue
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                raise ValueError(f"cost weight '{f.name}' must be a number, got {v!r}") from None
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"cost weight '{f.name}' must be a finite number >= 0, got {v!r}")
+            object.__setattr__(self, f.name, v)
+
+    @classmethod
+    def obstacle_task(cls, **kw):
+        """Section VI-A, (62): ``alpha = (1e-5, 0.1, 1e-3)``, no via points."""
+        return cls(**{"acceleration": 1e-5, "velocity": 0.1, "control": 1e-3, **kw})
+
+    @classmethod
+    def via_point_task(cls, **kw):
+        """Section VI-B, (63) without the stiffness term: ``alpha_1 = 1e-3``, ``alpha_3 = 1e-6``.
+
+        (63)'s ``alpha_2 = 2e-4`` multiplies ``|K_P|``, not the speed, so
+        ``velocity`` is 0 here.
+        """
+        return cls(**{"acceleration": 1e-3, "velocity": 0.0, "control": 1e-6, **kw})
+
+    @classmethod
+    def from_dict(cls, doc):
+        """From a mapping; unknown keys raise ValueError naming them."""
+        doc = dict(doc or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(doc) - names)
+        if unknown:
+            raise ValueError(f"unknown cost weight(s) {unknown}; expected {sorted(names)}")
+        return cls(**doc)
+
+    def as_dict(self):
+        return asdict(self)
+
+    def vector(self):
+        """The weights of :data:`COMPONENTS`, in order, (6,)."""
+        return np.array([getattr(self, c) for c in COMPONENTS], float)
+
+
+def collision_penalty_default(starts, goal):
+    """``1e3 * scale^2``, ``scale = max_s |x_0,s - x_g|`` (1e3 if every start is the goal)."""
+    starts = np.atleast_2d(np.asarray(starts, float))
+    scale = float(np.max(np.linalg.norm(starts - np.asarray(goal, float), axis=1)))
+    return 1e3 * (scale**2 if scale > 0 else 1.0)
+
+
+# --- JAX pieces used by the rollout scan ------------------------------------------
+
+def norm(v):
+    """Euclidean norm over the last axis (jnp)."""
+    return jnp.sqrt(jnp.sum(v * v, axis=-1))
+
+
+def via_sq_dists(x, via):
+    """``|x - x_n^via|^2``: x (N, d), via (n_via, d) -> (N, n_via) (jnp)."""
+    diff = x[:, None, :] - via[None, :, :]
+    return jnp.sum(diff * diff, axis=-1)
+
+
+def collision_component(collided, step, n_steps, penalty):
+    """``C (1 + (T - t_c)/T)`` where collided, else 0 (jnp, elementwise)."""
+    remaining = (n_steps - step) / max(int(n_steps), 1)
+    return jnp.where(collided, penalty * (1.0 + remaining), 0.0)
+
+
+def nonfinite_to_inf(total, *flags):
+    """``total`` with +inf where it, or any ``flags`` (bool "finite" arrays), is not finite."""
+    xp = jnp if not isinstance(total, np.ndarray) else np
+    ok = xp.isfinite(total)
+    for f in flags:
+        ok = ok & f
+    return xp.where(ok, total, xp.inf)
+
+
+# --- numpy reference ----------------------------------------------------------------
+
+def reference_costs(traj, xdot, goal, dt, via_points=None, collided=False, collision_step=-1, penalty=0.0):
+    """The raw components of one rollout in plain numpy (the definitions above).
+
+    Parameters
+    ----------
+    traj : array (T+1, d)
+    xdot : array (T+1, d)
+        Commanded velocities, zero once stopped (as passed to user costs).
+    goal : array (d,)
+    dt : float
+    via_points : array (n_via, d) or None
+    collided : bool
+    collision_step : int
+        ``t_c`` when ``collided``.
+    penalty : float
+        ``C``.
+
+    Returns
+    -------
+    dict name -> float, keys :data:`COMPONENTS`.
+    """
+    traj, xdot = np.asarray(traj, float), np.asarray(xdot, float)
+    T = traj.shape[0] - 1
+    n_run = T if not collided else max(int(collision_step), 0)
+    v = xdot[:n_run]
+    out = {
+        "terminal": float(np.sum((goal - traj[-1]) ** 2)),
+        "via_point": 0.0,
+        "acceleration": float(np.sum(np.linalg.norm(np.diff(v, axis=0), axis=1)) * dt) if n_run > 1 else 0.0,
+        "velocity": float(np.sum(np.linalg.norm(v, axis=1)) * dt),
+        "control": float(0.5 * np.sum(v * v) * dt),
+        "collision": float(penalty * (1.0 + (T - collision_step) / max(T, 1))) if collided else 0.0,
+    }
+    if via_points is not None and len(via_points):
+        dist2 = np.sum((traj[None, :, :] - np.asarray(via_points, float)[:, None, :]) ** 2, axis=-1)
+        out["via_point"] = float(np.sum(dist2.min(axis=1)))
+    return out
+
+
+# --- user-defined costs ---------------------------------------------------------------
+
+def normalize_user_costs(user_costs):
+    """``None``, a callable, a sequence of callables or a dict name -> callable -> list of (name, fn)."""
+    if user_costs is None:
+        return []
+    if callable(user_costs):
+        items = [(getattr(user_costs, "__name__", "user"), user_costs)]
+    elif isinstance(user_costs, dict):
+        items = list(user_costs.items())
+    else:
+        items = [(getattr(f, "__name__", f"user{i}"), f) for i, f in enumerate(user_costs)]
+    seen = set()
+    for name, fn in items:
+        if not callable(fn):
+            raise ValueError(f"user cost {name!r} is not callable")
+        if name in COMPONENTS:
+            raise ValueError(f"user cost name {name!r} clashes with a built-in component")
+        if name in seen:
+            raise ValueError(f"two user costs are named {name!r}")
+        seen.add(name)
+    return [(str(n), f) for n, f in items]
+
+
+def evaluate_user_costs(user_costs, trajs, xdots):
+    """Evaluate user costs on every rollout.
+
+    Parameters
+    ----------
+    user_costs : list of (name, callable)
+        From :func:`normalize_user_costs`.
+    trajs, xdots : arrays (P, S, T+1, d)
+
+    Returns
+    -------
+    dict name -> array (P, S)
+        Non-numeric or non-finite values become +inf.
+    """
+    P, S = trajs.shape[:2]
+    out = {}
+    for name, fn in user_costs:
+        for p in range(P):
+            for s in range(S):
+                val = fn(trajs[p, s], xdots[p, s])
+                vals = val if isinstance(val, dict) else {name: val}
+                for key, v in vals.items():
+                    if key in COMPONENTS:
+                        raise ValueError(f"user cost {name!r} returned the built-in name {key!r}")
+                    arr = out.setdefault(str(key), np.full((P, S), np.inf))
+                    try:
+                        v = float(v)
+                    except (TypeError, ValueError):
+                        v = np.inf
+                    arr[p, s] = v if np.isfinite(v) else np.inf
+    return out

@@ -1,0 +1,110 @@
+"""Black-box optimizers with a common ask/tell interface: xNES, CMA-ES, PI^BB.
+
+Used to improve a fitted DS policy from rollout costs (the paper's Section
+IV).  All optimizers minimise, run on NumPy only, and share the contract of
+:class:`Optimizer`::
+
+    opt = make_optimizer("xnes", x0, sigma0, seed=0, max_evals=2000)
+    while not opt.stop():
+        X = opt.ask()                        # (popsize, m)
+        opt.tell(X, [cost(x) for x in X])
+    opt.result.xbest, opt.result.fbest
+
+Notation
+--------
+``m``            dimension of the search space (policy parameters ``theta``)
+``l``            population size ``popsize``; default ``4 + floor(3 ln m)``
+``mu``           mean of the search distribution (``opt.mean``)
+``sigma``        global step size (``opt.sigma``)
+``B``            xNES's normalised factor, ``det B = 1``; the covariance is
+                 ``sigma^2 B B^T``
+``s_i``          standard normal noise, ``x_i = mu + sigma B s_i``
+``u_i``          rank-based utilities (rank 1 = lowest cost)
+``Sigma``        PI^BB's covariance; its ``sigma`` is ``sqrt(lambda_max)``
+``eta_mu, eta_sigma, eta_B``  xNES learning rates
+
+=====================  ===============================================
+:class:`XNES`          exponential NES, Algorithm 1 (``xnes.py``)
+:class:`CMAES`         pycma's CMA-ES behind the same interface
+:class:`PIBB`          PI^BB, Stulp & Sigaud (2012)
+``purexnes``           a 60-line reference xNES for the tests
+=====================  ===============================================
+
+Every optimizer's complete state is a dataclass (:meth:`Optimizer.get_state`,
+:meth:`Optimizer.set_state`) and a JSON or NPZ file (:meth:`Optimizer.save`,
+:meth:`Optimizer.load`); a resumed run is bit-identical to an uninterrupted
+one.  CMAES needs the ``cma`` package (imported when a CMAES is created).
+"""
+
+from .base import (
+    FORMAT_VERSION,
+    OptimizerState,
+    OptimizerStateError,
+    OptimResult,
+    Optimizer,
+    default_popsize,
+    load_optimizer,
+    load_state,
+    save_state,
+    state_from_dict,
+    state_to_dict,
+)
+from .cmaes import CMAES, CMAESState
+from .pibb import PIBB, PIBBState, pibb_weights
+from .xnes import XNES, XNESState, xnes_utilities
+
+OPTIMIZERS = {"xnes": XNES, "cmaes": CMAES, "pibb": PIBB}
+
+
+def make_optimizer(name, x0, sigma0, **kw):
+    """Create an optimizer by name.
+
+    Parameters
+    ----------
+    name : {"xnes", "cmaes", "pibb"}
+        Case-insensitive.
+    x0 : array_like of shape (m,)
+        Initial mean.
+    sigma0 : float
+        Initial step size.
+    **kw
+        ``popsize``, ``seed`` and options of the optimizer.
+
+    Returns
+    -------
+    Optimizer
+
+    Raises
+    ------
+    ValueError
+        For an unknown name.
+    """
+    key = str(name).lower()
+    if key not in OPTIMIZERS:
+        raise ValueError(f"unknown optimizer {name!r}; valid names: {sorted(OPTIMIZERS)}")
+    return OPTIMIZERS[key](x0, sigma0, **kw)
+
+
+__all__ = [
+    "Optimizer",
+    "OptimizerState",
+    "OptimizerStateError",
+    "OptimResult",
+    "XNES",
+    "XNESState",
+    "CMAES",
+    "CMAESState",
+    "PIBB",
+    "PIBBState",
+    "OPTIMIZERS",
+    "FORMAT_VERSION",
+    "make_optimizer",
+    "default_popsize",
+    "xnes_utilities",
+    "pibb_weights",
+    "save_state",
+    "load_state",
+    "load_optimizer",
+    "state_to_dict",
+    "state_from_dict",
+]

@@ -1,0 +1,313 @@
+"""Exponential natural evolution strategies (xNES), the paper's Section IV and Algorithm 1.
+
+Glasmachers et al. (GECCO 2010); Wierstra et al. (JMLR 2014), Algorithm 5.
+The search distribution is ``N(mu, sigma^2 B B^T)`` with ``det(B) = 1``.  One
+iteration, with ``l`` samples ranked by cost (rank 1 = lowest cost)::
+
+    s_i ~ N(0, I),   x_i = mu + sigma B s_i
+    u_i = max(0, ln(l/2 + 1) - ln i) / sum_j max(0, ln(l/2 + 1) - ln j) - 1/l
+    G_delta = sum_i u_i s_i
+    G_M     = sum_i u_i (s_i s_i^T - I)
+    G_sigma = tr(G_M) / m,   G_B = G_M - G_sigma I
+    mu    <- mu + eta_mu sigma B G_delta
+    sigma <- sigma exp(eta_sigma / 2 G_sigma)
+    B     <- B expm(eta_B / 2 G_B)
+
+with ``l = 4 + floor(3 ln m)``, ``eta_mu = 1`` and
+``eta_sigma = eta_B = (9 + 3 ln m) / (5 m sqrt(m))``.  This follows the
+corrections listed in NOTES.md (the paper's (38) drops ``sigma B``; Algorithm 1
+samples with ``B^T`` but updates with ``B``: ``B`` is used in both places).
+
+Details of this implementation:
+
+* Repaired solutions: ``tell`` uses the noise actually applied,
+  ``s_i' = (sigma B)^{-1} (x_i' - mu)``.  A told row that is bit-identical to
+  the row ``ask`` returned reuses the sampled ``s_i`` exactly.
+* Ties (equal costs, in particular several ``+inf``) share the mean of their
+  ranks' utilities, so the utilities still sum to zero and the order among
+  tied samples does not matter.
+* ``G_B`` is symmetric, so ``expm(eta_B/2 G_B) = V diag(exp(w)) V^T`` from its
+  eigendecomposition (exact to round-off and far cheaper than a Pade
+  ``scipy.linalg.expm`` for the small ``m`` of policy search).
+* ``tr(G_B) = 0`` keeps ``det(B) = 1`` in exact arithmetic; after each update
+  ``B`` is divided by ``det(B)^(1/m)`` when ``|ln det B| > 1e-12``, against
+  round-off drift.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import Optimizer, OptimizerState, OptimizerStateError
+
+logger = logging.getLogger(__name__)
+
+#: ``B`` is renormalised when ``|ln det B|`` exceeds this
+DET_TOL = 1e-12
+
+
+def xnes_utilities(n):
+    """The xNES rank-based utilities.
+
+    Parameters
+    ----------
+    n : int
+        Number of samples ``l``.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        ``u_i`` for ranks ``i = 1..n`` (rank 1 = lowest cost): non-increasing,
+        summing to zero.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    w = np.maximum(0.0, math.log(n / 2.0 + 1.0) - np.log(np.arange(1, n + 1)))
+    return w / w.sum() - 1.0 / n
+
+
+def default_learning_rates(m):
+    """Default ``(eta_mu, eta_sigma, eta_B)`` in dimension ``m``.
+
+    Parameters
+    ----------
+    m : int
+
+    Returns
+    -------
+    tuple of float
+        ``(1, (9 + 3 ln m) / (5 m sqrt(m)), (9 + 3 ln m) / (5 m sqrt(m)))``.
+    """
+    eta = (9.0 + 3.0 * math.log(m)) / (5.0 * m * math.sqrt(m))
+    return 1.0, eta, eta
+
+
+def tied_utilities(sorted_costs, utilities):
+    """Average the utilities over groups of equal costs.
+
+    Parameters
+    ----------
+    sorted_costs : ndarray of shape (n,)
+        Costs in non-decreasing order.
+    utilities : ndarray of shape (n,)
+        Utilities by rank.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        ``utilities`` itself when there are no ties (bit-identical), else a
+        copy where each group of equal costs holds its mean utility.
+    """
+    if sorted_costs.size < 2 or np.all(sorted_costs[1:] != sorted_costs[:-1]):
+        return utilities
+    _, inverse, counts = np.unique(sorted_costs, return_inverse=True, return_counts=True)
+    sums = np.bincount(inverse, weights=utilities)
+    return (sums / counts)[inverse]
+
+
+@dataclass(kw_only=True)
+class XNESState(OptimizerState):
+    """Full state of :class:`XNES`.
+
+    Attributes
+    ----------
+    B : ndarray of shape (m, m)
+        The normalised transformation (``det B = 1``).
+    pending_x, pending_s : ndarray of shape (popsize, m) or None
+        The last population returned by ``ask`` and its noise ``s_i``, until
+        the next ``tell`` (so that a state saved between ``ask`` and ``tell``
+        resumes exactly).
+    """
+
+    B: np.ndarray
+    pending_x: np.ndarray | None
+    pending_s: np.ndarray | None
+
+
+class XNES(Optimizer):
+    """Exponential natural evolution strategy (xNES).
+
+    Parameters
+    ----------
+    x0 : array_like of shape (m,)
+        Initial mean ``mu``.
+    sigma0 : float
+        Initial step size ``sigma`` (``B`` starts at the identity).
+    popsize : int, optional
+        ``l``; default ``4 + floor(3 ln m)``.
+    seed : int, optional
+        Seed of the ``np.random.Generator`` (PCG64).
+    eta_mu, eta_sigma, eta_B : float, optional
+        Learning rates; defaults ``1`` and ``(9 + 3 ln m) / (5 m sqrt(m))``.
+    **options
+        ``max_evals``, ``ftarget``, ``tolx``, ``tolfun``, ``stagnation``; see
+        :class:`~dspolicy.optim.base.Optimizer`.  ``tolx`` applies to
+        ``sigma * ||B||_2``, the largest standard deviation.
+
+    Attributes
+    ----------
+    mean : ndarray of shape (m,)
+    sigma : float
+    B : ndarray of shape (m, m)
+    covariance : ndarray of shape (m, m)
+        ``sigma^2 B B^T``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> opt = XNES(np.ones(3), 0.5, seed=0, ftarget=1e-10)
+    >>> while not opt.stop():
+    ...     X = opt.ask()
+    ...     opt.tell(X, (X ** 2).sum(axis=1))
+    >>> bool(opt.result.fbest <= 1e-10)
+    True
+    """
+
+    name = "xnes"
+    algorithm_options = {"eta_mu": None, "eta_sigma": None, "eta_B": None}
+
+    @classmethod
+    def _check_algorithm_options(cls, opts):
+        for key in ("eta_mu", "eta_sigma", "eta_B"):
+            if opts[key] is not None:
+                opts[key] = float(opts[key])
+                if not (math.isfinite(opts[key]) and opts[key] > 0):
+                    raise ValueError(f"{key} must be a positive float, got {opts[key]!r}")
+
+    def _init_algorithm(self, x0, sigma0):
+        self._mean = x0.copy()
+        self._sigma = float(sigma0)
+        self._B = np.eye(self._m)
+        self._pending_x = None
+        self._pending_s = None
+
+    # --- attributes ----------------------------------------------------------------
+
+    @property
+    def mean(self):
+        return self._mean.copy()
+
+    @property
+    def sigma(self):
+        return self._sigma
+
+    @property
+    def B(self):
+        """ndarray of shape (m, m): the normalised transformation (a copy)."""
+        return self._B.copy()
+
+    @property
+    def covariance(self):
+        """ndarray of shape (m, m): ``sigma^2 B B^T``."""
+        return self._sigma ** 2 * (self._B @ self._B.T)
+
+    @property
+    def learning_rates(self):
+        """tuple of float: ``(eta_mu, eta_sigma, eta_B)`` in use."""
+        d_mu, d_sigma, d_B = default_learning_rates(self._m)
+        o = self._options
+        return (d_mu if o["eta_mu"] is None else o["eta_mu"],
+                d_sigma if o["eta_sigma"] is None else o["eta_sigma"],
+                d_B if o["eta_B"] is None else o["eta_B"])
+
+    def _max_std(self):
+        return self._sigma * float(np.linalg.norm(self._B, 2))
+
+    # --- ask / tell -------------------------------------------------------------------
+
+    def ask(self):
+        S = self._rng.standard_normal((self.popsize, self._m))
+        X = self._mean + self._sigma * (S @ self._B.T)
+        self._pending_s = S
+        self._pending_x = X.copy()
+        return X
+
+    def noise_of(self, solutions):
+        """The noise ``s = (sigma B)^{-1} (x - mu)`` that produces ``solutions``.
+
+        Rows identical to the last ``ask`` output give back the sampled noise
+        exactly.
+
+        Parameters
+        ----------
+        solutions : ndarray of shape (n, m)
+
+        Returns
+        -------
+        ndarray of shape (n, m)
+        """
+        X = np.asarray(solutions, dtype=float)
+        S = np.empty_like(X)
+        known = np.zeros(X.shape[0], dtype=bool)
+        if self._pending_x is not None:
+            k = min(X.shape[0], self._pending_x.shape[0])
+            known[:k] = np.all(X[:k] == self._pending_x[:k], axis=1)
+            S[:k][known[:k]] = self._pending_s[:k][known[:k]]
+        if not np.all(known):
+            D = (X[~known] - self._mean) / self._sigma
+            S[~known] = np.linalg.solve(self._B, D.T).T
+            logger.debug("xNES: %d of %d told solutions differ from the asked ones; using their actual noise",
+                         int(np.sum(~known)), X.shape[0])
+        return S
+
+    def _update(self, X, f):
+        S = self.noise_of(X)
+        n, m = X.shape
+        eta_mu, eta_sigma, eta_B = self.learning_rates
+        order = np.argsort(f, kind="stable")
+        S = S[order]
+        u = tied_utilities(f[order], xnes_utilities(n))
+        eye = np.eye(m)
+        G_delta = u @ S
+        G_M = S.T @ (u[:, None] * S) - u.sum() * eye
+        G_M = 0.5 * (G_M + G_M.T)
+        G_sigma = np.trace(G_M) / m
+        G_B = G_M - G_sigma * eye
+        self._mean = self._mean + eta_mu * self._sigma * (self._B @ G_delta)
+        self._sigma = self._sigma * math.exp(0.5 * eta_sigma * G_sigma)
+        w, V = np.linalg.eigh(0.5 * eta_B * G_B)            # expm of a symmetric matrix
+        B = self._B @ ((V * np.exp(w)) @ V.T)
+        logdet = np.linalg.slogdet(B)[1]
+        if abs(logdet) > DET_TOL:
+            B = B * math.exp(-logdet / m)
+        self._B = B
+        self._pending_x = self._pending_s = None
+
+    def _skip_update(self, X, f):
+        self._pending_x = self._pending_s = None
+
+    # --- state --------------------------------------------------------------------------
+
+    state_class = XNESState
+
+    def _algorithm_state(self):
+        return {
+            "B": self._B.copy(),
+            "pending_x": None if self._pending_x is None else self._pending_x.copy(),
+            "pending_s": None if self._pending_s is None else self._pending_s.copy(),
+        }
+
+    def _set_algorithm_state(self, state):
+        m = state.mean.size
+        B = state.B
+        if not isinstance(B, np.ndarray) or B.shape != (m, m) or not np.all(np.isfinite(B)):
+            raise OptimizerStateError(f"invalid XNES state: B must be a finite ({m}, {m}) array")
+        sign, logdet = np.linalg.slogdet(B)
+        if sign <= 0 or abs(logdet) > 1e-6:
+            raise OptimizerStateError(f"invalid XNES state: det(B) must be 1, got {sign * math.exp(logdet):.6g}")
+        px, ps = state.pending_x, state.pending_s
+        if (px is None) != (ps is None):
+            raise OptimizerStateError("invalid XNES state: pending_x and pending_s must both be set or None")
+        if px is not None:
+            for name, a in (("pending_x", px), ("pending_s", ps)):
+                if not isinstance(a, np.ndarray) or a.ndim != 2 or a.shape[1] != m or a.shape != px.shape:
+                    raise OptimizerStateError(f"invalid XNES state: {name} must have shape (n, {m})")
+        self._mean = state.mean.astype(float)
+        self._sigma = float(state.sigma)
+        self._B = B.astype(float)
+        self._pending_x = None if px is None else px.astype(float)
+        self._pending_s = None if ps is None else ps.astype(float)
