@@ -40,8 +40,9 @@ def bench_gradient():
     objective in numpy, differentiated by scipy's forward differences.
     """
     import scipy.optimize
+    import scipy.special
 
-    from dspolicy import gmr, stable
+    from dspolicy import stable
     from dspolicy._jax import jnp
     from dspolicy.lasa_benchmark import split_shape
 
@@ -63,7 +64,10 @@ def bench_gradient():
         p = {k: np.asarray(v) for k, v in stable._unflatten(t, layout).items()}
         log_priors, mu, prec, A, _ = (np.asarray(a) if a is not None else None
                                       for a in stable.unpack(p, d, eps, min_std))
-        w = np.asarray(gmr.weights(jnp.asarray(z), log_priors, mu, prec))
+        y = np.einsum("kij,nkj->nki", prec, z[:, None, :] - mu[None])
+        logp = (log_priors - 0.5 * np.sum(y * y, axis=-1)
+                + np.sum(np.log(np.diagonal(prec, axis1=1, axis2=2)), axis=1))
+        w = np.exp(logp - scipy.special.logsumexp(logp, axis=1, keepdims=True))
         v = np.einsum("nk,kij,nj->ni", w, A, z)
         return float(np.mean(np.sum((v - zdot) ** 2, axis=1)) / np.mean(np.sum(zdot**2, axis=1)))
 

@@ -142,48 +142,54 @@ def _rollout_costs(A, x0, goal, wc, wP, wPmu, obs_params, via, dt, cw, penalty, 
 
     Shapes: A (P, K, d, d), x0 (S, d), goal (d,), wc (K,), wP (K, d, d),
     wPmu (K, d), obs_params tuple of 1-D arrays, via (n_via, d), cw (6,).
-    Returns a dict of (P, S) arrays (and ``final`` (P, S, d), ``via_min``
-    (P, S, n_via)).
+    Returns a dict of (P, S) arrays (and ``raw`` (6, P, S), ``final``
+    (P, S, d), ``via_min`` (P, S, n_via)).
+
+    The carry holds the state, the previous command, the ``alive`` flag
+    (not yet stopped by a collision), the running sums
+    ``(sum |dxdot|, sum |xdot|, sum |xdot|^2 / 2, number of steps taken)``
+    stacked as one (4, N) array, and the via-point minima.  The step of the
+    collision is the number of steps taken by a rollout that stopped.
     """
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
+    n_via = via.shape[0]
     An, x = _flatten_batch(A, x0)
     N = x.shape[0]
     f = _make_field(An, goal, wc, wP, wPmu)
     hit = _make_collide(obs_kinds, obs_params)
-    hit0 = hit(x)
-    zero = jnp.zeros(N)
-    carry0 = (x, jnp.zeros_like(x), ~hit0, jnp.where(hit0, 0, -1), zero, zero, zero,
-              _costs.via_sq_dists(x, via), jnp.all(jnp.isfinite(x), axis=1))
+    carry0 = (x, f(x), ~hit(x), jnp.zeros((4, N)))  # f(x_0) as "previous": no jump at t = 0
+    if n_via:
+        carry0 = carry0 + (_costs.via_sq_dists(x, via),)
 
-    def step(carry, t):
-        x, fprev, alive, cstep, acc, vel, ctrl, vmin, fin = carry
+    def step(carry, _):
+        x, vprev, alive, sums = carry[:4]
         v = f(x)
+        dv = v - vprev
         speed2 = jnp.sum(v * v, axis=1)
-        dv = v - fprev
-        acc = acc + jnp.where(alive & (t > 0), jnp.sqrt(jnp.sum(dv * dv, axis=1)), 0.0)
-        vel = vel + jnp.where(alive, jnp.sqrt(speed2), 0.0)
-        ctrl = ctrl + jnp.where(alive, 0.5 * speed2, 0.0)
+        inc = jnp.stack([jnp.sqrt(jnp.sum(dv * dv, axis=1)), jnp.sqrt(speed2), 0.5 * speed2, jnp.ones(N)])
+        sums = sums + jnp.where(alive, inc, 0.0)
         x = jnp.where(alive[:, None], x + dt * v, x)
-        h = hit(x) & alive
-        cstep = jnp.where(h, t + 1, cstep)
-        alive = alive & ~h
-        vmin = jnp.minimum(vmin, _costs.via_sq_dists(x, via))
-        fin = fin & jnp.all(jnp.isfinite(x), axis=1)
-        return (x, v, alive, cstep, acc, vel, ctrl, vmin, fin), None
+        alive = alive & ~hit(x)
+        out = (x, v, alive, sums)
+        if n_via:
+            out = out + (jnp.minimum(carry[4], _costs.via_sq_dists(x, via)),)
+        return out, None
 
-    carry, _ = jax.lax.scan(step, carry0, jnp.arange(n_steps), unroll=unroll)
-    x, _, _, cstep, acc, vel, ctrl, vmin, fin = carry
-    collided = cstep >= 0
+    carry, _ = jax.lax.scan(step, carry0, None, length=n_steps, unroll=unroll)
+    x, _, alive, sums = carry[:4]
+    vmin = carry[4] if n_via else jnp.zeros((N, 0))
+    collided = ~alive
+    cstep = jnp.where(collided, sums[3].astype(jnp.int64), -1)
     raw = jnp.stack([
         jnp.sum((goal - x) ** 2, axis=1),
         jnp.sum(vmin, axis=1),
-        acc * dt,
-        vel * dt,
-        ctrl * dt,
+        sums[0] * dt,
+        sums[1] * dt,
+        sums[2] * dt,
         _costs.collision_component(collided, cstep, n_steps, penalty),
     ])  # (6, N)
-    fin = fin & jnp.all(jnp.isfinite(raw), axis=0)
-    total = _costs.nonfinite_to_inf(cw @ jnp.where(jnp.isfinite(raw), raw, 0.0), fin)
+    fin = jnp.all(jnp.isfinite(x), axis=1) & jnp.all(jnp.isfinite(raw), axis=0)
+    total = _costs.nonfinite_to_inf(jnp.sum(cw[:, None] * jnp.where(jnp.isfinite(raw), raw, 0.0), axis=0), fin)
     return {
         "raw": raw.reshape(6, P, S),
         "total": total.reshape(P, S),
@@ -191,7 +197,7 @@ def _rollout_costs(A, x0, goal, wc, wP, wPmu, obs_params, via, dt, cw, penalty, 
         "collided": collided.reshape(P, S),
         "collision_step": cstep.reshape(P, S),
         "final": x.reshape(P, S, d),
-        "via_min": vmin.reshape(P, S, -1),
+        "via_min": vmin.reshape(P, S, n_via),
     }
 
 
@@ -312,10 +318,10 @@ class Rollouts:
         RolloutResult
         """
         theta, A = self._A(theta_batch)
-        out = _rollout_costs(jnp.asarray(A), self._x0, self._goal, *self._wparams, self._obs_params, self._via,
+        out = _rollout_costs(A, self._x0, self._goal, *self._wparams, self._obs_params, self._via,
                              self.dt, self._cw, self.collision_penalty, n_steps=self.n_steps,
                              obs_kinds=self._obs_kinds, unroll=self.unroll)
-        out = {k: np.asarray(v) for k, v in out.items()}
+        out = jax.device_get(out)
         raw = out["raw"]  # (6, P, S)
         cw = self.weights.vector()
         with np.errstate(invalid="ignore", over="ignore"):
@@ -364,7 +370,7 @@ class Rollouts:
             Applied commands (0 once stopped, and at ``T``).
         """
         _, A = self._A(theta_batch)
-        xs, vs = _rollout_paths(jnp.asarray(A), self._x0, self._goal, *self._wparams, self._obs_params, self.dt,
+        xs, vs = _rollout_paths(A, self._x0, self._goal, *self._wparams, self._obs_params, self.dt,
                                 n_steps=self.n_steps, obs_kinds=self._obs_kinds)
         if return_velocities:
             return np.asarray(xs), np.asarray(vs)

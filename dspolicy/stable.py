@@ -293,11 +293,11 @@ def _initial_params(z, zdot, K, eps, min_std, objective, seed):
     return {k: np.asarray(v, float) for k, v in params.items()}
 
 
-def _neighbourhood(starts, X, radius=0.05):
-    """Starts and, around each, 2d perturbed copies at ``radius`` x the data's extent."""
+def _neighbourhood(starts, X, radii=(0.05, 0.1)):
+    """Starts and, around each, 2d perturbed copies per radius (fractions of the data's extent)."""
     d = starts.shape[1]
     extent = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0))) or 1.0
-    offsets = radius * extent * np.vstack([np.eye(d), -np.eye(d)])
+    offsets = extent * np.vstack([r * s * np.eye(d) for r in radii for s in (1.0, -1.0)])
     return np.vstack([starts, (starts[:, None, :] + offsets[None]).reshape(-1, d)])
 
 
@@ -339,8 +339,8 @@ class StableDS(MixtureDS):
     convergence : dict or None
         If given, e.g. ``{"dt": 0.01, "n_steps": 3000, "tol": 0.1}``, the
         fit checks that Euler reproductions from every demonstration's start
-        (sample ``start_index``, default 0), and from points 5% of the data's
-        extent around each start, come within ``tol`` of the attractor in
+        (sample ``start_index``, default 0), and from points 5% and 10% of the
+        data's extent around each start, come within ``tol`` of the attractor in
         ``n_steps``.  While one does not, the margin is raised
         (x4, at most 5 times) and the fit continues from where it was.  (41)
         guarantees convergence, but not its speed: a tiny margin can leave

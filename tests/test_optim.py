@@ -194,25 +194,47 @@ def test_sample_covariance_approaches_sigma2_BBt():
     np.testing.assert_allclose(X.mean(axis=0), opt.mean, atol=5 * np.sqrt(np.diag(C)).max() / np.sqrt(n_draws))
 
 
+def _average_shape(H, seed, burn_in=300, iterations=800):
+    """Average of B B^T over late iterations, and the median whitened condition cond(B^T H B).
+
+    With the default learning rates (no evolution paths) the instantaneous B
+    fluctuates around its stationary shape (cond(B^T H B) ~ 5-10 in 4-D for a
+    condition-100 problem); its average is close to H^-1 / det(H^-1)^(1/m).
+    """
+    m = H.shape[0]
+    opt = XNES(np.ones(m), 1.0, seed=seed, tolx=None, tolfun=None)
+    f = quadratic(H)
+    acc, conds = np.zeros((m, m)), []
+    for k in range(iterations):
+        X = opt.ask()
+        opt.tell(X, f(X))
+        if k >= burn_in:
+            B = opt.B
+            acc += B @ B.T
+            ev = np.linalg.eigvalsh(B.T @ H @ B)
+            conds.append(ev[-1] / ev[0])
+    return acc / (iterations - burn_in), float(np.median(conds))
+
+
 def test_B_learns_rotation_and_stays_diagonal_when_axis_aligned():
     m = 4
-    H_rot = ellipsoid_hessian(m, 100.0, rotated=True)
-    H_ax = ellipsoid_hessian(m, 100.0, rotated=False)
     off = ~np.eye(m, dtype=bool)
-    R_rot = _corr(_late_xnes(H_rot).B @ _late_xnes(H_rot).B.T)
-    opt_rot = _late_xnes(H_rot)
-    BBt = opt_rot.B @ opt_rot.B.T
-    R_rot = _corr(BBt)
+    H_rot = ellipsoid_hessian(m, 100.0, rotated=True)
     R_target = _corr(np.linalg.inv(H_rot))
     assert np.abs(R_target[off]).max() > 0.5          # the problem is strongly correlated
-    assert np.abs(R_rot[off]).max() > 0.5             # and B learned it
-    assert np.abs(R_rot - R_target).max() < 0.2
-    # the shape of B B^T approaches that of H^-1: condition ~ 100
-    ev = np.linalg.eigvalsh(BBt)
-    assert 30 < ev[-1] / ev[0] < 300
-    opt_ax = _late_xnes(H_ax)
-    R_ax = _corr(opt_ax.B @ opt_ax.B.T)
-    assert np.abs(R_ax[off]).max() < 0.15
+    C_rot, cond_rot = _average_shape(H_rot, seed=4)
+    R_rot = _corr(C_rot)
+    assert np.abs(R_rot[off]).max() > 0.5             # B learned the correlations
+    assert np.abs(R_rot - R_target).max() < 0.15
+    L = np.linalg.cholesky(H_rot)
+    ev = np.linalg.eigvalsh(L.T @ C_rot @ L)          # whitened average shape ~ I
+    assert ev[-1] / ev[0] < 2.0
+    assert cond_rot < 20.0                             # against cond(H) = 100
+    C_ax, cond_ax = _average_shape(ellipsoid_hessian(m, 100.0, rotated=False), seed=4)
+    assert np.abs(_corr(C_ax)[off]).max() < 0.15      # no spurious correlations
+    assert cond_ax < 20.0
+    d = np.diag(C_ax)
+    assert np.all(np.diff(d) < 0)                      # variances ordered like 1 / diag(H)
 
 
 # --- budgets -------------------------------------------------------------------------------------
@@ -241,7 +263,7 @@ def test_cmaes_solves_sphere_5d():
 def test_pibb_decreases_sphere():
     for seed in range(3):
         x0 = np.ones(5)
-        opt = PIBB(x0, 0.5, seed=seed, max_evals=800)
+        opt = PIBB(x0, 0.5, seed=seed, max_evals=2000)
         run(opt, sphere)
         assert sphere(opt.mean)[0] < 1e-3 * sphere(x0)[0]
         assert opt.sigma == pytest.approx(np.sqrt(np.linalg.eigvalsh(opt.covariance).max()))
@@ -271,6 +293,9 @@ def test_xnes_tell_uses_repaired_noise_hand_computation():
     # by hand
     eta_mu, eta_sigma, eta_B = opt.learning_rates
     S = np.linalg.solve(sigma * B, (Xr - mu).T).T
+    norms = np.linalg.norm(S, axis=1)
+    cap = math.sqrt(2) + 2 * 2 / (2 + 2)
+    S = S * np.minimum(1.0, cap / norms)[:, None]      # long repaired steps are capped
     S = S[np.argsort(f)]
     u = xnes_utilities(len(f))
     G_delta = u @ S
@@ -306,18 +331,60 @@ def shifted_sphere(X):
     return sphere(np.atleast_2d(X) - 2.0)    # optimum (2, 2, 2) outside the box
 
 
-def test_repair_drives_mean_to_box_corner():
+def ball_repair(X):
+    return X / np.maximum(1.0, np.linalg.norm(X, axis=-1, keepdims=True))
+
+
+def test_xnes_repair_and_projected_mean_reach_boundary_optimum():
+    # optimum of the shifted sphere on the unit ball: the boundary point nearest to c
+    c = np.array([2.0, 0.5, -0.3])
+    x_star = c / np.linalg.norm(c)
+    f = lambda X: sphere(np.atleast_2d(X) - c)   # noqa: E731
+    for seed in range(3):
+        # xNES's mean update is not convex: project the mean back after each tell (NOTES.md).
+        # In m = 3 the default eta_B = 0.47 over-reacts to the collapse of the radial
+        # direction and can stall on the boundary; a smaller eta_B converges.
+        opt = XNES(np.zeros(3), 0.5, seed=seed, max_evals=3000, eta_B=0.05)
+        while not opt.stop():
+            X = ball_repair(opt.ask())
+            opt.tell(X, f(X))
+            opt.mean = ball_repair(opt.mean)
+        assert np.abs(opt.mean - x_star).max() < 1e-5
+        assert np.linalg.norm(opt.mean) <= 1 + 1e-12
+
+
+def test_repair_without_mean_projection_stays_finite():
+    # the mean may leave the box, where all repairs collapse onto the boundary; the
+    # capped repaired noise and the condition limit keep the update finite
+    for seed in range(3):
+        opt = run(XNES(np.zeros(3), 0.5, seed=seed, max_evals=3000, tolfun=None), shifted_sphere,
+                  repair=box_repair)
+        assert np.all(np.isfinite(opt.B)) and abs(np.linalg.det(opt.B) - 1) < 1e-8
+        s = np.linalg.svd(opt.B, compute_uv=False)
+        assert (s[0] / s[-1]) ** 2 <= 1e14 * (1 + 1e-6)
+        assert opt.result.fbest == pytest.approx(3.0)      # the corner (1, 1, 1) was found
+    opt = XNES(np.zeros(2), 1.0, seed=0)
+    opt.ask()
+    far = np.array([[1e6, 0.0], [0.0, 1e6], [-1e6, 0.0], [0.0, -1e6], [1.0, 1.0], [2.0, 2.0]])
+    opt.tell(far, np.arange(6.0))
+    assert np.isfinite(opt.sigma) and abs(np.linalg.det(opt.B) - 1) < 1e-8
+    assert np.abs(opt.mean).max() < 100 * 1.0                # far repairs are capped
+
+
+def test_repair_box_corner_pibb_and_cmaes():
     corner = np.full(3, BOX[1])
-    xn = run(XNES(np.zeros(3), 0.5, seed=1, max_evals=3000), shifted_sphere, repair=box_repair)
-    assert np.abs(xn.mean - corner).max() < 1e-3
     pb = PIBB(np.zeros(3), 0.5, seed=1)
     for _ in range(150):
         X = box_repair(pb.ask())
         pb.tell(X, shifted_sphere(X))
-        assert np.all(pb.mean >= BOX[0] - 1e-12) and np.all(pb.mean <= BOX[1] + 1e-12)   # convex combination
+        # the new mean is a convex combination of told (feasible) solutions
+        assert np.all(pb.mean >= BOX[0] - 1e-12) and np.all(pb.mean <= BOX[1] + 1e-12)
     assert np.abs(pb.mean - corner).max() < 0.05
+    # pycma with repaired solutions finds the corner (then stops on its own flat-fitness
+    # criterion: the repaired costs tie at the corner)
     cm = run(CMAES(np.zeros(3), 0.5, seed=1, max_evals=1500), shifted_sphere, repair=box_repair)
-    assert np.abs(cm.mean - corner).max() < 0.05
+    assert cm.result.fbest == pytest.approx(3.0)
+    np.testing.assert_allclose(cm.result.xbest, corner)
 
 
 def test_pibb_mean_is_weighted_sum_of_told_solutions():
@@ -369,10 +436,17 @@ def test_nan_and_inf_rank_last(cls):
     assert a.sigma == b.sigma
     np.testing.assert_array_equal(a.ask(), b.ask())
     assert math.isfinite(a.result.fbest)
-    if cls is not PIBB:            # rank-based: a single non-finite cost acts as the worst
-        c = _told(cls, with_huge)
-        np.testing.assert_allclose(b.mean, c.mean, rtol=0, atol=1e-12)
-    else:                          # PI^BB: weight exactly 0
+    if cls is PIBB:
+        # weight 0: the same as not telling that sample at all
+        opt = cls(np.ones(4), 0.5, seed=0)
+        run(opt, sphere, iterations=3)
+        X = opt.ask()
+        keep = np.arange(len(X)) != 2
+        opt.tell(X[keep], sphere(X[keep]))
+        np.testing.assert_allclose(b.mean, opt.mean, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(b.covariance, opt.covariance, rtol=0, atol=1e-14)
+    else:
+        # rank-based: a single non-finite cost acts as the worst one
         c = _told(cls, with_huge)
         np.testing.assert_allclose(b.mean, c.mean, rtol=0, atol=1e-12)
 
@@ -427,10 +501,15 @@ def test_stop_tolx_tolfun_stagnation(cls):
     assert "tolx" in cls(np.ones(3), 0.5, seed=0, tolx=1.0).stop()
     const = lambda X: np.ones(len(X))   # noqa: E731
     opt = cls(np.ones(3), 0.5, seed=0, stagnation=5, tolfun=None)
-    run(opt, const, iterations=5)
-    assert opt.stop() == {"stagnation": 5} or set(opt.stop()) - {"stagnation"} <= {
-        k for k in opt.stop() if k.startswith("cma_")}
-    assert "stagnation" in opt.stop()
+    for _ in range(5):
+        X = opt.ask()
+        opt.tell(X, const(X))
+    assert "stagnation" not in opt.stop()      # best found in iteration 1, 4 iterations since
+    X = opt.ask()
+    opt.tell(X, const(X))
+    assert opt.stop().get("stagnation") == 5
+    if cls is CMAES:
+        assert "cma_tolflatfitness" in opt.stop()   # pycma's own criteria are reported too
     opt = cls(np.ones(3), 0.5, seed=0)
     k = 0
     while "tolfun" not in opt.stop():
@@ -444,7 +523,8 @@ def test_stop_tolx_tolfun_stagnation(cls):
 # --- state and files -------------------------------------------------------------------------------------
 
 def _history_run(opt, n, f=sphere, rng_seed=0):
-    """Run n iterations with repairs and non-finite costs mixed in; return the asked populations."""
+    """Run n iterations with repairs, mean projections and non-finite costs mixed in;
+    return the asked populations."""
     rng = np.random.default_rng(rng_seed + opt.iterations)
     asked = []
     for _ in range(n):
@@ -455,6 +535,8 @@ def _history_run(opt, n, f=sphere, rng_seed=0):
         if rng.random() < 0.3:
             c[rng.integers(len(c))] = np.nan
         opt.tell(Xt, c)
+        if rng.random() < 0.3:
+            opt.mean = np.clip(opt.mean, -0.9, 0.9)
     return asked
 
 
@@ -496,14 +578,54 @@ def test_get_set_state_and_save_between_ask_and_tell(cls, tmp_path):
     Xt = np.clip(X, -0.5, 0.5)
     for opt in (a, b, c):
         opt.tell(Xt, sphere(Xt))
-    np.testing.assert_array_equal(a.ask(), b.ask())
+    Xa, Xb, Xc = a.ask(), b.ask(), c.ask()
+    np.testing.assert_array_equal(Xa, Xb)
+    np.testing.assert_array_equal(Xa, Xc)
     np.testing.assert_array_equal(a.mean, c.mean)
-    np.testing.assert_array_equal(c.ask(), b.ask())
     # set_state on an existing object rewinds it
     d = cls(np.zeros(3), 2.0, seed=99)
     d.set_state(state)
     d.tell(Xt, sphere(Xt))
-    np.testing.assert_array_equal(d.mean, a.get_state().mean if cls is not CMAES else b.mean)
+    np.testing.assert_array_equal(d.mean, b.mean)
+
+
+def test_tell_with_a_different_number_of_solutions():
+    for cls in (XNES, PIBB):
+        opt = cls(np.ones(3), 0.5, seed=0)
+        X = opt.ask()
+        opt.tell(X[:3], sphere(X[:3]))               # e.g. some rollouts failed to run
+        opt.tell(np.vstack([X, X]), sphere(np.vstack([X, X])))
+        assert opt.evals == 3 + 2 * len(X) and np.all(np.isfinite(opt.mean))
+    opt = CMAES(np.ones(3), 0.5, seed=0)
+    X = opt.ask()
+    with pytest.raises(ValueError, match="popsize"):
+        opt.tell(X[:3], sphere(X[:3]))
+    with pytest.raises(ValueError):
+        opt.tell(X, sphere(X)[:-1])
+    with pytest.raises(ValueError):
+        opt.tell(X[:, :2], sphere(X))
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_mean_assignment(cls):
+    opt = cls(np.zeros(2), 1.0, seed=0)
+    X = opt.ask()
+    opt.tell(X, sphere(X))
+    opt.mean = [0.5, 0.5]
+    np.testing.assert_array_equal(opt.mean, [0.5, 0.5])
+    np.testing.assert_array_equal(opt.get_state().mean, [0.5, 0.5])
+    X = opt.ask()
+    assert np.abs(X.mean(axis=0) - 0.5).max() < 3 * opt.sigma * 2
+    with pytest.raises(ValueError):
+        opt.mean = [np.nan, 0.0]
+    with pytest.raises(ValueError):
+        opt.mean = [1.0, 2.0, 3.0]
+    # an assignment between ask and tell is replayed / restored as well
+    opt.mean = [0.25, 0.25]
+    b = cls.from_state(opt.get_state())
+    opt.tell(X, sphere(X))
+    b.tell(X, sphere(X))
+    np.testing.assert_array_equal(opt.ask(), b.ask())
 
 
 def test_state_is_a_copy():

@@ -19,6 +19,8 @@ notation):
   and never become the best.  If every cost of a generation is ``+inf`` the
   distribution is left unchanged, but the evaluations and the iteration are
   still counted.
+* ``opt.mean = value`` replaces the mean (e.g. by its projection onto a
+  feasible set) between ``tell`` and the next ``ask``; it is part of the state.
 * :meth:`Optimizer.stop` returns a dictionary of the criteria that are met,
   each mapped to its threshold (empty when the run should go on).
 * :meth:`Optimizer.get_state` returns a dataclass holding the whole state,
@@ -52,7 +54,7 @@ import math
 import numbers
 import os
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np

@@ -20,6 +20,11 @@ iteration (no cost evaluations), and the file grows with the number of
 evaluations.  A replay that does not reproduce the saved mean (e.g. another
 pycma version) is reported with a warning in the log.
 
+Assigning the mean (``opt.mean = project(opt.mean)``, as for xNES) sets
+pycma's ``es.mean``; pycma's next ``tell`` measures the steps from it.  The
+assignments are logged with their position in the ask/tell sequence and are
+replayed too.
+
 Costs: ``NaN`` and ``+inf`` are passed to pycma as a finite value above every
 finite cost of the generation, so they rank last; a generation whose costs
 are all ``+inf`` is not told to pycma at all (its mean stays), but it is
@@ -44,7 +49,7 @@ logger = logging.getLogger(__name__)
 _FIXED_CMA_OPTIONS = ("popsize", "seed", "randn", "verbose", "verb_log", "verb_disp", "maxfevals")
 
 #: pycma stop criteria already covered by the common options (not reported twice)
-_COVERED = ("maxfevals", "ftarget", "tolx", "tolfun")
+_COVERED = ("maxfevals", "ftarget", "tolx", "tolfun", "tolfunhist")
 
 
 def _import_cma():
@@ -76,6 +81,11 @@ class CMAESState(OptimizerState):
         Number of ``ask`` calls before each ``tell``.
     pending_asks : int
         ``ask`` calls since the last ``tell``.
+    mean_set_at : ndarray of shape (k, 2)
+        For each assignment of the mean: ``(iteration, asks)``, the number of
+        ``tell`` and of ``ask`` calls (since that ``tell``) before it.
+    mean_set_values : ndarray of shape (k, m)
+        The assigned means.
     cma_version : str
         pycma's version when saved.
     """
@@ -86,6 +96,8 @@ class CMAESState(OptimizerState):
     hist_f: np.ndarray
     hist_asks: np.ndarray
     pending_asks: int
+    mean_set_at: np.ndarray
+    mean_set_values: np.ndarray
     cma_version: str
 
 
@@ -106,7 +118,7 @@ class CMAES(Optimizer):
         Further pycma options (e.g. ``{"CMA_diagonal": True}``); the adapter
         owns ``popsize, seed, randn, verbose, verb_log, verb_disp,
         maxfevals``.  pycma's own ``tolx``, ``tolfun`` and ``ftarget`` are
-        disabled in favour of the common options.
+        disabled (``tolfunhist`` too) in favour of the common options.
     **options
         ``max_evals``, ``ftarget``, ``tolx``, ``tolfun``, ``stagnation``.
         ``tolx`` applies to ``sigma * sqrt(lambda_max(C))``.
@@ -143,7 +155,7 @@ class CMAES(Optimizer):
             return rng.standard_normal(shape)
 
         inopts = {
-            "tolx": 0, "tolfun": 0, "ftarget": -np.inf,
+            "tolx": 0, "tolfun": 0, "tolfunhist": 0, "ftarget": -np.inf,
             **self._options["cma_options"],
             "popsize": self.popsize,
             "seed": np.nan,
@@ -166,12 +178,23 @@ class CMAES(Optimizer):
         self._hist_f = []
         self._hist_asks = []
         self._pending_asks = 0
+        self._mean_set_at = []
+        self._mean_set_values = []
 
     # --- attributes ----------------------------------------------------------------------
 
     @property
     def mean(self):
         return np.array(self._es.mean, dtype=float)
+
+    @mean.setter
+    def mean(self, value):
+        value = np.array(value, dtype=float).reshape(-1)
+        if value.shape != (self._m,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"mean must be a finite array of shape ({self._m},)")
+        self._es.mean = value.copy()
+        self._mean_set_at.append((self._iterations, self._pending_asks))
+        self._mean_set_values.append(value.copy())
 
     @property
     def sigma(self):
@@ -253,6 +276,8 @@ class CMAES(Optimizer):
             "hist_f": np.array(self._hist_f, dtype=float).reshape(len(self._hist_f), n),
             "hist_asks": np.array(self._hist_asks, dtype=np.int64),
             "pending_asks": self._pending_asks,
+            "mean_set_at": np.array(self._mean_set_at, dtype=np.int64).reshape(-1, 2),
+            "mean_set_values": np.array(self._mean_set_values, dtype=float).reshape(-1, m),
             "cma_version": str(getattr(cma, "__version__", "unknown")),
         }
 
@@ -279,21 +304,36 @@ class CMAES(Optimizer):
             bad("pending_asks must be a non-negative integer")
         if int(state.hist_f.size) != state.evals:
             bad(f"evals={state.evals} but the history holds {state.hist_f.size} costs")
+        at, values = state.mean_set_at, state.mean_set_values
+        if (not isinstance(at, np.ndarray) or at.ndim != 2 or at.shape[1] != 2 or at.dtype.kind not in "iu"
+                or not isinstance(values, np.ndarray) or values.shape != (at.shape[0], m)
+                or not np.all(np.isfinite(values))):
+            bad(f"mean_set_at must have shape (k, 2) and mean_set_values shape (k, {m})")
         # replay from the seed
         self._rng = np.random.default_rng(self.seed)
         self._x0 = x0.astype(float)
         self._sigma0 = float(state.sigma0)
         self._es = self._new_es(self._x0, self._sigma0)
-        for k in range(it):
-            for _ in range(int(state.hist_asks[k])):
-                self._es.ask()
-            self._tell_es(self._es, state.hist_x[k], state.hist_f[k])
-        for _ in range(state.pending_asks):
-            self._es.ask()
+        sets = {}
+        for (k, j), v in zip(at.tolist(), values):
+            sets.setdefault((k, j), []).append(v)
+        for k in range(it + 1):
+            n_asks = int(state.hist_asks[k]) if k < it else state.pending_asks
+            for j in range(n_asks + 1):
+                for v in sets.pop((k, j), []):
+                    self._es.mean = v.astype(float)
+                if j < n_asks:
+                    self._es.ask()
+            if k < it:
+                self._tell_es(self._es, state.hist_x[k], state.hist_f[k])
+        if sets:
+            bad(f"mean assignments at positions {sorted(sets)} lie outside the history")
         self._hist_x = [a.astype(float) for a in state.hist_x]
         self._hist_f = [a.astype(float) for a in state.hist_f]
         self._hist_asks = [int(a) for a in state.hist_asks]
         self._pending_asks = int(state.pending_asks)
+        self._mean_set_at = [tuple(r) for r in at.tolist()]
+        self._mean_set_values = [v.astype(float) for v in values]
         cma = _import_cma()
         if not (np.array_equal(self.mean, state.mean) and self.sigma == state.sigma
                 and self._rng.bit_generator.state == state.rng_state):

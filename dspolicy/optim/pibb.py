@@ -162,6 +162,13 @@ class PIBB(Optimizer):
     def mean(self):
         return self._mean.copy()
 
+    @mean.setter
+    def mean(self, value):
+        value = np.array(value, dtype=float).reshape(-1)
+        if value.shape != (self._m,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"mean must be a finite array of shape ({self._m},)")
+        self._mean = value
+
     @property
     def sigma(self):
         return math.sqrt(float(np.linalg.eigvalsh(self._cov)[-1]))

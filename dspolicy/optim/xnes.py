@@ -22,7 +22,31 @@ Details of this implementation:
 
 * Repaired solutions: ``tell`` uses the noise actually applied,
   ``s_i' = (sigma B)^{-1} (x_i' - mu)``.  A told row that is bit-identical to
-  the row ``ask`` returned reuses the sampled ``s_i`` exactly.
+  the row ``ask`` returned reuses the sampled ``s_i`` exactly.  The length of
+  a recomputed ``s_i'`` is capped at ``max_repair_norm`` (default
+  ``sqrt(m) + 2 m / (m + 2)``, the bound pycma's ``check_points`` uses for
+  injected solutions): a repair that lands many standard deviations away
+  (typically because the mean itself left the feasible set, where all repairs
+  collapse onto the boundary) would otherwise blow up ``G_M``.
+* The mean update ``mu + sum_i u_i (x_i' - mu)`` (for ``B = I``) is not a
+  convex combination (the negative utilities push the mean away from bad
+  samples), so the mean can leave a convex feasible set that every told
+  solution lies in.  Assign the projected mean (``opt.mean = project(opt.mean)``
+  after ``tell``) where that matters, as NOTES.md asks for condition (41).
+  Observed on a ball-constrained sphere in ``m = 3`` (optimum on the
+  boundary, repair and mean both projected): the default
+  ``eta_B = (9 + 3 ln 3) / (5 * 3^1.5) = 0.47`` over-reacts to the collapse
+  of the direction normal to the boundary and often stalls 0.1-0.3 away from
+  the optimum, whereas ``eta_B = 0.05`` converges to 1e-8; for the larger
+  ``m`` of policy search the default rate is already small.
+* The condition number of the covariance ``B B^T`` is kept below
+  ``max_condition`` (default ``1e14``, as pycma's ``condition_limit``): when
+  it is exceeded, ``d_add = (s_max^2 - max_condition s_min^2) / (max_condition - 1)``
+  is added to every squared singular value of ``B = U diag(s) W^T`` (pycma's
+  rule), keeping ``U`` and ``W``.  This never triggers on the usual test
+  problems; it keeps ``B`` invertible for ``s_i' = (sigma B)^{-1} (x_i' - mu)``.
+* An update that would make the distribution non-finite is skipped (with a
+  warning in the log).
 * Ties (equal costs, in particular several ``+inf``) share the mean of their
   ranks' utilities, so the utilities still sum to zero and the order among
   tied samples does not matter.
@@ -143,6 +167,11 @@ class XNES(Optimizer):
         Seed of the ``np.random.Generator`` (PCG64).
     eta_mu, eta_sigma, eta_B : float, optional
         Learning rates; defaults ``1`` and ``(9 + 3 ln m) / (5 m sqrt(m))``.
+    max_repair_norm : float, optional
+        Cap on the length of the noise recomputed for a repaired solution;
+        default ``sqrt(m) + 2 m / (m + 2)``; ``math.inf`` disables it.
+    max_condition : float, optional
+        Largest condition number of ``B B^T`` (default ``1e14``).
     **options
         ``max_evals``, ``ftarget``, ``tolx``, ``tolfun``, ``stagnation``; see
         :class:`~dspolicy.optim.base.Optimizer`.  ``tolx`` applies to
@@ -168,15 +197,19 @@ class XNES(Optimizer):
     """
 
     name = "xnes"
-    algorithm_options = {"eta_mu": None, "eta_sigma": None, "eta_B": None}
+    algorithm_options = {"eta_mu": None, "eta_sigma": None, "eta_B": None, "max_repair_norm": None,
+                         "max_condition": 1e14}
 
     @classmethod
     def _check_algorithm_options(cls, opts):
-        for key in ("eta_mu", "eta_sigma", "eta_B"):
+        for key in ("eta_mu", "eta_sigma", "eta_B", "max_repair_norm"):
             if opts[key] is not None:
                 opts[key] = float(opts[key])
-                if not (math.isfinite(opts[key]) and opts[key] > 0):
+                if not (opts[key] > 0 and (key == "max_repair_norm" or math.isfinite(opts[key]))):
                     raise ValueError(f"{key} must be a positive float, got {opts[key]!r}")
+        opts["max_condition"] = float(opts["max_condition"])
+        if not opts["max_condition"] > 1:
+            raise ValueError(f"max_condition must be > 1, got {opts['max_condition']!r}")
 
     def _init_algorithm(self, x0, sigma0):
         self._mean = x0.copy()
@@ -191,9 +224,25 @@ class XNES(Optimizer):
     def mean(self):
         return self._mean.copy()
 
+    @mean.setter
+    def mean(self, value):
+        # assign after ``tell`` (e.g. a projection onto the feasible set);
+        # the noise of a pending population is recomputed against the new mean
+        value = np.array(value, dtype=float).reshape(-1)
+        if value.shape != (self._m,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"mean must be a finite array of shape ({self._m},)")
+        self._mean = value
+        self._pending_x = self._pending_s = None
+
     @property
     def sigma(self):
         return self._sigma
+
+    @property
+    def max_repair_norm(self):
+        """float: the cap on the length of a recomputed (repaired) noise vector."""
+        c = self._options["max_repair_norm"]
+        return math.sqrt(self._m) + 2.0 * self._m / (self._m + 2.0) if c is None else c
 
     @property
     def B(self):
@@ -230,7 +279,7 @@ class XNES(Optimizer):
         """The noise ``s = (sigma B)^{-1} (x - mu)`` that produces ``solutions``.
 
         Rows identical to the last ``ask`` output give back the sampled noise
-        exactly.
+        exactly; the other rows are capped at :attr:`max_repair_norm`.
 
         Parameters
         ----------
@@ -249,7 +298,18 @@ class XNES(Optimizer):
             S[:k][known[:k]] = self._pending_s[:k][known[:k]]
         if not np.all(known):
             D = (X[~known] - self._mean) / self._sigma
-            S[~known] = np.linalg.solve(self._B, D.T).T
+            try:
+                R = np.linalg.solve(self._B, D.T).T
+            except np.linalg.LinAlgError:
+                R = np.linalg.lstsq(self._B, D.T, rcond=None)[0].T
+            norms = np.linalg.norm(R, axis=1)
+            cap = self.max_repair_norm
+            long = norms > cap
+            if np.any(long):
+                R[long] *= (cap / norms[long])[:, None]
+                logger.debug("xNES: capped %d repaired noise vectors of length up to %.3g at %.3g",
+                             int(long.sum()), float(norms.max()), cap)
+            S[~known] = R
             logger.debug("xNES: %d of %d told solutions differ from the asked ones; using their actual noise",
                          int(np.sum(~known)), X.shape[0])
         return S
@@ -267,15 +327,38 @@ class XNES(Optimizer):
         G_M = 0.5 * (G_M + G_M.T)
         G_sigma = np.trace(G_M) / m
         G_B = G_M - G_sigma * eye
-        self._mean = self._mean + eta_mu * self._sigma * (self._B @ G_delta)
-        self._sigma = self._sigma * math.exp(0.5 * eta_sigma * G_sigma)
-        w, V = np.linalg.eigh(0.5 * eta_B * G_B)            # expm of a symmetric matrix
-        B = self._B @ ((V * np.exp(w)) @ V.T)
-        logdet = np.linalg.slogdet(B)[1]
+        self._pending_x = self._pending_s = None
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean = self._mean + eta_mu * self._sigma * (self._B @ G_delta)
+            sigma = self._sigma * math.exp(min(0.5 * eta_sigma * G_sigma, 700.0))
+            w, V = np.linalg.eigh(0.5 * eta_B * G_B)            # expm of a symmetric matrix
+            B = self._B @ ((V * np.exp(w)) @ V.T)
+            ok = bool(np.all(np.isfinite(mean)) and np.isfinite(sigma) and sigma > 0 and np.all(np.isfinite(B)))
+            if ok:
+                B = self._limit_condition(B)
+                sign, logdet = np.linalg.slogdet(B)
+                ok = bool(np.all(np.isfinite(B)) and sign > 0 and np.isfinite(logdet))
+        if not ok:
+            logger.warning("xNES iteration %d: the update is not finite; distribution left unchanged",
+                           self._iterations + 1)
+            return
         if abs(logdet) > DET_TOL:
             B = B * math.exp(-logdet / m)
-        self._B = B
-        self._pending_x = self._pending_s = None
+        self._mean, self._sigma, self._B = mean, sigma, B
+
+    def _limit_condition(self, B):
+        limit = self._options["max_condition"]
+        if self._m == 1:
+            return B
+        U, sv, Wt = np.linalg.svd(B)
+        sv = sv / sv[0]                      # scale-free; det(B) is restored by the caller
+        sq = sv ** 2
+        if sq[0] <= limit * sq[-1]:
+            return B
+        add = (sq[0] - limit * sq[-1]) / (limit - 1.0)
+        logger.debug("xNES: condition of B B^T %.3g exceeds %.3g; adding %.3g to its eigenvalues",
+                     sq[0] / max(sq[-1], np.finfo(float).tiny), limit, add)
+        return (U * np.sqrt(sq + add)) @ Wt
 
     def _skip_update(self, X, f):
         self._pending_x = self._pending_s = None
