@@ -37,7 +37,7 @@ from .obstacles import OBSTACLE_TYPES, obstacles_from_config
 __all__ = ["Rollouts", "RolloutResult"]
 
 #: ``jax.lax.scan`` unroll factor used by default (measured in benchmarks/bench_rollouts.py)
-DEFAULT_UNROLL = 8
+DEFAULT_UNROLL = 4
 
 
 @dataclass
@@ -287,13 +287,14 @@ class Rollouts:
         self.user_costs = _costs.normalize_user_costs(user_costs)
         self.unroll = max(1, int(unroll))
         c, prec, pmu = policy.weight_params()
-        self._wparams = tuple(jnp.asarray(a) for a in (c, prec, pmu))
+        # numpy arrays: the jitted kernels take them as they are (no eager JAX ops, nothing to compile)
+        self._wparams = tuple(np.ascontiguousarray(a, dtype=float) for a in (c, prec, pmu))
         self._obs_kinds = tuple(o.kind for o in self.obstacles)
-        self._obs_params = tuple(jnp.asarray(o.params()) for o in self.obstacles)
-        self._goal = jnp.asarray(self.goal)
-        self._x0 = jnp.asarray(starts)
-        self._via = jnp.asarray(via_points)
-        self._cw = jnp.asarray(weights.vector())
+        self._obs_params = tuple(np.asarray(o.params(), float) for o in self.obstacles)
+        self._goal = self.goal.copy()
+        self._x0 = starts.copy()
+        self._via = via_points.copy()
+        self._cw = weights.vector()
 
     @property
     def n_starts(self):

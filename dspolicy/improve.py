@@ -1,0 +1,248 @@
+"""Policy improvement runs: the loop of Algorithm 1 with stable exploration.
+
+One update (dmpbbo's split: the Task gives the cost, :class:`Rollouts` is
+the task solver, the optimizer is the updater)::
+
+    X  = optimizer.ask()                    # (popsize, m)
+    X' = policy.repair(optimizer.mean, X)   # "paper": shaped noise, (45)-(49)
+    r  = rollouts.evaluate(X')              # costs, collisions, (41) check
+    optimizer.tell(X', r.total)             # the noise actually applied
+    optimizer.mean = policy.project_mean(optimizer.mean)
+
+After each update the mean policy is rolled out once more for the history
+(not counted in ``rollouts``).  A run directory holds ``config.json``,
+``history.csv``, ``checkpoint.json`` (written atomically after every
+update, so ``resume`` works after any interruption, kill -9 included),
+``result.json``, ``model.json`` (the improved DS) and figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import time
+
+import numpy as np
+
+from .costs import COMPONENTS
+from .policy import DSPolicy
+
+logger = logging.getLogger(__name__)
+
+CHECKPOINT_VERSION = 1
+
+
+def _atomic_write(path, text):
+    tmp = f"{path}.tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return x if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+class ImprovementRun:
+    """A policy-improvement run of a :class:`~dspolicy.tasks.Task`.
+
+    Parameters
+    ----------
+    task : Task
+    out : str or None
+        Run directory; None keeps everything in memory (used by ``compare``).
+    optimizer : str or None
+        Overrides ``task.config["optimizer"]["name"]``.
+    exploration : str or None
+        Overrides the exploration mode.
+    seed : int or None
+        Overrides the seed.
+    """
+
+    def __init__(self, task, out=None, *, optimizer=None, exploration=None, seed=None, updates=None):
+        from .optim import make_optimizer
+
+        self.task = task
+        self.out = out
+        o = task.optimizer_settings()
+        if optimizer is not None:
+            o["name"] = optimizer
+        if exploration is not None:
+            o["exploration"] = exploration
+        if seed is not None:
+            o["seed"] = int(seed)
+        if updates is not None:
+            o["updates"] = int(updates)
+        self.settings = o
+        self.policy = DSPolicy.from_model(task.model, mode=o["exploration"])
+        self.rollouts = task.make_rollouts(self.policy)
+        theta0 = self.policy.theta0
+        scale = float(np.sqrt(np.mean(theta0**2))) or 1.0
+        self.sigma0 = float(o["sigma0"]) * scale
+        self.optimizer = make_optimizer(o["name"], theta0, self.sigma0, popsize=o["popsize"], seed=o["seed"])
+        self.via_tol, self.goal_tol = task.tolerances()
+        self.history = []
+        self.n_rollouts = 0
+        self.n_unstable = 0
+        self.first_success = None
+        self.seconds = 0.0
+
+    # -- bookkeeping --------------------------------------------------------------
+    def _success(self, res, i=0):
+        via_ok = bool(np.all(res.via_point_errors[i] <= self.via_tol)) if res.via_point_errors.size else True
+        return bool(via_ok and not np.any(res.collided[i]) and np.all(res.goal_error[i] <= self.goal_tol)
+                    and res.finite[i])
+
+    def _row(self, update, mean_res, best_cost):
+        row = {"update": update, "rollouts": self.n_rollouts, "cost_mean": float(mean_res.total[0]),
+               "cost_best": float(best_cost), "sigma": float(self.optimizer.sigma)}
+        for name, vals in mean_res.components.items():
+            row[name] = float(vals[0])
+        row["collisions"] = int(np.sum(mean_res.collided[0]))
+        row["goal_error"] = float(np.max(mean_res.goal_error[0]))
+        for j, e in enumerate(mean_res.via_point_errors[0]):
+            row[f"via_error_{j}"] = float(e)
+        row["success"] = int(self._success(mean_res))
+        row["unstable"] = self.n_unstable
+        return row
+
+    # -- checkpointing ------------------------------------------------------------
+    def _paths(self):
+        return {name: os.path.join(self.out, name) for name in
+                ("config.json", "history.csv", "checkpoint.json", "optimizer.json", "result.json", "model.json")}
+
+    def _checkpoint(self):
+        if self.out is None:
+            return
+        p = self._paths()
+        self.optimizer.save(p["optimizer.json"])
+        doc = {"version": CHECKPOINT_VERSION, "settings": self.settings, "history": self.history,
+               "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
+               "first_success": self.first_success, "seconds": self.seconds}
+        _atomic_write(p["checkpoint.json"], json.dumps(_jsonable(doc)))
+        self._write_history()
+
+    def _write_history(self):
+        if not self.history:
+            return
+        keys = list(self.history[0])
+        for row in self.history:
+            keys += [k for k in row if k not in keys]
+        tmp = self._paths()["history.csv"] + ".tmp"
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            w = csv.DictWriter(fh, fieldnames=keys)
+            w.writeheader()
+            for row in self.history:
+                w.writerow(row)
+        os.replace(tmp, self._paths()["history.csv"])
+
+    def resume(self):
+        """Load the checkpoint of ``out``; returns False if there is none."""
+        from .optim import load_optimizer
+
+        p = self._paths()
+        if not os.path.exists(p["checkpoint.json"]):
+            return False
+        with open(p["checkpoint.json"], encoding="utf-8") as fh:
+            doc = json.load(fh)
+        if doc.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"{p['checkpoint.json']}: unknown checkpoint version {doc.get('version')!r}")
+        if doc["settings"] != _jsonable(self.settings):
+            raise ValueError(f"{self.out}: the checkpoint was made with other optimizer settings "
+                             f"({doc['settings']}); use another --out or drop --resume")
+        self.optimizer = load_optimizer(p["optimizer.json"])
+        self.history = doc["history"]
+        self.n_rollouts = int(doc["n_rollouts"])
+        self.n_unstable = int(doc["n_unstable"])
+        self.first_success = doc["first_success"]
+        self.seconds = float(doc["seconds"])
+        logger.info("resuming %s after update %d", self.out, len(self.history))
+        return True
+
+    # -- the loop -----------------------------------------------------------------
+    def run(self, progress=None):
+        """Run the remaining updates; returns the result dict (``result.json``)."""
+        if self.out is not None:
+            os.makedirs(self.out, exist_ok=True)
+            _atomic_write(self._paths()["config.json"], json.dumps(_jsonable(
+                {**self.task.config, "optimizer": self.settings}), indent=1))
+        updates = int(self.settings["updates"])
+        best = min([r["cost_best"] for r in self.history], default=np.inf)
+        for update in range(len(self.history) + 1, updates + 1):
+            t0 = time.perf_counter()
+            X = self.optimizer.ask()
+            X, _ = self.policy.repair(self.optimizer.mean, X)
+            res = self.rollouts.evaluate(X)
+            self.n_rollouts += X.shape[0]
+            self.n_unstable += res.n_unstable
+            self.optimizer.tell(X, res.total)
+            self.optimizer.mean = self.policy.project_mean(self.optimizer.mean)
+            best = min(best, float(np.min(res.total)))
+            mean_res = self.rollouts.evaluate(self.optimizer.mean[None])
+            self.n_unstable += mean_res.n_unstable
+            row = self._row(update, mean_res, best)
+            if row["success"] and self.first_success is None:
+                self.first_success = self.n_rollouts
+            self.seconds += time.perf_counter() - t0
+            self.history.append(row)
+            self._checkpoint()
+            if progress is not None:
+                progress(update, updates, row)
+            if self.optimizer.stop():
+                logger.info("optimizer stopped: %s", self.optimizer.stop())
+                break
+        return self.finish()
+
+    def finish(self):
+        """Evaluate the final mean policy and write result.json and model.json."""
+        mean = self.optimizer.mean
+        res = self.rollouts.evaluate(mean[None])
+        result = {
+            "success": self._success(res),
+            "final_cost": float(res.total[0]),
+            "components": {k: float(v[0]) for k, v in res.components.items()},
+            "via_point_errors": [float(e) for e in res.via_point_errors[0]],
+            "collisions": int(np.sum(res.collided[0])),
+            "goal_error": float(np.max(res.goal_error[0])),
+            "rollouts": self.n_rollouts,
+            "rollouts_to_success": self.first_success,
+            "updates": len(self.history),
+            "seconds": self.seconds,
+            "unstable": self.n_unstable,
+            "optimizer": self.settings["name"],
+            "exploration": self.settings["exploration"],
+            "seed": self.settings["seed"],
+            "tolerances": {"via_point": self.via_tol, "goal": self.goal_tol},
+        }
+        self.result = result
+        if self.out is not None:
+            p = self._paths()
+            _atomic_write(p["result.json"], json.dumps(_jsonable(result), indent=1))
+            model = self.policy.with_theta(mean)
+            model.save(p["model.json"])
+        return result
+
+    def mean_model(self):
+        return self.policy.with_theta(self.optimizer.mean)
+
+
+def history_components(history):
+    """The cost-component names present in a history."""
+    return [c for c in COMPONENTS if history and c in history[0]]

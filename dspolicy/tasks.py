@@ -1,0 +1,353 @@
+"""Policy-improvement tasks: configuration files, validation, built-in presets.
+
+A task config (TOML or JSON) has four tables::
+
+    [model]                     # the DS to improve
+    source = "lasa:Sine"        # data to fit a StableDS on (lasa:NAME, synthetic,
+                                # bucket, a .csv / .npz file) ...
+    # path = "model.json"       # ... or a saved model
+    n_components = 5
+    objective = "mse"
+    subsample = 2
+    demos = [0, 1, 2, 3]        # which demonstrations (default: all)
+
+    [task]
+    starts = "demos"            # the demos' first samples, or a list of points
+    dt = 0.01
+    n_steps = 1000
+    via_points = [[-20.0, 5.0]]
+    obstacles = [{type = "sphere", center = [0.4, 0.0, 0.1], radius = 0.05}]
+    success = {via_point_tol = 0.01, goal_tol = 0.01}   # fractions of the
+                                                         # workspace diagonal
+
+    [cost]                      # weights, see dspolicy.costs.CostWeights
+    terminal = 1.0
+    via_point = 1.0
+
+    [optimizer]
+    name = "xnes"               # xnes, cmaes, pibb
+    exploration = "paper"       # paper, chart
+    sigma0 = 0.1                # relative to the RMS of the initial parameters
+    popsize = 10
+    updates = 200
+    seed = 0
+
+Every field is checked before any rollout; errors are ValueErrors naming
+the field (``task.via_points[1]: expected 2 numbers ...``).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import tomllib
+from dataclasses import dataclass
+
+import numpy as np
+
+from .exceptions import DSPolicyError
+
+OPTIMIZERS = ("xnes", "cmaes", "pibb")
+EXPLORATION = ("paper", "chart")
+
+
+class ConfigError(DSPolicyError):
+    """A task configuration that cannot be run."""
+
+
+DEFAULTS = {
+    "model": {"source": None, "path": None, "n_components": 5, "objective": "mse", "subsample": 1,
+              "demos": None, "eps": 1e-3, "random_state": 0},
+    "task": {"starts": "demos", "dt": 0.01, "n_steps": 1000, "via_points": [], "obstacles": [],
+             "success": {"via_point_tol": 0.01, "goal_tol": 0.01}},
+    "cost": {},
+    "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
+                  "seed": 0},
+}
+
+
+# --- built-in data: the bucket reach ------------------------------------------------
+
+#: the bucket of the 3-D obstacle task (Section VI-A): open-topped, on the table (z = 0)
+BUCKET = {"type": "bucket", "center": [0.5, 0.0, 0.0], "radius": 0.12, "height": 0.2, "wall": 0.01,
+          "bottom": 0.01}
+BUCKET_GOAL = (0.5, 0.0, 0.03)
+
+
+def make_bucket_demos(n_demos=5, n_steps=300, dt=0.01, seed=0):
+    """Five synthetic demonstrations of a reach to the bottom of a bucket.
+
+    The demonstrations were "recorded without the bucket": smooth,
+    minimum-jerk-like curves from starts above the table, 0.35-0.45 m from
+    the bucket, that come down to the goal at the bottom centre
+    :data:`BUCKET_GOAL`.  They pass below the rim, so the imitated DS
+    collides with the bucket wall (radius 0.12 m, height 0.2 m).
+
+    Returns
+    -------
+    Demonstrations
+        ``n_demos`` demos of ``n_steps`` samples in 3-D (metres).
+    """
+    from .data import Demonstrations
+
+    rng = np.random.default_rng(seed)
+    goal = np.asarray(BUCKET_GOAL, float)
+    t = np.linspace(0.0, 1.0, n_steps)
+    s = 10 * t**3 - 15 * t**4 + 6 * t**5  # minimum-jerk phase
+    pos = np.empty((n_demos, n_steps, 3))
+    for i in range(n_demos):
+        angle = np.deg2rad(180 + rng.uniform(-35, 35))
+        r = rng.uniform(0.35, 0.45)
+        start = goal + np.array([r * np.cos(angle), r * np.sin(angle), 0.0])
+        start[2] = rng.uniform(0.22, 0.32)
+        line = start + s[:, None] * (goal - start)
+        # a gentle sideways bow, zero at both ends
+        bow = 0.04 * rng.uniform(-1, 1) * np.sin(np.pi * s)
+        normal = np.array([-np.sin(angle), np.cos(angle), 0.0])
+        pos[i] = line + bow[:, None] * normal
+    return Demonstrations(pos, dt=dt, goal=goal, name="bucket")
+
+
+# --- presets ---------------------------------------------------------------------------
+
+PRESETS = {
+    # Section 6 via-point comparison: a DS learned on a LASA shape, two via-points off the path
+    "viapoint": {
+        "model": {"source": "lasa:Sine", "n_components": 5, "objective": "mse", "subsample": 2,
+                  "demos": [0, 1, 2, 3]},
+        "task": {"starts": "demos", "dt": 0.01, "n_steps": 600,
+                 "via_points": [[-26.7, 11.2], [-17.2, 6.4]],
+                 "success": {"via_point_tol": 0.01, "goal_tol": 0.01}},
+        "cost": {"terminal": 1.0, "via_point": 1.0, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6},
+        "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
+                      "seed": 0},
+    },
+    # Section VI-A: 3-D obstacle avoidance, reach into a bucket
+    "bucket": {
+        "model": {"source": "bucket", "n_components": 5, "objective": "mse"},
+        "task": {"starts": "demos", "dt": 0.01, "n_steps": 500, "obstacles": [BUCKET],
+                 "success": {"goal_tol_abs": 0.01}},
+        "cost": {"terminal": 1.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3},
+        "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.2, "popsize": 10, "updates": 200,
+                      "seed": 0},
+    },
+}
+
+
+def preset(name):
+    """A copy of a built-in task config."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return copy.deepcopy(PRESETS[name])
+
+
+def load_config(path):
+    """Read a TOML or JSON task config (by extension; JSON otherwise)."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except FileNotFoundError:
+        raise ConfigError(f"no such config file: {path}") from None
+    try:
+        if path.endswith(".toml"):
+            return tomllib.loads(raw.decode("utf-8"))
+        return json.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot parse config: {exc}") from None
+
+
+def _merge(defaults, doc, where):
+    out = copy.deepcopy(defaults)
+    for section, values in (doc or {}).items():
+        if section not in defaults:
+            raise ConfigError(f"unknown config section '{section}'; expected {sorted(defaults)}")
+        if not isinstance(values, dict):
+            raise ConfigError(f"'{section}' must be a table")
+        if section != "cost":
+            unknown = sorted(set(values) - set(defaults[section]))
+            if unknown:
+                raise ConfigError(f"unknown field(s) {[f'{section}.{u}' for u in unknown]}")
+        out[section].update(copy.deepcopy(values))
+    return out
+
+
+def _points(value, d, field):
+    try:
+        arr = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{field}: expected a list of {d}-dimensional points") from None
+    if arr.size == 0:
+        return np.zeros((0, d))
+    if arr.ndim == 1:
+        arr = arr[None]
+    if arr.ndim != 2:
+        raise ConfigError(f"{field}: expected a list of {d}-dimensional points")
+    for i, p in enumerate(arr):
+        if p.shape[0] != d:
+            raise ConfigError(f"{field}[{i}]: expected {d} numbers (the model's dimension), got {p.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{field}: contains NaN or inf")
+    return arr
+
+
+@dataclass
+class Task:
+    """A resolved, validated task: everything a run needs.
+
+    Attributes
+    ----------
+    config : dict
+        The resolved config (written as ``config.json``).
+    model : StableDS
+        The DS to improve.
+    demos : Demonstrations or None
+        The data it was fitted on (for plots).
+    starts : array (S, d)
+    via_points : array (n_via, d)
+    obstacles : list of Obstacle
+    weights : CostWeights
+    """
+
+    config: dict
+    model: object
+    demos: object
+    starts: np.ndarray
+    via_points: np.ndarray
+    obstacles: list
+    weights: object
+
+    @property
+    def d(self):
+        return self.starts.shape[1]
+
+    @property
+    def workspace_diagonal(self):
+        """Diagonal of the bounding box of the demos, starts and goal."""
+        pts = [self.starts, self.model.attractor_[None]]
+        if self.demos is not None:
+            pts.append(self.demos.stacked()[0])
+        P = np.vstack(pts)
+        return float(np.linalg.norm(P.max(axis=0) - P.min(axis=0))) or 1.0
+
+    def tolerances(self):
+        """Absolute ``(via_point_tol, goal_tol)`` of the success criterion."""
+        s = self.config["task"]["success"]
+        diag = self.workspace_diagonal
+        via = s.get("via_point_tol_abs", s.get("via_point_tol", 0.01) * diag)
+        goal = s.get("goal_tol_abs", s.get("goal_tol", 0.01) * diag)
+        return float(via), float(goal)
+
+    def optimizer_settings(self):
+        return dict(self.config["optimizer"])
+
+    def make_rollouts(self, policy):
+        from .rollout import Rollouts
+
+        t = self.config["task"]
+        return Rollouts(policy, self.starts, dt=t["dt"], n_steps=t["n_steps"], obstacles=self.obstacles,
+                        via_points=self.via_points, weights=self.weights)
+
+
+def build_task(doc, *, fit_progress=None):
+    """Validate a config dict and build the :class:`Task` (fits the model if needed).
+
+    Every field is checked before the model is fitted, and the obstacles
+    against the starts and the goal before any rollout.
+    """
+    from .costs import CostWeights
+    from .obstacles import check_free, obstacles_from_config
+
+    cfg = _merge(DEFAULTS, doc, "config")
+    m, t, o = cfg["model"], cfg["task"], cfg["optimizer"]
+    # -- optimizer --
+    name = str(o["name"]).lower()
+    if name not in OPTIMIZERS:
+        raise ConfigError(f"optimizer.name: unknown optimizer {o['name']!r}; choose one of {list(OPTIMIZERS)}")
+    o["name"] = name
+    if o["exploration"] not in EXPLORATION:
+        raise ConfigError(f"optimizer.exploration: must be one of {list(EXPLORATION)}, got {o['exploration']!r}")
+    try:
+        popsize = int(o["popsize"])
+    except (TypeError, ValueError):
+        raise ConfigError(f"optimizer.popsize: must be an integer, got {o['popsize']!r}") from None
+    if popsize < 2:
+        raise ConfigError(f"optimizer.popsize: must be at least 2, got {popsize}")
+    o["popsize"] = popsize
+    for key in ("updates", "seed"):
+        if not isinstance(o[key], int) or o[key] < (1 if key == "updates" else 0):
+            raise ConfigError(f"optimizer.{key}: must be a {'positive' if key == 'updates' else 'non-negative'} "
+                              f"integer, got {o[key]!r}")
+    if not (isinstance(o["sigma0"], (int, float)) and o["sigma0"] > 0):
+        raise ConfigError(f"optimizer.sigma0: must be a positive number, got {o['sigma0']!r}")
+    # -- cost --
+    try:
+        weights = CostWeights.from_dict(cfg["cost"])
+    except ValueError as exc:
+        raise ConfigError(f"cost: {exc}") from None
+    # -- task numbers --
+    if not (isinstance(t["dt"], (int, float)) and t["dt"] > 0):
+        raise ConfigError(f"task.dt: must be a positive number, got {t['dt']!r}")
+    if not (isinstance(t["n_steps"], int) and t["n_steps"] >= 1):
+        raise ConfigError(f"task.n_steps: must be a positive integer, got {t['n_steps']!r}")
+    succ = t["success"]
+    if not isinstance(succ, dict):
+        raise ConfigError("task.success: must be a table")
+    for k, v in succ.items():
+        if k not in ("via_point_tol", "goal_tol", "via_point_tol_abs", "goal_tol_abs"):
+            raise ConfigError(f"task.success.{k}: unknown field")
+        if not (isinstance(v, (int, float)) and v > 0):
+            raise ConfigError(f"task.success.{k}: must be a positive number, got {v!r}")
+    # -- model --
+    model, demos = _resolve_model(m, fit_progress)
+    d = model.n_dims_
+    # -- geometry --
+    if isinstance(t["starts"], str):
+        if t["starts"] != "demos" or demos is None:
+            raise ConfigError("task.starts: 'demos' needs model.source; otherwise give a list of points")
+        starts = np.asarray(demos.positions[:, 0], float)
+    else:
+        starts = _points(t["starts"], d, "task.starts")
+        if len(starts) == 0:
+            raise ConfigError("task.starts: at least one start is needed")
+    via = _points(t["via_points"], d, "task.via_points")
+    try:
+        obstacles = obstacles_from_config(t["obstacles"], d)
+    except ValueError as exc:
+        raise ConfigError(f"task.obstacles: {exc}") from None
+    names = [f"start {i}" for i in range(len(starts))] + ["the goal"]
+    try:
+        check_free(obstacles, np.vstack([starts, model.attractor_[None]]), names)
+    except ValueError as exc:
+        raise ConfigError(f"task.obstacles: {exc}") from None
+    t["starts"] = starts.tolist() if not isinstance(doc.get("task", {}).get("starts"), str) else "demos"
+    return Task(cfg, model, demos, starts, via, obstacles, weights)
+
+
+def _resolve_model(m, fit_progress=None):
+    from .data import load_demonstrations
+    from .modelio import load_model
+    from .stable import StableDS
+
+    if (m["source"] is None) == (m["path"] is None):
+        raise ConfigError("model: give exactly one of model.source (data to fit) and model.path (a saved model)")
+    if m["path"] is not None:
+        model = load_model(m["path"])
+        if not isinstance(model, StableDS):
+            raise ConfigError(f"model.path: {m['path']} holds a {type(model).__name__}; a StableDS is needed")
+        return model, None
+    source = m["source"]
+    demos = make_bucket_demos() if source == "bucket" else load_demonstrations(source)
+    if int(m["subsample"]) > 1:
+        demos = demos.subsample(int(m["subsample"]))
+    if m["demos"] is not None:
+        idx = list(m["demos"])
+        if any((not isinstance(i, int)) or i < 0 or i >= demos.n_demos for i in idx):
+            raise ConfigError(f"model.demos: indices must be in 0..{demos.n_demos - 1}, got {idx}")
+        demos = demos.select(idx)
+    if fit_progress:
+        fit_progress(f"fitting StableDS (K={m['n_components']}, {m['objective']}) on {demos.name}")
+    model = StableDS(m["n_components"], objective=m["objective"], eps=m["eps"],
+                     random_state=m["random_state"]).fit(demos)
+    return model, demos
