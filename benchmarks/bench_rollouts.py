@@ -124,13 +124,17 @@ def numpy_rollouts(pol, theta, x0, obstacles, n_steps, weights, penalty):
 
 # --- timing helpers ------------------------------------------------------------------
 
-def _median_ms(fn, n):
+def _times_ms(fn, n):
     ts = []
     for _ in range(n):
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(ts))
+    return 1e3 * np.array(ts)
+
+
+def _median_ms(fn, n):
+    return float(np.median(_times_ms(fn, n)))
 
 
 def _population(pol, P, seed=0, sigma=0.3):
@@ -159,6 +163,31 @@ def time_both(pol, x0, obstacles, P, n_steps, n_numpy=3, n_jax=30, unroll=DEFAUL
     if diff > 1e-8:
         print(f"warning: numpy baseline and dspolicy differ by {diff:.2g} (relative) on some cost", file=sys.stderr)
     return np_ms, jax_ms, first - jax_ms / 1e3, diff
+
+
+def _minima(pol, x0, obstacles, n):
+    """Best-of-n times (robust to a loaded machine), and the compiled kernel alone.
+
+    ``kernel_ms`` calls the jitted function directly (a private name, for
+    this benchmark only): the rest of ``dspolicy_ms`` is the Python around it
+    (parameter maps, the stability check (41), the result's dicts).
+    """
+    from dspolicy import rollout as R
+
+    ro = Rollouts(pol, x0[None], dt=DT, n_steps=1000, obstacles=obstacles)
+    X = _population(pol, 10)
+    ro.evaluate(X)
+    A = pol.to_A(X)
+    args = (A, ro._x0, ro._goal, *ro._wparams, ro._obs_params, ro._via, ro.dt, ro._cw, ro.collision_penalty)
+    kw = dict(n_steps=ro.n_steps, obs_kinds=ro._obs_kinds, unroll=ro.unroll)
+    np_t, ev_t, k_t = [], [], []
+    for _ in range(n):  # interleaved, so that both see the same load
+        np_t.append(_times_ms(lambda: numpy_rollouts(pol, X, x0, obstacles, 1000, ro.weights,
+                                                     ro.collision_penalty), 1)[0])
+        ev_t.append(_times_ms(lambda: ro.evaluate(X), 10).min())
+        k_t.append(_times_ms(lambda: jax.block_until_ready(R._rollout_costs(*args, **kw)), 10).min())
+    return {"numpy_loop_ms_min": min(np_t), "dspolicy_ms_min": min(ev_t), "kernel_ms_min": min(k_t),
+            "ratio_of_minima": min(np_t) / min(ev_t)}
 
 
 # --- the full learning run -----------------------------------------------------------
@@ -269,6 +298,7 @@ def _run(quick):
                                           cold=True)
     doc.update({"numpy_loop_ms": np_ms, "dspolicy_ms": jax_ms, "ratio": np_ms / jax_ms, "compile_seconds": comp,
                 "max_relative_cost_difference": diff})
+    doc.update(_minima(pol, x0, obstacles, n=3 if quick else 10))
     reps = 1 if quick else 3
     doc["scaling_n_steps"] = []
     for T in (250, 500, 1000, 2000):
@@ -295,6 +325,8 @@ def _run(quick):
 def _print(doc):
     print(f"rollouts (P=10, T=1000, K=5, d=3): numpy loop {doc['numpy_loop_ms']:.1f} ms, "
           f"dspolicy {doc['dspolicy_ms']:.2f} ms -> {doc['ratio']:.0f}x (compile {doc['compile_seconds']:.2f} s)")
+    print(f"  best of n: numpy {doc['numpy_loop_ms_min']:.1f} ms, dspolicy {doc['dspolicy_ms_min']:.2f} ms "
+          f"(kernel {doc['kernel_ms_min']:.2f} ms) -> {doc['ratio_of_minima']:.0f}x")
     print(f"paper run ({doc['updates']} x {doc['popsize']} rollouts, {doc['optimizer']}): "
           f"{doc['paper_run_seconds']:.2f} s, cost {doc['initial_cost']:.4g} -> {doc['final_mean_cost']:.4g}, "
           f"unstable evaluated {doc['unstable_evaluated']}")

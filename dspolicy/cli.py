@@ -108,6 +108,26 @@ def build_parser():
     b.add_argument("--markdown", default=None, metavar="PATH", help="write the tables as Markdown")
     b.add_argument("--plot", default=None, metavar="PATH", help="write a PNG grid of all shapes")
 
+    p = sub.add_parser("improve", help="improve a DS policy with xNES / CMA-ES / PI^BB on a task")
+    p.add_argument("config", nargs="?", help="task config (.toml or .json)")
+    p.add_argument("--preset", default=None, help="a built-in task: viapoint, bucket")
+    p.add_argument("--out", default=None, help="run directory (default: runs/<preset or config name>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--optimizer", default=None, help="override optimizer.name (xnes, cmaes, pibb)")
+    p.add_argument("--exploration", default=None, help="override optimizer.exploration (paper, chart)")
+    p.add_argument("--seed", type=int, default=None, help="override optimizer.seed")
+    p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+    p = sub.add_parser("compare", help="compare optimizers over seeds on a task")
+    p.add_argument("config", nargs="?", help="task config (.toml or .json)")
+    p.add_argument("--preset", default=None, help="a built-in task: viapoint, bucket")
+    p.add_argument("--optimizers", default="xnes,cmaes,pibb",
+                   help="comma-separated; xnes-paper / xnes-chart pick the exploration (default: %(default)s)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per optimizer (default: %(default)s)")
+    p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
+    p.add_argument("--out", default=None, help="output directory (default: runs/compare-<name>)")
+
     p = sub.add_parser("demo", help="the main job on built-in data")
     p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
     p.add_argument("--shape", default="GShape", help="LASA shape to learn (default: %(default)s)")
@@ -286,6 +306,122 @@ def cmd_benchmark_lasa(args):
     return 0
 
 
+def _task_doc(args):
+    from .tasks import ConfigError, load_config, preset
+
+    if (args.config is None) == (args.preset is None):
+        raise ConfigError("give a config file or --preset NAME (one of them)")
+    if args.preset:
+        return preset(args.preset), args.preset
+    return load_config(args.config), os.path.splitext(os.path.basename(args.config))[0]
+
+
+class _Progress:
+    """A one-line live progress bar on stderr (plain lines when not a terminal)."""
+
+    def __init__(self, total, label=""):
+        self.total, self.label = total, label
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def __call__(self, update, total, row):
+        width = 24
+        done = int(width * update / max(total, 1))
+        line = (f"{self.label}[{'#' * done}{'.' * (width - done)}] {update}/{total} "
+                f"cost {row['cost_mean']:.4g} (best {row['cost_best']:.4g}) sigma {row['sigma']:.3g} "
+                f"rollouts {row['rollouts']} unstable {row['unstable']}"
+                f"{' success' if row.get('success') else ''} {time.perf_counter() - self.t0:.1f}s")
+        if self.tty:
+            print("\r" + line, end="" if update < total else "\n", file=sys.stderr, flush=True)
+        elif update == total or update % max(1, total // 10) == 0:
+            print(line, file=sys.stderr, flush=True)
+
+
+def cmd_improve(args):
+    from .improve import ImprovementRun
+    from .tasks import build_task
+
+    doc, name = _task_doc(args)
+    out = args.out or os.path.join("runs", name)
+    task = build_task(doc, fit_progress=logger.info)
+    run = ImprovementRun(task, out, optimizer=args.optimizer, exploration=args.exploration, seed=args.seed,
+                         updates=args.updates)
+    if args.resume:
+        if not run.resume():
+            logger.info("no checkpoint in %s; starting a new run", out)
+    elif os.path.exists(os.path.join(out, "checkpoint.json")):
+        raise ValueError(f"{out} already holds a run; use --resume to continue it or --out for a new one")
+    s = run.settings
+    print(f"improving {name}: {s['name']} ({s['exploration']} exploration), {s['updates']} updates x "
+          f"{s['popsize']} rollouts, seed {s['seed']}")
+    result = run.run(_Progress(s["updates"]))
+    if not args.no_figures:
+        from .plotting_improve import run_figures
+
+        run_figures(out, run, run.snapshot_list())
+    print(f"{'success' if result['success'] else 'no success'}: final cost {result['final_cost']:.4g}, "
+          f"via-point errors {[round(e, 4) for e in result['via_point_errors']]}, collisions "
+          f"{result['collisions']}, goal error {result['goal_error']:.3g}, {result['rollouts']} rollouts, "
+          f"{result['seconds']:.1f} s, unstable {result['unstable']}")
+    print(f"wrote {out}/config.json, history.csv, result.json, model.json"
+          f"{'' if args.no_figures else ', costs.png, rollouts.png'}")
+    return 0
+
+
+def _quartiles(values):
+    vals = np.array([v for v in values if v is not None], float)
+    if vals.size == 0:
+        return None, None, None
+    q1, med, q3 = np.percentile(vals, [25, 50, 75])
+    return float(med), float(q1), float(q3)
+
+
+def cmd_compare(args):
+    from .improve import ImprovementRun, _jsonable
+    from .tasks import OPTIMIZERS, ConfigError, build_task
+
+    doc, name = _task_doc(args)
+    out = args.out or os.path.join("runs", f"compare-{name}")
+    entries = []
+    for item in [s.strip() for s in args.optimizers.split(",") if s.strip()]:
+        opt, _, mode = item.partition("-")
+        if opt not in OPTIMIZERS or mode not in ("", "paper", "chart"):
+            raise ConfigError(f"--optimizers: unknown entry {item!r}; use {list(OPTIMIZERS)}, "
+                              f"optionally with -paper or -chart")
+        entries.append((item, opt, mode or None))
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
+    task = build_task(doc, fit_progress=logger.info)
+    os.makedirs(out, exist_ok=True)
+    summary, curves, unstable_total = {}, {}, 0
+    for label, opt, mode in entries:
+        per_seed, finals, curve = [], [], []
+        for seed in range(args.seeds):
+            run = ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed, updates=args.updates)
+            res = run.run(_Progress(run.settings["updates"], label=f"{label} seed {seed} "))
+            per_seed.append(res["rollouts_to_success"])
+            finals.append(res["final_cost"])
+            unstable_total += res["unstable"]
+            curve.append(([r["rollouts"] for r in run.history], [r["cost_mean"] for r in run.history]))
+        med, q1, q3 = _quartiles(per_seed)
+        summary[label] = {"rollouts_to_success": per_seed,
+                          "success_rate": float(np.mean([v is not None for v in per_seed])),
+                          "median": med, "q1": q1, "q3": q3,
+                          "final_cost_median": float(np.median(finals)), "final_costs": finals,
+                          "exploration": run.settings["exploration"], "optimizer": opt}
+        curves[label] = curve
+        print(f"{label}: success {summary[label]['success_rate']:.0%}, rollouts to success median {med} "
+              f"(IQR {q1}-{q3}), final cost median {summary[label]['final_cost_median']:.4g}")
+    doc_out = {"task": name, "seeds": args.seeds, "optimizers": summary, "unstable_total": unstable_total,
+               "curves": {k: [{"rollouts": r, "cost": c} for r, c in v] for k, v in curves.items()}}
+    _write_json(os.path.join(out, "compare.json"), _jsonable(doc_out))
+    from .plotting_improve import plot_compare
+
+    plot_compare(os.path.join(out, "compare.png"), curves)
+    print(f"wrote {out}/compare.json, {out}/compare.png (unstable policies: {unstable_total})")
+    return 0
+
+
 def cmd_demo(args):
     from .data import load_lasa
     from .stable import StableDS
@@ -309,7 +445,8 @@ def main(argv=None):
     _configure_logging(args.verbose, args.quiet)
     from .exceptions import DSPolicyError
 
-    handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo}
+    handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo, "improve": cmd_improve,
+                "compare": cmd_compare}
     try:
         if args.command == "benchmark":
             return cmd_benchmark_lasa(args)

@@ -103,6 +103,8 @@ class ImprovementRun:
         self.n_unstable = 0
         self.first_success = None
         self.seconds = 0.0
+        #: mean parameters at update 0 and halfway, for the figures
+        self.snapshots = {"0": theta0.tolist()}
 
     # -- bookkeeping --------------------------------------------------------------
     def _success(self, res, i=0):
@@ -126,16 +128,19 @@ class ImprovementRun:
     # -- checkpointing ------------------------------------------------------------
     def _paths(self):
         return {name: os.path.join(self.out, name) for name in
-                ("config.json", "history.csv", "checkpoint.json", "optimizer.json", "result.json", "model.json")}
+                ("config.json", "history.csv", "checkpoint.json", "result.json", "model.json")}
 
     def _checkpoint(self):
         if self.out is None:
             return
+        from .optim.base import state_to_dict
+
         p = self._paths()
-        self.optimizer.save(p["optimizer.json"])
-        doc = {"version": CHECKPOINT_VERSION, "settings": self.settings, "history": self.history,
+        # one file, written atomically: the optimizer state and the history always agree
+        doc = {"version": CHECKPOINT_VERSION, "settings": self.settings,
+               "optimizer_state": state_to_dict(self.optimizer.get_state()), "history": self.history,
                "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
-               "first_success": self.first_success, "seconds": self.seconds}
+               "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots}
         _atomic_write(p["checkpoint.json"], json.dumps(_jsonable(doc)))
         self._write_history()
 
@@ -155,7 +160,7 @@ class ImprovementRun:
 
     def resume(self):
         """Load the checkpoint of ``out``; returns False if there is none."""
-        from .optim import load_optimizer
+        from .optim.base import Optimizer, state_from_dict
 
         p = self._paths()
         if not os.path.exists(p["checkpoint.json"]):
@@ -164,15 +169,20 @@ class ImprovementRun:
             doc = json.load(fh)
         if doc.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"{p['checkpoint.json']}: unknown checkpoint version {doc.get('version')!r}")
-        if doc["settings"] != _jsonable(self.settings):
+        fixed = {k: v for k, v in _jsonable(self.settings).items() if k != "updates"}
+        if {k: v for k, v in doc["settings"].items() if k != "updates"} != fixed:
             raise ValueError(f"{self.out}: the checkpoint was made with other optimizer settings "
                              f"({doc['settings']}); use another --out or drop --resume")
-        self.optimizer = load_optimizer(p["optimizer.json"])
+        self.optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))
+        if len(doc["history"]) != self.optimizer.iterations:
+            raise ValueError(f"{self.out}: checkpoint and optimizer state disagree "
+                             f"({len(doc['history'])} vs {self.optimizer.iterations} updates)")
         self.history = doc["history"]
         self.n_rollouts = int(doc["n_rollouts"])
         self.n_unstable = int(doc["n_unstable"])
         self.first_success = doc["first_success"]
         self.seconds = float(doc["seconds"])
+        self.snapshots = doc.get("snapshots", self.snapshots)
         logger.info("resuming %s after update %d", self.out, len(self.history))
         return True
 
@@ -198,6 +208,8 @@ class ImprovementRun:
             mean_res = self.rollouts.evaluate(self.optimizer.mean[None])
             self.n_unstable += mean_res.n_unstable
             row = self._row(update, mean_res, best)
+            if update == max(1, updates // 2):
+                self.snapshots[str(update)] = self.optimizer.mean.tolist()
             if row["success"] and self.first_success is None:
                 self.first_success = self.n_rollouts
             self.seconds += time.perf_counter() - t0
@@ -241,6 +253,12 @@ class ImprovementRun:
 
     def mean_model(self):
         return self.policy.with_theta(self.optimizer.mean)
+
+    def snapshot_list(self):
+        """``[(label, theta), ...]`` at the start, middle and end of learning."""
+        out = [(f"update {k}", np.asarray(v)) for k, v in sorted(self.snapshots.items(), key=lambda kv: int(kv[0]))]
+        out.append((f"update {len(self.history)} (final)", self.optimizer.mean))
+        return out
 
 
 def history_components(history):

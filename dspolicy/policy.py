@@ -344,7 +344,10 @@ class DSPolicy:
     # -- stability ------------------------------------------------------------
     def max_sym_eig(self, theta):
         """``max_k lambda_max(A_k + A_k^T)`` per policy, (P, m) -> (P,); NaN if not finite."""
-        A = self.to_A(theta)
+        return self._max_sym_eig_A(self.to_A(theta))
+
+    @staticmethod
+    def _max_sym_eig_A(A):
         out = np.full(A.shape[0], np.nan)
         ok = np.all(np.isfinite(A), axis=(1, 2, 3))
         if np.any(ok):
@@ -368,11 +371,13 @@ class DSPolicy:
         stable : bool array (P,)
         """
         theta = self._as_batch(theta)
-        A = self.to_A(theta)
-        lam = self.max_sym_eig(theta)
+        return self.is_stable_A(self.to_A(theta)) & np.all(np.isfinite(theta), axis=1)
+
+    def is_stable_A(self, A):
+        """:meth:`is_stable` for system matrices ``A`` (P, K, d, d) -> bool (P,)."""
+        lam = self._max_sym_eig_A(A)
         with np.errstate(invalid="ignore"):
-            ok = lam <= -self.eps + _tol(A)
-        return ok & np.all(np.isfinite(theta), axis=1)
+            return lam <= -self.eps + _tol(A)
 
     def project_mean(self, mean):
         """Project a search mean onto (41).

@@ -142,7 +142,8 @@ def _rollout_costs(A, x0, goal, wc, wP, wPmu, obs_params, via, dt, cw, penalty, 
 
     Shapes: A (P, K, d, d), x0 (S, d), goal (d,), wc (K,), wP (K, d, d),
     wPmu (K, d), obs_params tuple of 1-D arrays, via (n_via, d), cw (6,).
-    Returns a dict of (P, S) arrays (and ``raw`` (6, P, S), ``final``
+    Returns one array (P, S, 6 + 4 + d + n_via); :func:`_unpack_costs`
+    turns it into a dict of (P, S) arrays (and ``raw`` (6, P, S), ``final``
     (P, S, d), ``via_min`` (P, S, n_via)).
 
     The carry holds the state, the previous command, the ``alive`` flag
@@ -190,14 +191,25 @@ def _rollout_costs(A, x0, goal, wc, wP, wPmu, obs_params, via, dt, cw, penalty, 
     ])  # (6, N)
     fin = jnp.all(jnp.isfinite(x), axis=1) & jnp.all(jnp.isfinite(raw), axis=0)
     total = _costs.nonfinite_to_inf(jnp.sum(cw[:, None] * jnp.where(jnp.isfinite(raw), raw, 0.0), axis=0), fin)
+    # one output array (a single device-to-host copy), unpacked by _unpack_costs
+    packed = jnp.concatenate([
+        raw.T, total[:, None], fin[:, None].astype(float), collided[:, None].astype(float),
+        cstep[:, None].astype(float), x, vmin,
+    ], axis=1)  # (N, 6 + 4 + d + n_via)
+    return packed.reshape(P, S, -1)
+
+
+def _unpack_costs(packed, d):
+    """The dict of arrays in the packed output of :func:`_rollout_costs` (numpy)."""
+    n = len(COMPONENTS)
     return {
-        "raw": raw.reshape(6, P, S),
-        "total": total.reshape(P, S),
-        "finite": fin.reshape(P, S),
-        "collided": collided.reshape(P, S),
-        "collision_step": cstep.reshape(P, S),
-        "final": x.reshape(P, S, d),
-        "via_min": vmin.reshape(P, S, n_via),
+        "raw": np.moveaxis(packed[..., :n], -1, 0),  # (6, P, S)
+        "total": packed[..., n],
+        "finite": packed[..., n + 1] > 0.5,
+        "collided": packed[..., n + 2] > 0.5,
+        "collision_step": packed[..., n + 3].astype(np.int64),
+        "final": packed[..., n + 4:n + 4 + d],
+        "via_min": packed[..., n + 4 + d:],
     }
 
 
@@ -322,7 +334,7 @@ class Rollouts:
         out = _rollout_costs(A, self._x0, self._goal, *self._wparams, self._obs_params, self._via,
                              self.dt, self._cw, self.collision_penalty, n_steps=self.n_steps,
                              obs_kinds=self._obs_kinds, unroll=self.unroll)
-        out = jax.device_get(out)
+        out = _unpack_costs(np.asarray(out), self.policy.d)
         raw = out["raw"]  # (6, P, S)
         cw = self.weights.vector()
         with np.errstate(invalid="ignore", over="ignore"):
@@ -352,7 +364,7 @@ class Rollouts:
             total=total, components=comps, raw_components=raw_mean, components_per_start=per_start,
             total_per_start=total_ps, collided=out["collided"], collision_step=out["collision_step"],
             final=final, goal_error=goal_error, via_point_errors=via_err, finite=finite,
-            stable=self.policy.is_stable(theta),
+            stable=self.policy.is_stable_A(A) & np.all(np.isfinite(theta), axis=1),
         )
 
     def trajectories(self, theta_batch, return_velocities=False):

@@ -1,0 +1,172 @@
+"""Figures of policy-improvement runs (imports matplotlib; not imported by ``dspolicy``).
+
+- :func:`plot_cost_curves` -- cost of the mean policy and its named
+  components over the updates (like the paper's Fig. 6 / Fig. 9);
+- :func:`plot_sigma` -- the exploration step size (Fig. 7, left);
+- :func:`plot_obstacles` -- spheres, boxes, cylinders and buckets in 2-D or 3-D;
+- :func:`plot_rollout_snapshots` -- rollouts at the start, middle and end of
+  learning (Fig. 5);
+- :func:`plot_speed_profiles` -- speed over time of the final rollouts (Fig. 7, right);
+- :func:`plot_compare` -- cost curves of several optimizers, median and
+  interquartile band over seeds.
+
+All functions take an ``ax`` (or a path for the composite figures).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from .plotting import _save_png, plot_streamlines, plot_trajectories_3d
+
+COLORS = {"xnes": "tab:blue", "xnes-paper": "tab:blue", "xnes-chart": "tab:cyan", "cmaes": "tab:red",
+          "pibb": "tab:green"}
+
+
+def plot_cost_curves(ax, history, components=None):
+    """Mean-policy cost and its non-zero components (log scale) over updates."""
+    x = [r["update"] for r in history]
+    ax.semilogy(x, [max(r["cost_mean"], 1e-300) for r in history], "k-", lw=2, label="total")
+    names = components or [c for c in ("terminal", "via_point", "acceleration", "velocity", "control",
+                                       "collision") if c in history[0]]
+    for c in names:
+        y = np.array([r[c] for r in history], float)
+        if np.any(y > 0):
+            ax.semilogy(x, np.where(y > 0, y, np.nan), lw=1.2, label=c)
+    ax.set_xlabel("update")
+    ax.set_ylabel("cost of the mean policy")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+    return ax
+
+
+def plot_sigma(ax, history):
+    """The optimizer's step size over updates."""
+    ax.plot([r["update"] for r in history], [r["sigma"] for r in history], "k-")
+    ax.set_xlabel("update")
+    ax.set_ylabel("sigma (step size)")
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
+def plot_obstacles(ax, obstacles, color="0.4", alpha=0.35):
+    """Draw obstacles (2-D patches, or 3-D wireframes on a ``projection='3d'`` axes)."""
+    import matplotlib.patches as mpatches
+
+    is3d = hasattr(ax, "get_zlim")
+    for ob in obstacles:
+        doc = ob.to_dict()
+        kind = doc["type"]
+        c = np.asarray(doc["center"], float)
+        if not is3d:
+            if kind == "box":
+                h = np.asarray(doc["half_sizes"], float)
+                ax.add_patch(mpatches.Rectangle(c[:2] - h[:2], 2 * h[0], 2 * h[1], color=color, alpha=alpha))
+            else:
+                ax.add_patch(mpatches.Circle(c[:2], doc["radius"], color=color, alpha=alpha))
+            continue
+        if kind == "sphere":
+            u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
+            r = doc["radius"]
+            ax.plot_wireframe(c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v),
+                              c[2] + r * np.cos(v), color=color, lw=0.4)
+        elif kind == "box":
+            h = np.asarray(doc["half_sizes"], float)
+            for sx in (-1, 1):
+                for sy in (-1, 1):
+                    ax.plot([c[0] + sx * h[0]] * 2, [c[1] + sy * h[1]] * 2, [c[2] - h[2], c[2] + h[2]],
+                            color=color, lw=0.8)
+        else:  # cylinder, bucket: circles at the bottom and top, and vertical lines
+            r, height = doc["radius"], doc["height"]
+            a = np.linspace(0, 2 * np.pi, 48)
+            for z in (c[2], c[2] + height):
+                ax.plot(c[0] + r * np.cos(a), c[1] + r * np.sin(a), np.full_like(a, z), color=color, lw=0.8)
+            for ang in np.linspace(0, 2 * np.pi, 12, endpoint=False):
+                ax.plot([c[0] + r * np.cos(ang)] * 2, [c[1] + r * np.sin(ang)] * 2, [c[2], c[2] + height],
+                        color=color, lw=0.5)
+    return ax
+
+
+def _snapshot_axes(fig, n, d):
+    kw = {"projection": "3d"} if d == 3 else {}
+    return [fig.add_subplot(1, n, i + 1, **kw) for i in range(n)]
+
+
+def plot_rollout_snapshots(path, policy, rollouts, snapshots, *, via_points=None, obstacles=(), demos=None):
+    """Rollouts of the mean policy at several updates (the paper's Fig. 5).
+
+    ``snapshots`` is a list of ``(label, theta)``.
+    """
+    d = policy.d
+    fig = Figure(figsize=(4.2 * len(snapshots), 4.0))
+    axes = _snapshot_axes(fig, len(snapshots), d)
+    for ax, (label, theta) in zip(axes, snapshots):
+        traj = rollouts.trajectories(np.asarray(theta)[None])[0]  # (S, T+1, d)
+        model = policy.with_theta(theta)
+        if d == 2:
+            plot_streamlines(ax, model, demos=demos, resolution=60, density=1.0)
+            for t in traj:
+                ax.plot(t[:, 0], t[:, 1], "k-", lw=1.2)
+            plot_obstacles(ax, obstacles)
+            if via_points is not None and len(via_points):
+                ax.plot(via_points[:, 0], via_points[:, 1], "o", mfc="none", mec="tab:orange", ms=9, mew=2,
+                        label="via-points")
+            ax.set_aspect("equal")
+        elif d == 3:
+            plot_trajectories_3d(ax, demos=None, reproductions=traj, attractor=model.attractor_)
+            plot_obstacles(ax, obstacles)
+            if via_points is not None and len(via_points):
+                ax.scatter(*via_points.T, color="tab:orange", s=30)
+        ax.set_title(label)
+    _save_png(fig, path, 120)
+    return path
+
+
+def plot_speed_profiles(ax, rollouts, theta):
+    """Speed ``|xdot_t|`` over time of the rollouts of ``theta``."""
+    traj = rollouts.trajectories(np.asarray(theta)[None])[0]
+    t = np.arange(traj.shape[1] - 1) * rollouts.dt
+    for x in traj:
+        ax.plot(t, np.linalg.norm(np.diff(x, axis=0), axis=1) / rollouts.dt, lw=1)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("speed")
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
+def run_figures(out, run, snapshots):
+    """The figures of one run: ``costs.png``, ``rollouts.png`` (and nothing else needs matplotlib)."""
+    import os
+
+    fig = Figure(figsize=(12, 3.8))
+    plot_cost_curves(fig.add_subplot(1, 3, 1), run.history)
+    plot_sigma(fig.add_subplot(1, 3, 2), run.history)
+    plot_speed_profiles(fig.add_subplot(1, 3, 3), run.rollouts, run.optimizer.mean)
+    _save_png(fig, os.path.join(out, "costs.png"), 120)
+    plot_rollout_snapshots(os.path.join(out, "rollouts.png"), run.policy, run.rollouts, snapshots,
+                           via_points=run.task.via_points, obstacles=run.task.obstacles, demos=run.task.demos)
+
+
+def plot_compare(path, curves):
+    """Cost curves per optimizer: median and interquartile band over seeds.
+
+    ``curves`` maps a name to a list (one per seed) of ``(rollouts, cost)`` arrays.
+    """
+    fig = Figure(figsize=(6.5, 4.2))
+    ax = fig.add_subplot(1, 1, 1)
+    for name, runs in curves.items():
+        n = min(len(r[0]) for r in runs)
+        x = np.asarray(runs[0][0][:n], float)
+        Y = np.array([np.asarray(r[1][:n], float) for r in runs])
+        Y = np.where(np.isfinite(Y), Y, np.nan)
+        q1, med, q3 = np.nanpercentile(Y, [25, 50, 75], axis=0)
+        color = COLORS.get(name)
+        ax.semilogy(x, med, color=color, lw=2, label=f"{name} (n={len(runs)})")
+        ax.fill_between(x, q1, q3, color=color, alpha=0.2)
+    ax.set_xlabel("rollouts")
+    ax.set_ylabel("cost of the mean policy")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    _save_png(fig, path, 120)
+    return path

@@ -1,0 +1,111 @@
+"""Tasks, configs and improvement runs (issue 3): validation, determinism, resume."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from dspolicy.improve import ImprovementRun
+from dspolicy.tasks import ConfigError, build_task, make_bucket_demos, preset
+
+
+@pytest.fixture(scope="module")
+def viapoint_task():
+    return build_task(preset("viapoint"))
+
+
+def _with(doc, section, **kw):
+    doc = copy.deepcopy(doc)
+    doc[section].update(kw)
+    return doc
+
+
+@pytest.mark.parametrize("section, change, field", [
+    ("task", {"via_points": [[1.0, 2.0, 3.0]]}, "task.via_points[0]"),
+    ("task", {"obstacles": [{"type": "sphere", "center": [0.0, 0.0], "radius": 1.0}]}, "goal"),
+    ("task", {"obstacles": [{"type": "sphere", "center": [-46.9, 1.1], "radius": 3.0}]}, "start"),
+    ("cost", {"via_point": -1.0}, "via_point"),
+    ("optimizer", {"popsize": 1}, "optimizer.popsize"),
+    ("optimizer", {"name": "sgd"}, "optimizer.name"),
+    ("optimizer", {"exploration": "wild"}, "optimizer.exploration"),
+    ("task", {"dt": -0.01}, "task.dt"),
+])
+def test_bad_configs_fail_naming_the_field(section, change, field):
+    with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        build_task(_with(preset("viapoint"), section, **change))
+
+
+def test_unknown_fields_and_sections_are_rejected():
+    doc = preset("viapoint")
+    doc["task"]["horizon_s"] = 3
+    with pytest.raises(ConfigError, match="task.horizon_s"):
+        build_task(doc)
+    with pytest.raises(ConfigError, match="section"):
+        build_task({**preset("viapoint"), "robot": {}})
+
+
+def test_run_is_deterministic_and_keeps_every_policy_stable(viapoint_task):
+    a = ImprovementRun(viapoint_task, None, updates=6).run()
+    b = ImprovementRun(viapoint_task, None, updates=6).run()
+    assert a["final_cost"] == b["final_cost"]
+    assert a["unstable"] == 0 and a["rollouts"] == 60
+    for key in ("success", "final_cost", "components", "via_point_errors", "collisions", "goal_error",
+                "rollouts", "seconds", "unstable"):
+        assert key in a
+
+
+@pytest.mark.parametrize("optimizer, exploration", [("xnes", "chart"), ("cmaes", "paper"), ("pibb", "paper")])
+def test_all_optimizers_and_modes_run_stably(viapoint_task, optimizer, exploration):
+    res = ImprovementRun(viapoint_task, None, optimizer=optimizer, exploration=exploration, updates=4).run()
+    assert res["unstable"] == 0
+    assert np.isfinite(res["final_cost"])
+
+
+class _Crash(Exception):
+    pass
+
+
+@pytest.mark.parametrize("optimizer", ["xnes", "cmaes"])
+def test_resume_after_a_crash_matches_an_uninterrupted_run(viapoint_task, tmp_path, optimizer):
+    full = ImprovementRun(viapoint_task, str(tmp_path / "full"), optimizer=optimizer, updates=8).run()
+
+    def crash(update, total, row):
+        if update == 5:
+            raise _Crash()
+
+    out = str(tmp_path / "crashed")
+    with pytest.raises(_Crash):
+        ImprovementRun(viapoint_task, out, optimizer=optimizer, updates=8).run(crash)
+    run = ImprovementRun(viapoint_task, out, optimizer=optimizer, updates=8)
+    assert run.resume()
+    assert len(run.history) == 5
+    resumed = run.run()
+    assert resumed["final_cost"] == full["final_cost"]
+    assert resumed["rollouts"] == full["rollouts"]
+    hist = (tmp_path / "crashed" / "history.csv").read_text().strip().splitlines()
+    assert len(hist) == 1 + 8
+    header = hist[0].split(",")
+    for col in ("update", "rollouts", "cost_mean", "cost_best", "sigma", "terminal", "via_point",
+                "acceleration", "control", "unstable"):
+        assert col in header
+    result = json.loads((tmp_path / "crashed" / "result.json").read_text())
+    assert result["unstable"] == 0
+
+
+def test_resume_refuses_other_settings(viapoint_task, tmp_path):
+    out = str(tmp_path / "r")
+    ImprovementRun(viapoint_task, out, updates=2).run()
+    with pytest.raises(ValueError, match="other optimizer settings"):
+        ImprovementRun(viapoint_task, out, seed=7, updates=4).resume()
+
+
+def test_bucket_demos_and_imitation_collides():
+    demos = make_bucket_demos()
+    assert demos.positions.shape == (5, 300, 3)
+    task = build_task(preset("bucket"))
+    run = ImprovementRun(task, None, updates=1)
+    res = run.rollouts.evaluate(run.policy.theta0[None])
+    assert np.any(res.collided[0]), "the imitated DS should hit the bucket from the demo starts"
