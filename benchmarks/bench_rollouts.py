@@ -28,7 +28,6 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 from dspolicy._jax import jax  # noqa: E402
-from dspolicy.costs import CostWeights  # noqa: E402
 from dspolicy.data import make_synthetic  # noqa: E402
 from dspolicy.obstacles import Sphere  # noqa: E402
 from dspolicy.policy import DSPolicy  # noqa: E402
@@ -294,6 +293,8 @@ def _run(quick):
                           "obstacles": len(obstacles), "dt": DT, "unroll": DEFAULT_UNROLL}}
     # the full learning run first, from cold caches
     doc.update(paper_run(pol, x0, obstacles, n_updates=20 if quick else 200))
+    chart = DSPolicy(pol.priors, pol.means_x, pol.covariances_x, pol.A0, pol.attractor, mode="chart", eps=EPS)
+    doc["chart_mode_run"] = paper_run(chart, x0, obstacles, n_updates=20 if quick else 200)
     np_ms, jax_ms, comp, diff = time_both(pol, x0, obstacles, 10, 1000, n_numpy=2 if quick else 5,
                                           cold=True)
     doc.update({"numpy_loop_ms": np_ms, "dspolicy_ms": jax_ms, "ratio": np_ms / jax_ms, "compile_seconds": comp,
@@ -331,6 +332,9 @@ def _print(doc):
           f"{doc['paper_run_seconds']:.2f} s, cost {doc['initial_cost']:.4g} -> {doc['final_mean_cost']:.4g}, "
           f"unstable evaluated {doc['unstable_evaluated']}")
     print("  breakdown: " + ", ".join(f"{k} {v:.2f} s" for k, v in doc["paper_run_breakdown"].items()))
+    c = doc["chart_mode_run"]
+    print(f"  same run in chart mode: {c['paper_run_seconds']:.2f} s, cost {c['initial_cost']:.4g} -> "
+          f"{c['final_mean_cost']:.4g}, unstable evaluated {c['unstable_evaluated']}")
     for key, col in (("scaling_n_steps", "n_steps"), ("scaling_population", "population"), ("scaling_K", "K")):
         row = ", ".join(f"{r[col]}: {r['dspolicy_ms']:.2f}/{r['numpy_loop_ms']:.0f} ms" for r in doc[key])
         print(f"  {col:10s} (dspolicy/numpy) {row}")

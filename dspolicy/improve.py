@@ -243,6 +243,13 @@ class ImprovementRun:
             "seed": self.settings["seed"],
             "tolerances": {"via_point": self.via_tol, "goal": self.goal_tol},
         }
+        if len(self.task.test_starts):
+            test = self.task.make_rollouts(self.policy, self.task.test_starts).evaluate(mean[None])
+            result["test_starts"] = {"n": int(len(self.task.test_starts)),
+                                     "collisions": int(np.sum(test.collided[0])),
+                                     "goal_error": float(np.max(test.goal_error[0])),
+                                     "success": bool(not np.any(test.collided[0])
+                                                     and np.all(test.goal_error[0] <= self.goal_tol))}
         self.result = result
         if self.out is not None:
             p = self._paths()

@@ -20,11 +20,28 @@ does not recompile.
 
 Nothing here raises for bad parameters: a rollout that produces NaN or inf
 gets total cost ``+inf``.
+
+Use with an ask/tell optimizer (see :mod:`dspolicy.policy`)::
+
+    policy = DSPolicy.from_model(model, mode="paper")
+    ro = Rollouts(policy, starts, dt=0.01, n_steps=1000, obstacles=[Sphere(c, r)],
+                  weights=CostWeights.obstacle_task())
+    X, info = policy.repair(opt.mean, opt.ask())
+    res = ro.evaluate(X)             # res.total (P,), res.components {name: (P,)}
+    assert res.n_unstable == 0
+    opt.tell(X, res.total)
+    opt.mean = policy.project_mean(opt.mean)
+
+Performance (benchmarks/bench_rollouts.py): at the paper's size (P = 10,
+T = 1000, K = 5, d = 3) one :meth:`Rollouts.evaluate` takes about 2 ms on
+CPU, some 30x faster than a numpy loop over time; compiling takes about
+0.6 s.  The step is written with broadcasting and reductions only: on CPU,
+XLA fuses those, while each tiny ``dot`` would be a separate library call.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -86,7 +103,6 @@ class RolloutResult:
     via_point_errors: np.ndarray
     finite: np.ndarray
     stable: np.ndarray
-    extra: dict = field(default_factory=dict)
 
     @property
     def n_unstable(self):
@@ -152,7 +168,7 @@ def _rollout_costs(A, x0, goal, wc, wP, wPmu, obs_params, via, dt, cw, penalty, 
     stacked as one (4, N) array, and the via-point minima.  The step of the
     collision is the number of steps taken by a rollout that stopped.
     """
-    P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
+    P, S = A.shape[0], x0.shape[0]
     n_via = via.shape[0]
     An, x = _flatten_batch(A, x0)
     N = x.shape[0]
@@ -282,9 +298,13 @@ class Rollouts:
         if self.n_steps < 1:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
         self.obstacles = obstacles_from_config(obstacles, d)
-        if via_points is None:
+        via_points = np.zeros((0, d)) if via_points is None else np.asarray(via_points, float)
+        if via_points.size == 0:
             via_points = np.zeros((0, d))
-        via_points = np.atleast_2d(np.asarray(via_points, float)).reshape(-1, d) if np.size(via_points) else np.zeros((0, d))
+        elif via_points.ndim == 1:
+            via_points = via_points[None]
+        if via_points.ndim != 2 or via_points.shape[1] != d:
+            raise ValueError(f"via_points must have shape (n_via, {d}), got {via_points.shape}")
         if not np.all(np.isfinite(via_points)):
             raise ValueError("via_points contain NaN or inf")
         self.via_points = via_points
@@ -299,14 +319,12 @@ class Rollouts:
         self.user_costs = _costs.normalize_user_costs(user_costs)
         self.unroll = max(1, int(unroll))
         c, prec, pmu = policy.weight_params()
-        # numpy arrays: the jitted kernels take them as they are (no eager JAX ops, nothing to compile)
-        self._wparams = tuple(np.ascontiguousarray(a, dtype=float) for a in (c, prec, pmu))
+        # constant kernel arguments, on the device once (device_put runs no JAX op, so compiles nothing)
         self._obs_kinds = tuple(o.kind for o in self.obstacles)
-        self._obs_params = tuple(np.asarray(o.params(), float) for o in self.obstacles)
-        self._goal = self.goal.copy()
-        self._x0 = starts.copy()
-        self._via = via_points.copy()
-        self._cw = weights.vector()
+        self._wparams, self._obs_params, self._goal, self._x0, self._via, self._cw = jax.device_put((
+            tuple(np.asarray(a, float) for a in (c, prec, pmu)),
+            tuple(np.asarray(o.params(), float) for o in self.obstacles),
+            self.goal.copy(), starts.copy(), via_points.copy(), weights.vector()))
 
     @property
     def n_starts(self):
@@ -339,16 +357,19 @@ class Rollouts:
         cw = self.weights.vector()
         with np.errstate(invalid="ignore", over="ignore"):
             weighted = cw[:, None, None] * raw
+            w_mean, r_mean = weighted.mean(axis=2), raw.mean(axis=2)
         per_start = {c: weighted[i] for i, c in enumerate(COMPONENTS)}
         raw_d = {c: raw[i] for i, c in enumerate(COMPONENTS)}
+        comps = {c: w_mean[i] for i, c in enumerate(COMPONENTS)}
+        raw_mean = {c: r_mean[i] for i, c in enumerate(COMPONENTS)}
         total_ps = out["total"].copy()
         if self.user_costs:
             trajs, xdots = self.trajectories(theta, return_velocities=True)
             with np.errstate(all="ignore"):
                 user = _costs.evaluate_user_costs(self.user_costs, trajs, xdots)
             for name, v in user.items():
-                per_start[name] = v
-                raw_d[name] = v
+                per_start[name] = raw_d[name] = v
+                comps[name] = raw_mean[name] = v.mean(axis=1)
                 total_ps = total_ps + v
         total_ps = np.where(np.isfinite(total_ps), total_ps, np.inf)
         finite = np.all(out["finite"], axis=1)
@@ -357,8 +378,6 @@ class Rollouts:
             final = out["final"]
             goal_error = np.linalg.norm(final - self.goal, axis=-1)
             via_err = np.sqrt(np.max(out["via_min"], axis=1)) if self.via_points.shape[0] else np.zeros((len(theta), 0))
-            comps = {k: np.mean(v, axis=1) for k, v in per_start.items()}
-            raw_mean = {k: np.mean(v, axis=1) for k, v in raw_d.items()}
         total = np.where(np.isfinite(total), total, np.inf)
         return RolloutResult(
             total=total, components=comps, raw_components=raw_mean, components_per_start=per_start,

@@ -60,7 +60,7 @@ DEFAULTS = {
     "model": {"source": None, "path": None, "n_components": 5, "objective": "mse", "subsample": 1,
               "demos": None, "eps": 1e-3, "random_state": 0},
     "task": {"starts": "demos", "dt": 0.01, "n_steps": 1000, "via_points": [], "obstacles": [],
-             "success": {"via_point_tol": 0.01, "goal_tol": 0.01}},
+             "success": {"via_point_tol": 0.01, "goal_tol": 0.01}, "test_starts": None},
     "cost": {},
     "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
                   "seed": 0},
@@ -127,8 +127,11 @@ PRESETS = {
     "bucket": {
         "model": {"source": "bucket", "n_components": 5, "objective": "mse"},
         "task": {"starts": "demos", "dt": 0.01, "n_steps": 500, "obstacles": [BUCKET],
-                 "success": {"goal_tol_abs": 0.01}},
-        "cost": {"terminal": 1.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3},
+                 "success": {"goal_tol_abs": 0.01},
+                 "test_starts": {"random": 10, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35], "seed": 0}},
+        # (62) with alpha = (1e-5, 0.1, 1e-3); the terminal weight is large because distances are
+        # in metres: with weight 1 a policy that stalls 12 cm short of the goal costs only 0.014
+        "cost": {"terminal": 1000.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.2, "popsize": 10, "updates": 200,
                       "seed": 0},
     },
@@ -205,6 +208,9 @@ class Task:
     demos : Demonstrations or None
         The data it was fitted on (for plots).
     starts : array (S, d)
+        The starts the policy is improved from.
+    test_starts : array (S', d)
+        Further starts the final policy is evaluated from (may be empty).
     via_points : array (n_via, d)
     obstacles : list of Obstacle
     weights : CostWeights
@@ -214,6 +220,7 @@ class Task:
     model: object
     demos: object
     starts: np.ndarray
+    test_starts: np.ndarray
     via_points: np.ndarray
     obstacles: list
     weights: object
@@ -242,12 +249,12 @@ class Task:
     def optimizer_settings(self):
         return dict(self.config["optimizer"])
 
-    def make_rollouts(self, policy):
+    def make_rollouts(self, policy, starts=None):
         from .rollout import Rollouts
 
         t = self.config["task"]
-        return Rollouts(policy, self.starts, dt=t["dt"], n_steps=t["n_steps"], obstacles=self.obstacles,
-                        via_points=self.via_points, weights=self.weights)
+        return Rollouts(policy, self.starts if starts is None else starts, dt=t["dt"], n_steps=t["n_steps"],
+                        obstacles=self.obstacles, via_points=self.via_points, weights=self.weights)
 
 
 def build_task(doc, *, fit_progress=None):
@@ -316,13 +323,35 @@ def build_task(doc, *, fit_progress=None):
         obstacles = obstacles_from_config(t["obstacles"], d)
     except ValueError as exc:
         raise ConfigError(f"task.obstacles: {exc}") from None
-    names = [f"start {i}" for i in range(len(starts))] + ["the goal"]
+    test_starts = _test_starts(t["test_starts"], d)
+    names = ([f"start {i}" for i in range(len(starts))] + [f"test start {i}" for i in range(len(test_starts))]
+             + ["the goal"])
     try:
-        check_free(obstacles, np.vstack([starts, model.attractor_[None]]), names)
+        check_free(obstacles, np.vstack([starts, test_starts, model.attractor_[None]]), names)
     except ValueError as exc:
         raise ConfigError(f"task.obstacles: {exc}") from None
     t["starts"] = starts.tolist() if not isinstance(doc.get("task", {}).get("starts"), str) else "demos"
-    return Task(cfg, model, demos, starts, via, obstacles, weights)
+    return Task(cfg, model, demos, starts, test_starts, via, obstacles, weights)
+
+
+def _test_starts(spec, d):
+    """``None``, a list of points, or ``{random: n, low: [...], high: [...], seed: s}`` (uniform in a box)."""
+    if spec is None:
+        return np.zeros((0, d))
+    if isinstance(spec, dict):
+        unknown = sorted(set(spec) - {"random", "low", "high", "seed"})
+        if unknown:
+            raise ConfigError(f"task.test_starts: unknown field(s) {unknown}")
+        n = spec.get("random")
+        if not (isinstance(n, int) and n >= 1):
+            raise ConfigError(f"task.test_starts.random: must be a positive integer, got {n!r}")
+        low = _points(spec.get("low"), d, "task.test_starts.low")
+        high = _points(spec.get("high"), d, "task.test_starts.high")
+        if len(low) != 1 or len(high) != 1 or np.any(high[0] <= low[0]):
+            raise ConfigError("task.test_starts: low and high must be single points with low < high")
+        rng = np.random.default_rng(int(spec.get("seed", 0)))
+        return rng.uniform(low[0], high[0], size=(n, d))
+    return _points(spec, d, "task.test_starts")
 
 
 def _resolve_model(m, fit_progress=None):

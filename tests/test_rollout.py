@@ -230,5 +230,7 @@ def test_bad_arguments():
         Rollouts(pol, np.zeros(2), n_steps=0)
     with pytest.raises(ValueError, match="center has 3 entries"):
         Rollouts(pol, np.zeros(2), obstacles=[Sphere([0, 0, 0], 1.0)])
+    with pytest.raises(ValueError, match="via_points"):
+        Rollouts(pol, np.zeros(2), via_points=np.zeros((2, 3)))
     with pytest.raises(ValueError, match="acceleration"):
         Rollouts(pol, np.zeros(2), weights={"acceleration": -1.0})
