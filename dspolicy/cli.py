@@ -131,6 +131,7 @@ def build_parser():
     p = sub.add_parser("demo", help="the main job on built-in data")
     p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
     p.add_argument("--shape", default="GShape", help="LASA shape to learn (default: %(default)s)")
+    p.add_argument("--updates", type=int, default=80, help="via-point improvement updates (default: %(default)s)")
     return parser
 
 
@@ -424,7 +425,10 @@ def cmd_compare(args):
 
 def cmd_demo(args):
     from .data import load_lasa
+    from .improve import ImprovementRun
+    from .plotting_improve import run_figures
     from .stable import StableDS
+    from .tasks import build_task, preset
 
     t0 = time.perf_counter()
     demos = load_lasa(args.shape).subsample(2)
@@ -434,8 +438,25 @@ def cmd_demo(args):
                      convergence={"dt": 0.01, "n_steps": 3000, "tol": 0.1})
     m = _fit_to_dir(demos, model, args.out, f"StableDS on LASA {args.shape}")
     print(_summary_line(m))
-    print(f"wrote {args.out}/model.json, {args.out}/metrics.json, {args.out}/figure.png "
-          f"({time.perf_counter() - t0:.1f} s)")
+    print(f"wrote {args.out}/model.json, {args.out}/metrics.json, {args.out}/figure.png")
+
+    doc = preset("viapoint")
+    doc["optimizer"]["updates"] = args.updates
+    out = os.path.join(args.out, "viapoint")
+    print(f"policy improvement: two via-points off the demonstrated '{doc['model']['source']}' path, "
+          f"xNES with stability-preserving exploration, {args.updates} updates x 10 rollouts")
+    run = ImprovementRun(build_task(doc, fit_progress=logger.info), out)
+    if os.path.exists(os.path.join(out, "checkpoint.json")):
+        for name in os.listdir(out):
+            os.remove(os.path.join(out, name))
+    result = run.run(_Progress(args.updates))
+    run_figures(out, run, run.snapshot_list())
+    print(f"  {'success' if result['success'] else 'no success yet'}: via-point errors "
+          f"{[round(e, 3) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g}), "
+          f"first success after {result['rollouts_to_success']} rollouts, unstable policies "
+          f"{result['unstable']}")
+    print(f"wrote {out}/result.json, history.csv, model.json, costs.png, rollouts.png "
+          f"({time.perf_counter() - t0:.1f} s in all)")
     return 0
 
 

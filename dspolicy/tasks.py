@@ -310,48 +310,54 @@ def build_task(doc, *, fit_progress=None):
     model, demos = _resolve_model(m, fit_progress)
     d = model.n_dims_
     # -- geometry --
-    if isinstance(t["starts"], str):
-        if t["starts"] != "demos" or demos is None:
-            raise ConfigError("task.starts: 'demos' needs model.source; otherwise give a list of points")
-        starts = np.asarray(demos.positions[:, 0], float)
-    else:
-        starts = _points(t["starts"], d, "task.starts")
-        if len(starts) == 0:
-            raise ConfigError("task.starts: at least one start is needed")
+    starts = _starts(t["starts"], d, demos, "task.starts")
+    if len(starts) == 0:
+        raise ConfigError("task.starts: at least one start is needed")
     via = _points(t["via_points"], d, "task.via_points")
     try:
         obstacles = obstacles_from_config(t["obstacles"], d)
     except ValueError as exc:
         raise ConfigError(f"task.obstacles: {exc}") from None
-    test_starts = _test_starts(t["test_starts"], d)
+    test_starts = (np.zeros((0, d)) if t["test_starts"] is None
+                   else _starts(t["test_starts"], d, demos, "task.test_starts"))
     names = ([f"start {i}" for i in range(len(starts))] + [f"test start {i}" for i in range(len(test_starts))]
              + ["the goal"])
     try:
         check_free(obstacles, np.vstack([starts, test_starts, model.attractor_[None]]), names)
     except ValueError as exc:
         raise ConfigError(f"task.obstacles: {exc}") from None
-    t["starts"] = starts.tolist() if not isinstance(doc.get("task", {}).get("starts"), str) else "demos"
     return Task(cfg, model, demos, starts, test_starts, via, obstacles, weights)
 
 
-def _test_starts(spec, d):
-    """``None``, a list of points, or ``{random: n, low: [...], high: [...], seed: s}`` (uniform in a box)."""
-    if spec is None:
-        return np.zeros((0, d))
+def _starts(spec, d, demos, field):
+    """Start states from a config entry.
+
+    ``"demos"`` (the demonstrations' first samples), a list of points,
+    ``{random = n, low = [...], high = [...], seed = s}`` (uniform in a box),
+    or a list mixing these, e.g. ``["demos", {random = 5, ...}]``.
+    """
+    if isinstance(spec, str):
+        if spec != "demos" or demos is None:
+            raise ConfigError(f"{field}: 'demos' needs model.source; otherwise give a list of points")
+        return np.asarray(demos.positions[:, 0], float)
     if isinstance(spec, dict):
         unknown = sorted(set(spec) - {"random", "low", "high", "seed"})
         if unknown:
-            raise ConfigError(f"task.test_starts: unknown field(s) {unknown}")
+            raise ConfigError(f"{field}: unknown field(s) {unknown}")
         n = spec.get("random")
         if not (isinstance(n, int) and n >= 1):
-            raise ConfigError(f"task.test_starts.random: must be a positive integer, got {n!r}")
-        low = _points(spec.get("low"), d, "task.test_starts.low")
-        high = _points(spec.get("high"), d, "task.test_starts.high")
+            raise ConfigError(f"{field}.random: must be a positive integer, got {n!r}")
+        low = _points(spec.get("low"), d, f"{field}.low")
+        high = _points(spec.get("high"), d, f"{field}.high")
         if len(low) != 1 or len(high) != 1 or np.any(high[0] <= low[0]):
-            raise ConfigError("task.test_starts: low and high must be single points with low < high")
+            raise ConfigError(f"{field}: low and high must be single points with low < high")
         rng = np.random.default_rng(int(spec.get("seed", 0)))
         return rng.uniform(low[0], high[0], size=(n, d))
-    return _points(spec, d, "task.test_starts")
+    if isinstance(spec, list) and any(isinstance(e, (str, dict)) for e in spec):
+        parts = [_starts(e, d, demos, f"{field}[{i}]") if isinstance(e, (str, dict))
+                 else _points([e], d, f"{field}[{i}]") for i, e in enumerate(spec)]
+        return np.vstack(parts)
+    return _points(spec, d, field)
 
 
 def _resolve_model(m, fit_progress=None):
