@@ -107,7 +107,18 @@ def bench_lasa():
     return _write("lasa", doc)
 
 
-BENCHMARKS = {"gradient": bench_gradient, "lasa": bench_lasa}
+def bench_rollouts():
+    """Batched JAX rollouts vs a numpy time loop, and a full paper-sized learning run."""
+    sys.path.insert(0, HERE)
+    import bench_rollouts
+
+    doc = bench_rollouts.run()
+    print(f"rollouts: numpy loop {doc['numpy_loop_ms']:.1f} ms, dspolicy {doc['dspolicy_ms']:.2f} ms -> "
+          f"{doc['ratio']:.0f}x; paper-sized run {doc['paper_run_seconds']:.2f} s")
+    return _write("rollouts", doc)
+
+
+BENCHMARKS = {"gradient": bench_gradient, "rollouts": bench_rollouts, "lasa": bench_lasa}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(BENCHMARKS)

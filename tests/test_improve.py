@@ -109,3 +109,13 @@ def test_bucket_demos_and_imitation_collides():
     run = ImprovementRun(task, None, updates=1)
     res = run.rollouts.evaluate(run.policy.theta0[None])
     assert np.any(res.collided[0]), "the imitated DS should hit the bucket from the demo starts"
+
+
+@pytest.mark.parametrize("name", ["viapoint", "bucket"])
+def test_example_config_files_are_the_presets(name):
+    import os
+
+    from dspolicy.tasks import load_config
+
+    path = os.path.join(os.path.dirname(__file__), "..", "examples", f"{name}.toml")
+    assert load_config(path) == preset(name)
