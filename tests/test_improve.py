@@ -119,3 +119,38 @@ def test_example_config_files_are_the_presets(name):
 
     path = os.path.join(os.path.dirname(__file__), "..", "examples", f"{name}.toml")
     assert load_config(path) == preset(name)
+
+
+@pytest.mark.slow
+def test_cli_resume_after_kill_9_matches_uninterrupted(tmp_path):
+    """``dspolicy improve`` killed with SIGKILL mid-run, then ``--resume``: same result as a clean run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    exe = os.path.join(os.path.dirname(sys.executable), "dspolicy")
+    if not os.path.exists(exe):
+        pytest.skip("console script not installed")
+    args = ["improve", "--preset", "viapoint", "--updates", "30", "--no-figures"]
+    clean = tmp_path / "clean"
+    subprocess.run([exe, "-q", *args, "--out", str(clean)], check=True, capture_output=True, timeout=300)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([exe, "-q", *args, "--out", str(killed)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    ckpt = killed / "checkpoint.json"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if ckpt.exists() and '"update": 5,' in ckpt.read_text():
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "result.json").exists(), "the run finished before it could be killed"
+    subprocess.run([exe, "-q", *args, "--out", str(killed), "--resume"], check=True, capture_output=True,
+                   timeout=300)
+    a = json.loads((clean / "result.json").read_text())
+    b = json.loads((killed / "result.json").read_text())
+    for key in ("final_cost", "via_point_errors", "rollouts", "rollouts_to_success", "unstable"):
+        assert a[key] == b[key], key
