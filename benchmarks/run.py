@@ -118,7 +118,15 @@ def bench_rollouts():
     return _write("rollouts", doc)
 
 
-BENCHMARKS = {"gradient": bench_gradient, "rollouts": bench_rollouts, "lasa": bench_lasa}
+def bench_coco():
+    """XNES against pycma on COCO/BBOB (ERT table, docs/benchmarks.md)."""
+    sys.path.insert(0, HERE)
+    import bench_coco
+
+    return _write("coco", bench_coco.run())
+
+
+BENCHMARKS = {"gradient": bench_gradient, "rollouts": bench_rollouts, "lasa": bench_lasa, "coco": bench_coco}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(BENCHMARKS)
