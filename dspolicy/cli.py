@@ -57,7 +57,7 @@ def _n_components(text):
     return value
 
 
-def _add_model_args(p, default_objective="mse"):
+def _add_model_args(p, default_objective="mse", default_restarts=2):
     p.add_argument("--objective", choices=["mse", "likelihood", "rmse"], default=default_objective,
                    help="fit objective (default: %(default)s)")
     p.add_argument("-K", "--K", "--n-components", dest="K", type=_n_components, default=None,
@@ -65,7 +65,8 @@ def _add_model_args(p, default_objective="mse"):
     p.add_argument("--eps", type=float, default=1e-3, help="stability margin in 1/s (default: %(default)s)")
     p.add_argument("--min-std", type=float, default=0.05,
                    help="floor on component widths, fraction of the data's RMS radius (default: %(default)s)")
-    p.add_argument("--restarts", type=int, default=2, help="independent initialisations (default: %(default)s)")
+    p.add_argument("--restarts", type=int, default=default_restarts,
+                   help="independent initialisations (default: %(default)s)")
     p.add_argument("--max-iter", type=int, default=400, help="L-BFGS iterations (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
 
@@ -101,7 +102,7 @@ def build_parser():
     p = sub.add_parser("benchmark", help="benchmarks")
     bsub = p.add_subparsers(dest="benchmark", required=True)
     b = bsub.add_parser("lasa", help="the LASA handwriting benchmark, ds-opt protocol")
-    _add_model_args(b, default_objective="rmse")
+    _add_model_args(b, default_objective="rmse", default_restarts=1)
     b.add_argument("--repetitions", type=int, default=1, help="fits per shape (default: %(default)s)")
     b.add_argument("--shapes", default=None, help="comma-separated subset of shapes (default: all 26)")
     b.add_argument("--json", default=None, metavar="PATH", help="write the results as JSON")
@@ -284,9 +285,7 @@ def cmd_benchmark_lasa(args):
               f"conv {row['converged_fraction']:.2f}  eig {row['max_sym_eig']:.2g}  {row['fit_seconds']:.2f} s",
               flush=True)
 
-    kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter)
-    if args.restarts != 2:
-        kwargs["n_restarts"] = args.restarts
+    kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts)
     result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
                     seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot))
     doc, kept = result if args.plot else (result, None)

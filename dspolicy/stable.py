@@ -476,8 +476,9 @@ class StableDS(MixtureDS):
 
     def _set_from_params(self, params, d, scale, attractor, z, zdot):
         params = {k: jnp.asarray(v) for k, v in params.items()}
+        eps = getattr(self, "eps_", self.eps)
         log_priors, mu, prec_S, A, prec_Q = (None if a is None else np.asarray(a)
-                                             for a in _unpack_jit(params, d, getattr(self, 'eps_', self.eps), self.min_std))
+                                             for a in _unpack_jit(params, d, eps, self.min_std))
         P_inv = np.linalg.inv(prec_S)
         S = P_inv @ np.swapaxes(P_inv, 1, 2)  # (P^T P)^-1 = P^-1 P^-T
         if prec_Q is None:  # mse, rmse: residual covariance of each component

@@ -13,7 +13,7 @@ from dspolicy.exceptions import DataError
 from dspolicy.metrics import rmse
 from dspolicy.stable import A_from_chart, chart_from_A, project_stable, unpack
 
-from conftest import SMALL_EPS, SMALL_K, small_synthetic
+from conftest import SMALL_EPS, SMALL_K
 
 # --------------------------------------------------------------------------
 # helpers
