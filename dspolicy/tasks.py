@@ -126,7 +126,11 @@ PRESETS = {
     # Section VI-A: 3-D obstacle avoidance, reach into a bucket
     "bucket": {
         "model": {"source": "bucket", "n_components": 5, "objective": "mse"},
-        "task": {"starts": "demos", "dt": 0.01, "n_steps": 500, "obstacles": [BUCKET],
+        # improved from the 5 demo starts and 10 random starts above the table (seed 1);
+        # evaluated from 10 other random starts (seed 0) that the optimizer never sees
+        "task": {"starts": ["demos", {"random": 10, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35],
+                                      "seed": 1}],
+                 "dt": 0.01, "n_steps": 500, "obstacles": [BUCKET],
                  "success": {"goal_tol_abs": 0.01},
                  "test_starts": {"random": 10, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35], "seed": 0}},
         # (62) with alpha = (1e-5, 0.1, 1e-3); the terminal weight is large because distances are
