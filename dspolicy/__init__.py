@@ -10,7 +10,15 @@ The package reads like the paper, in this order:
 ``dspolicy.stable``             the constrained fit (41)-(44), ``StableDS``
 ``dspolicy.metrics``            rmse, edot, DTWD, swept error area
 ``dspolicy.lasa_benchmark``     the ds-opt LASA protocol
+``dspolicy.optim``              xNES, CMA-ES (pycma), PI^BB: ask / tell
+``dspolicy.policy``             improvable DS policy, stable exploration (45)-(49)
+``dspolicy.obstacles``          spheres, boxes, cylinders, buckets (SDFs)
+``dspolicy.costs``              cost terms (14), (61), (62), named
+``dspolicy.rollout``            compiled, batched rollouts (JAX)
+``dspolicy.tasks``              task configs, presets
+``dspolicy.improve``            improvement runs, checkpoints, resume
 ``dspolicy.plotting``           streamline figures (imports matplotlib)
+``dspolicy.plotting_improve``   learning-curve and rollout figures
 ``dspolicy.cli``                the ``dspolicy`` command line
 ==============================  ==============================================
 

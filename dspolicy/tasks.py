@@ -218,6 +218,9 @@ class Task:
     via_points : array (n_via, d)
     obstacles : list of Obstacle
     weights : CostWeights
+    user_costs : callable, dict of callables, or None
+        Python-defined cost terms (see :mod:`dspolicy.costs`); only from the
+        Python API, since a config file cannot hold code.
     """
 
     config: dict
@@ -228,6 +231,7 @@ class Task:
     via_points: np.ndarray
     obstacles: list
     weights: object
+    user_costs: object = None
 
     @property
     def d(self):
@@ -258,14 +262,17 @@ class Task:
 
         t = self.config["task"]
         return Rollouts(policy, self.starts if starts is None else starts, dt=t["dt"], n_steps=t["n_steps"],
-                        obstacles=self.obstacles, via_points=self.via_points, weights=self.weights)
+                        obstacles=self.obstacles, via_points=self.via_points, weights=self.weights,
+                        user_costs=self.user_costs)
 
 
-def build_task(doc, *, fit_progress=None):
+def build_task(doc, *, fit_progress=None, user_costs=None):
     """Validate a config dict and build the :class:`Task` (fits the model if needed).
 
     Every field is checked before the model is fitted, and the obstacles
-    against the starts and the goal before any rollout.
+    against the starts and the goal before any rollout.  ``user_costs``
+    adds Python-defined cost terms, e.g. ``{"height": lambda traj, xdot:
+    float(-traj[:, 2].min())}``; each is reported under its own name.
     """
     from .costs import CostWeights
     from .obstacles import check_free, obstacles_from_config
@@ -330,7 +337,7 @@ def build_task(doc, *, fit_progress=None):
         check_free(obstacles, np.vstack([starts, test_starts, model.attractor_[None]]), names)
     except ValueError as exc:
         raise ConfigError(f"task.obstacles: {exc}") from None
-    return Task(cfg, model, demos, starts, test_starts, via, obstacles, weights)
+    return Task(cfg, model, demos, starts, test_starts, via, obstacles, weights, user_costs)
 
 
 def _starts(spec, d, demos, field):

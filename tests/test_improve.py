@@ -57,7 +57,8 @@ def test_run_is_deterministic_and_keeps_every_policy_stable(viapoint_task):
         assert key in a
 
 
-@pytest.mark.parametrize("optimizer, exploration", [("xnes", "chart"), ("cmaes", "paper"), ("pibb", "paper")])
+@pytest.mark.parametrize("optimizer, exploration", [("xnes", "chart"), ("cmaes", "paper"), ("pibb", "paper"),
+                                                    ("cmaes", "chart"), ("pibb", "chart")])
 def test_all_optimizers_and_modes_run_stably(viapoint_task, optimizer, exploration):
     res = ImprovementRun(viapoint_task, None, optimizer=optimizer, exploration=exploration, updates=4).run()
     assert res["unstable"] == 0
@@ -154,3 +155,12 @@ def test_cli_resume_after_kill_9_matches_uninterrupted(tmp_path):
     b = json.loads((killed / "result.json").read_text())
     for key in ("final_cost", "via_point_errors", "rollouts", "rollouts_to_success", "unstable"):
         assert a[key] == b[key], key
+
+
+def test_user_defined_cost_is_reported_by_name():
+    def detour(traj, xdot):
+        return float(np.sum(np.linalg.norm(np.diff(traj, axis=0), axis=1)))
+
+    task = build_task(preset("viapoint"), user_costs={"path_length": detour})
+    res = ImprovementRun(task, None, updates=2).run()
+    assert "path_length" in res["components"] and res["components"]["path_length"] > 0
