@@ -211,9 +211,14 @@ def _write_json(path, doc):
 
 
 def _figure(path, model, demos, traj, title):
-    from .plotting import save_ds_figure
+    from .plotting import save_ds_figure, save_time_series_figure
 
-    save_ds_figure(path, model, demos, traj, title=title)
+    if model.n_dims_ in (2, 3):
+        save_ds_figure(path, model, demos, traj, title=title)
+    elif demos is not None:
+        save_time_series_figure(path, demos, traj, title=title)
+    else:
+        raise ValueError(f"nothing to draw for a {model.n_dims_}-D model without --data")
 
 
 def _fit_to_dir(demos, model, out, title):

@@ -230,7 +230,7 @@ class MixtureDS:
     def weights(self, X):
         """Mixture weights ``w_k(x)``, shape (n, K)."""
         X = self._as_points(X)
-        return np.asarray(jax.jit(gmr.weights)(jnp.asarray(X), *self.kernel_params()[:3]))
+        return np.asarray(_weights_jit(jnp.asarray(X), *self.kernel_params()[:3]))
 
     def simulate(self, x0, dt=0.01, n_steps=1000, method="euler"):
         """Integrate ``xdot = f(x)`` from a batch of starts with a fixed step.
@@ -302,6 +302,9 @@ class MixtureDS:
     def __repr__(self):
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"{type(self).__name__}({args})"
+
+
+_weights_jit = jax.jit(gmr.weights)
 
 
 @jax.jit

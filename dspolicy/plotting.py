@@ -791,3 +791,29 @@ def plot_lasa_grid(results, path, *, ncols=None, panel_size=2.4, resolution=50, 
         fig.suptitle(title)
     _figure_legend(fig, legend_ax, markerscale=2.5)
     return _save_png(fig, path, dpi)
+
+
+def save_time_series_figure(path, demos, reproductions=None, *, dt=None, title=None, dpi=DPI):
+    """Positions over time, one panel per dimension, for data of any ``d``.
+
+    Used where streamlines are not possible (``d = 1`` or ``d > 3``).
+    ``reproductions`` is an array (n, T, d) sampled every ``dt`` seconds.
+    """
+    d = demos.n_dims
+    fig = Figure(figsize=(6.0, 1.8 + 1.6 * d))
+    for j in range(d):
+        ax = fig.add_subplot(d, 1, j + 1)
+        for i in range(demos.n_demos):
+            x, _, t = demos.trajectory(i)
+            ax.plot(t - t[0], x[:, j], ".", color="tab:red", ms=2, label="demonstrations" if i == 0 else None)
+        if reproductions is not None:
+            step = demos.dt if dt is None else dt
+            for i, r in enumerate(np.asarray(reproductions)):
+                ax.plot(np.arange(len(r)) * step, r[:, j], "k-", lw=1, label="reproductions" if i == 0 else None)
+        ax.set_ylabel(f"x{j + 1}")
+        ax.grid(True, alpha=0.3)
+    ax.set_xlabel("time (s)")
+    fig.axes[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save_png(fig, path, dpi)

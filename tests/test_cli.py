@@ -164,3 +164,13 @@ def test_console_script_error_has_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("dspolicy: error:")
     assert "Traceback" not in proc.stderr
+
+
+def test_fit_1d_data_writes_a_time_series_figure(capsys, tmp_path):
+    path = tmp_path / "d1.csv"
+    save_csv(make_synthetic(n_demos=3, n_steps=60, d=1, seed=2), path)
+    code, _, stderr = run_cli(capsys, "-q", "fit", "--data", str(path), "-K", "2", "--max-iter", "30",
+                              "--restarts", "1", "--out", str(tmp_path / "one"))
+    assert code == 0, stderr
+    assert (tmp_path / "one" / "figure.png").stat().st_size > 0
+    assert load_model(tmp_path / "one" / "model.json").n_dims_ == 1
