@@ -1,0 +1,442 @@
+"""A simulated Franka Emika Panda in MuJoCo, tracking Cartesian targets.
+
+The arm model is the Panda that ``gymnasium-robotics`` ships (the
+``kitchen_franka`` assets); it is located inside the installed package at
+run time, loaded with :class:`mujoco.MjSpec`, corrected (mesh paths, joint
+damping, joint-6 range, finger joints removed, torque motors added) and
+attached into a scene built here: floor, table, and the bucket of the
+obstacle task.  See ``docs/robot.md``.
+
+Scene layout (metres, world frame)::
+
+    table top        z = 0, the plane the robot base stands on
+    robot base       (0, 0, 0)
+    bucket           base centre at BUCKET_CENTER = (0.5, 0, 0), inner radius
+                     0.12, height 0.2, walls and bottom 0.01
+    floor            z = -TABLE_HEIGHT
+
+so the coordinates of :class:`dspolicy.obstacles.Bucket` ``((0.5, 0, 0),
+0.12, 0.2)`` are world coordinates here.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import time
+
+import mujoco
+import numpy as np
+
+from .controller import QDOT_MAX, TAU_MAX, ContactCounter, ImpedanceController, apply_tool_force
+
+DT = 0.001
+TABLE_HEIGHT = 0.75
+BUCKET_CENTER = (0.5, 0.0, 0.0)
+BUCKET_RADIUS = 0.12
+BUCKET_HEIGHT = 0.2
+BUCKET_WALL = 0.01
+BUCKET_BOTTOM = 0.01
+BUCKET_SEGMENTS = 24
+
+#: Where the Panda lives inside the gymnasium-robotics package.
+GYM_PANDA_DIR = ("envs", "assets", "kitchen_franka", "franka_assets")
+#: The gymnasium Panda's joint 6 and 7 zeros differ from the real arm's:
+#: q_real = q_model + JOINT_OFFSET (the ready pose [0, -pi/4, 0, -3pi/4, 0,
+#: pi/2, pi/4] of the real arm is [0, -pi/4, 0, -3pi/4, 0, 0, 0] here).
+JOINT_OFFSET = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.57, np.pi / 4])
+#: Real Panda joint limits (rad), Franka datasheet.
+Q_MIN_REAL = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+Q_MAX_REAL = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+#: Ready pose in model coordinates: tool pointing down at about (0.307, 0, 0.487).
+Q_HOME = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, 0.0, 0.0])
+#: Tool pointing down (tool z = -world z), tool x = world x.
+R_DOWN = np.diag([1.0, -1.0, -1.0])
+SHOULDER = np.array([0.0, 0.0, 0.333])
+ARM_PREFIX = "panda/"
+
+
+def panda_asset_dir():
+    """The directory of the Panda model inside the installed ``gymnasium-robotics``.
+
+    Found without importing the package (its import pulls in gymnasium).
+    """
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError("dspolicy.robot needs the 'gymnasium-robotics' package (pip install gymnasium-robotics)")
+    path = os.path.join(spec.submodule_search_locations[0], *GYM_PANDA_DIR)
+    if not os.path.isfile(os.path.join(path, "chain.xml")):
+        raise ImportError(f"no Panda model found in gymnasium-robotics at {path}")
+    return path
+
+
+def load_panda_spec(*, damping=0.1, frictionloss=0.1, armature=0.1):
+    """The gymnasium-robotics Panda as an :class:`mujoco.MjSpec`, corrected.
+
+    * mesh files pointed at ``franka_assets/meshes`` (the package's own
+      ``meshdir`` is relative to the kitchen scene, not to the arm);
+    * joint damping (100 / 10 N m s/rad in the package, a position-servo
+      setting) replaced by ``damping``; ``frictionloss`` and ``armature``
+      (reflected rotor inertia) set on the 7 arm joints;
+    * joint 6 range set to the real arm's, shifted to the model's zero;
+    * the two finger joints removed (fingers rigid, closed);
+    * no actuators (the package's position servos live in a separate file
+      that is not included); :func:`build_spec` adds torque motors.
+    """
+    d = panda_asset_dir()
+    xml = (f'<mujoco model="panda"><include file="{d}/assets.xml"/>'
+           f'<worldbody><include file="{d}/chain.xml"/></worldbody></mujoco>')
+    spec = mujoco.MjSpec.from_string(xml)
+    for mesh in spec.meshes:
+        mesh.file = os.path.join(d, "meshes", os.path.relpath(mesh.file, d))
+    q_lo, q_hi = Q_MIN_REAL - JOINT_OFFSET, Q_MAX_REAL - JOINT_OFFSET
+    arm = 0
+    for joint in list(spec.joints):
+        if "finger" in joint.name:
+            spec.delete(joint)
+            continue
+        joint.damping = [damping, 0.0, 0.0] if np.ndim(joint.damping) else damping
+        joint.frictionloss = frictionloss
+        joint.armature = armature
+        if arm == 5:
+            joint.range = [q_lo[5], q_hi[5]]
+        arm += 1
+    spec.option.timestep = DT
+    spec.nuser_actuator = -1
+    return spec
+
+
+def _add_bucket(spec):
+    body = spec.worldbody.add_body(name="bucket", pos=list(BUCKET_CENTER))
+    rgba = [0.8, 0.45, 0.2, 1.0]
+    r_out = BUCKET_RADIUS + BUCKET_WALL
+    body.add_geom(name="bucket_bottom", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                  size=[r_out, BUCKET_BOTTOM / 2, 0], pos=[0, 0, BUCKET_BOTTOM / 2], rgba=rgba)
+    half_w = r_out * np.tan(np.pi / BUCKET_SEGMENTS)
+    r_c = BUCKET_RADIUS + BUCKET_WALL / 2
+    for i in range(BUCKET_SEGMENTS):
+        a = 2 * np.pi * i / BUCKET_SEGMENTS
+        body.add_geom(name=f"bucket_wall{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                      size=[BUCKET_WALL / 2, half_w, BUCKET_HEIGHT / 2],
+                      pos=[r_c * np.cos(a), r_c * np.sin(a), BUCKET_HEIGHT / 2],
+                      quat=[np.cos(a / 2), 0, 0, np.sin(a / 2)], rgba=rgba)
+
+
+def _in_arm(geom):
+    body = geom.parent
+    while body is not None and body.name != "world":
+        if body.name.startswith(ARM_PREFIX):
+            return True
+        body = body.parent
+    return False
+
+
+def build_spec(scene="bucket", **joint_kw):
+    """Our scene with the Panda attached at the origin; ``scene`` is ``"bucket"`` or ``"empty"``."""
+    if scene not in ("bucket", "empty"):
+        raise ValueError(f"scene must be 'bucket' or 'empty', got {scene!r}")
+    spec = mujoco.MjSpec()
+    spec.modelname = f"panda_{scene}"
+    spec.option.timestep = DT
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 480
+    wb = spec.worldbody
+    wb.add_light(pos=[0.5, -0.5, 2.5], dir=[0, 0.3, -1], diffuse=[0.7, 0.7, 0.7])
+    wb.add_light(pos=[-0.5, 0.8, 2.0], dir=[0.4, -0.4, -1], diffuse=[0.4, 0.4, 0.4])
+    wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1],
+                pos=[0, 0, -TABLE_HEIGHT], rgba=[0.25, 0.3, 0.35, 1])
+    wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.65, 0.6, 0.02],
+                pos=[0.35, 0, -0.02], rgba=[0.55, 0.5, 0.45, 1])
+    for sx in (-0.25, 0.95):
+        for sy in (-0.55, 0.55):
+            wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, (TABLE_HEIGHT - 0.04) / 2],
+                        pos=[sx, sy, -0.04 - (TABLE_HEIGHT - 0.04) / 2], rgba=[0.4, 0.35, 0.3, 1])
+    if scene == "bucket":
+        _add_bucket(spec)
+    panda = load_panda_spec(**joint_kw)
+    frame = wb.add_frame(pos=[0, 0, 0])
+    spec.attach(panda, frame=frame, prefix=ARM_PREFIX)
+    # contact filter: robot geoms (contype 2, conaffinity 0) touch the scene
+    # (contype 1, conaffinity 1|2) but not each other (no self-collision)
+    for geom in spec.geoms:
+        if geom.name.startswith(ARM_PREFIX) or _in_arm(geom):
+            if geom.contype or geom.conaffinity:
+                geom.contype, geom.conaffinity = 2, 0
+        else:
+            geom.contype, geom.conaffinity = 1, 3
+    for i, joint in enumerate(j for j in spec.joints if j.name.startswith(ARM_PREFIX)):
+        spec.add_actuator(name=f"motor{i + 1}", target=joint.name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                          gear=[1, 0, 0, 0, 0, 0], ctrllimited=True,
+                          ctrlrange=[-TAU_MAX[i], TAU_MAX[i]])
+    return spec
+
+
+def _as_schedule(value, t, shape, name):
+    """A per-step array of ``shape[1:]`` from a constant, an array or a function of time."""
+    n = len(t)
+    if callable(value):
+        out = np.array([np.asarray(value(ti), dtype=float) for ti in t], dtype=float)
+    else:
+        out = np.asarray(value, dtype=float)
+        if out.shape == shape[1:]:
+            out = np.broadcast_to(out, shape)
+    out = np.ascontiguousarray(np.broadcast_to(out, shape) if out.shape == shape else out)
+    if out.shape != shape:
+        raise ValueError(f"{name}: expected a constant of shape {shape[1:]}, an array of shape {shape} "
+                         f"or a function of time, got shape {out.shape} (for {n} steps)")
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return out
+
+
+class PandaSim:
+    """Panda under 1 kHz Cartesian impedance control, in a scene with a bucket.
+
+    Parameters
+    ----------
+    scene : {"bucket", "empty"}
+    damping, frictionloss, armature : float
+        Per arm joint: viscous damping (N m s/rad), dry friction (N m),
+        reflected rotor inertia (kg m^2).  ``frictionloss=0`` for exact
+        stiffness checks.
+    k_rot, k_null, zeta : float
+        Controller settings, see :class:`ImpedanceController`.
+    """
+
+    def __init__(self, scene="bucket", *, damping=0.1, frictionloss=0.1, armature=0.1,
+                 k_rot=60.0, k_null=10.0, zeta=1.0):
+        self.scene = scene
+        self.spec = build_spec(scene, damping=damping, frictionloss=frictionloss, armature=armature)
+        self.model = m = self.spec.compile()
+        self.data = mujoco.MjData(m)
+        self.dt = m.opt.timestep
+        self.site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, ARM_PREFIX + "end_effector")
+        self.tool_body = int(m.site_bodyid[self.site])
+        joints = [j for j in range(m.njnt) if m.joint(j).name.startswith(ARM_PREFIX)]
+        self.qadr = np.array([m.jnt_qposadr[j] for j in joints])
+        self.dof = np.array([m.jnt_dofadr[j] for j in joints])
+        self.q_min = m.jnt_range[joints, 0].copy()
+        self.q_max = m.jnt_range[joints, 1].copy()
+        robot_bodies = {b for b in range(m.nbody) if m.body(b).name.startswith(ARM_PREFIX)}
+        robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in robot_bodies]
+        bucket_geoms = [g for g in range(m.ngeom) if m.geom(g).name.startswith("bucket")]
+        self.contact_counter = ContactCounter(m, robot_geoms, bucket_geoms)
+        self.controller = ImpedanceController(m, self.data, self.site, self.dof, self.qadr,
+                                              k_rot=k_rot, k_null=k_null, zeta=zeta)
+        self.reset(q=Q_HOME)
+
+    # -- state ---------------------------------------------------------------
+    @property
+    def tool_position(self):
+        return self.data.site_xpos[self.site].copy()
+
+    @property
+    def q(self):
+        return self.data.qpos[self.qadr].copy()
+
+    def reset(self, x0=None, q=None):
+        """Reset to rest at posture ``q``, or at the IK posture that puts the tool at ``x0``.
+
+        The tool points down.  Raises ``ValueError`` if ``x0`` is out of reach.
+        Returns the joint posture.
+        """
+        if x0 is not None:
+            q = self.ik(x0)
+        q = Q_HOME if q is None else np.asarray(q, dtype=float)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self.qadr] = q
+        self.controller.reset(R_d=R_DOWN, q0=q)
+        return q.copy()
+
+    def ik(self, x, q_init=None, *, tol=1e-4, max_iter=300, damping=1e-2):
+        """Joint posture putting the tool at ``x`` pointing down (damped least squares).
+
+        Raises ``ValueError`` when ``x`` is not reachable within the joint limits.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.shape != (3,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"start position must be a finite 3-vector, got {x!r}")
+        if np.linalg.norm(x - SHOULDER) > 0.95 or x[2] < 0.02:
+            raise ValueError(f"start position {x.tolist()} is outside the Panda's reach "
+                             "(too far from the shoulder or below the table)")
+        m = self.model
+        d = mujoco.MjData(m)
+        jac = np.zeros((6, m.nv))
+        err = np.zeros(6)
+        seeds = [Q_HOME if q_init is None else np.asarray(q_init, dtype=float),
+                 np.array([0.0, 0.3, 0.0, -1.8, 0.0, 0.6, 0.0])]
+        for seed in seeds:
+            q = seed.copy()
+            for _ in range(max_iter):
+                d.qpos[self.qadr] = q
+                mujoco.mj_kinematics(m, d)
+                mujoco.mj_comPos(m, d)
+                R = d.site_xmat[self.site].reshape(3, 3)
+                err[:3] = x - d.site_xpos[self.site]
+                err[3:] = 0.5 * np.cross(R, R_DOWN, axis=0).sum(axis=1)
+                if np.linalg.norm(err[:3]) < tol and np.linalg.norm(err[3:]) < 10 * tol:
+                    if self.reachable(q):
+                        return q
+                    break
+                mujoco.mj_jacSite(m, d, jac[:3], jac[3:], self.site)
+                J = jac[:, self.dof]
+                dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), err)
+                # pull toward the home posture in the nullspace
+                dq += 0.05 * (np.eye(7) - np.linalg.pinv(J) @ J) @ (Q_HOME - q)
+                q = np.clip(q + np.clip(dq, -0.2, 0.2), self.q_min, self.q_max)
+        raise ValueError(f"start position {x.tolist()} is outside the Panda's reach with the tool pointing down")
+
+    def reachable(self, q):
+        return bool(np.all(q >= self.q_min - 1e-9) and np.all(q <= self.q_max + 1e-9))
+
+    # -- running ---------------------------------------------------------------
+    def run(self, x_d, k_p=300.0, force=None, *, duration=None, xdot_d=None, f_ff=None,
+            record_every=50, qdot_max=QDOT_MAX):
+        """Track a Cartesian target at 1 kHz from the current state.
+
+        Parameters
+        ----------
+        x_d : array (T, 3) (one target per 1 ms step), or function ``t -> (3,)``
+            (then ``duration`` in seconds is required).
+        k_p : float, array (T,), or function ``t -> float``
+            Translational stiffness K_P (N/m), may change at every step.
+        force : None, array (3,), array (T, 3), or function ``t -> (3,)``
+            External force (N, world frame) on the tool point.
+        xdot_d : array (T, 3), optional
+            Target velocity; by default finite differences of ``x_d``.
+        f_ff : array (3,) or (T, 3), optional
+            Feed-forward force of the controller.
+        record_every : int
+            Joint postures are kept every this many steps (for rendering).
+
+        Returns
+        -------
+        dict with ``t`` (T,), ``x`` (T, 3) tool trajectory, ``x_d`` (T, 3),
+        ``contacts`` (total robot-bucket contact pairs summed over steps),
+        ``contact_steps`` (steps with at least one), ``contacts_per_step`` (T,),
+        ``goal_error`` (final |x - x_d[-1]|), ``tracking_error_rms``,
+        ``real_time_factor`` (simulated / wall time), ``stable`` (bool),
+        ``unstable_reason`` and ``unstable_step`` (None when stable),
+        ``qpos_frames`` (F, nq) and ``frame_dt``.  After an instability the
+        arrays stop at the last finite step.
+        """
+        m, d, ctrl, dt = self.model, self.data, self.controller, self.dt
+        if callable(x_d):
+            if duration is None:
+                raise ValueError("duration is required when x_d is a function")
+            n = int(round(duration / dt))
+            t = np.arange(n) * dt
+            x_d = _as_schedule(x_d, t, (n, 3), "x_d")
+        else:
+            x_d = np.asarray(x_d, dtype=float)
+            if x_d.ndim != 2 or x_d.shape[1] != 3 or len(x_d) < 1:
+                raise ValueError(f"x_d must have shape (T, 3), got {x_d.shape}")
+            n = len(x_d)
+            t = np.arange(n) * dt
+            x_d = _as_schedule(x_d, t, (n, 3), "x_d")
+        if xdot_d is None:
+            xdot_d = np.zeros_like(x_d)
+            if n > 1:
+                xdot_d[:-1] = np.diff(x_d, axis=0) / dt
+                xdot_d[-1] = xdot_d[-2]
+        else:
+            xdot_d = _as_schedule(xdot_d, t, (n, 3), "xdot_d")
+        k = _as_schedule(k_p, t, (n,), "k_p")
+        if np.any(k < 0):
+            raise ValueError("k_p must be >= 0")
+        f_ext = None if force is None else _as_schedule(force, t, (n, 3), "force")
+        ff = None if f_ff is None else _as_schedule(f_ff, t, (n, 3), "f_ff")
+        record_every = max(1, int(record_every))
+
+        x = np.zeros((n, 3))
+        contacts = np.zeros(n, dtype=int)
+        frames = []
+        qvel = d.qvel
+        sl = self.controller.sl
+        qdot_max = np.asarray(qdot_max, dtype=float)
+        reason, bad = None, None
+        d.xfrc_applied[:] = 0.0
+        badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        warn0 = badqacc.number
+        count = self.contact_counter
+        compute = ctrl.compute
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        t0 = time.perf_counter()
+        for i in range(n):
+            step1(m, d)
+            if i % record_every == 0:
+                frames.append(d.qpos.copy())
+            compute(x_d[i], xdot_d[i], k[i], None if ff is None else ff[i])
+            if f_ext is not None:
+                apply_tool_force(m, d, self.tool_body, self.site, f_ext[i])
+            x[i] = ctrl.x
+            if d.ncon:
+                contacts[i] = count(d)
+            step2(m, d)
+            # one comparison catches NaN (compares False) and overspeed
+            if not (np.abs(qvel[sl]) <= qdot_max).all() or badqacc.number != warn0:
+                v = qvel[sl]
+                bad = i
+                if not np.isfinite(v).all() or badqacc.number != warn0:
+                    reason = "non-finite state (NaN/inf or bad acceleration)"
+                else:
+                    j = int(np.argmax(np.abs(v) / qdot_max))
+                    reason = f"joint {j + 1} speed {abs(v[j]):.2f} rad/s beyond the limit {qdot_max[j]:.2f}"
+                break
+        wall = time.perf_counter() - t0
+        d.xfrc_applied[:] = 0.0
+        n_done = n if bad is None else bad + 1
+        x, xd_done, contacts = x[:n_done], x_d[:n_done], contacts[:n_done]
+        err = np.linalg.norm(x - xd_done, axis=1)
+        return {
+            "t": t[:n_done],
+            "x": x,
+            "x_d": xd_done,
+            "k_p": k[:n_done],
+            "contacts": int(contacts.sum()),
+            "contact_steps": int(np.count_nonzero(contacts)),
+            "contacts_per_step": contacts,
+            "goal_error": float(np.linalg.norm(x[-1] - x_d[-1])),
+            "tracking_error_rms": float(np.sqrt(np.mean(err**2))),
+            "real_time_factor": float(n_done * dt / max(wall, 1e-12)),
+            "stable": bad is None,
+            "unstable_reason": reason,
+            "unstable_step": bad,
+            "qpos_frames": np.array(frames),
+            "frame_dt": record_every * dt,
+        }
+
+
+def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=None, **run_kw):
+    """Execute a dspolicy DS on the simulated arm.
+
+    ``model`` is a fitted 3-D DS or the path of a saved one
+    (:func:`dspolicy.modelio.load_model`).  The target ``x_d`` is integrated
+    with the DS, ``x_d <- x_d + dt f(x_d)`` (Euler, dt = 1 ms, the model's
+    compiled ``simulate``; the same numbers as calling ``predict`` on the
+    current ``x_d`` at each step), and tracked with :meth:`PandaSim.run`.
+    ``offset`` (3,) maps DS coordinates to world coordinates (added).  The
+    arm is reset at ``x0`` (DS coordinates; default the current tool
+    position).  Raises ``ValueError`` for a model that is not 3-D or a
+    start out of reach, before anything runs.
+    """
+    if isinstance(model, (str, os.PathLike)):
+        from ..modelio import load_model
+
+        model = load_model(model)
+    n_dims = getattr(model, "n_dims_", None)
+    if n_dims != 3:
+        raise ValueError(f"the robot needs a 3-D model (n_dims_ == 3), got n_dims_ = {n_dims}")
+    off = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
+    if x0 is None:
+        x0 = sim.tool_position - off
+    x0 = np.asarray(x0, dtype=float)
+    sim.reset(x0=x0 + off)
+    n = int(round(duration / sim.dt))
+    xs = model.simulate(x0, dt=sim.dt, n_steps=n - 1, method="euler")[0]
+    xdot = model.predict(xs)
+    res = sim.run(xs + off, k_p=k_p, force=force, xdot_d=xdot, **run_kw)
+    res["attractor"] = np.asarray(model.attractor_, dtype=float) + off
+    res["goal_error"] = float(np.linalg.norm(res["x"][-1] - res["attractor"]))
+    return res

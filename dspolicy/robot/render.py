@@ -1,0 +1,75 @@
+"""Headless rendering of a :meth:`PandaSim.run` result: PNG frames and a GIF.
+
+Set ``MUJOCO_GL=egl`` (or ``osmesa``) before MuJoCo is first imported for
+headless rendering; :func:`render_run` sets ``egl`` if nothing is set and
+MuJoCo is not imported yet.  Resolution and frame rate are kept modest
+(320x240, 20 fps by default) because software rendering is slow.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+if "mujoco" not in sys.modules:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _camera():
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = [0.3, 0.0, 0.2]
+    cam.distance = 1.9
+    cam.azimuth = 135.0
+    cam.elevation = -25.0
+    return cam
+
+
+def render_frames(sim, qpos_frames, *, width=320, height=240, camera=None):
+    """RGB frames (F, height, width, 3) uint8 of the given joint postures."""
+    m = sim.model
+    d = mujoco.MjData(m)
+    cam = _camera() if camera is None else camera
+    out = []
+    renderer = mujoco.Renderer(m, height=height, width=width)
+    try:
+        for q in qpos_frames:
+            d.qpos[:] = q
+            mujoco.mj_forward(m, d)
+            renderer.update_scene(d, camera=cam)
+            out.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    return np.array(out)
+
+
+def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True, gif=True, name="run"):
+    """Write PNG frames and a GIF of a run to ``out_dir``; returns the written paths.
+
+    Frames are taken from ``result["qpos_frames"]`` (recorded every
+    ``frame_dt`` seconds) and subsampled to ``fps``.
+    """
+    from PIL import Image
+
+    os.makedirs(out_dir, exist_ok=True)
+    qf = np.asarray(result["qpos_frames"])
+    stride = max(1, int(round(1.0 / (fps * result["frame_dt"]))))
+    qf = qf[::stride]
+    if len(qf) == 0:
+        raise ValueError("the result has no recorded frames")
+    frames = render_frames(sim, qf, width=width, height=height)
+    paths = {"png": [], "gif": None}
+    if png:
+        for i, f in enumerate(frames):
+            p = os.path.join(out_dir, f"{name}_{i:04d}.png")
+            Image.fromarray(f).save(p)
+            paths["png"].append(p)
+    if gif:
+        p = os.path.join(out_dir, f"{name}.gif")
+        imgs = [Image.fromarray(f) for f in frames]
+        imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+        paths["gif"] = p
+    return paths
