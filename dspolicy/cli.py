@@ -129,6 +129,19 @@ def build_parser():
     p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
     p.add_argument("--out", default=None, help="output directory (default: runs/compare-<name>)")
 
+    p = sub.add_parser("simulate", help="execute a 3-D DS on the simulated Panda (MuJoCo)")
+    p.add_argument("--robot", choices=["panda"], default="panda")
+    p.add_argument("--model", required=True, help="a 3-D model JSON (fit / improve output)")
+    p.add_argument("--scene", choices=["bucket", "empty"], default="bucket")
+    p.add_argument("--start", action="append", default=None, metavar="X,Y,Z",
+                   help="a start of the tool (m), repeatable (default for --scene bucket: the 5 demo starts)")
+    p.add_argument("--via", action="append", default=None, metavar="X,Y,Z", help="a via-point to report, repeatable")
+    p.add_argument("--duration", type=float, default=5.0, help="seconds per start (default: %(default)s)")
+    p.add_argument("--k-p", type=float, default=1000.0, help="Cartesian stiffness in N/m (default: %(default)s)")
+    p.add_argument("--force", default=None, metavar="FX,FY,FZ", help="constant external force on the tool (N)")
+    p.add_argument("--render", default=None, metavar="PATH", help="write a GIF (and PNG frames) of the first start")
+    p.add_argument("--out", default="runs/simulate", help="directory for result.json (default: %(default)s)")
+
     p = sub.add_parser("demo", help="the main job on built-in data")
     p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
     p.add_argument("--shape", default="GShape", help="LASA shape to learn (default: %(default)s)")
@@ -427,6 +440,83 @@ def cmd_compare(args):
     return 0
 
 
+def _vector3(text, what):
+    try:
+        v = np.array([float(t) for t in text.split(",")])
+    except ValueError:
+        raise ValueError(f"{what}: expected three comma-separated numbers, got {text!r}") from None
+    if v.shape != (3,):
+        raise ValueError(f"{what}: expected three comma-separated numbers, got {text!r}")
+    return v
+
+
+def cmd_simulate(args):
+    from .modelio import load_model
+
+    model = load_model(args.model)
+    if model.n_dims_ != 3:
+        raise ValueError(f"the Panda needs a 3-D model; {args.model} is {model.n_dims_}-D")
+    if args.start:
+        starts = np.array([_vector3(s, "--start") for s in args.start])
+    elif args.scene == "bucket":
+        from .tasks import make_bucket_demos
+
+        starts = make_bucket_demos().positions[:, 0]
+    else:
+        raise ValueError("give at least one --start X,Y,Z")
+    vias = np.array([_vector3(v, "--via") for v in args.via]) if args.via else np.zeros((0, 3))
+    force = _vector3(args.force, "--force") if args.force else None
+    if not (args.k_p > 0):
+        raise ValueError(f"--k-p must be positive, got {args.k_p}")
+    if args.render:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must be set before MuJoCo loads
+    from .robot.panda import PandaSim, run_ds
+
+    sim = PandaSim(scene=args.scene)
+    for i, x0 in enumerate(starts):  # every start is checked before anything runs
+        try:
+            sim.ik(x0)
+        except ValueError as exc:
+            raise ValueError(f"start {i} {np.round(x0, 3).tolist()}: {exc}") from None
+    runs, first = [], None
+    print(f"simulating {args.model} on the Panda ({args.scene} scene): {len(starts)} start(s), "
+          f"{args.duration:g} s each, K_P = {args.k_p:g} N/m")
+    for i, x0 in enumerate(starts):
+        res = run_ds(sim, model, x0, duration=args.duration, k_p=args.k_p, force=force)
+        via_err = [float(np.min(np.linalg.norm(res["x"] - v, axis=1))) for v in vias]
+        runs.append({"start": x0.tolist(), "contacts": int(res["contacts"]), "goal_error": float(res["goal_error"]),
+                     "via_point_errors": via_err, "tracking_error_rms": float(res["tracking_error_rms"]),
+                     "real_time_factor": float(res["real_time_factor"]), "stable": bool(res["stable"]),
+                     "unstable_reason": res.get("unstable_reason")})
+        print(f"  start {i}: contacts {runs[-1]['contacts']}, goal error {runs[-1]['goal_error']:.4f} m, "
+              f"tracking rms {runs[-1]['tracking_error_rms']:.4f} m, {runs[-1]['real_time_factor']:.1f}x real time"
+              f"{'' if res['stable'] else ', UNSTABLE: ' + str(res.get('unstable_reason'))}")
+        if first is None:
+            first = res
+    result = {
+        "robot": args.robot, "scene": args.scene, "model": args.model, "k_p": args.k_p,
+        "force": None if force is None else force.tolist(),
+        "contacts": int(sum(r["contacts"] for r in runs)),
+        "goal_error": float(max(r["goal_error"] for r in runs)),
+        "via_point_errors": [float(max(r["via_point_errors"][j] for r in runs)) for j in range(len(vias))],
+        "tracking_error_rms": float(max(r["tracking_error_rms"] for r in runs)),
+        "real_time_factor": float(np.median([r["real_time_factor"] for r in runs])),
+        "stable": all(r["stable"] for r in runs),
+        "runs": runs,
+    }
+    os.makedirs(args.out, exist_ok=True)
+    _write_json(os.path.join(args.out, "result.json"), result)
+    if args.render:
+        from .robot.render import render_run
+
+        out_dir = args.render if not args.render.endswith(".gif") else os.path.dirname(args.render) or "."
+        name = os.path.splitext(os.path.basename(args.render))[0] if args.render.endswith(".gif") else "run"
+        paths = render_run(sim, first, out_dir, fps=10, name=name)
+        print(f"wrote {paths['gif']}")
+    print(f"wrote {args.out}/result.json: contacts {result['contacts']}, goal error {result['goal_error']:.4f} m")
+    return 0
+
+
 def cmd_demo(args):
     from .data import load_lasa
     from .improve import ImprovementRun
@@ -471,7 +561,7 @@ def main(argv=None):
     from .exceptions import DSPolicyError
 
     handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo, "improve": cmd_improve,
-                "compare": cmd_compare}
+                "compare": cmd_compare, "simulate": cmd_simulate}
     try:
         if args.command == "benchmark":
             return cmd_benchmark_lasa(args)
