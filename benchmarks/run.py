@@ -126,7 +126,24 @@ def bench_coco():
     return _write("coco", bench_coco.run())
 
 
-BENCHMARKS = {"gradient": bench_gradient, "rollouts": bench_rollouts, "lasa": bench_lasa, "coco": bench_coco}
+def bench_robot():
+    """Real-time factor of the simulated Panda with the 1 kHz impedance controller (one core)."""
+    sys.path.insert(0, HERE)
+    import bench_robot
+
+    return _write("robot", bench_robot.run())
+
+
+def bench_stiffness():
+    """The stiffness-learning experiment on the point mass (docs/stiffness.md)."""
+    sys.path.insert(0, HERE)
+    import bench_stiffness
+
+    return _write("stiffness", bench_stiffness.run())
+
+
+BENCHMARKS = {"gradient": bench_gradient, "rollouts": bench_rollouts, "lasa": bench_lasa, "coco": bench_coco,
+              "robot": bench_robot, "stiffness": bench_stiffness}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(BENCHMARKS)
