@@ -139,7 +139,7 @@ def bench_stiffness():
     sys.path.insert(0, HERE)
     import bench_stiffness
 
-    return _write("stiffness", bench_stiffness.run())
+    return _write("stiffness", bench_stiffness._jsonable(bench_stiffness.run()))
 
 
 BENCHMARKS = {"gradient": bench_gradient, "rollouts": bench_rollouts, "lasa": bench_lasa, "coco": bench_coco,
