@@ -27,7 +27,6 @@ import time
 import numpy as np
 
 from .costs import COMPONENTS
-from .policy import DSPolicy
 
 logger = logging.getLogger(__name__)
 
@@ -91,7 +90,7 @@ class ImprovementRun:
         if updates is not None:
             o["updates"] = int(updates)
         self.settings = o
-        self.policy = DSPolicy.from_model(task.model, mode=o["exploration"])
+        self.policy = task.make_policy(o["exploration"])
         self.rollouts = task.make_rollouts(self.policy)
         theta0 = self.policy.theta0
         scale = float(np.sqrt(np.mean(theta0**2))) or 1.0

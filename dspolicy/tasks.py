@@ -58,9 +58,9 @@ class ConfigError(DSPolicyError):
 
 DEFAULTS = {
     "model": {"source": None, "path": None, "n_components": 5, "objective": "mse", "subsample": 1,
-              "demos": None, "eps": 1e-3, "random_state": 0},
+              "demos": None, "eps": 1e-3, "random_state": 0, "scale": 1.0},
     "task": {"starts": "demos", "dt": 0.01, "n_steps": 1000, "via_points": [], "obstacles": [],
-             "success": {"via_point_tol": 0.01, "goal_tol": 0.01}, "test_starts": None},
+             "success": {"via_point_tol": 0.01, "goal_tol": 0.01}, "test_starts": None, "impedance": None},
     "cost": {},
     "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
                   "seed": 0},
@@ -140,6 +140,26 @@ PRESETS = {
                       "seed": 0},
     },
 }
+
+
+# Section VI-B: stiffness learning under F_ext = [0, 8] N (dspolicy.impedance; docs/stiffness.md).
+# LASA Sine is fitted in mm and scaled to metres (model.scale = 1e-3); the via-points lie on the
+# mean demonstration at 20/40/60/80 % of its length; squared position errors weigh 1e6 (mm^2).
+PRESETS["stiffness"] = {
+    "model": {"source": "lasa:Sine", "n_components": 5, "objective": "mse", "subsample": 2,
+              "demos": [0, 1, 2, 3], "scale": 1e-3},
+    "task": {"starts": [[-0.04689, 0.00112]], "dt": 0.001, "n_steps": 7000,
+             "via_points": [[-0.039524, 0.016497], [-0.029750, 0.001720], [-0.016855, -0.002843],
+                            [-0.004689, 0.010236]],
+             "success": {"via_point_tol": 0.01, "goal_tol": 0.01},
+             "impedance": {"k_bounds": [100.0, 20000.0], "mass": 1.0, "damping": "unit", "force": [0.0, 8.0]}},
+    "cost": {"terminal": 1e6, "via_point": 1e6, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6,
+             "stiffness": 2e-4},
+    "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 100,
+                  "seed": 0},
+}
+
+IMPEDANCE_FIELDS = ("k_bounds", "k0", "mass", "damping", "force", "feedforward")
 
 
 def preset(name):
@@ -232,6 +252,7 @@ class Task:
     obstacles: list
     weights: object
     user_costs: object = None
+    stiffness_weight: float = 0.0
 
     @property
     def d(self):
@@ -257,11 +278,36 @@ class Task:
     def optimizer_settings(self):
         return dict(self.config["optimizer"])
 
+    @property
+    def impedance(self):
+        return self.config["task"].get("impedance")
+
+    def make_policy(self, exploration):
+        """The improvable policy: motion only, or motion and stiffness (60) with ``task.impedance``."""
+        from .policy import DSPolicy
+
+        imp = self.impedance
+        if imp is None:
+            return DSPolicy.from_model(self.model, mode=exploration)
+        from .impedance import stiffness_policy
+
+        return stiffness_policy(self.model, imp["k_bounds"], imp.get("k0"), exploration=exploration)
+
     def make_rollouts(self, policy, starts=None):
+        t = self.config["task"]
+        starts = self.starts if starts is None else starts
+        imp = self.impedance
+        if imp is not None:
+            from .impedance import ImpedanceRollouts
+
+            return ImpedanceRollouts(policy, starts, dt=t["dt"], n_steps=t["n_steps"], force=imp.get("force"),
+                                     k_bounds=imp["k_bounds"], mass=imp.get("mass", 1.0),
+                                     damping=imp.get("damping", "unit"), via_points=self.via_points,
+                                     weights=self.weights, stiffness_weight=self.stiffness_weight,
+                                     feedforward=imp.get("feedforward", "none"))
         from .rollout import Rollouts
 
-        t = self.config["task"]
-        return Rollouts(policy, self.starts if starts is None else starts, dt=t["dt"], n_steps=t["n_steps"],
+        return Rollouts(policy, starts, dt=t["dt"], n_steps=t["n_steps"],
                         obstacles=self.obstacles, via_points=self.via_points, weights=self.weights,
                         user_costs=self.user_costs)
 
@@ -300,10 +346,31 @@ def build_task(doc, *, fit_progress=None, user_costs=None):
     if not (isinstance(o["sigma0"], (int, float)) and o["sigma0"] > 0):
         raise ConfigError(f"optimizer.sigma0: must be a positive number, got {o['sigma0']!r}")
     # -- cost --
+    cost = dict(cfg["cost"])
+    stiffness_weight = cost.pop("stiffness", 2e-4 if t.get("impedance") else 0.0)
+    if not (isinstance(stiffness_weight, (int, float)) and stiffness_weight >= 0):
+        raise ConfigError(f"cost.stiffness: must be a number >= 0, got {stiffness_weight!r}")
+    if stiffness_weight and not t.get("impedance"):
+        raise ConfigError("cost.stiffness: only meaningful with a task.impedance section")
     try:
-        weights = CostWeights.from_dict(cfg["cost"])
+        weights = CostWeights.from_dict(cost)
     except ValueError as exc:
         raise ConfigError(f"cost: {exc}") from None
+    imp = t.get("impedance")
+    if imp is not None:
+        from .impedance import check_k_bounds
+
+        if not isinstance(imp, dict):
+            raise ConfigError("task.impedance: must be a table")
+        unknown = sorted(set(imp) - set(IMPEDANCE_FIELDS))
+        if unknown:
+            raise ConfigError(f"task.impedance: unknown field(s) {unknown}; expected {list(IMPEDANCE_FIELDS)}")
+        if "k_bounds" not in imp:
+            raise ConfigError("task.impedance.k_bounds: required, e.g. [100, 2000] (N/m)")
+        try:
+            check_k_bounds(imp["k_bounds"])
+        except ValueError as exc:
+            raise ConfigError(f"task.impedance.k_bounds: {exc}") from None
     # -- task numbers --
     if not (isinstance(t["dt"], (int, float)) and t["dt"] > 0):
         raise ConfigError(f"task.dt: must be a positive number, got {t['dt']!r}")
@@ -320,6 +387,10 @@ def build_task(doc, *, fit_progress=None, user_costs=None):
     # -- model --
     model, demos = _resolve_model(m, fit_progress)
     d = model.n_dims_
+    if imp is not None and imp.get("force") is not None:
+        f = imp["force"]
+        if isinstance(f, (list, tuple)) and all(isinstance(v, (int, float)) for v in f) and len(f) != d:
+            raise ConfigError(f"task.impedance.force: has {len(f)} entries, the model is {d}-D")
     # -- geometry --
     starts = _starts(t["starts"], d, demos, "task.starts")
     if len(starts) == 0:
@@ -337,7 +408,8 @@ def build_task(doc, *, fit_progress=None, user_costs=None):
         check_free(obstacles, np.vstack([starts, test_starts, model.attractor_[None]]), names)
     except ValueError as exc:
         raise ConfigError(f"task.obstacles: {exc}") from None
-    return Task(cfg, model, demos, starts, test_starts, via, obstacles, weights, user_costs)
+    return Task(cfg, model, demos, starts, test_starts, via, obstacles, weights, user_costs,
+                float(stiffness_weight))
 
 
 def _starts(spec, d, demos, field):
@@ -396,4 +468,36 @@ def _resolve_model(m, fit_progress=None):
         fit_progress(f"fitting StableDS (K={m['n_components']}, {m['objective']}) on {demos.name}")
     model = StableDS(m["n_components"], objective=m["objective"], eps=m["eps"],
                      random_state=m["random_state"]).fit(demos)
+    scale = m.get("scale", 1.0)
+    if not (isinstance(scale, (int, float)) and scale > 0):
+        raise ConfigError(f"model.scale: must be a positive number, got {scale!r}")
+    if scale != 1.0:
+        model, demos = scale_model(model, scale), _scale_demos(demos, scale)
     return model, demos
+
+
+def scale_model(model, s):
+    """A copy of ``model`` in units scaled by ``s`` (e.g. 1e-3 for mm -> m).
+
+    Positions and velocities scale by ``s``; every ``A_k`` is unchanged, so
+    (41) and the margin are preserved.
+    """
+    import copy as _copy
+
+    out = _copy.deepcopy(model)
+    out.means_x_ = model.means_x_ * s
+    out.covariances_x_ = model.covariances_x_ * s**2
+    out.attractor_ = model.attractor_ * s
+    out.b_ = model.b_ * s
+    if hasattr(model, "means_"):
+        out.means_ = model.means_ * s
+        out.covariances_ = model.covariances_ * s**2
+    return out
+
+
+def _scale_demos(demos, s):
+    from .data import Demonstrations
+
+    return Demonstrations(np.asarray(demos.positions) * s, np.asarray(demos.velocities) * s,
+                          times=np.asarray(demos.times), goal=np.asarray(demos.goal) * s, name=demos.name,
+                          lengths=np.asarray(demos.lengths))

@@ -164,3 +164,35 @@ def test_user_defined_cost_is_reported_by_name():
     task = build_task(preset("viapoint"), user_costs={"path_length": detour})
     res = ImprovementRun(task, None, updates=2).run()
     assert "path_length" in res["components"] and res["components"]["path_length"] > 0
+
+
+def test_example_stiffness_config_is_the_preset():
+    import os
+
+    from dspolicy.tasks import load_config
+
+    path = os.path.join(os.path.dirname(__file__), "..", "examples", "stiffness.toml")
+    assert load_config(path) == preset("stiffness")
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"k_bounds": [0.0, 100.0]}, "task.impedance.k_bounds"),
+    ({"k_bounds": [500.0, 100.0]}, "task.impedance.k_bounds"),
+    ({"force": [0.0, 8.0, 1.0]}, "task.impedance.force"),
+    ({"stiff": 1}, "task.impedance"),
+])
+def test_bad_impedance_configs_name_the_field(change, field):
+    doc = preset("stiffness")
+    doc["task"]["impedance"].update(change)
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        build_task(doc)
+
+
+def test_stiffness_task_runs_with_stable_motion_and_bounded_stiffness():
+    task = build_task(preset("stiffness"))
+    run = ImprovementRun(task, None, updates=3)
+    res = run.run()
+    assert res["unstable"] == 0
+    assert "stiffness" in res["components"] and res["components"]["stiffness"] > 0
+    k = run.rollouts.stiffness_profiles(run.optimizer.mean[None])
+    assert np.all(k >= 100.0) and np.all(k <= 20000.0)

@@ -54,6 +54,13 @@ Q_HOME = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, 0.0, 0.0])
 R_DOWN = np.diag([1.0, -1.0, -1.0])
 SHOULDER = np.array([0.0, 0.0, 0.333])
 ARM_PREFIX = "panda/"
+#: The tool point (``tool="fingertip"``, the default): the centre of the tips
+#: of the closed fingers, on the hand's axis this far (m) from the link-7
+#: frame; the lowest point of the finger collision capsules (measured).  The
+#: package's ``end_effector`` site (``tool="end_effector"``) is at 0.21 m,
+#: about 5 cm above the fingertips, inside the fingers.
+FINGERTIP_Z = 0.2597
+TOOLS = {"fingertip": "fingertip", "end_effector": "end_effector"}
 
 
 def panda_asset_dir():
@@ -101,6 +108,9 @@ def load_panda_spec(*, damping=0.1, frictionloss=0.1, armature=0.1):
         if arm == 5:
             joint.range = [q_lo[5], q_hi[5]]
         arm += 1
+    ee = next(site for site in spec.sites if site.name == "end_effector")
+    ee.parent.add_site(name="fingertip", pos=[0.0, 0.0, FINGERTIP_Z], quat=list(ee.quat), size=[0.005, 0, 0],
+                       rgba=[0.1, 0.8, 0.1, 1.0], group=3)
     spec.option.timestep = DT
     spec.nuser_actuator = -1
     return spec
@@ -131,10 +141,24 @@ def _in_arm(geom):
     return False
 
 
-def build_spec(scene="bucket", **joint_kw):
-    """Our scene with the Panda attached at the origin; ``scene`` is ``"bucket"`` or ``"empty"``."""
+def _as_base(base):
+    b = np.zeros(3) if base is None else np.asarray(base, dtype=float)
+    if b.shape != (3,) or not np.all(np.isfinite(b)):
+        raise ValueError(f"base must be a finite 3-vector, got {base!r}")
+    if abs(b[2]) > 1e-12:
+        raise ValueError("the robot base stands on the table: base[2] must be 0")
+    return b
+
+
+def build_spec(scene="bucket", base=None, **joint_kw):
+    """Our scene with the Panda attached at ``base`` (default the origin); ``scene`` is ``"bucket"`` or ``"empty"``.
+
+    The table is extended behind the robot when the base is moved beyond its
+    back edge (x = -0.3).
+    """
     if scene not in ("bucket", "empty"):
         raise ValueError(f"scene must be 'bucket' or 'empty', got {scene!r}")
+    base = _as_base(base)
     spec = mujoco.MjSpec()
     spec.modelname = f"panda_{scene}"
     spec.option.timestep = DT
@@ -146,16 +170,18 @@ def build_spec(scene="bucket", **joint_kw):
     wb.add_light(pos=[-0.5, 0.8, 2.0], dir=[0.4, -0.4, -1], diffuse=[0.4, 0.4, 0.4])
     wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1],
                 pos=[0, 0, -TABLE_HEIGHT], rgba=[0.25, 0.3, 0.35, 1])
-    wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.65, 0.6, 0.02],
-                pos=[0.35, 0, -0.02], rgba=[0.55, 0.5, 0.45, 1])
-    for sx in (-0.25, 0.95):
-        for sy in (-0.55, 0.55):
+    x_lo = min(-0.3, base[0] - 0.2)
+    y_half = max(0.6, abs(base[1]) + 0.2)
+    wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[(1.0 - x_lo) / 2, y_half, 0.02],
+                pos=[(1.0 + x_lo) / 2, 0, -0.02], rgba=[0.55, 0.5, 0.45, 1])
+    for sx in (x_lo + 0.05, 0.95):
+        for sy in (-(y_half - 0.05), y_half - 0.05):
             wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, (TABLE_HEIGHT - 0.04) / 2],
                         pos=[sx, sy, -0.04 - (TABLE_HEIGHT - 0.04) / 2], rgba=[0.4, 0.35, 0.3, 1])
     if scene == "bucket":
         _add_bucket(spec)
     panda = load_panda_spec(**joint_kw)
-    frame = wb.add_frame(pos=[0, 0, 0])
+    frame = wb.add_frame(pos=base.tolist())
     spec.attach(panda, frame=frame, prefix=ARM_PREFIX)
     # contact filter: robot geoms (contype 2, conaffinity 0) touch the scene
     # (contype 1, conaffinity 1|2) but not each other (no self-collision)
@@ -202,16 +228,30 @@ class PandaSim:
         stiffness checks.
     k_rot, k_null, zeta : float
         Controller settings, see :class:`ImpedanceController`.
+    base : array (3,), optional
+        Position of the robot base (``panda0_link0``) in world (= task)
+        coordinates, on the table (``base[2] == 0``); default the origin.
+        The scene (table, bucket at :data:`BUCKET_CENTER`) does not move, so
+        task coordinates stay world coordinates.
+    tool : {"fingertip", "end_effector"}
+        The controlled tool point: ``"fingertip"`` (default), the centre of
+        the tips of the closed fingers, the point that goes into the bucket;
+        ``"end_effector"``, the package's site 5 cm higher, between the fingers.
     """
 
     def __init__(self, scene="bucket", *, damping=0.1, frictionloss=0.1, armature=0.1,
-                 k_rot=60.0, k_null=10.0, zeta=1.0):
+                 k_rot=60.0, k_null=10.0, zeta=1.0, base=None, tool="fingertip"):
+        if tool not in TOOLS:
+            raise ValueError(f"tool must be one of {sorted(TOOLS)}, got {tool!r}")
         self.scene = scene
-        self.spec = build_spec(scene, damping=damping, frictionloss=frictionloss, armature=armature)
+        self.base = _as_base(base)
+        self.tool = tool
+        self.spec = build_spec(scene, base=self.base, damping=damping, frictionloss=frictionloss,
+                               armature=armature)
         self.model = m = self.spec.compile()
         self.data = mujoco.MjData(m)
         self.dt = m.opt.timestep
-        self.site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, ARM_PREFIX + "end_effector")
+        self.site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, ARM_PREFIX + TOOLS[tool])
         self.tool_body = int(m.site_bodyid[self.site])
         joints = [j for j in range(m.njnt) if m.joint(j).name.startswith(ARM_PREFIX)]
         self.qadr = np.array([m.jnt_qposadr[j] for j in joints])
@@ -257,7 +297,7 @@ class PandaSim:
         x = np.asarray(x, dtype=float)
         if x.shape != (3,) or not np.all(np.isfinite(x)):
             raise ValueError(f"start position must be a finite 3-vector, got {x!r}")
-        if np.linalg.norm(x - SHOULDER) > 0.95 or x[2] < 0.02:
+        if np.linalg.norm(x - self.base - SHOULDER) > 0.95 or x[2] < 0.02:
             raise ValueError(f"start position {x.tolist()} is outside the Panda's reach "
                              "(too far from the shoulder or below the table)")
         m = self.model
@@ -408,19 +448,27 @@ class PandaSim:
         }
 
 
-def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=None, **run_kw):
+def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=None, time_scale=1.0, **run_kw):
     """Execute a dspolicy DS on the simulated arm.
 
     ``model`` is a fitted 3-D DS or the path of a saved one
     (:func:`dspolicy.modelio.load_model`).  The target ``x_d`` is integrated
-    with the DS, ``x_d <- x_d + dt f(x_d)`` (Euler, dt = 1 ms, the model's
-    compiled ``simulate``; the same numbers as calling ``predict`` on the
-    current ``x_d`` at each step), and tracked with :meth:`PandaSim.run`.
-    ``offset`` (3,) maps DS coordinates to world coordinates (added).  The
-    arm is reset at ``x0`` (DS coordinates; default the current tool
-    position).  Raises ``ValueError`` for a model that is not 3-D or a
-    start out of reach, before anything runs.
+    with the DS, ``x_d <- x_d + dt s f(x_d)`` (Euler, dt = 1 ms, the model's
+    compiled ``simulate`` with step ``s dt``; the same numbers as calling
+    ``predict`` on the current ``x_d`` at each step), and tracked with
+    :meth:`PandaSim.run` (``xdot_d = s f(x_d)``).  ``time_scale`` ``s`` in
+    (0, 1] slows the reproduction down by ``1/s`` without changing its path
+    (the same points, visited ``1/s`` times later; the DS's speeds scaled by
+    ``s``), to keep the joint speeds within the Panda's limits; give a
+    ``duration`` about ``1/s`` times longer.  ``offset`` (3,) maps DS
+    coordinates to world coordinates (added).  The arm is reset at ``x0``
+    (DS coordinates; default the current tool position).  Raises
+    ``ValueError`` for a model that is not 3-D, a ``time_scale`` outside
+    (0, 1] or a start out of reach, before anything runs.
     """
+    s = float(time_scale)
+    if not (0.0 < s <= 1.0):
+        raise ValueError(f"time_scale must be in (0, 1], got {time_scale!r}")
     if isinstance(model, (str, os.PathLike)):
         from ..modelio import load_model
 
@@ -434,9 +482,10 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     x0 = np.asarray(x0, dtype=float)
     sim.reset(x0=x0 + off)
     n = int(round(duration / sim.dt))
-    xs = model.simulate(x0, dt=sim.dt, n_steps=n - 1, method="euler")[0]
-    xdot = model.predict(xs)
+    xs = model.simulate(x0, dt=s * sim.dt, n_steps=n - 1, method="euler")[0]
+    xdot = s * model.predict(xs)
     res = sim.run(xs + off, k_p=k_p, force=force, xdot_d=xdot, **run_kw)
+    res["time_scale"] = s
     res["attractor"] = np.asarray(model.attractor_, dtype=float) + off
     res["goal_error"] = float(np.linalg.norm(res["x"][-1] - res["attractor"]))
     return res
