@@ -163,3 +163,49 @@ def test_render_writes_png(sim_bucket, tmp_path):
 def test_import_dspolicy_does_not_import_mujoco():
     code = "import sys, dspolicy; assert 'mujoco' not in sys.modules, 'mujoco imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_base_option_makes_a_near_start_reachable():
+    near = [0.128, -0.063, 0.224]  # first demo start of the bucket task: too close to a base at the origin
+    with pytest.raises(ValueError, match="reach"):
+        PandaSim("empty").reset(x0=near)
+    sim = PandaSim("empty", base=[-0.25, 0.0, 0.0])
+    sim.reset(x0=near)
+    assert np.linalg.norm(sim.tool_position - near) < 1e-3
+    assert np.allclose(sim.base, [-0.25, 0, 0])
+    # the base really moved: link0 sits at base, the bucket task's goal is reachable too
+    link0 = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, "panda/panda0_link0")
+    assert np.allclose(sim.data.xpos[link0], [-0.25, 0, 0])
+    sim.reset(x0=[0.5, 0.0, 0.03])
+    with pytest.raises(ValueError, match="base"):
+        PandaSim("empty", base=[0.0, 0.0, 0.1])
+
+
+def test_tool_point_is_the_fingertip_centre(sim_bucket):
+    m, d = sim_bucket.model, sim_bucket.data
+    sim_bucket.reset(x0=X0)
+    mujoco.mj_forward(m, d)
+    tip = sim_bucket.tool_position
+    lowest = np.inf
+    for g in range(m.ngeom):
+        if "finger" in m.body(m.geom_bodyid[g]).name and m.geom_contype[g] and m.geom_type[g] == 3:
+            R, p, s = d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g], m.geom_size[g]
+            lowest = min(lowest, min(p[2] + R[2, 2] * s[1], p[2] - R[2, 2] * s[1]) - s[0])
+    assert abs(lowest - tip[2]) < 2e-3  # the tool point is at the tips of the fingers
+    assert PandaSim("empty", tool="end_effector").tool == "end_effector"
+
+
+def test_time_scale_keeps_the_path_and_slows_down(sim_bucket, tmp_path):
+    goal = [0.4, 0.1, 0.4]
+    path = linear_ds_file(tmp_path / "ds3.json", 3, goal)
+    fast = run_ds(sim_bucket, path, x0=X0, duration=1.0, k_p=800.0)
+    slow = run_ds(sim_bucket, path, x0=X0, duration=2.0, k_p=800.0, time_scale=0.5)
+    assert fast["stable"] and slow["stable"]
+    assert slow["time_scale"] == 0.5 and len(slow["x_d"]) == 2 * len(fast["x_d"])
+    # the same points, visited twice as late
+    assert np.abs(slow["x_d"][::2] - fast["x_d"]).max() < 1e-3
+    v_fast = np.linalg.norm(np.diff(fast["x_d"], axis=0), axis=1).max()
+    v_slow = np.linalg.norm(np.diff(slow["x_d"], axis=0), axis=1).max()
+    assert v_slow == pytest.approx(0.5 * v_fast, rel=0.01)
+    with pytest.raises(ValueError, match="time_scale"):
+        run_ds(sim_bucket, path, x0=X0, duration=0.1, time_scale=1.5)

@@ -183,3 +183,13 @@ class ContactCounter:
         g = data.contact.geom[: data.ncon]
         g1, g2 = g[:, 0], g[:, 1]
         return int(np.count_nonzero((self.robot[g1] & self.bucket[g2]) | (self.bucket[g1] & self.robot[g2])))
+
+    def robot_geoms_in_contact(self, data):
+        """Robot geom ids of the current robot-bucket contact pairs (one per pair)."""
+        if not self.enabled or data.ncon == 0:
+            return []
+        g = data.contact.geom[: data.ncon]
+        g1, g2 = g[:, 0], g[:, 1]
+        a = self.robot[g1] & self.bucket[g2]
+        b = self.bucket[g1] & self.robot[g2]
+        return [int(x) for x in g1[a]] + [int(x) for x in g2[b]]

@@ -355,6 +355,8 @@ class PandaSim:
         dict with ``t`` (T,), ``x`` (T, 3) tool trajectory, ``x_d`` (T, 3),
         ``contacts`` (total robot-bucket contact pairs summed over steps),
         ``contact_steps`` (steps with at least one), ``contacts_per_step`` (T,),
+        ``contact_bodies`` (robot body name -> contact pairs: which link,
+        ``panda0_link7`` = wrist and hand, ``panda0_*finger`` = fingers),
         ``goal_error`` (final |x - x_d[-1]|), ``tracking_error_rms``,
         ``real_time_factor`` (simulated / wall time), ``stable`` (bool),
         ``unstable_reason`` and ``unstable_step`` (None when stable),
@@ -400,6 +402,7 @@ class PandaSim:
         badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         warn0 = badqacc.number
         count = self.contact_counter
+        by_body = {}
         compute = ctrl.compute
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         t0 = time.perf_counter()
@@ -412,7 +415,11 @@ class PandaSim:
                 apply_tool_force(m, d, self.tool_body, self.site, f_ext[i])
             x[i] = ctrl.x
             if d.ncon:
-                contacts[i] = count(d)
+                contacts[i] = c = count(d)
+                if c:
+                    for g in count.robot_geoms_in_contact(d):
+                        b = m.geom_bodyid[g]
+                        by_body[b] = by_body.get(b, 0) + 1
             step2(m, d)
             # one comparison catches NaN (compares False) and overspeed
             if not (np.abs(qvel[sl]) <= qdot_max).all() or badqacc.number != warn0:
@@ -437,6 +444,7 @@ class PandaSim:
             "contacts": int(contacts.sum()),
             "contact_steps": int(np.count_nonzero(contacts)),
             "contacts_per_step": contacts,
+            "contact_bodies": {m.body(b).name[len(ARM_PREFIX):]: v for b, v in sorted(by_body.items())},
             "goal_error": float(np.linalg.norm(x[-1] - x_d[-1])),
             "tracking_error_rms": float(np.sqrt(np.mean(err**2))),
             "real_time_factor": float(n_done * dt / max(wall, 1e-12)),
