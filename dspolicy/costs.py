@@ -25,10 +25,13 @@ weights of ``acceleration``, ``velocity`` and ``control`` are the paper's
 ``alpha_1, alpha_2, alpha_3``.  The defaults are those of the obstacle task,
 (62): ``alpha = (1e-5, 0.1, 1e-3)``.
 
-Collision (Section VI-A; the penalty is our choice, documented here): when a
-state ``x_t`` lies inside an obstacle (``sdf < 0``) the rollout stops there:
-the state freezes at that first point inside, and no further running cost
-accrues (the command that led into the obstacle is counted).  The collision
+Collision (Section VI-A; the penalty is our choice, documented here): when
+the Euler step ``x_t -> x_{t+1}`` may touch an obstacle, the rollout stops at
+``x_{t+1}`` and no further running cost accrues (the command of that step is
+counted).  The step counts as touching when ``x_{t+1}`` is inside
+(``sdf < 0``) or when ``sdf(x_t) + sdf(x_{t+1}) < |x_{t+1} - x_t|``: a
+conservative segment test, so that a fast rollout cannot jump over a thin
+wall between two samples.  The collision
 component is ``C`` for having collided plus ``C`` times the fraction of the
 horizon left, so that among colliding rollouts, colliding later is better,
 and any collision costs at least ``C``.  ``C`` is

@@ -147,6 +147,29 @@ def _make_collide(obs_kinds, obs_params):
     return hit
 
 
+def _make_collide_segment(obs_kinds, obs_params):
+    """``hit(x0, x1)`` (N, d) x 2 -> bool (N,): the Euler step x0 -> x1 may touch an obstacle.
+
+    Checking only the sampled states lets a fast rollout jump over a thin
+    wall (a 1 cm bucket wall at 1.4 m/s and dt = 0.01 s).  The test here is
+    conservative and never misses a crossing: with the (exact, outside)
+    distances ``r0 = sdf(x0)``, ``r1 = sdf(x1)``, the segment lies in the
+    union of the two free balls when ``|x1 - x0| <= r0 + r1``; otherwise,
+    or when ``x1`` is inside, the step counts as a collision.
+    """
+
+    def hit(x0, x1):
+        L = jnp.sqrt(jnp.sum((x1 - x0) ** 2, axis=1))
+        out = jnp.zeros(x0.shape[0], dtype=bool)
+        for kind, params in zip(obs_kinds, obs_params):
+            sdf = OBSTACLE_TYPES[kind].sdf_from_params
+            r0, r1 = sdf(params, x0, jnp), sdf(params, x1, jnp)
+            out = out | (r1 < 0.0) | (r0 + r1 < L)
+        return out
+
+    return hit
+
+
 def _flatten_batch(A, x0):
     P, S = A.shape[0], x0.shape[0]
     return jnp.repeat(A, S, axis=0), jnp.tile(x0, (P, 1))
@@ -174,6 +197,7 @@ def _rollout_costs(A, x0, goal, wc, wP, wPmu, obs_params, via, dt, cw, penalty, 
     N = x.shape[0]
     f = _make_field(An, goal, wc, wP, wPmu)
     hit = _make_collide(obs_kinds, obs_params)
+    hit_step = _make_collide_segment(obs_kinds, obs_params)
     carry0 = (x, f(x), ~hit(x), jnp.zeros((4, N)))  # f(x_0) as "previous": no jump at t = 0
     if n_via:
         carry0 = carry0 + (_costs.via_sq_dists(x, via),)
@@ -185,8 +209,9 @@ def _rollout_costs(A, x0, goal, wc, wP, wPmu, obs_params, via, dt, cw, penalty, 
         speed2 = jnp.sum(v * v, axis=1)
         inc = jnp.stack([jnp.sqrt(jnp.sum(dv * dv, axis=1)), jnp.sqrt(speed2), 0.5 * speed2, jnp.ones(N)])
         sums = sums + jnp.where(alive, inc, 0.0)
-        x = jnp.where(alive[:, None], x + dt * v, x)
-        alive = alive & ~hit(x)
+        x_new = jnp.where(alive[:, None], x + dt * v, x)
+        alive = alive & ~hit_step(x, x_new)
+        x = x_new
         out = (x, v, alive, sums)
         if n_via:
             out = out + (jnp.minimum(carry[4], _costs.via_sq_dists(x, via)),)
@@ -236,13 +261,14 @@ def _rollout_paths(A, x0, goal, wc, wP, wPmu, obs_params, dt, *, n_steps, obs_ki
     An, x = _flatten_batch(A, x0)
     f = _make_field(An, goal, wc, wP, wPmu)
     hit = _make_collide(obs_kinds, obs_params)
+    hit_step = _make_collide_segment(obs_kinds, obs_params)
 
     def step(carry, t):
         x, alive = carry
         v = jnp.where(alive[:, None], f(x), 0.0)
-        x = x + dt * v
-        alive = alive & ~hit(x)
-        return (x, alive), (x, v)
+        x_new = x + dt * v
+        alive = alive & ~hit_step(x, x_new)
+        return (x_new, alive), (x_new, v)
 
     _, (xs, vs) = jax.lax.scan(step, (x, ~hit(x)), jnp.arange(n_steps))
     xs = jnp.concatenate([x[None], xs], axis=0)  # (T+1, N, d)

@@ -136,7 +136,7 @@ PRESETS = {
         # (62) with alpha = (1e-5, 0.1, 1e-3); the terminal weight is large because distances are
         # in metres: with weight 1 a policy that stalls 12 cm short of the goal costs only 0.014
         "cost": {"terminal": 1000.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3},
-        "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.2, "popsize": 10, "updates": 200,
+        "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.3, "popsize": 10, "updates": 200,
                       "seed": 0},
     },
 }

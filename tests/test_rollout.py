@@ -234,3 +234,18 @@ def test_bad_arguments():
         Rollouts(pol, np.zeros(2), via_points=np.zeros((2, 3)))
     with pytest.raises(ValueError, match="acceleration"):
         Rollouts(pol, np.zeros(2), weights={"acceleration": -1.0})
+
+
+def test_a_fast_rollout_cannot_jump_over_a_thin_wall():
+    """Both samples of a step lie outside a 2 mm wall, but the step crosses it."""
+    from dspolicy.obstacles import Box
+
+    policy = linear_policy(d=2)
+    wall = Box(center=[-0.5, 0.0], half_sizes=[0.001, 1.0])
+    ro = Rollouts(policy, np.array([[-1.0, 0.0]]), dt=0.1, n_steps=50, obstacles=[wall])
+    theta = policy.theta0[None]
+    traj = ro.trajectories(theta)[0, 0]
+    assert not np.any(wall.contains(traj[:3])), "no sample should fall inside the wall at this step size"
+    res = ro.evaluate(theta)
+    assert res.collided[0, 0]
+    assert res.final[0, 0, 0] < -0.45  # stopped at (or just past) the wall, not at the goal
