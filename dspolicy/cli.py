@@ -136,9 +136,14 @@ def build_parser():
     p.add_argument("--start", action="append", default=None, metavar="X,Y,Z",
                    help="a start of the tool (m), repeatable (default for --scene bucket: the 5 demo starts)")
     p.add_argument("--via", action="append", default=None, metavar="X,Y,Z", help="a via-point to report, repeatable")
-    p.add_argument("--duration", type=float, default=5.0, help="seconds per start (default: %(default)s)")
+    p.add_argument("--duration", type=float, default=5.0,
+                   help="seconds of DS time per start; the arm runs duration / time-scale (default: %(default)s)")
     p.add_argument("--k-p", type=float, default=1000.0, help="Cartesian stiffness in N/m (default: %(default)s)")
     p.add_argument("--force", default=None, metavar="FX,FY,FZ", help="constant external force on the tool (N)")
+    p.add_argument("--base", default=None, metavar="X,Y,Z",
+                   help="robot base position in task coordinates (default: -0.25,0,0 for --scene bucket, else origin)")
+    p.add_argument("--time-scale", type=float, default=None,
+                   help="run the DS s times slower-or-equal, 0 < s <= 1 (default: 0.2 for bucket, else 1)")
     p.add_argument("--render", default=None, metavar="PATH", help="write a GIF (and PNG frames) of the first start")
     p.add_argument("--out", default="runs/simulate", help="directory for result.json (default: %(default)s)")
 
@@ -472,7 +477,12 @@ def cmd_simulate(args):
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must be set before MuJoCo loads
     from .robot.panda import PandaSim, run_ds
 
-    sim = PandaSim(scene=args.scene)
+    base = (_vector3(args.base, "--base") if args.base
+            else (np.array([-0.25, 0.0, 0.0]) if args.scene == "bucket" else None))
+    time_scale = args.time_scale if args.time_scale is not None else (0.2 if args.scene == "bucket" else 1.0)
+    if not (0.0 < time_scale <= 1.0):
+        raise ValueError(f"--time-scale must be in (0, 1], got {time_scale}")
+    sim = PandaSim(scene=args.scene, base=base)
     for i, x0 in enumerate(starts):  # every start is checked before anything runs
         try:
             sim.ik(x0)
@@ -482,7 +492,8 @@ def cmd_simulate(args):
     print(f"simulating {args.model} on the Panda ({args.scene} scene): {len(starts)} start(s), "
           f"{args.duration:g} s each, K_P = {args.k_p:g} N/m")
     for i, x0 in enumerate(starts):
-        res = run_ds(sim, model, x0, duration=args.duration, k_p=args.k_p, force=force)
+        res = run_ds(sim, model, x0, duration=args.duration / time_scale, k_p=args.k_p, force=force,
+                     time_scale=time_scale)
         via_err = [float(np.min(np.linalg.norm(res["x"] - v, axis=1))) for v in vias]
         runs.append({"start": x0.tolist(), "contacts": int(res["contacts"]), "goal_error": float(res["goal_error"]),
                      "via_point_errors": via_err, "tracking_error_rms": float(res["tracking_error_rms"]),

@@ -10,7 +10,7 @@ obstacle task.  See ``docs/robot.md``.
 Scene layout (metres, world frame)::
 
     table top        z = 0, the plane the robot base stands on
-    robot base       (0, 0, 0)
+    robot base       (0, 0, 0) by default; ``PandaSim(base=...)`` moves it
     bucket           base centre at BUCKET_CENTER = (0.5, 0, 0), inner radius
                      0.12, height 0.2, walls and bottom 0.01
     floor            z = -TABLE_HEIGHT
@@ -48,7 +48,8 @@ JOINT_OFFSET = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.57, np.pi / 4])
 #: Real Panda joint limits (rad), Franka datasheet.
 Q_MIN_REAL = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX_REAL = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
-#: Ready pose in model coordinates: tool pointing down at about (0.307, 0, 0.487).
+#: Ready pose in model coordinates: tool pointing down, fingertips at about
+#: (0.307, 0, 0.437) from the base (the ``end_effector`` site at z = 0.487).
 Q_HOME = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, 0.0, 0.0])
 #: Tool pointing down (tool z = -world z), tool x = world x.
 R_DOWN = np.diag([1.0, -1.0, -1.0])
@@ -359,6 +360,8 @@ class PandaSim:
         ``panda0_link7`` = wrist and hand, ``panda0_*finger`` = fingers),
         ``goal_error`` (final |x - x_d[-1]|), ``tracking_error_rms``,
         ``real_time_factor`` (simulated / wall time), ``stable`` (bool),
+        ``joint_speed_peak`` (7,) (max |qdot| per joint, rad/s) and
+        ``joint_speed_ratio`` (its max over joints of peak / limit),
         ``unstable_reason`` and ``unstable_step`` (None when stable),
         ``qpos_frames`` (F, nq) and ``frame_dt``.  After an instability the
         arrays stop at the last finite step.
@@ -403,6 +406,7 @@ class PandaSim:
         warn0 = badqacc.number
         count = self.contact_counter
         by_body = {}
+        qd_peak = np.zeros(len(qdot_max) if qdot_max.ndim else 7)
         compute = ctrl.compute
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         t0 = time.perf_counter()
@@ -422,7 +426,9 @@ class PandaSim:
                         by_body[b] = by_body.get(b, 0) + 1
             step2(m, d)
             # one comparison catches NaN (compares False) and overspeed
-            if not (np.abs(qvel[sl]) <= qdot_max).all() or badqacc.number != warn0:
+            qd_abs = np.abs(qvel[sl])
+            np.maximum(qd_peak, qd_abs, out=qd_peak)
+            if not (qd_abs <= qdot_max).all() or badqacc.number != warn0:
                 v = qvel[sl]
                 bad = i
                 if not np.isfinite(v).all() or badqacc.number != warn0:
@@ -449,6 +455,8 @@ class PandaSim:
             "tracking_error_rms": float(np.sqrt(np.mean(err**2))),
             "real_time_factor": float(n_done * dt / max(wall, 1e-12)),
             "stable": bad is None,
+            "joint_speed_peak": qd_peak.copy(),
+            "joint_speed_ratio": float(np.max(qd_peak / qdot_max)) if np.all(np.isfinite(qd_peak)) else float("inf"),
             "unstable_reason": reason,
             "unstable_step": bad,
             "qpos_frames": np.array(frames),
