@@ -51,6 +51,7 @@ import platform
 import sys
 import tempfile
 import time
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -212,7 +213,8 @@ def run(quick=False, workers=None):
     if workers <= 1:
         runs = [one_run(t) for t in tasks]
     else:
-        with ProcessPoolExecutor(workers) as pool:
+        # spawn, not fork: benchmarks/run.py has JAX (multithreaded) loaded by then
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             runs = list(pool.map(one_run, tasks))
     wall = time.perf_counter() - t0
     rows = []
