@@ -302,6 +302,13 @@ class Optimizer(abc.ABC):
     def _init_algorithm(self, x0, sigma0):
         """Set up the search distribution."""
 
+    def _as_mean(self, value):
+        """``value`` as a finite mean vector of shape (m,), for the ``mean`` setters."""
+        value = np.array(value, dtype=float).reshape(-1)
+        if value.shape != (self._m,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"mean must be a finite array of shape ({self._m},)")
+        return value
+
     @abc.abstractmethod
     def ask(self):
         """Sample a population.

@@ -189,9 +189,7 @@ class CMAES(Optimizer):
 
     @mean.setter
     def mean(self, value):
-        value = np.array(value, dtype=float).reshape(-1)
-        if value.shape != (self._m,) or not np.all(np.isfinite(value)):
-            raise ValueError(f"mean must be a finite array of shape ({self._m},)")
+        value = self._as_mean(value)
         self._es.mean = value.copy()
         self._mean_set_at.append((self._iterations, self._pending_asks))
         self._mean_set_values.append(value.copy())

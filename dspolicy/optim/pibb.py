@@ -164,9 +164,7 @@ class PIBB(Optimizer):
 
     @mean.setter
     def mean(self, value):
-        value = np.array(value, dtype=float).reshape(-1)
-        if value.shape != (self._m,) or not np.all(np.isfinite(value)):
-            raise ValueError(f"mean must be a finite array of shape ({self._m},)")
+        value = self._as_mean(value)
         self._mean = value
 
     @property

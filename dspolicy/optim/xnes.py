@@ -228,9 +228,7 @@ class XNES(Optimizer):
     def mean(self, value):
         # assign after ``tell`` (e.g. a projection onto the feasible set);
         # the noise of a pending population is recomputed against the new mean
-        value = np.array(value, dtype=float).reshape(-1)
-        if value.shape != (self._m,) or not np.all(np.isfinite(value)):
-            raise ValueError(f"mean must be a finite array of shape ({self._m},)")
+        value = self._as_mean(value)
         self._mean = value
         self._pending_x = self._pending_s = None
 
