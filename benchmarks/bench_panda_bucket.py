@@ -120,7 +120,7 @@ def run(gifs=True):
 
 
 if __name__ == "__main__":
-    res = run()
+    res = run(gifs="--no-gifs" not in sys.argv)
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     with open(os.path.join(HERE, "results", "panda_bucket.json"), "w") as fh:
         json.dump(res, fh, indent=1)

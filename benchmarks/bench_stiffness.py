@@ -1,22 +1,27 @@
 """Experiment B (paper Fig. 8-11): learning motion and stiffness together under an external force.
 
-    /tmp/v/bin/python benchmarks/bench_stiffness.py            # writes benchmarks/results/stiffness.json
-                                                               # and docs/stiffness/*.png
+    python benchmarks/bench_stiffness.py            # writes benchmarks/results/stiffness.json
+                                                    # and docs/stiffness/*.png
 
-A StableDS (K = 5) is fitted on LASA "Sine" (every 2nd sample, demos 0-3),
-in mm, and converted to metres (means / 1000, covariances / 1e6, the A_k
-unchanged: the DS is invariant under the change of units).  A 1 kg point
-mass tracks it under F_ext = [0, 8] N (constant), with K_D = 2 sqrt(K_P)
-(the paper's "unit" damping; identical for m = 1), dt = 1e-3 s.  Four
+The task is the built-in preset ``stiffness`` (``examples/stiffness.toml``,
+the same as ``dspolicy improve --preset stiffness``): a StableDS (K = 5)
+fitted on LASA "Sine" (every 2nd sample, demos 0-3) and laid out at robot
+scale (``model.scale = 1e-2``: LASA units -> metres with a 0.57 m workspace
+diagonal; the A_k are unchanged).  A 1 kg point mass tracks it under
+F_ext = [0, 8] N (constant), with K_D = 2 sqrt(K_P) (the paper's "unit"
+damping; identical for m = 1), dt = 1e-3 s, K_P in [100, 3000] N/m.  Four
 via-points lie on the mean demonstration (at 20/40/60/80 % of its length),
 plus the goal.  Cost (63): alpha = (1e-3, 2e-4, 1e-6); the squared position
 errors (terminal, via-points) are in mm^2 (weight 1e6 on m^2, see
 docs/stiffness.md for why).  xNES, "paper" exploration (repair + mean
-projection), sigma0 = 0.1 x RMS(theta0), popsize 10, 100 updates.
+projection), popsize 10, 100 updates; initial step sizes 0.005 x RMS(A_k)
+for the motion and 0.5 (logit units) for the stiffness parameters
+(:func:`dspolicy.improve.initial_step_sizes`).
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import sys
@@ -30,33 +35,26 @@ FIGDIR = os.path.join(ROOT, "docs", "stiffness")
 RESULT = os.path.join(HERE, "results", "stiffness.json")
 
 
-def setup(k_bounds=(100.0, 20000.0), k0=None, pos_weight=1e6, n_steps=7000, dt=1e-3, force=(0.0, 8.0),
-          scale=1e-3, damping="unit"):
-    from dspolicy import StableDS
-    from dspolicy.costs import CostWeights
-    from dspolicy.data import load_lasa
-    from dspolicy.impedance import ImpedanceRollouts, check_k_bounds, constant_stiffness_extra
-    from dspolicy.policy import DSPolicy
+def setup(k_bounds=None, n_steps=None, force=None, damping=None):
+    """The preset task (optionally with other stiffness bounds, duration, force or damping)."""
+    from dspolicy.tasks import build_task, preset
 
-    demos = load_lasa("Sine").subsample(2).select([0, 1, 2, 3])
-    model = StableDS(5, random_state=0).fit(demos)
-    K, d = model.means_x_.shape
-    kb = check_k_bounds(k_bounds)
-    extra0 = constant_stiffness_extra(K, d, kb, k0)
-    policy = DSPolicy(model.priors_, model.means_x_ * scale, model.covariances_x_ * scale**2, model.A_,
-                      model.attractor_ * scale, mode="paper", eps=model.eps_, n_extra=extra0.size, extra0=extra0)
-    policy.k_bounds = kb
-    P = np.stack([demos.trajectory(i)[0] for i in range(demos.n_demos)]) * scale  # (n, T, d), equal lengths
-    mean_demo = P.mean(axis=0)
-    start = mean_demo[0]
-    idx = [int(f * (len(mean_demo) - 1)) for f in (0.2, 0.4, 0.6, 0.8)]
-    via = mean_demo[idx]
-    pts = np.vstack([P.reshape(-1, d), start[None], policy.attractor[None]])
-    diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
-    weights = CostWeights.via_point_task(terminal=pos_weight, via_point=pos_weight)
-    ro = ImpedanceRollouts(policy, start, dt=dt, n_steps=n_steps, force=list(force), k_bounds=kb, mass=1.0,
-                           damping=damping, via_points=via, weights=weights, stiffness_weight=2e-4)
-    return {"policy": policy, "rollouts": ro, "demos": P, "via": via, "diag": diag, "model": model}
+    cfg = copy.deepcopy(preset("stiffness"))
+    imp = cfg["task"]["impedance"]
+    if k_bounds is not None:
+        imp["k_bounds"] = list(k_bounds)
+    if force is not None:
+        imp["force"] = force
+    if damping is not None:
+        imp["damping"] = damping
+    if n_steps is not None:
+        cfg["task"]["n_steps"] = int(n_steps)
+    task = build_task(cfg)
+    policy = task.make_policy("paper")
+    ro = task.make_rollouts(policy)
+    P = np.stack([task.demos.trajectory(i)[0] for i in range(task.demos.n_demos)])  # (n, T, d), equal lengths
+    return {"policy": policy, "rollouts": ro, "demos": P, "via": task.via_points, "diag": task.workspace_diagonal,
+            "model": task.model, "task": task, "config": cfg}
 
 
 def _summary(res, i, tol, ro, theta):
@@ -71,17 +69,23 @@ def _summary(res, i, tol, ro, theta):
             "mean_stiffness_axes": [float(v) for v in k.mean(axis=0)]}
 
 
-def run(updates=100, popsize=10, seed=0, sigma0=0.1, figures=True, **setup_kw):
+def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, figures=True, **setup_kw):
     from dspolicy.impedance import constant_stiffness_extra
+    from dspolicy.improve import initial_step_sizes
     from dspolicy.optim import make_optimizer
 
     t_start = time.perf_counter()
     S = setup(**setup_kw)
     pol, ro, diag = S["policy"], S["rollouts"], S["diag"]
+    o = S["config"]["optimizer"]
+    updates = o["updates"] if updates is None else updates
+    popsize = o["popsize"] if popsize is None else popsize
+    sigma0 = o["sigma0"] if sigma0 is None else sigma0
+    sigma0_stiffness = o["sigma0_stiffness"] if sigma0_stiffness is None else sigma0_stiffness
     tol = 0.01 * diag
     theta0 = pol.theta0
-    scale = float(np.sqrt(np.mean(theta0**2))) or 1.0
-    opt = make_optimizer("xnes", theta0, sigma0 * scale, popsize=popsize, seed=seed)
+    sig, stds = initial_step_sizes(pol, sigma0, sigma0_stiffness)
+    opt = make_optimizer("xnes", theta0, sig, popsize=popsize, seed=seed, stds=stds)
     history, n_unstable, n_rollouts, first_success = [], 0, 0, None
     snapshots = {0: theta0.copy()}
     for u in range(1, updates + 1):
@@ -120,8 +124,9 @@ def run(updates=100, popsize=10, seed=0, sigma0=0.1, figures=True, **setup_kw):
         return th
 
     out = {"settings": {"updates": updates, "popsize": popsize, "seed": seed, "sigma0_rel": sigma0,
+                        "sigma0_stiffness": sigma0_stiffness, "model_scale": S["config"]["model"]["scale"],
                         "k_bounds": list(pol.k_bounds), "dt": ro.dt, "n_steps": ro.n_steps, "mass": ro.mass,
-                        "damping": ro.damping, "force": [0.0, 8.0], "alpha": [1e-3, 2e-4, 1e-6],
+                        "damping": ro.damping, "force": S["config"]["task"]["impedance"]["force"], "alpha": [1e-3, 2e-4, 1e-6],
                         "position_weight": float(ro.weights.terminal), "units": "m, N, N/m, s",
                         "workspace_diagonal_m": diag, "tolerance_mm": 1e3 * tol,
                         "via_points_m": S["via"].tolist(), "n_params": int(pol.n_params)},
@@ -140,6 +145,7 @@ def run(updates=100, popsize=10, seed=0, sigma0=0.1, figures=True, **setup_kw):
         # the smallest constant stiffness that meets the 1 % target, if any
         okk = [j for j in range(len(grid)) if np.all(rg.via_point_errors[j] <= tol) and rg.goal_error[j, 0] <= tol]
         comp["smallest_successful_constant_k"] = float(grid[okk[0]]) if okk else None
+        comp["smallest_successful_constant"] = _summary(rg, okk[0], tol, ro, Xg[okk[0]]) if okk else None
         out[f"constant_{label}"] = comp
     # does stiffness rise early and fall near the goal?
     kprof = np.linalg.norm(ro.stiffness_profiles(final[None])[0, 0], axis=1)
@@ -147,6 +153,8 @@ def run(updates=100, popsize=10, seed=0, sigma0=0.1, figures=True, **setup_kw):
     thirds = [float(np.mean(kprof[i * T // 3:(i + 1) * T // 3])) for i in range(3)]
     out["learned_stiffness_thirds"] = thirds
     out["learned_stiffness_first_last"] = [float(kprof[0]), float(kprof[-1])]
+    ky = ro.stiffness_profiles(final[None])[0, 0, :, -1]
+    out["stiffness_profile_y_every_500ms"] = [float(v) for v in ky[:: max(1, int(round(0.5 / ro.dt)))]]
     out["history"] = history
     if figures:
         out["figures"] = make_figures(S, history, snapshots, final, grid)
@@ -244,6 +252,20 @@ def _jsonable(x):
 
 def main(argv=None):
     out = run()
+    # the same experiment over more seeds (no figures): is seed 0 typical?
+    seeds = []
+    for seed in range(1, 5):
+        r = run(seed=seed, figures=False)
+        seeds.append({"seed": seed, "success": r["learned"]["success"], "rollouts_to_success": r["rollouts_to_success"],
+                      "max_via_error_mm": max(r["learned"]["via_point_errors_mm"]),
+                      "goal_error_mm": r["learned"]["goal_error_mm"], "mean_stiffness": r["learned"]["mean_stiffness"],
+                      "stiffness_thirds": r["learned_stiffness_thirds"], "unstable": r["unstable"]})
+    out["other_seeds"] = seeds
+    # the same force, but only while the motion is under way (t < 3 s): does K then fall near the goal?
+    w = run(seed=0, figures=False, force={"type": "window", "force": [0.0, 8.0], "t_start": 0.0, "t_end": 3.0})
+    out["force_window_0_3s"] = {k: w[k] for k in ("learned", "rollouts_to_success", "unstable",
+                                                 "learned_stiffness_thirds", "learned_stiffness_first_last")}
+    out["force_window_0_3s"]["stiffness_profile_y_every_500ms"] = w["stiffness_profile_y_every_500ms"]
     os.makedirs(os.path.dirname(RESULT), exist_ok=True)
     with open(RESULT, "w", encoding="utf-8") as fh:
         json.dump(_jsonable(out), fh, indent=1)

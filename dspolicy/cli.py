@@ -111,7 +111,7 @@ def build_parser():
 
     p = sub.add_parser("improve", help="improve a DS policy with xNES / CMA-ES / PI^BB on a task")
     p.add_argument("config", nargs="?", help="task config (.toml or .json)")
-    p.add_argument("--preset", default=None, help="a built-in task: viapoint, bucket")
+    p.add_argument("--preset", default=None, help="a built-in task: viapoint, bucket, stiffness")
     p.add_argument("--out", default=None, help="run directory (default: runs/<preset or config name>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--optimizer", default=None, help="override optimizer.name (xnes, cmaes, pibb)")
@@ -122,7 +122,7 @@ def build_parser():
 
     p = sub.add_parser("compare", help="compare optimizers over seeds on a task")
     p.add_argument("config", nargs="?", help="task config (.toml or .json)")
-    p.add_argument("--preset", default=None, help="a built-in task: viapoint, bucket")
+    p.add_argument("--preset", default=None, help="a built-in task: viapoint, bucket, stiffness")
     p.add_argument("--optimizers", default="xnes,cmaes,pibb",
                    help="comma-separated; xnes-paper / xnes-chart pick the exploration (default: %(default)s)")
     p.add_argument("--seeds", type=int, default=5, help="seeds per optimizer (default: %(default)s)")

@@ -59,6 +59,40 @@ def _jsonable(x):
     return x
 
 
+def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
+    """The optimizer's ``sigma0`` and per-coordinate ``stds`` for ``policy``.
+
+    The motion entries (the ``A_k``) get ``sigma0 * RMS(A_k entries of
+    theta0)``.  Extra entries (the stiffness parameters (60) of
+    :func:`dspolicy.impedance.stiffness_policy`) live in logit units of the
+    sigmoid that maps them into ``[K_min, K_max]``, unrelated to the scale of
+    the ``A_k``; they get the absolute ``sigma0_stiffness``.
+
+    Parameters
+    ----------
+    policy : DSPolicy
+    sigma0 : float
+        Relative to the RMS of the motion part of ``policy.theta0``.
+    sigma0_stiffness : float, optional
+        Absolute, for the extra entries.
+
+    Returns
+    -------
+    sigma0_abs : float
+    stds : ndarray of shape (m,) or None
+        ``None`` when the policy has no extra entries.
+    """
+    theta0 = policy.theta0
+    motion = theta0[: policy.n_motion]
+    scale = float(np.sqrt(np.mean(motion**2))) or 1.0
+    sigma_abs = float(sigma0) * scale
+    if policy.n_extra == 0:
+        return sigma_abs, None
+    stds = np.ones(theta0.size)
+    stds[policy.n_motion:] = float(sigma0_stiffness) / sigma_abs
+    return sigma_abs, stds
+
+
 class ImprovementRun:
     """A policy-improvement run of a :class:`~dspolicy.tasks.Task`.
 
@@ -93,9 +127,9 @@ class ImprovementRun:
         self.policy = task.make_policy(o["exploration"])
         self.rollouts = task.make_rollouts(self.policy)
         theta0 = self.policy.theta0
-        scale = float(np.sqrt(np.mean(theta0**2))) or 1.0
-        self.sigma0 = float(o["sigma0"]) * scale
-        self.optimizer = make_optimizer(o["name"], theta0, self.sigma0, popsize=o["popsize"], seed=o["seed"])
+        self.sigma0, stds = initial_step_sizes(self.policy, o["sigma0"], o.get("sigma0_stiffness", 0.5))
+        self.optimizer = make_optimizer(o["name"], theta0, self.sigma0, popsize=o["popsize"], seed=o["seed"],
+                                        stds=stds)
         self.via_tol, self.goal_tol = task.tolerances()
         self.history = []
         self.n_rollouts = 0

@@ -365,7 +365,77 @@ def obstacles_from_config(entries, dim=None):
     return tuple(out)
 
 
-def check_free(obstacles, points, names=None):
+def as_tool_spheres(spheres, d):
+    """Validate a tool model: spheres rigidly attached to the tool point.
+
+    A real end effector is not a point.  Its body is approximated by spheres
+    ``j`` with centres ``x + o_j`` (world-frame offsets from the tool point
+    ``x``; valid while the controller holds the tool orientation, as
+    :mod:`dspolicy.robot` does) and radii ``r_j``.  The tool at ``x`` is free
+    when every sphere is outside every obstacle: ``sdf(x + o_j) - r_j >= 0``
+    (:func:`tool_sdf`).  That is the distance to the obstacle inflated by
+    ``r_j`` and shifted by ``-o_j``, still 1-Lipschitz in ``x``, so the
+    conservative segment test of :mod:`dspolicy.rollout` stays valid.
+
+    Parameters
+    ----------
+    spheres : array_like (J, d + 1) or None
+        Rows ``[o_1, ..., o_d, r]``, ``r >= 0``.  None: the point itself,
+        ``[[0, ..., 0, 0]]``.
+    d : int
+
+    Returns
+    -------
+    ndarray (J, d + 1)
+
+    Raises
+    ------
+    ValueError
+        For a wrong shape, non-finite entries or a negative radius.
+    """
+    if spheres is None:
+        return np.zeros((1, d + 1))
+    try:
+        S = np.array(spheres, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"tool spheres must be rows [offset ({d} numbers), radius]") from None
+    if S.ndim == 1 and S.size:
+        S = S[None]
+    if S.ndim != 2 or S.shape[0] < 1 or S.shape[1] != d + 1:
+        raise ValueError(f"tool spheres must have shape (J, {d + 1}) (rows: {d} offsets and a radius), "
+                         f"got {S.shape}")
+    if not np.all(np.isfinite(S)):
+        raise ValueError("tool spheres contain NaN or inf")
+    if np.any(S[:, d] < 0):
+        raise ValueError(f"tool sphere radii must be >= 0, got {S[:, d].tolist()}")
+    return S
+
+
+def tool_sdf(obstacles, spheres, x):
+    """Clearance of the tool at ``x``: ``min_{obstacle, j} sdf(x + o_j) - r_j`` (numpy).
+
+    Parameters
+    ----------
+    obstacles : sequence of Obstacle
+    spheres : array (J, d + 1) or None
+        See :func:`as_tool_spheres`.
+    x : array (..., d)
+
+    Returns
+    -------
+    ndarray (...)
+        ``+inf`` without obstacles.
+    """
+    x = np.asarray(x, float)
+    S = as_tool_spheres(spheres, x.shape[-1])
+    out = np.full(x.shape[:-1], np.inf)
+    for ob in obstacles:
+        for row in S:
+            out = np.minimum(out, ob.sdf_numpy(x + row[:-1]) - row[-1])
+    return out
+
+
+def check_free(obstacles, points, names=None, tool_spheres=None):
     """Refuse obstacles that contain any of the named points.
 
     Parameters
@@ -376,6 +446,9 @@ def check_free(obstacles, points, names=None):
     names : sequence of str or None
         One per point, e.g. ``["goal", "start 0", ...]``; default
         ``"point i"``.
+    tool_spheres : array (J, d + 1) or None
+        With a tool model (:func:`as_tool_spheres`), a point counts as
+        contained when any tool sphere there overlaps the obstacle.
 
     Raises
     ------
@@ -393,6 +466,6 @@ def check_free(obstacles, points, names=None):
             ob.validate(d)
         except ValueError as exc:
             raise ValueError(f"obstacle {i}: {exc}") from None
-        inside = ob.contains(points)
+        inside = ob.contains(points) if tool_spheres is None else tool_sdf([ob], tool_spheres, points) < 0.0
         for j in np.flatnonzero(inside):
             raise ValueError(f"obstacle {i} ({ob.kind}) contains the {names[j]}")

@@ -49,7 +49,7 @@ import numpy as np
 from . import costs as _costs
 from ._jax import jax, jnp
 from .costs import COMPONENTS, CostWeights
-from .obstacles import OBSTACLE_TYPES, obstacles_from_config
+from .obstacles import OBSTACLE_TYPES, as_tool_spheres, obstacles_from_config
 
 __all__ = ["Rollouts", "RolloutResult"]
 
@@ -135,13 +135,19 @@ def _make_field(A, goal, wc, wP, wPmu):
     return f
 
 
+def _pair_sdf(kind, params, x):
+    """Clearance of one (obstacle, tool sphere) pair: ``params = [obstacle params, o (d), r]``."""
+    d = x.shape[-1]
+    return OBSTACLE_TYPES[kind].sdf_from_params(params[: -(d + 1)], x + params[-(d + 1):-1], jnp) - params[-1]
+
+
 def _make_collide(obs_kinds, obs_params):
-    """``hit(x)`` (N, d) -> bool (N,): inside any obstacle."""
+    """``hit(x)`` (N, d) -> bool (N,): a tool sphere inside an obstacle."""
 
     def hit(x):
         out = jnp.zeros(x.shape[0], dtype=bool)
         for kind, params in zip(obs_kinds, obs_params):
-            out = out | (OBSTACLE_TYPES[kind].sdf_from_params(params, x, jnp) < 0.0)
+            out = out | (_pair_sdf(kind, params, x) < 0.0)
         return out
 
     return hit
@@ -155,15 +161,16 @@ def _make_collide_segment(obs_kinds, obs_params):
     conservative and never misses a crossing: with the (exact, outside)
     distances ``r0 = sdf(x0)``, ``r1 = sdf(x1)``, the segment lies in the
     union of the two free balls when ``|x1 - x0| <= r0 + r1``; otherwise,
-    or when ``x1`` is inside, the step counts as a collision.
+    or when ``x1`` is inside, the step counts as a collision.  The tool
+    spheres' clearances ``sdf(x + o_j) - r_j`` are 1-Lipschitz too, so the
+    same test holds for them.
     """
 
     def hit(x0, x1):
         L = jnp.sqrt(jnp.sum((x1 - x0) ** 2, axis=1))
         out = jnp.zeros(x0.shape[0], dtype=bool)
         for kind, params in zip(obs_kinds, obs_params):
-            sdf = OBSTACLE_TYPES[kind].sdf_from_params
-            r0, r1 = sdf(params, x0, jnp), sdf(params, x1, jnp)
+            r0, r1 = _pair_sdf(kind, params, x0), _pair_sdf(kind, params, x1)
             out = out | (r1 < 0.0) | (r0 + r1 < L)
         return out
 
@@ -292,6 +299,10 @@ class Rollouts:
         ``T``.
     obstacles : sequence of Obstacle or config dicts
     via_points : array (n_via, d) or None
+    tool_spheres : array (J, d + 1) or None
+        A tool model (:func:`dspolicy.obstacles.as_tool_spheres`): spheres at
+        offsets ``o_j`` from the state with radii ``r_j``; a state collides
+        when any sphere overlaps an obstacle.  None: the state is a point.
     weights : CostWeights, dict or None
         None: ``CostWeights()`` (the paper's (62) alphas).
     user_costs : callable, sequence or dict of callables, or None
@@ -307,7 +318,7 @@ class Rollouts:
     """
 
     def __init__(self, policy, starts, dt=0.01, n_steps=1000, obstacles=(), via_points=None, weights=None,
-                 user_costs=None, unroll=DEFAULT_UNROLL):
+                 user_costs=None, unroll=DEFAULT_UNROLL, tool_spheres=None):
         self.policy = policy
         d = policy.d
         starts = np.atleast_2d(np.asarray(starts, float))
@@ -324,6 +335,7 @@ class Rollouts:
         if self.n_steps < 1:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
         self.obstacles = obstacles_from_config(obstacles, d)
+        self.tool_spheres = as_tool_spheres(tool_spheres, d)
         via_points = np.zeros((0, d)) if via_points is None else np.asarray(via_points, float)
         if via_points.size == 0:
             via_points = np.zeros((0, d))
@@ -346,10 +358,12 @@ class Rollouts:
         self.unroll = max(1, int(unroll))
         c, prec, pmu = policy.weight_params()
         # constant kernel arguments, on the device once (device_put runs no JAX op, so compiles nothing)
-        self._obs_kinds = tuple(o.kind for o in self.obstacles)
+        # one (kind, params) pair per obstacle and tool sphere: params = [obstacle params, o_j, r_j]
+        self._obs_kinds = tuple(o.kind for o in self.obstacles for _ in self.tool_spheres)
         self._wparams, self._obs_params, self._goal, self._x0, self._via, self._cw = jax.device_put((
             tuple(np.asarray(a, float) for a in (c, prec, pmu)),
-            tuple(np.asarray(o.params(), float) for o in self.obstacles),
+            tuple(np.concatenate([np.asarray(o.params(), float), sph]) for o in self.obstacles
+                  for sph in self.tool_spheres),
             self.goal.copy(), starts.copy(), via_points.copy(), weights.vector()))
 
     @property

@@ -19,6 +19,8 @@ A task config (TOML or JSON) has four tables::
     obstacles = [{type = "sphere", center = [0.4, 0.0, 0.1], radius = 0.05}]
     success = {via_point_tol = 0.01, goal_tol = 0.01}   # fractions of the
                                                          # workspace diagonal
+    # tool_spheres = [[0, 0, 0.12, 0.1]]   # optional: the hand as spheres [offset, radius]
+                                           # around the tool point (collision model)
 
     [cost]                      # weights, see dspolicy.costs.CostWeights
     terminal = 1.0
@@ -27,7 +29,9 @@ A task config (TOML or JSON) has four tables::
     [optimizer]
     name = "xnes"               # xnes, cmaes, pibb
     exploration = "paper"       # paper, chart
-    sigma0 = 0.1                # relative to the RMS of the initial parameters
+    sigma0 = 0.1                # relative to the RMS of the initial motion parameters (the A_k)
+    sigma0_stiffness = 0.5      # with task.impedance: the stiffness parameters' initial
+                                # step size, in logit units of the sigmoid (60)
     popsize = 10
     updates = 200
     seed = 0
@@ -60,19 +64,28 @@ DEFAULTS = {
     "model": {"source": None, "path": None, "n_components": 5, "objective": "mse", "subsample": 1,
               "demos": None, "eps": 1e-3, "random_state": 0, "scale": 1.0},
     "task": {"starts": "demos", "dt": 0.01, "n_steps": 1000, "via_points": [], "obstacles": [],
-             "success": {"via_point_tol": 0.01, "goal_tol": 0.01}, "test_starts": None, "impedance": None},
+             "success": {"via_point_tol": 0.01, "goal_tol": 0.01}, "test_starts": None, "impedance": None, "tool_spheres": None},
     "cost": {},
-    "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
-                  "seed": 0},
+    "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "sigma0_stiffness": 0.5,
+                  "popsize": 10, "updates": 200, "seed": 0},
 }
 
 
 # --- built-in data: the bucket reach ------------------------------------------------
 
 #: the bucket of the 3-D obstacle task (Section VI-A): open-topped, on the table (z = 0)
-BUCKET = {"type": "bucket", "center": [0.5, 0.0, 0.0], "radius": 0.12, "height": 0.2, "wall": 0.01,
+BUCKET = {"type": "bucket", "center": [0.5, 0.0, 0.0], "radius": 0.15, "height": 0.15, "wall": 0.01,
           "bottom": 0.01}
 BUCKET_GOAL = (0.5, 0.0, 0.03)
+#: The Panda's hand and wrist as spheres ``[dx, dy, dz, r]`` around the tool
+#: point (the fingertips; hand pointing down, arm reaching from -x, as in
+#: ``dspolicy.robot`` with the base at (-0.25, 0, 0)).  Measured from the
+#: collision geometry of the gymnasium-robotics Panda at the goal
+#: (``docs/robot.md``): the fingers (within 3.5 cm of the axis), the hand
+#: (a 0.2 x 0.06 m box 8-18 cm above the tips, reaching 0.1 m from the axis
+#: at any yaw) and link 6 (15 cm towards the base, from 19 cm up).
+PANDA_HAND_SPHERES = [[0.0, 0.0, 0.02, 0.035], [0.0, 0.0, 0.10, 0.105], [0.0, 0.0, 0.16, 0.105],
+                      [-0.05, 0.0, 0.27, 0.10]]
 
 
 def make_bucket_demos(n_demos=5, n_steps=300, dt=0.01, seed=0):
@@ -82,7 +95,7 @@ def make_bucket_demos(n_demos=5, n_steps=300, dt=0.01, seed=0):
     minimum-jerk-like curves from starts above the table, 0.35-0.45 m from
     the bucket, that come down to the goal at the bottom centre
     :data:`BUCKET_GOAL`.  They pass below the rim, so the imitated DS
-    collides with the bucket wall (radius 0.12 m, height 0.2 m).
+    collides with the bucket wall (radius 0.15 m, height 0.15 m).
 
     Returns
     -------
@@ -130,7 +143,7 @@ PRESETS = {
         # evaluated from 10 other random starts (seed 0) that the optimizer never sees
         "task": {"starts": ["demos", {"random": 10, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35],
                                       "seed": 1}],
-                 "dt": 0.01, "n_steps": 500, "obstacles": [BUCKET],
+                 "dt": 0.01, "n_steps": 500, "obstacles": [BUCKET], "tool_spheres": PANDA_HAND_SPHERES,
                  "success": {"goal_tol_abs": 0.01},
                  "test_starts": {"random": 10, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35], "seed": 0}},
         # (62) with alpha = (1e-5, 0.1, 1e-3); the terminal weight is large because distances are
@@ -143,20 +156,22 @@ PRESETS = {
 
 
 # Section VI-B: stiffness learning under F_ext = [0, 8] N (dspolicy.impedance; docs/stiffness.md).
-# LASA Sine is fitted in mm and scaled to metres (model.scale = 1e-3); the via-points lie on the
-# mean demonstration at 20/40/60/80 % of its length; squared position errors weigh 1e6 (mm^2).
+# LASA Sine is fitted in its own units and laid out at robot scale (model.scale = 1e-2: a 0.57 m
+# workspace diagonal, so the 1 % tolerance is 5.7 mm); the via-points lie on the mean demonstration
+# at 20/40/60/80 % of its length; squared position errors weigh 1e6 (mm^2).  The motion and the
+# stiffness parameters get separate initial step sizes (sigma0 relative to the RMS of the A_k,
+# sigma0_stiffness in logit units of the sigmoid (60)).
 PRESETS["stiffness"] = {
     "model": {"source": "lasa:Sine", "n_components": 5, "objective": "mse", "subsample": 2,
-              "demos": [0, 1, 2, 3], "scale": 1e-3},
-    "task": {"starts": [[-0.04689, 0.00112]], "dt": 0.001, "n_steps": 7000,
-             "via_points": [[-0.039524, 0.016497], [-0.029750, 0.001720], [-0.016855, -0.002843],
-                            [-0.004689, 0.010236]],
+              "demos": [0, 1, 2, 3], "scale": 1e-2},
+    "task": {"starts": [[-0.4689, 0.01115]], "dt": 0.001, "n_steps": 7000,
+             "via_points": [[-0.39524, 0.16497], [-0.2975, 0.0172], [-0.16855, -0.02843], [-0.04689, 0.10236]],
              "success": {"via_point_tol": 0.01, "goal_tol": 0.01},
-             "impedance": {"k_bounds": [100.0, 20000.0], "mass": 1.0, "damping": "unit", "force": [0.0, 8.0]}},
+             "impedance": {"k_bounds": [100.0, 3000.0], "mass": 1.0, "damping": "unit", "force": [0.0, 8.0]}},
     "cost": {"terminal": 1e6, "via_point": 1e6, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6,
              "stiffness": 2e-4},
-    "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 100,
-                  "seed": 0},
+    "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.005, "sigma0_stiffness": 0.5,
+                  "popsize": 10, "updates": 100, "seed": 0},
 }
 
 IMPEDANCE_FIELDS = ("k_bounds", "k0", "mass", "damping", "force", "feedforward")
@@ -238,6 +253,9 @@ class Task:
     via_points : array (n_via, d)
     obstacles : list of Obstacle
     weights : CostWeights
+    tool_spheres : array (J, d + 1) or None
+        The tool model of ``task.tool_spheres``
+        (:func:`dspolicy.obstacles.as_tool_spheres`); None: a point.
     user_costs : callable, dict of callables, or None
         Python-defined cost terms (see :mod:`dspolicy.costs`); only from the
         Python API, since a config file cannot hold code.
@@ -253,6 +271,7 @@ class Task:
     weights: object
     user_costs: object = None
     stiffness_weight: float = 0.0
+    tool_spheres: object = None
 
     @property
     def d(self):
@@ -309,7 +328,7 @@ class Task:
 
         return Rollouts(policy, starts, dt=t["dt"], n_steps=t["n_steps"],
                         obstacles=self.obstacles, via_points=self.via_points, weights=self.weights,
-                        user_costs=self.user_costs)
+                        user_costs=self.user_costs, tool_spheres=self.tool_spheres)
 
 
 def build_task(doc, *, fit_progress=None, user_costs=None):
@@ -343,8 +362,9 @@ def build_task(doc, *, fit_progress=None, user_costs=None):
         if not isinstance(o[key], int) or o[key] < (1 if key == "updates" else 0):
             raise ConfigError(f"optimizer.{key}: must be a {'positive' if key == 'updates' else 'non-negative'} "
                               f"integer, got {o[key]!r}")
-    if not (isinstance(o["sigma0"], (int, float)) and o["sigma0"] > 0):
-        raise ConfigError(f"optimizer.sigma0: must be a positive number, got {o['sigma0']!r}")
+    for key in ("sigma0", "sigma0_stiffness"):
+        if not (isinstance(o[key], (int, float)) and not isinstance(o[key], bool) and o[key] > 0):
+            raise ConfigError(f"optimizer.{key}: must be a positive number, got {o[key]!r}")
     # -- cost --
     cost = dict(cfg["cost"])
     stiffness_weight = cost.pop("stiffness", 2e-4 if t.get("impedance") else 0.0)
@@ -404,12 +424,22 @@ def build_task(doc, *, fit_progress=None, user_costs=None):
                    else _starts(t["test_starts"], d, demos, "task.test_starts"))
     names = ([f"start {i}" for i in range(len(starts))] + [f"test start {i}" for i in range(len(test_starts))]
              + ["the goal"])
+    tool = None
+    if t["tool_spheres"] is not None:
+        from .obstacles import as_tool_spheres
+
+        try:
+            tool = as_tool_spheres(t["tool_spheres"], d)
+        except ValueError as exc:
+            raise ConfigError(f"task.tool_spheres: {exc}") from None
+        if t.get("impedance"):
+            raise ConfigError("task.tool_spheres: not used by the impedance (stiffness) task, which has no obstacles")
     try:
-        check_free(obstacles, np.vstack([starts, test_starts, model.attractor_[None]]), names)
+        check_free(obstacles, np.vstack([starts, test_starts, model.attractor_[None]]), names, tool_spheres=tool)
     except ValueError as exc:
-        raise ConfigError(f"task.obstacles: {exc}") from None
+        raise ConfigError(f"task.obstacles: {exc}" + (" (with the tool spheres)" if tool is not None else "")) from None
     return Task(cfg, model, demos, starts, test_starts, via, obstacles, weights, user_costs,
-                float(stiffness_weight))
+                float(stiffness_weight), tool)
 
 
 def _starts(spec, d, demos, field):

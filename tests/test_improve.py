@@ -195,4 +195,47 @@ def test_stiffness_task_runs_with_stable_motion_and_bounded_stiffness():
     assert res["unstable"] == 0
     assert "stiffness" in res["components"] and res["components"]["stiffness"] > 0
     k = run.rollouts.stiffness_profiles(run.optimizer.mean[None])
-    assert np.all(k >= 100.0) and np.all(k <= 20000.0)
+    assert np.all(k >= 100.0) and np.all(k <= 3000.0)
+
+
+def test_stiffness_and_motion_get_their_own_initial_step_sizes():
+    from dspolicy.improve import initial_step_sizes
+
+    task = build_task(preset("stiffness"))
+    run = ImprovementRun(task, None, updates=1)
+    pol = run.policy
+    sig, stds = initial_step_sizes(pol, 0.005, 0.5)
+    rms = np.sqrt(np.mean(pol.theta0[: pol.n_motion] ** 2))
+    assert sig == pytest.approx(0.005 * rms)
+    np.testing.assert_allclose(sig * stds[pol.n_motion:], 0.5)
+    np.testing.assert_array_equal(stds[: pol.n_motion], 1.0)
+    # the optimizer's initial per-coordinate standard deviations are the requested ones
+    st = run.optimizer.get_state()
+    sd = run.optimizer.sigma * np.sqrt(np.sum(st.B**2, axis=1))
+    np.testing.assert_allclose(sd[: pol.n_motion], 0.005 * rms)
+    np.testing.assert_allclose(sd[pol.n_motion:], 0.5)
+
+
+def test_stiffness_preset_passes_its_via_points_under_the_force():
+    """Experiment B at robot scale: a few updates already meet the 1 % targets (docs/stiffness.md)."""
+    task = build_task(preset("stiffness"))
+    run = ImprovementRun(task, None, updates=10)
+    res = run.run()
+    assert res["unstable"] == 0
+    assert run.first_success is not None
+    r0 = run.rollouts.evaluate(run.policy.theta0[None])
+    assert np.max(r0.via_point_errors) > run.via_tol  # the imitated DS with mid stiffness misses one
+
+
+def test_bucket_preset_models_the_hand_and_refuses_a_bad_tool():
+    doc = preset("bucket")
+    assert doc["task"]["tool_spheres"]  # the Panda hand, not a point
+    bad = copy.deepcopy(doc)
+    bad["task"]["tool_spheres"] = [[0.0, 0.0, 0.1]]
+    with pytest.raises(ConfigError, match=r"task\.tool_spheres"):
+        build_task(bad)
+    # a start where the point is free but the hand would overlap the bucket rim is refused
+    bad = copy.deepcopy(doc)
+    bad["task"]["starts"] = [[0.5 + 0.15 + 0.005 + 0.02, 0.0, 0.05]]  # 2 cm outside the wall, 5 cm up
+    with pytest.raises(ConfigError, match="tool spheres"):
+        build_task(bad)

@@ -84,8 +84,8 @@ def test_instability_is_reported_not_hung(sim_nofric):
 def test_contact_with_bucket_is_detected(sim_bucket):
     sim_bucket.reset(x0=X0)
     t = np.arange(2000) * sim_bucket.dt
-    # straight down onto the bucket rim (radius 0.12..0.13 at x = 0.5)
-    xd = X0 + np.outer(np.minimum(t / 1.5, 1.0), [0.125, 0.0, -0.35])
+    # straight down onto the bucket rim (radius 0.15..0.16 around x = 0.5)
+    xd = X0 + np.outer(np.minimum(t / 1.5, 1.0), [0.155, 0.0, -0.35])
     res = sim_bucket.run(xd, k_p=500.0)
     assert res["stable"], res["unstable_reason"]
     assert res["contacts"] > 0 and res["contact_steps"] > 0

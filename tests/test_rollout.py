@@ -249,3 +249,37 @@ def test_a_fast_rollout_cannot_jump_over_a_thin_wall():
     res = ro.evaluate(theta)
     assert res.collided[0, 0]
     assert res.final[0, 0, 0] < -0.45  # stopped at (or just past) the wall, not at the goal
+
+
+def test_tool_spheres_collide_where_the_point_passes():
+    """A straight path 0.15 from a sphere's centre: the point is free; a tool sphere of radius 0.1 is not."""
+    pol = linear_policy()
+    x0 = np.array([1.0, 0.0])
+    ob = Sphere([0.5, 0.15], 0.1)  # 0.05 clearance for the point
+    free = Rollouts(pol, x0, dt=DT, n_steps=T, obstacles=[ob], unroll=1).evaluate(pol.theta0)
+    assert not free.collided.any()
+    tool = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.06]]  # the point and a 6 cm sphere around it
+    hit = Rollouts(pol, x0, dt=DT, n_steps=T, obstacles=[ob], unroll=1, tool_spheres=tool).evaluate(pol.theta0)
+    assert hit.collided.all()
+    # first step where the sphere overlaps: |x - c| < 0.16 (exact, closed-form path)
+    xs = closed_form(x0, np.zeros(2), np.arange(T + 1))
+    t_c = int(np.argmax(np.linalg.norm(xs - ob.center, axis=1) < 0.16))
+    assert hit.collision_step[0, 0] <= t_c  # the segment test may stop it a step early, never late
+    assert hit.collision_step[0, 0] >= t_c - 1
+    # an offset moves the sphere: a sphere 0.2 below the point (y = -0.2) never comes near
+    off = Rollouts(pol, x0, dt=DT, n_steps=T, obstacles=[ob], unroll=1,
+                   tool_spheres=[[0.0, -0.2, 0.06]]).evaluate(pol.theta0)
+    assert not off.collided.any()
+
+
+def test_tool_sdf_closed_form_and_bad_spheres():
+    from dspolicy.obstacles import as_tool_spheres, tool_sdf
+
+    ob = Sphere([0.0, 0.0, 0.0], 0.5)
+    x = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
+    S = [[0.1, 0.0, 0.0, 0.2], [0.0, 0.0, 0.0, 0.0]]
+    # min(|x + o| - 0.5 - r) over the two spheres
+    np.testing.assert_allclose(tool_sdf([ob], S, x), [min(1.1 - 0.7, 1.0 - 0.5), min(np.hypot(0.1, 2.0) - 0.7, 1.5)])
+    for bad in ([[0.0, 0.0, 0.0, -0.1]], [[0.0, 0.0, 0.1]], [[np.nan, 0.0, 0.0, 0.1]], "x"):
+        with pytest.raises(ValueError, match="tool sphere"):
+            as_tool_spheres(bad, 3)

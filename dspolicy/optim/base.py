@@ -73,6 +73,7 @@ COMMON_OPTIONS = {
     "tolx": 1e-12,
     "tolfun": 1e-12,
     "stagnation": None,
+    "stds": None,
 }
 
 #: optimizer class name -> optimizer class (filled by ``Optimizer.__init_subclass__``)
@@ -219,6 +220,12 @@ class Optimizer(abc.ABC):
         ``1e-12``; ``None`` disables).
     stagnation : int, optional
         Stop after this many iterations without improvement of the best cost.
+    stds : array_like of shape (m,), optional
+        Per-coordinate multipliers of ``sigma0`` (pycma's ``CMA_stds``): the
+        initial standard deviation of coordinate ``i`` is ``sigma0 * stds[i]``.
+        xNES starts with ``B = diag(stds) / g`` and ``sigma = g sigma0``
+        (``g`` the geometric mean of ``stds``, so that ``det B = 1``); PI^BB
+        with ``Sigma = sigma0^2 diag(stds^2)``.  Default: all ones.
     **options
         Algorithm-specific options (see the subclass).
     """
@@ -284,6 +291,11 @@ class Optimizer(abc.ABC):
                 opts[key] = float(opts[key])
                 if not opts[key] >= 0:
                     raise ValueError(f"{key} must be >= 0 or None, got {opts[key]!r}")
+        if opts["stds"] is not None:
+            stds = np.asarray(opts["stds"], dtype=float)
+            if stds.ndim != 1 or stds.size < 1 or not np.all(np.isfinite(stds)) or np.any(stds <= 0):
+                raise ValueError("stds must be a 1-d array of positive finite numbers (one per coordinate)")
+            opts["stds"] = [float(v) for v in stds]
         cls._check_algorithm_options(opts)
         return opts
 
@@ -301,6 +313,22 @@ class Optimizer(abc.ABC):
     @abc.abstractmethod
     def _init_algorithm(self, x0, sigma0):
         """Set up the search distribution."""
+
+    def _initial_stds(self):
+        """The ``stds`` option as an array (m,) (ones when not given).
+
+        ``stds`` multiplies ``sigma0`` per coordinate, as pycma's
+        ``CMA_stds``: the initial standard deviation of coordinate ``i`` is
+        ``sigma0 * stds[i]``.  Use it when the coordinates have different
+        scales (e.g. the motion ``A_k`` and the stiffness parameters).
+        """
+        stds = self._options["stds"]
+        if stds is None:
+            return np.ones(self._m)
+        stds = np.asarray(stds, dtype=float)
+        if stds.shape != (self._m,):
+            raise ValueError(f"stds must have shape ({self._m},), got {stds.shape}")
+        return stds
 
     def _as_mean(self, value):
         """``value`` as a finite mean vector of shape (m,), for the ``mean`` setters."""

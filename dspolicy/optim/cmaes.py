@@ -157,6 +157,7 @@ class CMAES(Optimizer):
         inopts = {
             "tolx": 0, "tolfun": 0, "tolfunhist": 0, "ftarget": -np.inf,
             **self._options["cma_options"],
+            **({} if self._options["stds"] is None else {"CMA_stds": self._initial_stds()}),
             "popsize": self.popsize,
             "seed": np.nan,
             "randn": randn,

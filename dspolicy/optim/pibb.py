@@ -156,7 +156,7 @@ class PIBB(Optimizer):
 
     def _init_algorithm(self, x0, sigma0):
         self._mean = x0.copy()
-        self._cov = sigma0 ** 2 * np.eye(self._m)
+        self._cov = sigma0 ** 2 * np.diag(self._initial_stds() ** 2)
 
     @property
     def mean(self):

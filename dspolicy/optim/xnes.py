@@ -213,8 +213,11 @@ class XNES(Optimizer):
 
     def _init_algorithm(self, x0, sigma0):
         self._mean = x0.copy()
-        self._sigma = float(sigma0)
-        self._B = np.eye(self._m)
+        # stds: B0 = diag(stds) / g and sigma0 * g with g the geometric mean, so that det(B0) = 1
+        stds = self._initial_stds()
+        g = float(np.exp(np.mean(np.log(stds))))
+        self._sigma = float(sigma0) * g
+        self._B = np.diag(stds / g)
         self._pending_x = None
         self._pending_s = None
 

@@ -11,12 +11,12 @@ Scene layout (metres, world frame)::
 
     table top        z = 0, the plane the robot base stands on
     robot base       (0, 0, 0) by default; ``PandaSim(base=...)`` moves it
-    bucket           base centre at BUCKET_CENTER = (0.5, 0, 0), inner radius
-                     0.12, height 0.2, walls and bottom 0.01
+    bucket           :data:`dspolicy.tasks.BUCKET`: base centre (0.5, 0, 0), inner
+                     radius 0.15, height 0.15, walls and bottom 0.01
     floor            z = -TABLE_HEIGHT
 
-so the coordinates of :class:`dspolicy.obstacles.Bucket` ``((0.5, 0, 0),
-0.12, 0.2)`` are world coordinates here.
+so the coordinates of the obstacle task's :class:`dspolicy.obstacles.Bucket`
+are world coordinates here (one definition, :data:`dspolicy.tasks.BUCKET`).
 """
 
 from __future__ import annotations
@@ -28,15 +28,16 @@ import time
 import mujoco
 import numpy as np
 
+from ..tasks import BUCKET as _BUCKET
 from .controller import QDOT_MAX, TAU_MAX, ContactCounter, ImpedanceController, apply_tool_force
 
 DT = 0.001
 TABLE_HEIGHT = 0.75
-BUCKET_CENTER = (0.5, 0.0, 0.0)
-BUCKET_RADIUS = 0.12
-BUCKET_HEIGHT = 0.2
-BUCKET_WALL = 0.01
-BUCKET_BOTTOM = 0.01
+BUCKET_CENTER = tuple(_BUCKET["center"])
+BUCKET_RADIUS = _BUCKET["radius"]
+BUCKET_HEIGHT = _BUCKET["height"]
+BUCKET_WALL = _BUCKET["wall"]
+BUCKET_BOTTOM = _BUCKET["bottom"]
 BUCKET_SEGMENTS = 24
 
 #: Where the Panda lives inside the gymnasium-robotics package.

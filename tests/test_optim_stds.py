@@ -1,0 +1,53 @@
+"""The ``stds`` option: per-coordinate initial standard deviations, for every optimizer."""
+
+import numpy as np
+import pytest
+
+from dspolicy.optim import make_optimizer
+
+STDS = np.array([1.0, 1.0, 10.0, 0.1])
+
+
+@pytest.mark.parametrize("name", ["xnes", "cmaes", "pibb"])
+def test_initial_samples_have_the_requested_spread(name):
+    opt = make_optimizer(name, np.zeros(4), 0.5, popsize=4000, seed=1, stds=STDS)
+    X = opt.ask()
+    np.testing.assert_allclose(X.std(axis=0), 0.5 * STDS, rtol=0.06)
+    # the coordinates stay uncorrelated at the start
+    C = np.corrcoef(X.T)
+    assert np.max(np.abs(C - np.eye(4))) < 0.06
+
+
+def test_xnes_keeps_det_B_one_and_scales_sigma_by_the_geometric_mean():
+    opt = make_optimizer("xnes", np.zeros(4), 0.5, seed=0, stds=STDS)
+    g = float(np.exp(np.mean(np.log(STDS))))
+    assert opt.sigma == pytest.approx(0.5 * g)
+    assert np.linalg.det(opt.get_state().B) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("name", ["xnes", "cmaes", "pibb"])
+def test_stds_survive_save_and_resume(name, tmp_path):
+    f = lambda X: np.sum((X * [1, 1, 0.1, 10]) ** 2, axis=1)  # noqa: E731
+    a = make_optimizer(name, np.ones(4), 0.3, popsize=6, seed=3, stds=STDS)
+    for _ in range(3):
+        X = a.ask()
+        a.tell(X, f(X))
+    a.save(tmp_path / "s.json")
+    b = type(a).load(tmp_path / "s.json")
+    for _ in range(3):
+        Xa, Xb = a.ask(), b.ask()
+        np.testing.assert_array_equal(Xa, Xb)
+        a.tell(Xa, f(Xa))
+        b.tell(Xb, f(Xb))
+    np.testing.assert_array_equal(a.mean, b.mean)
+
+
+@pytest.mark.parametrize("bad", [[1.0, 0.0, 1.0, 1.0], [1.0, -1.0, 1.0, 1.0], [1.0, np.nan, 1.0, 1.0], [[1.0]]])
+def test_bad_stds_are_refused(bad):
+    with pytest.raises(ValueError, match="stds"):
+        make_optimizer("xnes", np.zeros(4), 0.5, seed=0, stds=bad)
+
+
+def test_stds_of_the_wrong_length_are_refused():
+    with pytest.raises(ValueError, match="shape"):
+        make_optimizer("pibb", np.zeros(4), 0.5, seed=0, stds=[1.0, 2.0])
