@@ -51,6 +51,18 @@ def test_steady_state_deviation_is_F_over_K(sim_nofric, K):
     assert (X0[2] - res["x"][-1][2]) == pytest.approx(FORCE / K, rel=0.05)
 
 
+def test_per_axis_stiffness_gives_F_over_K_per_axis(sim_nofric):
+    K = np.array([300.0, 1000.0, 600.0])
+    res = hold(sim_nofric, K, [FORCE, FORCE, -FORCE], 3.0)
+    assert res["stable"], res["unstable_reason"]
+    dev = res["x"][-1] - X0
+    np.testing.assert_allclose(np.abs(dev), FORCE / K, rtol=0.05)
+    # a (T, 3) schedule is the same as the constant
+    n = int(3.0 / sim_nofric.dt)
+    res2 = hold(sim_nofric, np.tile(K, (n, 1)), [FORCE, FORCE, -FORCE], 3.0)
+    np.testing.assert_allclose(res2["x"][-1], res["x"][-1], atol=1e-9)
+
+
 def test_stiffness_step_100_to_1000_is_stable(sim_nofric):
     n = 4000
     k = np.where(np.arange(n) < 2500, 100.0, 1000.0)

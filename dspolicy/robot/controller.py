@@ -115,7 +115,7 @@ class ImpedanceController:
         self.d_rot = 2.0 * self.zeta_rot * np.sqrt(self.k_rot * self.inertia_rot)
 
     def compute(self, x_d, xdot_d, k_p, f_ff=None):
-        """Torques for this step, written to ``data.ctrl`` (MuJoCo clamps them
+        """Torques for this step (``k_p``: a scalar or a (3,) diagonal, N/m), written to ``data.ctrl`` (MuJoCo clamps them
         to the actuators' ``ctrlrange``, the Panda's torque limits); returns them."""
         m, d, J, F, s = self.m, self.d, self.J, self.F, self.sl
         mujoco.mj_jacSite(m, d, self.jac[:3], self.jac[3:], self.site)
@@ -125,7 +125,10 @@ class ImpedanceController:
         x = self.x
         x[:] = d.site_xpos[self.site]
         self.xdot[:] = v[:3]
-        k_d = 2.0 * self.zeta * math.sqrt(k_p * self.mass)
+        if np.ndim(k_p):  # diagonal stiffness (world axes), damping per axis
+            k_d = 2.0 * self.zeta * np.sqrt(k_p * self.mass)
+        else:
+            k_d = 2.0 * self.zeta * math.sqrt(k_p * self.mass)
         F[:3] = k_p * (x_d - x) + k_d * (xdot_d - v[:3])
         if f_ff is not None:
             F[:3] += f_ff

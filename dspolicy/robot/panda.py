@@ -341,8 +341,11 @@ class PandaSim:
         ----------
         x_d : array (T, 3) (one target per 1 ms step), or function ``t -> (3,)``
             (then ``duration`` in seconds is required).
-        k_p : float, array (T,), or function ``t -> float``
-            Translational stiffness K_P (N/m), may change at every step.
+        k_p : float, array (T,), or function ``t -> float``; or per axis (world x, y, z):
+            array (3,), array (T, 3), or function ``t -> (3,)``
+            Translational stiffness K_P (N/m), a scalar or a diagonal matrix,
+            may change at every step.  (An array of shape (3,) for a run of
+            exactly 3 steps is read as one scalar per step.)
         force : None, array (3,), array (T, 3), or function ``t -> (3,)``
             External force (N, world frame) on the tool point.
         xdot_d : array (T, 3), optional
@@ -388,7 +391,9 @@ class PandaSim:
                 xdot_d[-1] = xdot_d[-2]
         else:
             xdot_d = _as_schedule(xdot_d, t, (n, 3), "xdot_d")
-        k = _as_schedule(k_p, t, (n,), "k_p")
+        kp_shape = np.shape(k_p(t[0]) if callable(k_p) else k_p)
+        per_axis = kp_shape in ((3,), (n, 3)) and not (kp_shape == (3,) and n == 3 and not callable(k_p))
+        k = _as_schedule(k_p, t, (n, 3) if per_axis else (n,), "k_p")
         if np.any(k < 0):
             raise ValueError("k_p must be >= 0")
         f_ext = None if force is None else _as_schedule(force, t, (n, 3), "force")
