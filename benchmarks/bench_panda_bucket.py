@@ -44,6 +44,9 @@ N_RANDOM, SEED = 6, 0
 BOX_LOW, BOX_HIGH = (0.0, -0.25, 0.22), (0.3, 0.25, 0.35)
 GOAL_TOL = 0.01
 MODEL = os.path.join(ROOT, "docs", "bucket", "model.json")
+#: Fig. 13, a new goal: the bucket moved here on the table; the improved DS is
+#: translated with it (dspolicy.ds.with_goal), the starts stay where they were.
+NEW_BUCKET = (0.45, 0.12, 0.0)
 GIF_DIR = os.path.join(ROOT, "docs", "panda")
 GIF_SECONDS, GIF_EVERY, GIF_FPS = 20.0, 0.5, 10   # one frame per 0.5 s simulated, played at 10 fps (5x)
 
@@ -113,6 +116,37 @@ def run(gifs=True):
             "n_within_goal_tol": sum(r["goal_error"] < GOAL_TOL for r in rows),
             "n_stable": sum(r["stable"] for r in rows),
         }
+    # --- a new goal (Fig. 13): the bucket moved to NEW_BUCKET, the improved DS translated with it
+    from dspolicy.ds import with_goal
+    from dspolicy.policy import DSPolicy
+    from dspolicy.rollout import Rollouts
+    from dspolicy.tasks import BUCKET, PANDA_HAND_SPHERES
+
+    delta = np.asarray(NEW_BUCKET) - np.asarray(BUCKET["center"])
+    moved = with_goal(improved, np.asarray(improved.attractor_) + delta)
+    sim_b1 = PandaSim("bucket", base=BASE, bucket_center=NEW_BUCKET)
+    all_starts = np.vstack([demo, rnd])
+    pol = DSPolicy.from_model(moved, mode="paper")
+    kin = Rollouts(pol, all_starts, dt=0.01, n_steps=500, obstacles=[{**BUCKET, "center": list(NEW_BUCKET)}],
+                   tool_spheres=PANDA_HAND_SPHERES).evaluate(pol.theta0[None])
+    rows = []
+    for i, x0 in enumerate(all_starts):
+        res = run_ds(sim_b1, moved, x0=x0, duration=DURATION, k_p=K_P, time_scale=TIME_SCALE, record_every=100)
+        rows.append({"start": "demo" if i < len(demo) else "random", "x0": [round(float(v), 4) for v in x0],
+                     "kinematic_collision": bool(kin.collided[0, i]), "contacts": res["contacts"],
+                     "contact_bodies": res["contact_bodies"], "goal_error": res["goal_error"],
+                     "tracking_error_rms": res["tracking_error_rms"], "stable": res["stable"],
+                     "unstable_reason": res["unstable_reason"]})
+        if gifs and i == 0:
+            out.setdefault("gifs", {})["new_goal"] = os.path.relpath(
+                _write_gif(sim_b1, res, os.path.join(GIF_DIR, "bucket_new_goal.gif")), ROOT)
+        j = i if i < len(demo) else i - len(demo)
+        print(f"new goal  {rows[-1]['start']:6s} {j}: contacts {res['contacts']:6d} goal {1000 * res['goal_error']:7.2f} mm"
+              f"  (kinematic collision: {rows[-1]['kinematic_collision']})", flush=True)
+    out["new_goal"] = {"bucket_center": list(NEW_BUCKET), "goal": [float(v) for v in moved.attractor_],
+                       "runs": rows, "n": len(rows), "n_contact_free": sum(r["contacts"] == 0 for r in rows),
+                       "n_within_goal_tol": sum(r["goal_error"] < GOAL_TOL for r in rows),
+                       "n_kinematic_collision_free": sum(not r["kinematic_collision"] for r in rows)}
     out["seconds"] = time.perf_counter() - t0
     out["machine"] = {"python": platform.python_version(), "platform": platform.platform(),
                       "cpus": os.cpu_count()}
@@ -126,3 +160,4 @@ if __name__ == "__main__":
         json.dump(res, fh, indent=1)
     for k, v in res["models"].items():
         print(k, {kk: vv for kk, vv in v.items() if kk != "runs"})
+    print("new goal", {kk: vv for kk, vv in res["new_goal"].items() if kk != "runs"})

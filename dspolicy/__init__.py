@@ -40,7 +40,7 @@ All public functions take and return NumPy arrays; JAX is used inside, in
 """
 
 from .data import Demonstrations, load_lasa
-from .ds import GMRDS, StabilityReport
+from .ds import GMRDS, StabilityReport, with_goal
 from .exceptions import DataError, DSPolicyError, ModelFileError, OutlierDemoWarning
 from .stable import StableDS
 
@@ -52,6 +52,7 @@ __all__ = [
     "GMRDS",
     "StableDS",
     "StabilityReport",
+    "with_goal",
     "DSPolicyError",
     "DataError",
     "ModelFileError",

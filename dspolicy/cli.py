@@ -144,6 +144,9 @@ def build_parser():
                    help="robot base position in task coordinates (default: -0.25,0,0 for --scene bucket, else origin)")
     p.add_argument("--time-scale", type=float, default=None,
                    help="run the DS s times slower-or-equal, 0 < s <= 1 (default: 0.2 for bucket, else 1)")
+    p.add_argument("--goal", default=None, metavar="X,Y,Z",
+                   help="a new goal: the DS is translated there (Fig. 13); in the bucket scene the bucket moves "
+                        "with it")
     p.add_argument("--render", default=None, metavar="PATH", help="write a GIF (and PNG frames) of the first start")
     p.add_argument("--out", default="runs/simulate", help="directory for result.json (default: %(default)s)")
 
@@ -151,6 +154,10 @@ def build_parser():
     p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
     p.add_argument("--shape", default="GShape", help="LASA shape to learn (default: %(default)s)")
     p.add_argument("--updates", type=int, default=80, help="via-point improvement updates (default: %(default)s)")
+    p.add_argument("--bucket-updates", type=int, default=200,
+                   help="bucket-reach improvement updates (default: %(default)s)")
+    p.add_argument("--no-robot", action="store_true",
+                   help="skip the last part (bucket reach improved and run on the simulated Panda)")
     return parser
 
 
@@ -482,7 +489,20 @@ def cmd_simulate(args):
     time_scale = args.time_scale if args.time_scale is not None else (0.2 if args.scene == "bucket" else 1.0)
     if not (0.0 < time_scale <= 1.0):
         raise ValueError(f"--time-scale must be in (0, 1], got {time_scale}")
-    sim = PandaSim(scene=args.scene, base=base)
+    bucket_center = None
+    if args.goal:
+        from .ds import with_goal
+        from .tasks import BUCKET
+
+        goal = _vector3(args.goal, "--goal")
+        delta = goal - np.asarray(model.attractor_, float)
+        model = with_goal(model, goal)
+        if args.scene == "bucket":
+            if abs(delta[2]) > 1e-9:
+                raise ValueError(f"--goal: the bucket stands on the table, so the new goal must keep "
+                                 f"z = {model.attractor_[2] - delta[2]:g} in the bucket scene")
+            bucket_center = (np.asarray(BUCKET["center"], float) + delta).tolist()
+    sim = PandaSim(scene=args.scene, base=base, bucket_center=bucket_center)
     for i, x0 in enumerate(starts):  # every start is checked before anything runs
         try:
             sim.ik(x0)
@@ -506,6 +526,7 @@ def cmd_simulate(args):
             first = res
     result = {
         "robot": args.robot, "scene": args.scene, "model": args.model, "k_p": args.k_p,
+        "goal": [float(v) for v in model.attractor_], "bucket_center": bucket_center,
         "force": None if force is None else force.tolist(),
         "contacts": int(sum(r["contacts"] for r in runs)),
         "goal_error": float(max(r["goal_error"] for r in runs)),
@@ -560,9 +581,64 @@ def cmd_demo(args):
           f"{[round(e, 3) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g}), "
           f"first success after {result['rollouts_to_success']} rollouts, unstable policies "
           f"{result['unstable']}")
-    print(f"wrote {out}/result.json, history.csv, model.json, costs.png, rollouts.png "
-          f"({time.perf_counter() - t0:.1f} s in all)")
+    print(f"wrote {out}/result.json, history.csv, model.json, costs.png, rollouts.png")
+    if args.no_robot:
+        print(f"done ({time.perf_counter() - t0:.1f} s in all)")
+        return 0
+    _demo_bucket_on_panda(args)
+    print(f"done ({time.perf_counter() - t0:.1f} s in all)")
     return 0
+
+
+def _demo_bucket_on_panda(args):
+    """The demo's last part: improve the bucket reach (3-D, hand model) and run it on the simulated Panda."""
+    from .improve import ImprovementRun
+    from .plotting_improve import run_figures
+    from .tasks import build_task, make_bucket_demos, preset
+
+    doc = preset("bucket")
+    doc["optimizer"]["updates"] = args.bucket_updates
+    out = os.path.join(args.out, "bucket")
+    print(f"obstacle avoidance: reach into a bucket that the 5 demonstrations pass through, "
+          f"xNES, {args.bucket_updates} updates x 10 rollouts (the Panda's hand modelled as spheres)")
+    run = ImprovementRun(build_task(doc, fit_progress=logger.info), out)
+    if os.path.exists(os.path.join(out, "checkpoint.json")):
+        for name in os.listdir(out):
+            os.remove(os.path.join(out, name))
+    result = run.run(_Progress(args.bucket_updates))
+    run_figures(out, run, run.snapshot_list())
+    test = result.get("test_starts", {})
+    print(f"  {'success' if result['success'] else 'no success'}: collisions {result['collisions']} of "
+          f"{run.rollouts.n_starts} training starts, {test.get('collisions', '-')} of {test.get('n', 0)} held-out "
+          f"starts; goal error {result['goal_error']:.2g} m; unstable policies {result['unstable']}")
+    os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; before MuJoCo loads
+    from .robot.panda import PandaSim, run_ds
+
+    sim = PandaSim("bucket", base=(-0.25, 0.0, 0.0))
+    x0 = make_bucket_demos().positions[0, 0]
+    time_scale = 0.2
+    res = run_ds(sim, run.mean_model(), x0, duration=5.0 / time_scale, k_p=1000.0, time_scale=time_scale,
+                 record_every=100)
+    sim_result = {"start": x0.tolist(), "contacts": int(res["contacts"]), "goal_error": float(res["goal_error"]),
+                  "tracking_error_rms": float(res["tracking_error_rms"]),
+                  "real_time_factor": float(res["real_time_factor"]), "stable": bool(res["stable"]),
+                  "unstable_reason": res["unstable_reason"], "time_scale": time_scale, "k_p": 1000.0}
+    print(f"  on the simulated Panda (1 kHz impedance control, K_P = 1000 N/m, DS slowed to 0.2x): "
+          f"robot-bucket contacts {res['contacts']}, fingertip {1000 * res['goal_error']:.1f} mm from the goal, "
+          f"tracking rms {1000 * res['tracking_error_rms']:.1f} mm, {res['real_time_factor']:.0f}x real time")
+    panda_dir = os.path.join(out, "panda")
+    os.makedirs(panda_dir, exist_ok=True)
+    try:
+        from .robot.render import render_run
+
+        paths = render_run(sim, res, panda_dir, fps=1, speedup=5.0, png=False, name="reach")
+        sim_result["render"] = paths["gif"]
+        print(f"wrote {paths['gif']}")
+    except Exception as exc:  # noqa: BLE001 - rendering needs OpenGL (EGL); the run itself is done
+        sim_result["render_error"] = f"{type(exc).__name__}: {exc}"
+        print(f"  (no render: {sim_result['render_error']}; set MUJOCO_GL=egl or osmesa)")
+    _write_json(os.path.join(panda_dir, "result.json"), sim_result)
+    print(f"wrote {out}/result.json, model.json, rollouts.png, {panda_dir}/result.json")
 
 
 def main(argv=None):

@@ -406,3 +406,62 @@ class GMRDS(MixtureDS):
         self.covariances_ = np.asarray(state["covariances"], float)
 
 
+
+
+def with_goal(model, goal, mode="translate"):
+    """A copy of ``model`` that converges to a new goal (paper Fig. 13).
+
+    Parameters
+    ----------
+    model : MixtureDS
+        A fitted model (``StableDS`` or ``GMRDS``).
+    goal : array (d,)
+        The new attractor ``x_g'``.
+    mode : {"translate", "attractor"}
+        ``"translate"`` (default): move the whole system by
+        ``delta = x_g' - x_g``, ``f'(x) = f(x - delta)``: the Gaussians'
+        means shift by ``delta`` and ``b_k' = b_k - A_k delta``, so every
+        learned path is carried along rigidly (the shape is kept; with an
+        obstacle, move the obstacle by ``delta`` too).
+        ``"attractor"``: keep the mixture where it was learned and only
+        move the attractor, ``b_k' = -A_k x_g'``; the motion near the demos
+        keeps its local directions and bends towards the new goal.  Only for
+        models with ``b_k = -A_k x_g`` (a :class:`~dspolicy.stable.StableDS`).
+
+    Returns
+    -------
+    MixtureDS
+        Same type.  The ``A_k`` are unchanged, so (41) and its margin hold
+        and the copy is globally asymptotically stable at ``goal`` whenever
+        ``model`` was stable at its own attractor.
+
+    Raises
+    ------
+    ValueError
+        For a goal of the wrong shape or not finite, an unknown mode, or
+        ``"attractor"`` on a model whose ``b_k`` are not tied to its goal.
+    """
+    import copy as _copy
+
+    goal = np.asarray(goal, dtype=float).reshape(-1)
+    d = model.means_x_.shape[1]
+    if goal.shape != (d,) or not np.all(np.isfinite(goal)):
+        raise ValueError(f"goal must be {d} finite numbers, got {goal.tolist()}")
+    if mode not in ("translate", "attractor"):
+        raise ValueError(f"mode must be 'translate' or 'attractor', got {mode!r}")
+    out = _copy.deepcopy(model)
+    A = np.asarray(model.A_, float)
+    if mode == "translate":
+        delta = goal - np.asarray(model.attractor_, float)
+        out.means_x_ = model.means_x_ + delta
+        out.b_ = model.b_ - A @ delta
+        if getattr(model, "means_", None) is not None:
+            out.means_ = model.means_.copy()
+            out.means_[:, :d] += delta
+    else:
+        tied = -np.einsum("kij,j->ki", A, np.asarray(model.attractor_, float))
+        if not np.allclose(model.b_, tied, rtol=1e-9, atol=1e-9 * (1.0 + np.max(np.abs(tied)))):
+            raise ValueError("mode='attractor' needs b_k = -A_k x_g (a StableDS); use mode='translate'")
+        out.b_ = -np.einsum("kij,j->ki", A, goal)
+    out.attractor_ = goal.copy()
+    return out

@@ -8,8 +8,12 @@ same data shapes wherever possible.
 from __future__ import annotations
 
 import functools
+import os
 
 import pytest
+
+# headless rendering (software EGL) for every test that renders, whichever module imports MuJoCo first
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 from dspolicy import GMRDS, StableDS
 from dspolicy.data import load_lasa, make_synthetic

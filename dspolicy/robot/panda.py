@@ -118,8 +118,8 @@ def load_panda_spec(*, damping=0.1, frictionloss=0.1, armature=0.1):
     return spec
 
 
-def _add_bucket(spec):
-    body = spec.worldbody.add_body(name="bucket", pos=list(BUCKET_CENTER))
+def _add_bucket(spec, center=BUCKET_CENTER):
+    body = spec.worldbody.add_body(name="bucket", pos=[float(v) for v in center])
     rgba = [0.8, 0.45, 0.2, 1.0]
     r_out = BUCKET_RADIUS + BUCKET_WALL
     body.add_geom(name="bucket_bottom", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -152,8 +152,11 @@ def _as_base(base):
     return b
 
 
-def build_spec(scene="bucket", base=None, **joint_kw):
+def build_spec(scene="bucket", base=None, bucket_center=None, **joint_kw):
     """Our scene with the Panda attached at ``base`` (default the origin); ``scene`` is ``"bucket"`` or ``"empty"``.
+
+    ``bucket_center`` (3,) moves the bucket (default :data:`BUCKET_CENTER`,
+    on the table: ``z = 0``).
 
     The table is extended behind the robot when the base is moved beyond its
     back edge (x = -0.3).
@@ -181,7 +184,12 @@ def build_spec(scene="bucket", base=None, **joint_kw):
             wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, (TABLE_HEIGHT - 0.04) / 2],
                         pos=[sx, sy, -0.04 - (TABLE_HEIGHT - 0.04) / 2], rgba=[0.4, 0.35, 0.3, 1])
     if scene == "bucket":
-        _add_bucket(spec)
+        c = np.array(BUCKET_CENTER if bucket_center is None else bucket_center, dtype=float).reshape(-1)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"bucket_center must be 3 finite numbers, got {bucket_center!r}")
+        if abs(c[2]) > 1e-12:
+            raise ValueError("the bucket stands on the table: bucket_center[2] must be 0")
+        _add_bucket(spec, c)
     panda = load_panda_spec(**joint_kw)
     frame = wb.add_frame(pos=base.tolist())
     spec.attach(panda, frame=frame, prefix=ARM_PREFIX)
@@ -235,6 +243,9 @@ class PandaSim:
         coordinates, on the table (``base[2] == 0``); default the origin.
         The scene (table, bucket at :data:`BUCKET_CENTER`) does not move, so
         task coordinates stay world coordinates.
+    bucket_center : array (3,), optional
+        Another place for the bucket on the table (``z = 0``), e.g. for a new
+        goal (:func:`dspolicy.ds.with_goal`).
     tool : {"fingertip", "end_effector"}
         The controlled tool point: ``"fingertip"`` (default), the centre of
         the tips of the closed fingers, the point that goes into the bucket;
@@ -242,14 +253,14 @@ class PandaSim:
     """
 
     def __init__(self, scene="bucket", *, damping=0.1, frictionloss=0.1, armature=0.1,
-                 k_rot=60.0, k_null=10.0, zeta=1.0, base=None, tool="fingertip"):
+                 k_rot=60.0, k_null=10.0, zeta=1.0, base=None, tool="fingertip", bucket_center=None):
         if tool not in TOOLS:
             raise ValueError(f"tool must be one of {sorted(TOOLS)}, got {tool!r}")
         self.scene = scene
         self.base = _as_base(base)
         self.tool = tool
-        self.spec = build_spec(scene, base=self.base, damping=damping, frictionloss=frictionloss,
-                               armature=armature)
+        self.spec = build_spec(scene, base=self.base, bucket_center=bucket_center, damping=damping,
+                               frictionloss=frictionloss, armature=armature)
         self.model = m = self.spec.compile()
         self.data = mujoco.MjData(m)
         self.dt = m.opt.timestep

@@ -46,11 +46,13 @@ def render_frames(sim, qpos_frames, *, width=320, height=240, camera=None):
     return np.array(out)
 
 
-def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True, gif=True, name="run"):
+def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True, gif=True, name="run",
+               speedup=1.0):
     """Write PNG frames and a GIF of a run to ``out_dir``; returns the written paths.
 
     Frames are taken from ``result["qpos_frames"]`` (recorded every
-    ``frame_dt`` seconds) and subsampled to ``fps``.
+    ``frame_dt`` seconds) and subsampled to ``fps`` frames per simulated
+    second; the GIF plays ``speedup`` times faster than simulated time.
     """
     from PIL import Image
 
@@ -70,6 +72,6 @@ def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True,
     if gif:
         p = os.path.join(out_dir, f"{name}.gif")
         imgs = [Image.fromarray(f) for f in frames]
-        imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+        imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=int(round(1000 / (fps * speedup))), loop=0)
         paths["gif"] = p
     return paths
