@@ -179,7 +179,7 @@ def gif(sim, res, every=0.5, fps=4):
     return os.path.relpath(GIF, ROOT)
 
 
-def main():
+def run(figures=True):
     from dspolicy.robot import PandaSim
 
     t0 = time.perf_counter()
@@ -204,13 +204,19 @@ def main():
               f"K mean {np.round(r['mean_stiffness_axes'])}, rms {r['tracking_error_rms_mm']:.1f} mm, "
               f"rtf {r['real_time_factor']:.1f}{'' if r['stable'] else ' UNSTABLE ' + str(r['unstable_reason'])}",
               flush=True)
-    if "--no-figures" not in sys.argv:
+    if figures:
         out["figures"] = [figure(run.rollouts, runs, out, tol_mm), gif(sim, runs["learned"])]
     out["seconds"] = time.perf_counter() - t0
+    print(f"tolerance {tol_mm:.2f} mm; tool mass {out['tool_mass_kg']:.2f} kg")
+    return out
+
+
+def main():
+    out = run(figures="--no-figures" not in sys.argv)
     os.makedirs(os.path.dirname(RESULT), exist_ok=True)
     with open(RESULT, "w", encoding="utf-8") as fh:
         json.dump(out, fh, indent=1)
-    print(f"tolerance {tol_mm:.2f} mm; tool mass {out['tool_mass_kg']:.2f} kg; wrote {os.path.relpath(RESULT, ROOT)}")
+    print(f"wrote {os.path.relpath(RESULT, ROOT)}")
     return 0
 
 

@@ -250,7 +250,8 @@ def _jsonable(x):
     return x
 
 
-def main(argv=None):
+def full():
+    """Seed 0 with figures, seeds 1-4, and the force-window variant (what ``make bench`` reports)."""
     out = run()
     # the same experiment over more seeds (no figures): is seed 0 typical?
     seeds = []
@@ -266,11 +267,16 @@ def main(argv=None):
     out["force_window_0_3s"] = {k: w[k] for k in ("learned", "rollouts_to_success", "unstable",
                                                  "learned_stiffness_thirds", "learned_stiffness_first_last")}
     out["force_window_0_3s"]["stiffness_profile_y_every_500ms"] = w["stiffness_profile_y_every_500ms"]
+    return _jsonable(out)
+
+
+def main(argv=None):
+    out = full()
     os.makedirs(os.path.dirname(RESULT), exist_ok=True)
     with open(RESULT, "w", encoding="utf-8") as fh:
-        json.dump(_jsonable(out), fh, indent=1)
+        json.dump(out, fh, indent=1)
     brief = {k: v for k, v in out.items() if k != "history"}
-    print(json.dumps(_jsonable(brief), indent=1))
+    print(json.dumps(brief, indent=1))
     return 0
 
 

@@ -4,7 +4,8 @@ Each benchmark measures a baseline in the same run and reports the ratio, so
 that numbers from a shared, noisy machine stay comparable.
 
     python benchmarks/run.py            # everything
-    python benchmarks/run.py gradient   # one of: gradient, lasa
+    python benchmarks/run.py gradient   # one of: gradient, rollouts, lasa, coco, robot, stiffness,
+                                        # panda_bucket, panda_stiffness
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import sys
 import time
 
 import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering, before anything imports MuJoCo
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
@@ -139,11 +142,28 @@ def bench_stiffness():
     sys.path.insert(0, HERE)
     import bench_stiffness
 
-    return _write("stiffness", bench_stiffness._jsonable(bench_stiffness.run()))
+    return _write("stiffness", bench_stiffness.full())
+
+
+def bench_panda_bucket():
+    """The bucket reach (imitated, improved, new goal) on the simulated Panda (docs/robot.md)."""
+    sys.path.insert(0, HERE)
+    import bench_panda_bucket
+
+    return _write("panda_bucket", bench_panda_bucket.run())
+
+
+def bench_panda_stiffness():
+    """The learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)."""
+    sys.path.insert(0, HERE)
+    import bench_panda_stiffness
+
+    return _write("panda_stiffness", bench_panda_stiffness.run())
 
 
 BENCHMARKS = {"gradient": bench_gradient, "rollouts": bench_rollouts, "lasa": bench_lasa, "coco": bench_coco,
-              "robot": bench_robot, "stiffness": bench_stiffness}
+              "robot": bench_robot, "stiffness": bench_stiffness, "panda_bucket": bench_panda_bucket,
+              "panda_stiffness": bench_panda_stiffness}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(BENCHMARKS)
