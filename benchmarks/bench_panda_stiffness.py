@@ -172,7 +172,7 @@ def gif(sim, res, every=0.5, fps=4):
 
     from dspolicy.robot.render import render_frames
 
-    stride = max(1, int(round(every / res["frame_dt"])))
+    stride = max(1, round(every / res["frame_dt"]))
     frames = render_frames(sim, res["qpos_frames"][::stride], width=320, height=240)
     imgs = [Image.fromarray(f) for f in frames]
     imgs[0].save(GIF, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)

@@ -154,7 +154,7 @@ def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, 
     out["learned_stiffness_thirds"] = thirds
     out["learned_stiffness_first_last"] = [float(kprof[0]), float(kprof[-1])]
     ky = ro.stiffness_profiles(final[None])[0, 0, :, -1]
-    out["stiffness_profile_y_every_500ms"] = [float(v) for v in ky[:: max(1, int(round(0.5 / ro.dt)))]]
+    out["stiffness_profile_y_every_500ms"] = [float(v) for v in ky[:: max(1, round(0.5 / ro.dt))]]
     out["history"] = history
     if figures:
         out["figures"] = make_figures(S, history, snapshots, final, grid)

@@ -27,7 +27,9 @@ def test_xnes_keeps_det_B_one_and_scales_sigma_by_the_geometric_mean():
 
 @pytest.mark.parametrize("name", ["xnes", "cmaes", "pibb"])
 def test_stds_survive_save_and_resume(name, tmp_path):
-    f = lambda X: np.sum((X * [1, 1, 0.1, 10]) ** 2, axis=1)  # noqa: E731
+    def f(X):
+        return np.sum((X * [1, 1, 0.1, 10]) ** 2, axis=1)
+
     a = make_optimizer(name, np.ones(4), 0.3, popsize=6, seed=3, stds=STDS)
     for _ in range(3):
         X = a.ask()

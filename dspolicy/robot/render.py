@@ -72,6 +72,6 @@ def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True,
     if gif:
         p = os.path.join(out_dir, f"{name}.gif")
         imgs = [Image.fromarray(f) for f in frames]
-        imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=int(round(1000 / (fps * speedup))), loop=0)
+        imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=round(1000 / (fps * speedup)), loop=0)
         paths["gif"] = p
     return paths
