@@ -572,9 +572,7 @@ def cmd_demo(args):
     print(f"policy improvement: two via-points off the demonstrated '{doc['model']['source']}' path, "
           f"xNES with stability-preserving exploration, {args.updates} updates x 10 rollouts")
     run = ImprovementRun(build_task(doc, fit_progress=logger.info), out)
-    if os.path.exists(os.path.join(out, "checkpoint.json")):
-        for name in os.listdir(out):
-            os.remove(os.path.join(out, name))
+    _clear_previous_run(out)
     result = run.run(_Progress(args.updates))
     run_figures(out, run, run.snapshot_list())
     print(f"  {'success' if result['success'] else 'no success yet'}: via-point errors "
@@ -590,6 +588,19 @@ def cmd_demo(args):
     return 0
 
 
+def _clear_previous_run(out):
+    """The demo always starts afresh: remove what an earlier demo wrote to ``out`` (files and folders)."""
+    import shutil
+
+    if os.path.exists(os.path.join(out, "checkpoint.json")):
+        for name in os.listdir(out):
+            path = os.path.join(out, name)
+            if os.path.isdir(path) and not os.path.islink(path):
+                shutil.rmtree(path)
+            else:
+                os.remove(path)
+
+
 def _demo_bucket_on_panda(args):
     """The demo's last part: improve the bucket reach (3-D, hand model) and run it on the simulated Panda."""
     from .improve import ImprovementRun
@@ -602,9 +613,7 @@ def _demo_bucket_on_panda(args):
     print(f"obstacle avoidance: reach into a bucket that the 5 demonstrations pass through, "
           f"xNES, {args.bucket_updates} updates x 10 rollouts (the Panda's hand modelled as spheres)")
     run = ImprovementRun(build_task(doc, fit_progress=logger.info), out)
-    if os.path.exists(os.path.join(out, "checkpoint.json")):
-        for name in os.listdir(out):
-            os.remove(os.path.join(out, name))
+    _clear_previous_run(out)
     result = run.run(_Progress(args.bucket_updates))
     run_figures(out, run, run.snapshot_list())
     test = result.get("test_starts", {})

@@ -203,7 +203,9 @@ class ImprovementRun:
         if doc.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"{p['checkpoint.json']}: unknown checkpoint version {doc.get('version')!r}")
         fixed = {k: v for k, v in _jsonable(self.settings).items() if k != "updates"}
-        if {k: v for k, v in doc["settings"].items() if k != "updates"} != fixed:
+        # fields added to the settings later get their defaults, so that older checkpoints still resume
+        saved = {"sigma0_stiffness": 0.5, **doc["settings"]}
+        if {k: v for k, v in saved.items() if k != "updates"} != fixed:
             raise ValueError(f"{self.out}: the checkpoint was made with other optimizer settings "
                              f"({doc['settings']}); use another --out or drop --resume")
         self.optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))

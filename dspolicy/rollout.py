@@ -14,7 +14,8 @@ precomputed once (``c_k = log pi_k + log|P_k|`` and ``P_k mu_k``, see
 :meth:`~dspolicy.policy.DSPolicy.weight_params`).  A state with
 ``sdf(x) < 0`` for any obstacle is a collision: the rollout stops there (its
 state freezes and no running cost accrues).  JAX compiles once per
-(P, S, n_steps, K, d, obstacle types, n_via); obstacle sizes, positions,
+(P, S, n_steps, K, d, obstacle types x number of tool spheres, n_via);
+obstacle sizes, positions, tool-sphere offsets and radii,
 ``dt``, weights and the policy parameters are arguments, so changing them
 does not recompile.
 

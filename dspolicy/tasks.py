@@ -81,11 +81,12 @@ BUCKET_GOAL = (0.5, 0.0, 0.03)
 #: point (the fingertips; hand pointing down, arm reaching from -x, as in
 #: ``dspolicy.robot`` with the base at (-0.25, 0, 0)).  Measured from the
 #: collision geometry of the gymnasium-robotics Panda at the goal
-#: (``docs/robot.md``): the fingers (within 3.5 cm of the axis), the hand
-#: (a 0.2 x 0.06 m box 8-18 cm above the tips, reaching 0.1 m from the axis
-#: at any yaw) and link 6 (15 cm towards the base, from 19 cm up).
-PANDA_HAND_SPHERES = [[0.0, 0.0, 0.02, 0.035], [0.0, 0.0, 0.10, 0.105], [0.0, 0.0, 0.16, 0.105],
-                      [-0.05, 0.0, 0.27, 0.10]]
+#: (``docs/robot.md``): the fingers (within 3.5 cm of the axis, up to 10 cm
+#: above the tips), the hand (a 0.2 x 0.06 m box 8-18 cm above the tips, its
+#: corners 0.104 m from the axis: three spheres of radius 0.11 cover it at
+#: every height) and, roughly, link 6 (towards the base, from 19 cm up).
+PANDA_HAND_SPHERES = [[0.0, 0.0, 0.02, 0.035], [0.0, 0.0, 0.10, 0.11], [0.0, 0.0, 0.13, 0.11],
+                      [0.0, 0.0, 0.16, 0.11], [-0.05, 0.0, 0.27, 0.10]]
 
 
 def make_bucket_demos(n_demos=5, n_steps=300, dt=0.01, seed=0):
@@ -139,9 +140,9 @@ PRESETS = {
     # Section VI-A: 3-D obstacle avoidance, reach into a bucket
     "bucket": {
         "model": {"source": "bucket", "n_components": 5, "objective": "mse"},
-        # improved from the 5 demo starts and 10 random starts above the table (seed 1);
+        # improved from the 5 demo starts and 20 random starts above the table (seed 1);
         # evaluated from 10 other random starts (seed 0) that the optimizer never sees
-        "task": {"starts": ["demos", {"random": 10, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35],
+        "task": {"starts": ["demos", {"random": 20, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35],
                                       "seed": 1}],
                  "dt": 0.01, "n_steps": 500, "obstacles": [BUCKET], "tool_spheres": PANDA_HAND_SPHERES,
                  "success": {"goal_tol_abs": 0.01},

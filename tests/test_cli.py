@@ -147,7 +147,7 @@ def test_benchmark_lasa_json(capsys, tmp_path):
 
 def test_demo_writes_run_directory(capsys, tmp_path):
     out = tmp_path / "demo"
-    code, stdout, _ = run_cli(capsys, "demo", "--out", str(out))
+    code, stdout, _ = run_cli(capsys, "demo", "--out", str(out), "--no-robot")  # the robot part: test_simulate_cli
     assert code == 0
     assert {"model.json", "metrics.json", "figure.png"} <= set(os.listdir(out))
     metrics = json.loads((out / "metrics.json").read_text())

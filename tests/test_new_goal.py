@@ -30,6 +30,10 @@ def test_attractor_mode_keeps_the_mixture_and_moves_the_zero(model):
     np.testing.assert_array_equal(moved.means_x_, model.means_x_)
     np.testing.assert_allclose(moved.predict(goal[None])[0], 0.0, atol=1e-12)
     assert moved.check_stability().stable
+    # the joint GMM's velocity means stay consistent with the new b_k
+    d = moved.means_x_.shape[1]
+    np.testing.assert_allclose(moved.means_[:, d:], np.einsum("kij,kj->ki", moved.A_, moved.means_x_) + moved.b_,
+                               atol=1e-12)
 
 
 @settings(max_examples=25, deadline=None)

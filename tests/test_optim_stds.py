@@ -53,3 +53,33 @@ def test_bad_stds_are_refused(bad):
 def test_stds_of_the_wrong_length_are_refused():
     with pytest.raises(ValueError, match="shape"):
         make_optimizer("pibb", np.zeros(4), 0.5, seed=0, stds=[1.0, 2.0])
+
+
+def test_pibb_keeps_the_scale_split_after_updates():
+    """The eigenvalue floor acts in the stds-scaled coordinates: small-scale coordinates stay small."""
+    stds = np.array([1.0] * 4 + [100.0] * 6)
+    opt = make_optimizer("pibb", np.zeros(10), 0.01, popsize=5, seed=0, stds=stds)
+
+    def f(X):
+        return np.sum((X / stds) ** 2, axis=1)
+
+    for _ in range(3):
+        X = opt.ask()
+        opt.tell(X, f(X))
+    sd = np.sqrt(np.diag(opt.covariance))
+    assert np.max(sd[:4]) < 0.1 * np.min(sd[4:])
+
+
+def test_stds_in_a_restored_state_must_fit_the_dimension():
+    from dspolicy.optim.base import OptimizerStateError
+
+    opt = make_optimizer("xnes", np.zeros(4), 0.5, seed=0, stds=STDS)
+    st = opt.get_state()
+    st.options["stds"] = [1.0, 2.0]
+    with pytest.raises(OptimizerStateError, match="stds"):
+        type(opt).from_state(st)
+
+
+def test_cmaes_refuses_stds_twice():
+    with pytest.raises(ValueError, match="stds"):
+        make_optimizer("cmaes", np.zeros(4), 0.5, seed=0, stds=STDS, cma_options={"CMA_stds": [1.0] * 4})

@@ -82,3 +82,7 @@ def test_demo_ends_with_the_bucket_reach_on_the_panda(tmp_path, capsys):
     assert "render" in sim, sim.get("render_error")
     assert (out / "bucket" / "panda" / "reach.gif").stat().st_size > 10_000
     assert (out / "viapoint" / "result.json").exists() and (out / "bucket" / "model.json").exists()
+    # a second demo into the same folder starts afresh (the earlier run left files and folders there)
+    code = main(["demo", "--out", str(out), "--updates", "2", "--bucket-updates", "2"])
+    assert code == 0, capsys.readouterr().err
+    assert json.loads((out / "bucket" / "result.json").read_text())["updates"] == 2

@@ -259,6 +259,7 @@ class Optimizer(abc.ABC):
         self._options = self._parse_options(options)
         self._rng = np.random.default_rng(self.seed)
         self._m = m
+        self._check_stds_length()
         self._evals = 0
         self._iterations = 0
         self._xbest = None
@@ -313,6 +314,11 @@ class Optimizer(abc.ABC):
     @abc.abstractmethod
     def _init_algorithm(self, x0, sigma0):
         """Set up the search distribution."""
+
+    def _check_stds_length(self):
+        stds = self._options["stds"]
+        if stds is not None and len(stds) != self._m:
+            raise ValueError(f"stds must have shape ({self._m},), got ({len(stds)},)")
 
     def _initial_stds(self):
         """The ``stds`` option as an array (m,) (ones when not given).
@@ -545,6 +551,10 @@ class Optimizer(abc.ABC):
         except (TypeError, ValueError) as exc:
             raise OptimizerStateError(f"invalid options in state: {exc}") from exc
         self._m = state.mean.size
+        try:
+            self._check_stds_length()
+        except ValueError as exc:
+            raise OptimizerStateError(f"invalid options in state: {exc}") from exc
         self._evals = int(state.evals)
         self._iterations = int(state.iterations)
         self._xbest = state.xbest

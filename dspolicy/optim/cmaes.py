@@ -144,6 +144,8 @@ class CMAES(Optimizer):
         owned = sorted(set(co) & set(_FIXED_CMA_OPTIONS))
         if owned:
             raise ValueError(f"cma_options may not set {owned}; the adapter sets them")
+        if "CMA_stds" in co and opts.get("stds") is not None:
+            raise ValueError("give per-coordinate step sizes once: stds or cma_options['CMA_stds'], not both")
         _encode(co)  # must be storable
         opts["cma_options"] = dict(co)
 

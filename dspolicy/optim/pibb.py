@@ -93,7 +93,8 @@ class PIBB(Optimizer):
     x0 : array_like of shape (m,)
         Initial mean.
     sigma0 : float
-        Initial standard deviation: ``Sigma_0 = sigma0^2 I``.
+        Initial standard deviation: ``Sigma_0 = sigma0^2 I``, or
+        ``sigma0^2 diag(stds^2)`` with the ``stds`` option.
     popsize : int, optional
         Default ``4 + floor(3 ln m)`` (as xNES).
     seed : int, optional
@@ -109,7 +110,8 @@ class PIBB(Optimizer):
     covar_decay : float in (0, 1], optional
         Factor on the standard deviations after each update (default 1: none).
     covar_min_relative : float in [0, 1), optional
-        Eigenvalue floor relative to the largest eigenvalue (default 0.01).
+        Eigenvalue floor relative to the largest eigenvalue (default 0.01);
+        with ``stds``, applied to ``diag(stds)^-1 Sigma diag(stds)^-1``.
     sigma_min : float, optional
         Absolute floor on every standard deviation (default 0).
     diag_only : bool, optional
@@ -185,19 +187,31 @@ class PIBB(Optimizer):
         Z = self._rng.standard_normal((self.popsize, self._m))
         return self._mean + Z @ A.T
 
-    def _floor(self, C):
-        o = self._options
-        C = 0.5 * (C + C.T)
-        if o["diag_only"]:
-            C = np.diag(np.diag(C))
+    @staticmethod
+    def _eig_floor(C, rel, absolute):
         w, V = np.linalg.eigh(C)
         top = max(float(w[-1]), 0.0)
-        floor = max(o["covar_min_relative"] * top, o["sigma_min"] ** 2, 1e-14 * top, np.finfo(float).tiny)
+        floor = max(rel * top, absolute, 1e-14 * top, np.finfo(float).tiny)
         if w[0] < floor:
             w = np.maximum(w, floor)
             C = (V * w) @ V.T
             C = 0.5 * (C + C.T)
         return C
+
+    def _floor(self, C):
+        o = self._options
+        C = 0.5 * (C + C.T)
+        if o["diag_only"]:
+            C = np.diag(np.diag(C))
+        if o["stds"] is None:
+            return self._eig_floor(C, o["covar_min_relative"], o["sigma_min"] ** 2)
+        # with per-coordinate scales, the relative floor acts in the scaled coordinates
+        # S^-1 C S^-1 (S = diag(stds)); an isotropic floor would lift the small-scale
+        # coordinates to the large ones' level after one update
+        s = self._initial_stds()
+        Cs = self._eig_floor(C / np.outer(s, s), o["covar_min_relative"], 0.0)
+        C = Cs * np.outer(s, s)
+        return self._eig_floor(C, 0.0, o["sigma_min"] ** 2) if o["sigma_min"] > 0 else C
 
     def _update(self, X, f):
         o = self._options

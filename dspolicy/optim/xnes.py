@@ -160,7 +160,9 @@ class XNES(Optimizer):
     x0 : array_like of shape (m,)
         Initial mean ``mu``.
     sigma0 : float
-        Initial step size ``sigma`` (``B`` starts at the identity).
+        Initial step size ``sigma`` (``B`` starts at the identity; with the
+        ``stds`` option at ``diag(stds) / g`` and ``sigma = g sigma0``, ``g``
+        the geometric mean of ``stds``).
     popsize : int, optional
         ``l``; default ``4 + floor(3 ln m)``.
     seed : int, optional

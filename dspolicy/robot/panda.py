@@ -241,7 +241,7 @@ class PandaSim:
     base : array (3,), optional
         Position of the robot base (``panda0_link0``) in world (= task)
         coordinates, on the table (``base[2] == 0``); default the origin.
-        The scene (table, bucket at :data:`BUCKET_CENTER`) does not move, so
+        The scene (table, bucket) does not move with the base, so
         task coordinates stay world coordinates.
     bucket_center : array (3,), optional
         Another place for the bucket on the table (``z = 0``), e.g. for a new
