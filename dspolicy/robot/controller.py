@@ -161,9 +161,16 @@ def apply_tool_force(model, data, body_id, site_id, force):
     ``xfrc_applied`` acts at the body's centre of mass, so the torque
     ``(p_tool - p_com) x F`` is added to make it a pure force at the tool.
     """
-    f = np.zeros(3) if force is None else np.asarray(force, dtype=float)
-    data.xfrc_applied[body_id, :3] = f
-    data.xfrc_applied[body_id, 3:] = np.cross(data.site_xpos[site_id] - data.xipos[body_id], f)
+    xfrc = data.xfrc_applied[body_id]
+    if force is None:
+        xfrc[:] = 0.0
+        return
+    fx, fy, fz = float(force[0]), float(force[1]), float(force[2])
+    p, c = data.site_xpos[site_id], data.xipos[body_id]
+    rx, ry, rz = float(p[0] - c[0]), float(p[1] - c[1]), float(p[2] - c[2])
+    # (p_tool - p_com) x F, written out: np.cross costs ~20 us a call, more than the physics step
+    xfrc[0], xfrc[1], xfrc[2] = fx, fy, fz
+    xfrc[3], xfrc[4], xfrc[5] = ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx
 
 
 class ContactCounter:
