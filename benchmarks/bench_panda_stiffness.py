@@ -73,23 +73,14 @@ def learn(seed=0):
     return task, run, res
 
 
-def policies(task, run):
+def policies(run):
     """name -> theta (the learned one and the fixed-stiffness comparisons)."""
-    from dspolicy.impedance import constant_stiffness_extra
+    from bench_stiffness import constant_k_grid, with_constant_k
 
     pol, ro = run.policy, run.rollouts
-    K, d = pol.K, pol.d
-    kmin, kmax = pol.k_bounds
     theta0, final = pol.theta0, run.optimizer.mean.copy()
-
-    def with_k(theta, k):
-        th = theta.copy()
-        th[pol.n_motion:] = constant_stiffness_extra(K, d, pol.k_bounds, k)
-        return th
-
-    eps_k = 1e-6 * (kmax - kmin)
-    grid = np.geomspace(kmin + eps_k, kmax - eps_k, 41)
-    Xg = np.stack([with_k(final, k) for k in grid])
+    grid = constant_k_grid(pol)
+    Xg = np.stack([with_constant_k(pol, final, k) for k in grid])
     rg = ro.evaluate(Xg)
     ok = [j for j in range(len(grid)) if np.all(rg.via_point_errors[j] <= run.via_tol)
           and rg.goal_error[j, 0] <= run.goal_tol]
@@ -97,7 +88,7 @@ def policies(task, run):
     return {
         "learned": final,
         "initial": theta0,
-        "imitated_k_max": with_k(theta0, grid[-1]),
+        "imitated_k_max": with_constant_k(pol, theta0, grid[-1]),
         "learned_motion_const_k": Xg[j],
     }, {"learned_motion_const_k": float(grid[j]), "met_targets_on_point_mass": bool(ok)}
 
@@ -185,7 +176,7 @@ def run(figures=True):
     t0 = time.perf_counter()
     task, run, learned = learn()
     t_learn = time.perf_counter() - t0
-    thetas, info = policies(task, run)
+    thetas, info = policies(run)
     sim = PandaSim("empty")
     force = task.config["task"]["impedance"]["force"]
     tol_mm = 1e3 * run.via_tol

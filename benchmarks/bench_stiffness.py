@@ -35,8 +35,9 @@ FIGDIR = os.path.join(ROOT, "docs", "stiffness")
 RESULT = os.path.join(HERE, "results", "stiffness.json")
 
 
-def setup(k_bounds=None, n_steps=None, force=None, damping=None):
-    """The preset task (optionally with other stiffness bounds, duration, force or damping)."""
+def setup(k_bounds=None, n_steps=None, force=None, damping=None, **optimizer):
+    """The preset task, optionally with other stiffness bounds, duration, force, damping or
+    optimizer settings (``updates``, ``popsize``, ``seed``, ``sigma0``, ``sigma0_stiffness``)."""
     from dspolicy.tasks import build_task, preset
 
     cfg = copy.deepcopy(preset("stiffness"))
@@ -49,12 +50,26 @@ def setup(k_bounds=None, n_steps=None, force=None, damping=None):
         imp["damping"] = damping
     if n_steps is not None:
         cfg["task"]["n_steps"] = int(n_steps)
+    cfg["optimizer"].update({k: v for k, v in optimizer.items() if v is not None})
     task = build_task(cfg)
-    policy = task.make_policy("paper")
-    ro = task.make_rollouts(policy)
     P = np.stack([task.demos.trajectory(i)[0] for i in range(task.demos.n_demos)])  # (n, T, d), equal lengths
-    return {"policy": policy, "rollouts": ro, "demos": P, "via": task.via_points, "diag": task.workspace_diagonal,
-            "model": task.model, "task": task, "config": cfg}
+    return {"task": task, "demos": P, "via": task.via_points, "diag": task.workspace_diagonal, "config": cfg}
+
+
+def constant_k_grid(policy, n=41):
+    """``n`` constant stiffnesses, log-spaced just inside ``policy.k_bounds`` (N/m)."""
+    kmin, kmax = policy.k_bounds
+    eps_k = 1e-6 * (kmax - kmin)
+    return np.geomspace(kmin + eps_k, kmax - eps_k, n)
+
+
+def with_constant_k(policy, theta, k):
+    """``theta`` with its stiffness part replaced by the constant stiffness ``k`` on every axis."""
+    from dspolicy.impedance import constant_stiffness_extra
+
+    th = np.array(theta, dtype=float)
+    th[policy.n_motion:] = constant_stiffness_extra(policy.K, policy.d, policy.k_bounds, k)
+    return th
 
 
 def _summary(res, i, tol, ro, theta):
@@ -70,58 +85,28 @@ def _summary(res, i, tol, ro, theta):
 
 
 def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, figures=True, **setup_kw):
-    from dspolicy.impedance import constant_stiffness_extra
-    from dspolicy.improve import initial_step_sizes
-    from dspolicy.optim import make_optimizer
+    """One learning run (the loop of :class:`dspolicy.improve.ImprovementRun`) and the comparisons."""
+    from dspolicy.improve import ImprovementRun
 
     t_start = time.perf_counter()
-    S = setup(**setup_kw)
-    pol, ro, diag = S["policy"], S["rollouts"], S["diag"]
-    o = S["config"]["optimizer"]
-    updates = o["updates"] if updates is None else updates
-    popsize = o["popsize"] if popsize is None else popsize
-    sigma0 = o["sigma0"] if sigma0 is None else sigma0
-    sigma0_stiffness = o["sigma0_stiffness"] if sigma0_stiffness is None else sigma0_stiffness
-    tol = 0.01 * diag
-    theta0 = pol.theta0
-    sig, stds = initial_step_sizes(pol, sigma0, sigma0_stiffness)
-    opt = make_optimizer("xnes", theta0, sig, popsize=popsize, seed=seed, stds=stds)
-    history, n_unstable, n_rollouts, first_success = [], 0, 0, None
-    snapshots = {0: theta0.copy()}
-    for u in range(1, updates + 1):
-        X = opt.ask()
-        X, _ = pol.repair(opt.mean, X)
-        res = ro.evaluate(X)
-        n_rollouts += X.shape[0]
-        n_unstable += res.n_unstable
-        opt.tell(X, res.total)
-        opt.mean = pol.project_mean(opt.mean)
-        mres = ro.evaluate(opt.mean[None])
-        n_unstable += mres.n_unstable
-        ok = bool(np.all(mres.via_point_errors[0] <= tol) and mres.goal_error[0, 0] <= tol)
-        if ok and first_success is None:
-            first_success = n_rollouts
-        row = {"update": u, "rollouts": n_rollouts, "cost_mean": float(mres.total[0]), "sigma": float(opt.sigma),
-               **{c: float(v[0]) for c, v in mres.components.items()},
-               "max_via_error_mm": 1e3 * float(np.max(mres.via_point_errors[0])),
-               "goal_error_mm": 1e3 * float(mres.goal_error[0, 0]), "success": ok}
-        history.append(row)
-        if u == max(1, updates // 2):
-            snapshots[u] = opt.mean.copy()
-    final = opt.mean.copy()
+    S = setup(**setup_kw, updates=updates, popsize=popsize, seed=seed, sigma0=sigma0,
+              sigma0_stiffness=sigma0_stiffness)
+    learning = ImprovementRun(S["task"], None)
+    learning.run()
+    pol, ro, diag = learning.policy, learning.rollouts, S["diag"]
+    o = learning.settings
+    updates, popsize, seed = o["updates"], o["popsize"], o["seed"]
+    sigma0, sigma0_stiffness = o["sigma0"], o["sigma0_stiffness"]
+    tol = learning.via_tol  # 1 % of the workspace diagonal, for the via-points and the goal
+    theta0, final = pol.theta0, learning.optimizer.mean.copy()
+    history = learning.history
+    n_rollouts, n_unstable, first_success = learning.n_rollouts, learning.n_unstable, learning.first_success
+    snapshots = {int(k): np.asarray(v) for k, v in learning.snapshots.items()}
     snapshots[updates] = final
     seconds = time.perf_counter() - t_start
 
     # --- comparisons: constant stiffness ------------------------------------------------------
-    kmin, kmax = pol.k_bounds
-    K, d = pol.K, pol.d
-    eps_k = 1e-6 * (kmax - kmin)
-    grid = np.geomspace(kmin + eps_k, kmax - eps_k, 41)
-
-    def with_k(theta, k):
-        th = theta.copy()
-        th[pol.n_motion:] = constant_stiffness_extra(K, d, pol.k_bounds, k)
-        return th
+    grid = constant_k_grid(pol)
 
     out = {"settings": {"updates": updates, "popsize": popsize, "seed": seed, "sigma0_rel": sigma0,
                         "sigma0_stiffness": sigma0_stiffness, "model_scale": S["config"]["model"]["scale"],
@@ -137,7 +122,7 @@ def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, 
     r0 = ro.evaluate(theta0[None])
     out["initial"] = _summary(r0, 0, tol, ro, theta0)
     for label, base in (("initial_motion", theta0), ("learned_motion", final)):
-        Xg = np.stack([with_k(base, k) for k in grid])
+        Xg = np.stack([with_constant_k(pol, base, k) for k in grid])
         rg = ro.evaluate(Xg)
         ib = int(np.argmin(rg.total))
         comp = {"best_constant_k": float(grid[ib]), "best_constant": _summary(rg, ib, tol, ro, Xg[ib]),
@@ -157,7 +142,7 @@ def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, 
     out["stiffness_profile_y_every_500ms"] = [float(v) for v in ky[:: max(1, round(0.5 / ro.dt))]]
     out["history"] = history
     if figures:
-        out["figures"] = make_figures(S, history, snapshots, final, grid)
+        out["figures"] = make_figures({**S, "ro": ro}, history, snapshots, final, grid)
     return out
 
 
@@ -168,7 +153,7 @@ def make_figures(S, history, snapshots, final, grid):
     from dspolicy.plotting_improve import plot_cost_curves, plot_sigma
 
     os.makedirs(FIGDIR, exist_ok=True)
-    ro, via, demos = S["rollouts"], S["via"], S["demos"]
+    ro, via, demos = S["ro"], S["via"], S["demos"]
     paths = []
     keys = sorted(snapshots)
     thetas = np.stack([snapshots[k] for k in keys])
