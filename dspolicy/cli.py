@@ -551,10 +551,8 @@ def cmd_simulate(args):
 
 def cmd_demo(args):
     from .data import load_lasa
-    from .improve import ImprovementRun
-    from .plotting_improve import run_figures
     from .stable import StableDS
-    from .tasks import build_task, preset
+    from .tasks import preset
 
     t0 = time.perf_counter()
     demos = load_lasa(args.shape).subsample(2)
@@ -566,26 +564,34 @@ def cmd_demo(args):
     print(_summary_line(m))
     print(f"wrote {args.out}/model.json, {args.out}/metrics.json, {args.out}/figure.png")
 
-    doc = preset("viapoint")
-    doc["optimizer"]["updates"] = args.updates
     out = os.path.join(args.out, "viapoint")
-    print(f"policy improvement: two via-points off the demonstrated '{doc['model']['source']}' path, "
-          f"xNES with stability-preserving exploration, {args.updates} updates x 10 rollouts")
-    run = ImprovementRun(build_task(doc, fit_progress=logger.info), out)
-    _clear_previous_run(out)
-    result = run.run(_Progress(args.updates))
-    run_figures(out, run, run.snapshot_list())
+    print(f"policy improvement: two via-points off the demonstrated '{preset('viapoint')['model']['source']}' "
+          f"path, xNES with stability-preserving exploration, {args.updates} updates x 10 rollouts")
+    run, result = _demo_improvement("viapoint", args.updates, out)
     print(f"  {'success' if result['success'] else 'no success yet'}: via-point errors "
           f"{[round(e, 3) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g}), "
           f"first success after {result['rollouts_to_success']} rollouts, unstable policies "
           f"{result['unstable']}")
     print(f"wrote {out}/result.json, history.csv, model.json, costs.png, rollouts.png")
-    if args.no_robot:
-        print(f"done ({time.perf_counter() - t0:.1f} s in all)")
-        return 0
-    _demo_bucket_on_panda(args)
+    if not args.no_robot:
+        _demo_bucket_on_panda(args)
     print(f"done ({time.perf_counter() - t0:.1f} s in all)")
     return 0
+
+
+def _demo_improvement(preset_name, updates, out):
+    """One improvement run of the demo, from scratch in ``out``, with figures; returns ``(run, result)``."""
+    from .improve import ImprovementRun
+    from .plotting_improve import run_figures
+    from .tasks import build_task, preset
+
+    doc = preset(preset_name)
+    doc["optimizer"]["updates"] = updates
+    run = ImprovementRun(build_task(doc, fit_progress=logger.info), out)
+    _clear_previous_run(out)
+    result = run.run(_Progress(updates))
+    run_figures(out, run, run.snapshot_list())
+    return run, result
 
 
 def _clear_previous_run(out):
@@ -603,19 +609,12 @@ def _clear_previous_run(out):
 
 def _demo_bucket_on_panda(args):
     """The demo's last part: improve the bucket reach (3-D, hand model) and run it on the simulated Panda."""
-    from .improve import ImprovementRun
-    from .plotting_improve import run_figures
-    from .tasks import build_task, make_bucket_demos, preset
+    from .tasks import make_bucket_demos
 
-    doc = preset("bucket")
-    doc["optimizer"]["updates"] = args.bucket_updates
     out = os.path.join(args.out, "bucket")
     print(f"obstacle avoidance: reach into a bucket that the 5 demonstrations pass through, "
           f"xNES, {args.bucket_updates} updates x 10 rollouts (the Panda's hand modelled as spheres)")
-    run = ImprovementRun(build_task(doc, fit_progress=logger.info), out)
-    _clear_previous_run(out)
-    result = run.run(_Progress(args.bucket_updates))
-    run_figures(out, run, run.snapshot_list())
+    run, result = _demo_improvement("bucket", args.bucket_updates, out)
     test = result.get("test_starts", {})
     print(f"  {'success' if result['success'] else 'no success'}: collisions {result['collisions']} of "
           f"{run.rollouts.n_starts} training starts, {test.get('collisions', '-')} of {test.get('n', 0)} held-out "
