@@ -60,16 +60,9 @@ def starts():
 
 
 def _write_gif(sim, res, path):
-    from PIL import Image
+    from dspolicy.robot.render import write_gif
 
-    from dspolicy.robot.render import render_frames
-
-    stride = max(1, int(round(GIF_EVERY / res["frame_dt"])))
-    qf = res["qpos_frames"][: int(GIF_SECONDS / res["frame_dt"]) + 1 : stride]
-    frames = render_frames(sim, qf, width=320, height=240)
-    imgs = [Image.fromarray(f) for f in frames]
-    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 / GIF_FPS), loop=0)
-    return path
+    return write_gif(sim, res, path, fps=1.0 / GIF_EVERY, speedup=GIF_FPS * GIF_EVERY, seconds=GIF_SECONDS)
 
 
 def run(gifs=True):

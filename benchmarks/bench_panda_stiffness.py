@@ -159,14 +159,10 @@ def figure(ro, runs, out, tol_mm):
 
 
 def gif(sim, res, every=0.5, fps=4):
-    from PIL import Image
+    """One frame per ``every`` simulated seconds, played at ``fps``."""
+    from dspolicy.robot.render import write_gif
 
-    from dspolicy.robot.render import render_frames
-
-    stride = max(1, round(every / res["frame_dt"]))
-    frames = render_frames(sim, res["qpos_frames"][::stride], width=320, height=240)
-    imgs = [Image.fromarray(f) for f in frames]
-    imgs[0].save(GIF, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+    write_gif(sim, res, GIF, fps=1.0 / every, speedup=fps * every)
     return os.path.relpath(GIF, ROOT)
 
 

@@ -46,6 +46,36 @@ def render_frames(sim, qpos_frames, *, width=320, height=240, camera=None):
     return np.array(out)
 
 
+def _run_frames(sim, result, fps, width, height, seconds=None):
+    """Rendered frames of ``result`` at ``fps`` frames per simulated second (the first ``seconds``)."""
+    qf = np.asarray(result["qpos_frames"])
+    if seconds is not None:
+        qf = qf[: int(seconds / result["frame_dt"]) + 1]
+    stride = max(1, round(1.0 / (fps * result["frame_dt"])))
+    qf = qf[::stride]
+    if len(qf) == 0:
+        raise ValueError("the result has no recorded frames")
+    return render_frames(sim, qf, width=width, height=height)
+
+
+def _save_gif(frames, path, fps, speedup):
+    from PIL import Image
+
+    imgs = [Image.fromarray(f) for f in frames]
+    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=round(1000 / (fps * speedup)), loop=0)
+
+
+def write_gif(sim, result, path, *, fps=2, speedup=1.0, seconds=None, width=320, height=240):
+    """Write a GIF of a run to ``path`` and return ``path``.
+
+    ``fps`` frames per simulated second (from ``result["qpos_frames"]``),
+    played ``speedup`` times faster than simulated time; ``seconds`` keeps
+    only the start of the run.
+    """
+    _save_gif(_run_frames(sim, result, fps, width, height, seconds), path, fps, speedup)
+    return path
+
+
 def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True, gif=True, name="run",
                speedup=1.0):
     """Write PNG frames and a GIF of a run to ``out_dir``; returns the written paths.
@@ -57,12 +87,7 @@ def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True,
     from PIL import Image
 
     os.makedirs(out_dir, exist_ok=True)
-    qf = np.asarray(result["qpos_frames"])
-    stride = max(1, int(round(1.0 / (fps * result["frame_dt"]))))
-    qf = qf[::stride]
-    if len(qf) == 0:
-        raise ValueError("the result has no recorded frames")
-    frames = render_frames(sim, qf, width=width, height=height)
+    frames = _run_frames(sim, result, fps, width, height)
     paths = {"png": [], "gif": None}
     if png:
         for i, f in enumerate(frames):
@@ -71,7 +96,6 @@ def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True,
             paths["png"].append(p)
     if gif:
         p = os.path.join(out_dir, f"{name}.gif")
-        imgs = [Image.fromarray(f) for f in frames]
-        imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=round(1000 / (fps * speedup)), loop=0)
+        _save_gif(frames, p, fps, speedup)
         paths["gif"] = p
     return paths
