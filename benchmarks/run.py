@@ -121,49 +121,29 @@ def bench_rollouts():
     return _write("rollouts", doc)
 
 
-def bench_coco():
-    """XNES against pycma on COCO/BBOB (ERT table, docs/benchmarks.md)."""
+def _script(name, module, func="run"):
+    """Run ``func()`` of the benchmark script ``benchmarks/<module>.py`` and write its JSON as ``name``."""
+    import importlib
+
     sys.path.insert(0, HERE)
-    import bench_coco
-
-    return _write("coco", bench_coco.run())
+    return _write(name, getattr(importlib.import_module(module), func)())
 
 
-def bench_robot():
-    """Real-time factor of the simulated Panda with the 1 kHz impedance controller (one core)."""
-    sys.path.insert(0, HERE)
-    import bench_robot
-
-    return _write("robot", bench_robot.run())
-
-
-def bench_stiffness():
-    """The stiffness-learning experiment on the point mass (docs/stiffness.md)."""
-    sys.path.insert(0, HERE)
-    import bench_stiffness
-
-    return _write("stiffness", bench_stiffness.full())
-
-
-def bench_panda_bucket():
-    """The bucket reach (imitated, improved, new goal) on the simulated Panda (docs/robot.md)."""
-    sys.path.insert(0, HERE)
-    import bench_panda_bucket
-
-    return _write("panda_bucket", bench_panda_bucket.run())
-
-
-def bench_panda_stiffness():
-    """The learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)."""
-    sys.path.insert(0, HERE)
-    import bench_panda_stiffness
-
-    return _write("panda_stiffness", bench_panda_stiffness.run())
-
-
-BENCHMARKS = {"gradient": bench_gradient, "rollouts": bench_rollouts, "lasa": bench_lasa, "coco": bench_coco,
-              "robot": bench_robot, "stiffness": bench_stiffness, "panda_bucket": bench_panda_bucket,
-              "panda_stiffness": bench_panda_stiffness}
+BENCHMARKS = {
+    "gradient": bench_gradient,
+    "rollouts": bench_rollouts,
+    "lasa": bench_lasa,
+    # XNES against pycma on COCO/BBOB (ERT table, docs/benchmarks.md)
+    "coco": lambda: _script("coco", "bench_coco"),
+    # real-time factor of the simulated Panda with the 1 kHz impedance controller (one core)
+    "robot": lambda: _script("robot", "bench_robot"),
+    # the stiffness-learning experiment on the point mass (docs/stiffness.md)
+    "stiffness": lambda: _script("stiffness", "bench_stiffness", "full"),
+    # the bucket reach (imitated, improved, new goal) on the simulated Panda (docs/robot.md)
+    "panda_bucket": lambda: _script("panda_bucket", "bench_panda_bucket"),
+    # the learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)
+    "panda_stiffness": lambda: _script("panda_stiffness", "bench_panda_stiffness"),
+}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(BENCHMARKS)
