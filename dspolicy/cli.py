@@ -496,12 +496,12 @@ def cmd_simulate(args):
 
         goal = _vector3(args.goal, "--goal")
         delta = goal - np.asarray(model.attractor_, float)
-        model = with_goal(model, goal)
         if args.scene == "bucket":
             if abs(delta[2]) > 1e-9:
                 raise ValueError(f"--goal: the bucket stands on the table, so the new goal must keep "
-                                 f"z = {model.attractor_[2] - delta[2]:g} in the bucket scene")
+                                 f"z = {model.attractor_[2]:g} in the bucket scene")
             bucket_center = (np.asarray(BUCKET["center"], float) + delta).tolist()
+        model = with_goal(model, goal)
     sim = PandaSim(scene=args.scene, base=base, bucket_center=bucket_center)
     for i, x0 in enumerate(starts):  # every start is checked before anything runs
         try:

@@ -455,17 +455,13 @@ def with_goal(model, goal, mode="translate"):
         delta = goal - np.asarray(model.attractor_, float)
         out.means_x_ = model.means_x_ + delta
         out.b_ = model.b_ - A @ delta
-        if getattr(model, "means_", None) is not None:
-            out.means_ = model.means_.copy()
-            out.means_[:, :d] += delta
     else:
         tied = -np.einsum("kij,j->ki", A, np.asarray(model.attractor_, float))
         if not np.allclose(model.b_, tied, rtol=1e-9, atol=1e-9 * (1.0 + np.max(np.abs(tied)))):
             raise ValueError("mode='attractor' needs b_k = -A_k x_g (a StableDS); use mode='translate'")
         out.b_ = -np.einsum("kij,j->ki", A, goal)
-        if getattr(model, "means_", None) is not None:
-            # the joint GMM's velocity means follow: E[xdot | k] = A_k mu_k + b_k
-            out.means_ = model.means_.copy()
-            out.means_[:, d:] = np.einsum("kij,kj->ki", A, out.means_x_) + out.b_
+    if getattr(model, "means_", None) is not None:
+        # the joint GMM follows: position means mu_k, velocity means E[xdot | k] = A_k mu_k + b_k
+        out.means_ = np.hstack([out.means_x_, np.einsum("kij,kj->ki", A, out.means_x_) + out.b_])
     out.attractor_ = goal.copy()
     return out

@@ -328,13 +328,8 @@ class Optimizer(abc.ABC):
         ``sigma0 * stds[i]``.  Use it when the coordinates have different
         scales (e.g. the motion ``A_k`` and the stiffness parameters).
         """
-        stds = self._options["stds"]
-        if stds is None:
-            return np.ones(self._m)
-        stds = np.asarray(stds, dtype=float)
-        if stds.shape != (self._m,):
-            raise ValueError(f"stds must have shape ({self._m},), got {stds.shape}")
-        return stds
+        stds = self._options["stds"]  # its length was checked against m (_check_stds_length)
+        return np.ones(self._m) if stds is None else np.asarray(stds, dtype=float)
 
     def _as_mean(self, value):
         """``value`` as a finite mean vector of shape (m,), for the ``mean`` setters."""
