@@ -45,14 +45,14 @@ BOX_LOW, BOX_HIGH = (0.0, -0.25, 0.22), (0.3, 0.25, 0.35)
 GOAL_TOL = 0.01
 MODEL = os.path.join(ROOT, "docs", "bucket", "model.json")
 #: Fig. 13, a new goal: the bucket moved here on the table; the improved DS is
-#: translated with it (dspolicy.ds.with_goal), the starts stay where they were.
+#: translated with it (dspolicy.learn.with_goal), the starts stay where they were.
 NEW_BUCKET = (0.45, 0.12, 0.0)
 GIF_DIR = os.path.join(ROOT, "docs", "panda")
 GIF_SECONDS, GIF_EVERY, GIF_FPS = 20.0, 0.5, 10   # one frame per 0.5 s simulated, played at 10 fps (5x)
 
 
 def starts():
-    from dspolicy.tasks import make_bucket_demos
+    from dspolicy.scenes import make_bucket_demos
 
     demo = np.array([p[0] for p in make_bucket_demos().positions])
     rnd = np.random.default_rng(SEED).uniform(BOX_LOW, BOX_HIGH, (N_RANDOM, 3))
@@ -66,9 +66,10 @@ def _write_gif(sim, res, path):
 
 
 def run(gifs=True):
-    from dspolicy.modelio import load_model
+    from dspolicy.learn import load_model
+    from dspolicy.improve import build_task, preset
+
     from dspolicy.robot import PandaSim, run_ds
-    from dspolicy.tasks import build_task, preset
 
     t0 = time.perf_counter()
     improved = load_model(MODEL)
@@ -110,10 +111,10 @@ def run(gifs=True):
             "n_stable": sum(r["stable"] for r in rows),
         }
     # --- a new goal (Fig. 13): the bucket moved to NEW_BUCKET, the improved DS translated with it
-    from dspolicy.ds import with_goal
-    from dspolicy.policy import DSPolicy
-    from dspolicy.rollout import Rollouts
-    from dspolicy.tasks import BUCKET, PANDA_HAND_SPHERES
+    from dspolicy.learn import with_goal
+    from dspolicy.improve.policy import DSPolicy
+    from dspolicy.improve.rollout import Rollouts
+    from dspolicy.scenes import BUCKET, PANDA_HAND_SPHERES
 
     delta = np.asarray(NEW_BUCKET) - np.asarray(BUCKET["center"])
     moved = with_goal(improved, np.asarray(improved.attractor_) + delta)

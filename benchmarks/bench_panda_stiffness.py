@@ -64,8 +64,9 @@ def to_world(p):
 
 
 def learn(seed=0):
+    from dspolicy.improve import build_task, preset
+
     from dspolicy.improve import ImprovementRun
-    from dspolicy.tasks import build_task, preset
 
     task = build_task(preset("stiffness"))
     run = ImprovementRun(task, None, seed=seed)
@@ -123,7 +124,7 @@ def run_on_arm(sim, ro, theta, force_task):
 def figure(ro, runs, out, tol_mm):
     from matplotlib.figure import Figure
 
-    from dspolicy.plotting import _save_png
+    from dspolicy.plotting import save_png
 
     fig = Figure(figsize=(11, 4.2))
     ax = fig.add_subplot(1, 2, 1)
@@ -155,7 +156,7 @@ def figure(ro, runs, out, tol_mm):
     ax.legend(fontsize=7)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    return os.path.relpath(str(_save_png(fig, FIG, 110)), ROOT)
+    return os.path.relpath(str(save_png(fig, FIG, 110)), ROOT)
 
 
 def gif(sim, res, every=0.5, fps=4):

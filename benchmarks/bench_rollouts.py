@@ -27,12 +27,13 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from dspolicy.improve.obstacles import Sphere  # noqa: E402
+from dspolicy.improve.policy import DSPolicy  # noqa: E402
+from dspolicy.improve.rollout import DEFAULT_UNROLL, Rollouts  # noqa: E402
+from dspolicy.learn.stability import project as project_stable  # noqa: E402
+
 from dspolicy._jax import jax  # noqa: E402
 from dspolicy.data import make_synthetic  # noqa: E402
-from dspolicy.obstacles import Sphere  # noqa: E402
-from dspolicy.policy import DSPolicy  # noqa: E402
-from dspolicy.rollout import DEFAULT_UNROLL, Rollouts  # noqa: E402
-from dspolicy.stable import project_stable  # noqa: E402
 
 DT = 0.01
 EPS = 1e-3
@@ -78,7 +79,10 @@ def numpy_rollouts(pol, theta, x0, obstacles, n_steps, weights, penalty):
     Returns the total cost per population member (P,) and the final states (P, d).
     """
     A = pol.to_A(theta)  # (P, K, d, d)
-    c, prec, pmu = pol.weight_params()
+    L = np.linalg.cholesky(pol.covariances_x)
+    prec = np.linalg.inv(L)  # S_k^-1 = P_k^T P_k
+    c = np.log(pol.priors) + np.sum(np.log(np.diagonal(prec, axis1=1, axis2=2)), axis=1)
+    pmu = np.einsum("kij,kj->ki", prec, pol.means_x)
     xg = pol.attractor
     P = A.shape[0]
     x = np.tile(x0, (P, 1))
@@ -171,20 +175,16 @@ def _minima(pol, x0, obstacles, n):
     this benchmark only): the rest of ``dspolicy_ms`` is the Python around it
     (parameter maps, the stability check (41), the result's dicts).
     """
-    from dspolicy import rollout as R
-
     ro = Rollouts(pol, x0[None], dt=DT, n_steps=1000, obstacles=obstacles)
     X = _population(pol, 10)
     ro.evaluate(X)
     A = pol.to_A(X)
-    args = (A, ro._x0, ro._goal, *ro._wparams, ro._obs_params, ro._via, ro.dt, ro._cw, ro.collision_penalty)
-    kw = dict(n_steps=ro.n_steps, obs_kinds=ro._obs_kinds, unroll=ro.unroll)
     np_t, ev_t, k_t = [], [], []
     for _ in range(n):  # interleaved, so that both see the same load
         np_t.append(_times_ms(lambda: numpy_rollouts(pol, X, x0, obstacles, 1000, ro.weights,
                                                      ro.collision_penalty), 1)[0])
         ev_t.append(_times_ms(lambda: ro.evaluate(X), 10).min())
-        k_t.append(_times_ms(lambda: jax.block_until_ready(R._rollout_costs(*args, **kw)), 10).min())
+        k_t.append(_times_ms(lambda: jax.block_until_ready(ro._kernel(X, A)), 10).min())
     return {"numpy_loop_ms_min": min(np_t), "dspolicy_ms_min": min(ev_t), "kernel_ms_min": min(k_t),
             "ratio_of_minima": min(np_t) / min(ev_t)}
 
@@ -192,7 +192,7 @@ def _minima(pol, x0, obstacles, n):
 # --- the full learning run -----------------------------------------------------------
 
 class _InlineXNES:
-    """Minimal xNES (NOTES.md) with repaired-noise updates; used only if dspolicy.optim is absent."""
+    """Minimal xNES (docs/method.md, section 3.5) with repaired-noise updates; used only if dspolicy.optim is absent."""
 
     def __init__(self, x0, sigma0, popsize, seed=0):
         self.m = len(x0)

@@ -38,7 +38,7 @@ RESULT = os.path.join(HERE, "results", "stiffness.json")
 def setup(k_bounds=None, n_steps=None, force=None, damping=None, **optimizer):
     """The preset task, optionally with other stiffness bounds, duration, force, damping or
     optimizer settings (``updates``, ``popsize``, ``seed``, ``sigma0``, ``sigma0_stiffness``)."""
-    from dspolicy.tasks import build_task, preset
+    from dspolicy.improve import build_task, preset
 
     cfg = copy.deepcopy(preset("stiffness"))
     imp = cfg["task"]["impedance"]
@@ -65,7 +65,7 @@ def constant_k_grid(policy, n=41):
 
 def with_constant_k(policy, theta, k):
     """``theta`` with its stiffness part replaced by the constant stiffness ``k`` on every axis."""
-    from dspolicy.impedance import constant_stiffness_extra
+    from dspolicy.improve.impedance import constant_stiffness_extra
 
     th = np.array(theta, dtype=float)
     th[policy.n_motion:] = constant_stiffness_extra(policy.K, policy.d, policy.k_bounds, k)
@@ -147,10 +147,10 @@ def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, 
 
 
 def make_figures(S, history, snapshots, final, grid):
+    from dspolicy.plotting import plot_cost_curves, plot_sigma
     from matplotlib.figure import Figure
 
-    from dspolicy.plotting import _save_png
-    from dspolicy.plotting_improve import plot_cost_curves, plot_sigma
+    from dspolicy.plotting import save_png
 
     os.makedirs(FIGDIR, exist_ok=True)
     ro, via, demos = S["ro"], S["via"], S["demos"]
@@ -178,14 +178,14 @@ def make_figures(S, history, snapshots, final, grid):
             ax.legend(fontsize=7)
     fig.suptitle("F_ext = [0, 8] N; start / middle / end of learning")
     fig.tight_layout()
-    paths.append(str(_save_png(fig, os.path.join(FIGDIR, "trajectories.png"), 110)))
+    paths.append(str(save_png(fig, os.path.join(FIGDIR, "trajectories.png"), 110)))
 
     fig = Figure(figsize=(10, 3.8))
     plot_cost_curves(fig.add_subplot(1, 2, 1), history,
                      components=["terminal", "via_point", "acceleration", "control", "stiffness"])
     plot_sigma(fig.add_subplot(1, 2, 2), history)
     fig.tight_layout()
-    paths.append(str(_save_png(fig, os.path.join(FIGDIR, "costs_sigma.png"), 110)))
+    paths.append(str(save_png(fig, os.path.join(FIGDIR, "costs_sigma.png"), 110)))
 
     fig = Figure(figsize=(10, 3.8))
     ax = fig.add_subplot(1, 2, 1)
@@ -206,7 +206,7 @@ def make_figures(S, history, snapshots, final, grid):
     ax.legend(fontsize=6)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    paths.append(str(_save_png(fig, os.path.join(FIGDIR, "speed_stiffness.png"), 110)))
+    paths.append(str(save_png(fig, os.path.join(FIGDIR, "speed_stiffness.png"), 110)))
 
     fig = Figure(figsize=(5, 3.8))
     ax = fig.add_subplot(1, 1, 1)
@@ -219,7 +219,7 @@ def make_figures(S, history, snapshots, final, grid):
     ax.set_ylabel("y [mm]")
     ax.set_title("final policy: stiffness along the path")
     fig.tight_layout()
-    paths.append(str(_save_png(fig, os.path.join(FIGDIR, "stiffness_path.png"), 110)))
+    paths.append(str(save_png(fig, os.path.join(FIGDIR, "stiffness_path.png"), 110)))
     return [os.path.relpath(p, ROOT) for p in paths]
 
 

@@ -44,10 +44,10 @@ def bench_gradient():
     """
     import scipy.optimize
     import scipy.special
+    from dspolicy.evaluate.lasa_benchmark import split_shape
 
-    from dspolicy import stable
+    from dspolicy.learn import stable
     from dspolicy._jax import jnp
-    from dspolicy.lasa_benchmark import split_shape
 
     train, _ = split_shape("Sine")
     X, Xdot = train.stacked()
@@ -95,7 +95,7 @@ def bench_gradient():
 
 def bench_lasa():
     """The full LASA protocol (26 shapes), as ``dspolicy benchmark lasa``."""
-    from dspolicy import lasa_benchmark as lb
+    from dspolicy.evaluate import lasa_benchmark as lb
 
     def progress(i, n, name, row):
         print(f"  [{i + 1:2d}/{n}] {name:18s} rmse {row['rmse_train']:.2f}/{row['rmse_test']:.2f} "

@@ -1,29 +1,36 @@
 """dspolicy: stable dynamical-system policies from demonstrations, improved by xNES.
 
-The package reads like the paper, in this order:
+The maths is in ``docs/method.md``; the package follows it, from the data to
+the robot.  Each subpackage imports only the ones above it in this table
+(a test checks it):
 
 ==============================  ==============================================
-``dspolicy.data``               demonstrations: loaders, preprocessing
-``dspolicy.gmm``                Gaussian mixtures fitted by EM, eq. (2)-(3)
-``dspolicy.gmr``                GMR velocity field f(x), eq. (4)-(8) (JAX)
-``dspolicy.ds``                 fitted DS base class, unconstrained ``GMRDS``
-``dspolicy.stable``             the constrained fit (41)-(44), ``StableDS``
-``dspolicy.metrics``            rmse, edot, DTWD, swept error area
-``dspolicy.lasa_benchmark``     the ds-opt LASA protocol
+``dspolicy.exceptions``         input errors (``ValueError`` subclasses)
+``dspolicy._io``                atomic file writes, the JSON codec
+``dspolicy._jax``               JAX in 64-bit mode
+``dspolicy.data``               demonstrations: the container, LASA, CSV,
+                                NPZ, synthetic data
+``dspolicy.learn``              the low level: EM, the GMR field (4)-(8), the
+                                stability condition (41), ``GMRDS``,
+                                ``StableDS`` (44), new goals, model files
 ``dspolicy.optim``              xNES, CMA-ES (pycma), PI^BB: ask / tell
-``dspolicy.policy``             improvable DS policy, stable exploration (45)-(49)
-``dspolicy.obstacles``          spheres, boxes, cylinders, buckets (SDFs)
-``dspolicy.costs``              cost terms (14), (61), (62), named
-``dspolicy.rollout``            compiled, batched rollouts (JAX)
-``dspolicy.tasks``              task configs, presets
-``dspolicy.improve``            improvement runs, checkpoints, resume
-``dspolicy.plotting``           streamline figures (imports matplotlib)
-``dspolicy.plotting_improve``   learning-curve and rollout figures
+``dspolicy.evaluate``           metrics (rmse, edot, DTWD, SEA), fit reports,
+                                the ds-opt LASA benchmark
+``dspolicy.scenes``             the bucket scene and the Panda hand spheres,
+                                shared by the tasks and the robot
+``dspolicy.improve``            the high level: the policy and its stable
+                                exploration (45)-(49), obstacles, costs (14),
+                                rollouts, variable impedance (50)-(63), task
+                                configs, presets, the improvement loop,
+                                optimizer comparisons
+``dspolicy.robot``              a simulated Franka Emika Panda (MuJoCo), 1 kHz
+                                impedance control; imports MuJoCo
+``dspolicy.plotting``           figures; imports matplotlib
 ``dspolicy.cli``                the ``dspolicy`` command line
 ==============================  ==============================================
 
-Notation (as in NOTES.md)
--------------------------
+Notation (docs/method.md, section 1)
+------------------------------------
 ``d``         dimension of the state ``x``
 ``K``         number of Gaussian components, index ``k``
 ``x, xd``     position and velocity; demonstrations are arrays of shape
@@ -40,9 +47,8 @@ All public functions take and return NumPy arrays; JAX is used inside, in
 """
 
 from .data import Demonstrations, load_lasa
-from .ds import GMRDS, StabilityReport, with_goal
 from .exceptions import DataError, DSPolicyError, ModelFileError, OutlierDemoWarning
-from .stable import StableDS
+from .learn import GMRDS, StabilityReport, StableDS, load_model, with_goal
 
 __version__ = "0.1.0"
 
@@ -52,6 +58,7 @@ __all__ = [
     "GMRDS",
     "StableDS",
     "StabilityReport",
+    "load_model",
     "with_goal",
     "DSPolicyError",
     "DataError",

@@ -1,21 +1,31 @@
-"""The ``dspolicy`` command line.
+"""The ``dspolicy`` command line: arguments and printing only.
 
-Subcommands: ``fit``, ``plot``, ``benchmark lasa`` and ``demo``.  Input
-errors exit with status 2 and a one-line message on stderr, without a
-traceback.  Only this module configures logging output.
+Subcommands: ``fit``, ``plot``, ``benchmark lasa``, ``improve``, ``compare``,
+``simulate`` and ``demo``; the work is done by the library.  Input errors
+exit with status 2 and a one-line message on stderr, without a traceback.
+Only this module configures logging output.  The robot (MuJoCo) and the
+figures (matplotlib) are imported by the commands that need them.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
+import shutil
 import sys
 import time
 import warnings
 
 import numpy as np
+
+from . import scenes
+from ._io import atomic_write, write_json
+from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
+from .evaluate import fit_report, lasa_benchmark, reproduction_settings
+from .exceptions import DSPolicyError
+from .improve import ConfigError, ImprovementRun, build_task, compare, load_config, parse_entries, preset
+from .learn import GMRDS, StableDS, load_model, with_goal
 
 logger = logging.getLogger("dspolicy.cli")
 
@@ -164,8 +174,6 @@ def build_parser():
 # --- helpers -------------------------------------------------------------------
 
 def _load_data(args):
-    from .data import load_demonstrations
-
     demos = load_demonstrations(args.data)
     if args.subsample and args.subsample > 1:
         demos = demos.subsample(args.subsample)
@@ -177,62 +185,11 @@ def _load_data(args):
 
 
 def _make_model(args, kind="stable"):
-    from .ds import GMRDS
-    from .stable import StableDS
-
     K = "bic" if args.K is None else args.K
     if kind == "gmr":
         return GMRDS(K, random_state=args.seed)
     return StableDS(K, objective=args.objective, eps=args.eps, min_std=args.min_std,
                     n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed)
-
-
-def reproduction_settings(demos):
-    """Integration step, horizon and arrival tolerance for reproducing ``demos``."""
-    X, _ = demos.stacked()
-    extent = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0))) or 1.0
-    dt = float(demos.dt)
-    n_steps = int(3 * demos.n_steps)
-    return dt, n_steps, 0.01 * extent
-
-
-def evaluate_fit(model, demos):
-    """Training metrics and reproductions from every demonstration's start."""
-    from . import metrics
-
-    X, Xdot = demos.stacked()
-    pred = model.predict(X)
-    dt, n_steps, tol = reproduction_settings(demos)
-    traj = model.simulate(demos.positions[:, 0], dt, n_steps)
-    goal = model.attractor_
-    trimmed = [metrics.trim_at_arrival(t, goal, tol) for t in traj]
-    refs = [demos.trajectory(i)[0] for i in range(demos.n_demos)]
-    report = model.check_stability()
-    result = {
-        "model": type(model).__name__,
-        "n_components": model.n_components_,
-        "n_dims": model.n_dims_,
-        "n_demos": demos.n_demos,
-        "rmse": metrics.rmse(pred, Xdot),
-        "edot": metrics.edot(pred, Xdot),
-        "dtwd_mean": float(np.mean([metrics.dtw_distance(r, g) for r, g in zip(trimmed, refs)])),
-        "converged_fraction": metrics.converged_fraction(traj, goal, tol),
-        "reproduction": {"dt": dt, "n_steps": n_steps, "tol": tol},
-        "final_distance_max": float(np.max(np.linalg.norm(traj[:, -1] - goal, axis=1))),
-        "stability": report.as_dict(),
-    }
-    if demos.n_dims >= 2:
-        result["sea_mean"] = float(np.mean([metrics.swept_error_area(r, g) for r, g in zip(trimmed, refs)]))
-    if hasattr(model, "fit_info_"):
-        result["fit_seconds"] = model.fit_info_["seconds"]
-    return result, traj
-
-
-def _write_json(path, doc):
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w", encoding="utf-8") as fh:
-        json.dump(doc, fh, indent=1)
-        fh.write("\n")
 
 
 def _figure(path, model, demos, traj, title):
@@ -251,11 +208,11 @@ def _fit_to_dir(demos, model, out, title):
     t0 = time.perf_counter()
     model.fit(demos)
     seconds = time.perf_counter() - t0
-    metrics_doc, traj = evaluate_fit(model, demos)
+    metrics_doc, traj = fit_report(model, demos)
     metrics_doc["fit_seconds"] = seconds
     metrics_doc["data"] = demos.name
     model.save(os.path.join(out, "model.json"))
-    _write_json(os.path.join(out, "metrics.json"), metrics_doc)
+    write_json(os.path.join(out, "metrics.json"), metrics_doc)
     _figure(os.path.join(out, "figure.png"), model, demos, traj, title)
     return metrics_doc
 
@@ -267,78 +224,7 @@ def _summary_line(m):
             f"({'stable' if s['stable'] else 'NOT stable'}), fit {m['fit_seconds']:.2f} s")
 
 
-# --- commands ------------------------------------------------------------------
-
-def cmd_fit(args):
-    demos = _load_data(args)
-    model = _make_model(args, args.model)
-    logger.info("fitting %s to %s: %d demos x %d steps, d=%d", type(model).__name__, demos.name,
-                demos.n_demos, demos.n_steps, demos.n_dims)
-    m = _fit_to_dir(demos, model, args.out, f"{type(model).__name__} on {demos.name}")
-    print(_summary_line(m))
-    print(f"wrote {args.out}/model.json, metrics.json, figure.png")
-    return 0
-
-
-def cmd_plot(args):
-    from .modelio import load_model
-
-    model = load_model(args.model)
-    demos = _load_data(args) if args.data else None
-    traj = None
-    if demos is not None and not args.no_repro:
-        dt, n_steps, _ = reproduction_settings(demos)
-        traj = model.simulate(demos.positions[:, 0], dt, n_steps)
-    out = args.out or os.path.splitext(args.model)[0] + ".png"
-    _figure(out, model, demos, traj, os.path.basename(args.model))
-    print(f"wrote {out}")
-    return 0
-
-
-def cmd_benchmark_lasa(args):
-    from . import lasa_benchmark as lb
-    from .data import LASA_SINGLE_PATTERN, load_lasa
-
-    shapes = None
-    if args.shapes:
-        shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
-        for s in shapes:
-            load_lasa(s)  # validates the name before any fitting
-    K = 10 if args.K is None else args.K
-    n = len(shapes or LASA_SINGLE_PATTERN)
-    print(f"LASA benchmark (ds-opt protocol): {n} shapes, objective={args.objective}, K={K}, "
-          f"repetitions={args.repetitions}")
-
-    def progress(i, total, name, row):
-        print(f"[{i + 1:2d}/{total}] {name:18s} K={row['K']:2d} rmse {row['rmse_train']:6.3f} / "
-              f"{row['rmse_test']:6.3f}  dtwd {row['dtwd_train']:7.0f} / {row['dtwd_test']:7.0f}  "
-              f"conv {row['converged_fraction']:.2f}  eig {row['max_sym_eig']:.2g}  {row['fit_seconds']:.2f} s",
-              flush=True)
-
-    kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts)
-    result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
-                    seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot))
-    doc, kept = result if args.plot else (result, None)
-    print()
-    print(lb.markdown_table(doc).split("\n\n", 1)[1])
-    if args.json:
-        _write_json(args.json, doc)
-        print(f"wrote {args.json}")
-    if args.markdown:
-        with open(args.markdown, "w", encoding="utf-8") as fh:
-            fh.write(lb.markdown_table(doc) + "\n")
-        print(f"wrote {args.markdown}")
-    if args.plot:
-        from .plotting import plot_lasa_grid
-
-        plot_lasa_grid(kept, args.plot)
-        print(f"wrote {args.plot}")
-    return 0
-
-
 def _task_doc(args):
-    from .tasks import ConfigError, load_config, preset
-
     if (args.config is None) == (args.preset is None):
         raise ConfigError("give a config file or --preset NAME (one of them)")
     if args.preset:
@@ -367,10 +253,81 @@ class _Progress:
             print(line, file=sys.stderr, flush=True)
 
 
-def cmd_improve(args):
-    from .improve import ImprovementRun
-    from .tasks import build_task
+def _vector3(text, what):
+    try:
+        v = np.array([float(t) for t in text.split(",")])
+    except ValueError:
+        raise ValueError(f"{what}: expected three comma-separated numbers, got {text!r}") from None
+    if v.shape != (3,):
+        raise ValueError(f"{what}: expected three comma-separated numbers, got {text!r}")
+    return v
 
+
+# --- commands ------------------------------------------------------------------
+
+def cmd_fit(args):
+    demos = _load_data(args)
+    model = _make_model(args, args.model)
+    logger.info("fitting %s to %s: %d demos x %d steps, d=%d", type(model).__name__, demos.name,
+                demos.n_demos, demos.n_steps, demos.n_dims)
+    m = _fit_to_dir(demos, model, args.out, f"{type(model).__name__} on {demos.name}")
+    print(_summary_line(m))
+    print(f"wrote {args.out}/model.json, metrics.json, figure.png")
+    return 0
+
+
+def cmd_plot(args):
+    model = load_model(args.model)
+    demos = _load_data(args) if args.data else None
+    traj = None
+    if demos is not None and not args.no_repro:
+        dt, n_steps, _ = reproduction_settings(demos)
+        traj = model.simulate(demos.positions[:, 0], dt, n_steps)
+    out = args.out or os.path.splitext(args.model)[0] + ".png"
+    _figure(out, model, demos, traj, os.path.basename(args.model))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_benchmark_lasa(args):
+    lb = lasa_benchmark
+    shapes = None
+    if args.shapes:
+        shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
+        for s in shapes:
+            load_lasa(s)  # validates the name before any fitting
+    K = 10 if args.K is None else args.K
+    n = len(shapes or LASA_SINGLE_PATTERN)
+    print(f"LASA benchmark (ds-opt protocol): {n} shapes, objective={args.objective}, K={K}, "
+          f"repetitions={args.repetitions}")
+
+    def progress(i, total, name, row):
+        print(f"[{i + 1:2d}/{total}] {name:18s} K={row['K']:2d} rmse {row['rmse_train']:6.3f} / "
+              f"{row['rmse_test']:6.3f}  dtwd {row['dtwd_train']:7.0f} / {row['dtwd_test']:7.0f}  "
+              f"conv {row['converged_fraction']:.2f}  eig {row['max_sym_eig']:.2g}  {row['fit_seconds']:.2f} s",
+              flush=True)
+
+    kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts)
+    result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
+                    seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot))
+    doc, kept = result if args.plot else (result, None)
+    print()
+    print(lb.markdown_table(doc).split("\n\n", 1)[1])
+    if args.json:
+        write_json(args.json, doc)
+        print(f"wrote {args.json}")
+    if args.markdown:
+        atomic_write(args.markdown, lb.markdown_table(doc) + "\n")
+        print(f"wrote {args.markdown}")
+    if args.plot:
+        from .plotting import plot_lasa_grid
+
+        plot_lasa_grid(kept, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def cmd_improve(args):
     doc, name = _task_doc(args)
     out = args.out or os.path.join("runs", name)
     task = build_task(doc, fit_progress=logger.info)
@@ -386,7 +343,7 @@ def cmd_improve(args):
           f"{s['popsize']} rollouts, seed {s['seed']}")
     result = run.run(_Progress(s["updates"]))
     if not args.no_figures:
-        from .plotting_improve import run_figures
+        from .plotting import run_figures
 
         run_figures(out, run, run.snapshot_list())
     print(f"{'success' if result['success'] else 'no success'}: final cost {result['final_cost']:.4g}, "
@@ -398,92 +355,46 @@ def cmd_improve(args):
     return 0
 
 
-def _quartiles(values):
-    vals = np.array([v for v in values if v is not None], float)
-    if vals.size == 0:
-        return None, None, None
-    q1, med, q3 = np.percentile(vals, [25, 50, 75])
-    return float(med), float(q1), float(q3)
-
-
 def cmd_compare(args):
-    from .improve import ImprovementRun, _jsonable
-    from .tasks import OPTIMIZERS, ConfigError, build_task
-
     doc, name = _task_doc(args)
     out = args.out or os.path.join("runs", f"compare-{name}")
-    entries = []
-    for item in [s.strip() for s in args.optimizers.split(",") if s.strip()]:
-        opt, _, mode = item.partition("-")
-        if opt not in OPTIMIZERS or mode not in ("", "paper", "chart"):
-            raise ConfigError(f"--optimizers: unknown entry {item!r}; use {list(OPTIMIZERS)}, "
-                              f"optionally with -paper or -chart")
-        entries.append((item, opt, mode or None))
+    entries = parse_entries(args.optimizers)
     if args.seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
     task = build_task(doc, fit_progress=logger.info)
     os.makedirs(out, exist_ok=True)
-    summary, curves, unstable_total = {}, {}, 0
-    for label, opt, mode in entries:
-        per_seed, finals, curve = [], [], []
-        for seed in range(args.seeds):
-            run = ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed, updates=args.updates)
-            res = run.run(_Progress(run.settings["updates"], label=f"{label} seed {seed} "))
-            per_seed.append(res["rollouts_to_success"])
-            finals.append(res["final_cost"])
-            unstable_total += res["unstable"]
-            curve.append(([r["rollouts"] for r in run.history], [r["cost_mean"] for r in run.history]))
-        med, q1, q3 = _quartiles(per_seed)
-        summary[label] = {"rollouts_to_success": per_seed,
-                          "success_rate": float(np.mean([v is not None for v in per_seed])),
-                          "median": med, "q1": q1, "q3": q3,
-                          "final_cost_median": float(np.median(finals)), "final_costs": finals,
-                          "exploration": run.settings["exploration"], "optimizer": opt}
-        curves[label] = curve
-        print(f"{label}: success {summary[label]['success_rate']:.0%}, rollouts to success median {med} "
-              f"(IQR {q1}-{q3}), final cost median {summary[label]['final_cost_median']:.4g}")
-    doc_out = {"task": name, "seeds": args.seeds, "optimizers": summary, "unstable_total": unstable_total,
-               "curves": {k: [{"rollouts": r, "cost": c} for r, c in v] for k, v in curves.items()}}
-    _write_json(os.path.join(out, "compare.json"), _jsonable(doc_out))
-    from .plotting_improve import plot_compare
 
-    plot_compare(os.path.join(out, "compare.png"), curves)
-    print(f"wrote {out}/compare.json, {out}/compare.png (unstable policies: {unstable_total})")
+    def progress(label, seed, updates):
+        return _Progress(updates, label=f"{label} seed {seed} ")
+
+    def on_entry(label, s):
+        print(f"{label}: success {s['success_rate']:.0%}, rollouts to success median {s['median']} "
+              f"(IQR {s['q1']}-{s['q3']}), final cost median {s['final_cost_median']:.4g}")
+
+    result = {"task": name, **compare(task, entries, args.seeds, updates=args.updates, progress=progress,
+                                      on_entry=on_entry)}
+    write_json(os.path.join(out, "compare.json"), result)
+    from .plotting import plot_compare
+
+    plot_compare(os.path.join(out, "compare.png"), result["curves"])
+    print(f"wrote {out}/compare.json, {out}/compare.png (unstable policies: {result['unstable_total']})")
     return 0
 
 
-def _vector3(text, what):
-    try:
-        v = np.array([float(t) for t in text.split(",")])
-    except ValueError:
-        raise ValueError(f"{what}: expected three comma-separated numbers, got {text!r}") from None
-    if v.shape != (3,):
-        raise ValueError(f"{what}: expected three comma-separated numbers, got {text!r}")
-    return v
-
-
 def cmd_simulate(args):
-    from .modelio import load_model
-
     model = load_model(args.model)
     if model.n_dims_ != 3:
         raise ValueError(f"the Panda needs a 3-D model; {args.model} is {model.n_dims_}-D")
     if args.start:
         starts = np.array([_vector3(s, "--start") for s in args.start])
     elif args.scene == "bucket":
-        from .tasks import make_bucket_demos
-
-        starts = make_bucket_demos().positions[:, 0]
+        starts = scenes.make_bucket_demos().positions[:, 0]
     else:
         raise ValueError("give at least one --start X,Y,Z")
     vias = np.array([_vector3(v, "--via") for v in args.via]) if args.via else np.zeros((0, 3))
     force = _vector3(args.force, "--force") if args.force else None
     if not (args.k_p > 0):
         raise ValueError(f"--k-p must be positive, got {args.k_p}")
-    if args.render:
-        os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must be set before MuJoCo loads
-    from .robot.panda import PandaSim, run_ds
-
     base = (_vector3(args.base, "--base") if args.base
             else (np.array([-0.25, 0.0, 0.0]) if args.scene == "bucket" else None))
     time_scale = args.time_scale if args.time_scale is not None else (0.2 if args.scene == "bucket" else 1.0)
@@ -491,17 +402,18 @@ def cmd_simulate(args):
         raise ValueError(f"--time-scale must be in (0, 1], got {time_scale}")
     bucket_center = None
     if args.goal:
-        from .ds import with_goal
-        from .tasks import BUCKET
-
         goal = _vector3(args.goal, "--goal")
         delta = goal - np.asarray(model.attractor_, float)
         if args.scene == "bucket":
             if abs(delta[2]) > 1e-9:
                 raise ValueError(f"--goal: the bucket stands on the table, so the new goal must keep "
                                  f"z = {model.attractor_[2]:g} in the bucket scene")
-            bucket_center = (np.asarray(BUCKET["center"], float) + delta).tolist()
+            bucket_center = (np.asarray(scenes.BUCKET["center"], float) + delta).tolist()
         model = with_goal(model, goal)
+    if args.render:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must be set before MuJoCo loads
+    from .robot import PandaSim, run_ds, run_summary
+
     sim = PandaSim(scene=args.scene, base=base, bucket_center=bucket_center)
     for i, x0 in enumerate(starts):  # every start is checked before anything runs
         try:
@@ -514,14 +426,11 @@ def cmd_simulate(args):
     for i, x0 in enumerate(starts):
         res = run_ds(sim, model, x0, duration=args.duration / time_scale, k_p=args.k_p, force=force,
                      time_scale=time_scale)
-        via_err = [float(np.min(np.linalg.norm(res["x"] - v, axis=1))) for v in vias]
-        runs.append({"start": x0.tolist(), "contacts": int(res["contacts"]), "goal_error": float(res["goal_error"]),
-                     "via_point_errors": via_err, "tracking_error_rms": float(res["tracking_error_rms"]),
-                     "real_time_factor": float(res["real_time_factor"]), "stable": bool(res["stable"]),
-                     "unstable_reason": res.get("unstable_reason")})
-        print(f"  start {i}: contacts {runs[-1]['contacts']}, goal error {runs[-1]['goal_error']:.4f} m, "
-              f"tracking rms {runs[-1]['tracking_error_rms']:.4f} m, {runs[-1]['real_time_factor']:.1f}x real time"
-              f"{'' if res['stable'] else ', UNSTABLE: ' + str(res.get('unstable_reason'))}")
+        r = run_summary(res, x0, vias)
+        runs.append(r)
+        print(f"  start {i}: contacts {r['contacts']}, goal error {r['goal_error']:.4f} m, "
+              f"tracking rms {r['tracking_error_rms']:.4f} m, {r['real_time_factor']:.1f}x real time"
+              f"{'' if r['stable'] else ', UNSTABLE: ' + str(r['unstable_reason'])}")
         if first is None:
             first = res
     result = {
@@ -537,7 +446,7 @@ def cmd_simulate(args):
         "runs": runs,
     }
     os.makedirs(args.out, exist_ok=True)
-    _write_json(os.path.join(args.out, "result.json"), result)
+    write_json(os.path.join(args.out, "result.json"), result)
     if args.render:
         from .robot.render import render_run
 
@@ -550,10 +459,6 @@ def cmd_simulate(args):
 
 
 def cmd_demo(args):
-    from .data import load_lasa
-    from .stable import StableDS
-    from .tasks import preset
-
     t0 = time.perf_counter()
     demos = load_lasa(args.shape).subsample(2)
     print(f"dspolicy demo: learning a stable DS from the LASA '{args.shape}' shape "
@@ -581,9 +486,7 @@ def cmd_demo(args):
 
 def _demo_improvement(preset_name, updates, out):
     """One improvement run of the demo, from scratch in ``out``, with figures; returns ``(run, result)``."""
-    from .improve import ImprovementRun
-    from .plotting_improve import run_figures
-    from .tasks import build_task, preset
+    from .plotting import run_figures
 
     doc = preset(preset_name)
     doc["optimizer"]["updates"] = updates
@@ -596,8 +499,6 @@ def _demo_improvement(preset_name, updates, out):
 
 def _clear_previous_run(out):
     """The demo always starts afresh: remove what an earlier demo wrote to ``out`` (files and folders)."""
-    import shutil
-
     if os.path.exists(os.path.join(out, "checkpoint.json")):
         for name in os.listdir(out):
             path = os.path.join(out, name)
@@ -609,8 +510,6 @@ def _clear_previous_run(out):
 
 def _demo_bucket_on_panda(args):
     """The demo's last part: improve the bucket reach (3-D, hand model) and run it on the simulated Panda."""
-    from .tasks import make_bucket_demos
-
     out = os.path.join(args.out, "bucket")
     print(f"obstacle avoidance: reach into a bucket that the 5 demonstrations pass through, "
           f"xNES, {args.bucket_updates} updates x 10 rollouts (the Panda's hand modelled as spheres)")
@@ -620,17 +519,15 @@ def _demo_bucket_on_panda(args):
           f"{run.rollouts.n_starts} training starts, {test.get('collisions', '-')} of {test.get('n', 0)} held-out "
           f"starts; goal error {result['goal_error']:.2g} m; unstable policies {result['unstable']}")
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; before MuJoCo loads
-    from .robot.panda import PandaSim, run_ds
+    from .robot import PandaSim, run_ds, run_summary
 
     sim = PandaSim("bucket", base=(-0.25, 0.0, 0.0))
-    x0 = make_bucket_demos().positions[0, 0]
+    x0 = scenes.make_bucket_demos().positions[0, 0]
     time_scale = 0.2
     res = run_ds(sim, run.mean_model(), x0, duration=5.0 / time_scale, k_p=1000.0, time_scale=time_scale,
                  record_every=100)
-    sim_result = {"start": x0.tolist(), "contacts": int(res["contacts"]), "goal_error": float(res["goal_error"]),
-                  "tracking_error_rms": float(res["tracking_error_rms"]),
-                  "real_time_factor": float(res["real_time_factor"]), "stable": bool(res["stable"]),
-                  "unstable_reason": res["unstable_reason"], "time_scale": time_scale, "k_p": 1000.0}
+    sim_result = {**run_summary(res, x0), "k_p": 1000.0}
+    del sim_result["via_point_errors"]
     print(f"  on the simulated Panda (1 kHz impedance control, K_P = 1000 N/m, DS slowed to 0.2x): "
           f"robot-bucket contacts {res['contacts']}, fingertip {1000 * res['goal_error']:.1f} mm from the goal, "
           f"tracking rms {1000 * res['tracking_error_rms']:.1f} mm, {res['real_time_factor']:.0f}x real time")
@@ -645,7 +542,7 @@ def _demo_bucket_on_panda(args):
     except Exception as exc:  # noqa: BLE001 - rendering needs OpenGL (EGL); the run itself is done
         sim_result["render_error"] = f"{type(exc).__name__}: {exc}"
         print(f"  (no render: {sim_result['render_error']}; set MUJOCO_GL=egl or osmesa)")
-    _write_json(os.path.join(panda_dir, "result.json"), sim_result)
+    write_json(os.path.join(panda_dir, "result.json"), sim_result)
     print(f"wrote {out}/result.json, model.json, rollouts.png, {panda_dir}/result.json")
 
 
@@ -653,8 +550,6 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     _configure_logging(args.verbose, args.quiet)
-    from .exceptions import DSPolicyError
-
     handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo, "improve": cmd_improve,
                 "compare": cmd_compare, "simulate": cmd_simulate}
     try:

@@ -18,7 +18,7 @@ import pytest
 
 from dspolicy.cli import main
 from dspolicy.data import make_synthetic, save_csv
-from dspolicy.modelio import load_model
+from dspolicy.learn.modelio import load_model
 
 EXAMPLE_CSV = os.path.join(os.path.dirname(__file__), "..", "examples", "demos_3d.csv")
 

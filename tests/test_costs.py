@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dspolicy.costs import (COMPONENTS, CostWeights, collision_penalty_default, evaluate_user_costs,
+from dspolicy.improve.costs import (COMPONENTS, CostWeights, collision_penalty_default, evaluate_user_costs,
                             nonfinite_to_inf, normalize_user_costs, reference_costs)
 
 

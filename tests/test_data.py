@@ -18,6 +18,7 @@ from dspolicy.data import (
     load_npz,
     make_synthetic,
     save_csv,
+    save_npz,
 )
 from dspolicy.exceptions import DataError, OutlierDemoWarning
 
@@ -472,7 +473,7 @@ def test_npz_round_trip(tmp_path):
         [line_demo(10), line_demo(20) * 1.2], dt=0.05, goal=[0.01, 0.02], name="ragged"
     )
     path = tmp_path / "d.npz"
-    demos.save_npz(path)
+    save_npz(demos, path)
     back = load_npz(path)
     assert back.name == "ragged"
     for key in ("positions", "velocities", "times", "lengths", "goal"):
@@ -574,7 +575,7 @@ def test_load_demonstrations_dispatch(tmp_path):
     assert load_demonstrations("synthetic:3d").n_dims == 3
     demos = make_synthetic(n_demos=2, n_steps=30, d=2)
     save_csv(demos, tmp_path / "a.csv")
-    demos.save_npz(tmp_path / "a.npz")
+    save_npz(demos, tmp_path / "a.npz")
     assert load_demonstrations(str(tmp_path / "a.csv")).n_demos == 2
     assert load_demonstrations(tmp_path / "a.npz").n_demos == 2
     assert load_demonstrations(demos) is demos

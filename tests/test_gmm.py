@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import multivariate_normal
 from sklearn.mixture import GaussianMixture
 
-from dspolicy.gmm import (
+from dspolicy.learn.gmm import (
     GMM,
     component_log_densities,
     mvn_logpdf,

@@ -8,7 +8,7 @@ from scipy.stats import multivariate_normal
 from dspolicy import GMRDS
 from dspolicy import gmr
 from dspolicy._jax import jax, jnp
-from dspolicy.ds import precision_factors
+from dspolicy.learn.field import precision_factors
 
 
 # jitted: eager JAX compiles every operation separately, which is slow
@@ -330,7 +330,7 @@ def test_gmrds_predict_matches_numpy_gmr(gmr_lasa, lasa_demos):
 
 
 def test_gmrds_fits_demonstrations_velocity(gmr_lasa, lasa_demos):
-    from dspolicy.metrics import rmse
+    from dspolicy.evaluate.metrics import rmse
 
     X, Xdot = lasa_demos.stacked()
     speed = np.mean(np.linalg.norm(Xdot, axis=1))

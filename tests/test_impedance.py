@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dspolicy.impedance import (
+from dspolicy.improve.impedance import (
     IMPEDANCE_COMPONENTS,
     ImpedanceRollouts,
     check_k_bounds,
@@ -121,7 +121,7 @@ def test_bad_force_raises(model2):
     with pytest.raises(ValueError, match="unknown type"):
         ImpedanceRollouts(pol, pol.attractor, force={"type": "magnet", "force": [0, 8]})
     with pytest.raises(ValueError, match="n_extra"):
-        from dspolicy.policy import DSPolicy
+        from dspolicy.improve.policy import DSPolicy
         ImpedanceRollouts(DSPolicy.from_model(model2), pol.attractor, k_bounds=KB)
     with pytest.raises(ValueError, match="dt"):
         ImpedanceRollouts(pol, pol.attractor, dt=0.1, force=[0, 8])

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from dspolicy.improve import ImprovementRun
-from dspolicy.tasks import ConfigError, build_task, make_bucket_demos, preset
+from dspolicy.improve import ConfigError, build_task, preset
+from dspolicy.scenes import make_bucket_demos
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +117,7 @@ def test_bucket_demos_and_imitation_collides():
 def test_example_config_files_are_the_presets(name):
     import os
 
-    from dspolicy.tasks import load_config
+    from dspolicy.improve import load_config
 
     path = os.path.join(os.path.dirname(__file__), "..", "examples", f"{name}.toml")
     assert load_config(path) == preset(name)
@@ -169,7 +170,7 @@ def test_user_defined_cost_is_reported_by_name():
 def test_example_stiffness_config_is_the_preset():
     import os
 
-    from dspolicy.tasks import load_config
+    from dspolicy.improve import load_config
 
     path = os.path.join(os.path.dirname(__file__), "..", "examples", "stiffness.toml")
     assert load_config(path) == preset("stiffness")

@@ -8,7 +8,7 @@ mean over all shapes is 3.58 / 6.34.
 
 import pytest
 
-from dspolicy import lasa_benchmark as lb
+from dspolicy.evaluate import lasa_benchmark as lb
 
 BOUNDS = {"Sine": (1.95, 3.4), "Worm": (1.65, 2.7)}
 

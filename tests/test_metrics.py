@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dspolicy import metrics
-from dspolicy.metrics import (
+from dspolicy.evaluate import metrics
+from dspolicy.evaluate.metrics import (
     converged_fraction,
     dtw_distance,
     dtwd,

@@ -8,7 +8,7 @@ import pytest
 
 from dspolicy import GMRDS, StableDS
 from dspolicy.exceptions import DSPolicyError, ModelFileError
-from dspolicy.modelio import FORMAT, FORMAT_VERSION, load_model, model_from_dict, model_to_dict
+from dspolicy.learn.modelio import FORMAT, FORMAT_VERSION, load_model, model_from_dict, model_to_dict
 
 ARRAYS = ("priors_", "means_x_", "covariances_x_", "A_", "b_", "attractor_", "means_", "covariances_")
 

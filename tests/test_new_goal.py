@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from dspolicy import StableDS
 from dspolicy.data import make_synthetic
-from dspolicy.ds import with_goal
+from dspolicy.learn import with_goal
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dspolicy.obstacles import Box, Bucket, Cylinder, Sphere, check_free, obstacle_from_dict, obstacles_from_config
+from dspolicy.improve.obstacles import Box, Bucket, Cylinder, Sphere, check_free, obstacle_from_dict, obstacles_from_config
 
 
 def sdf(ob, x):

@@ -71,7 +71,7 @@ def test_pibb_keeps_the_scale_split_after_updates():
 
 
 def test_stds_in_a_restored_state_must_fit_the_dimension():
-    from dspolicy.optim.base import OptimizerStateError
+    from dspolicy.optim import OptimizerStateError
 
     opt = make_optimizer("xnes", np.zeros(4), 0.5, seed=0, stds=STDS)
     st = opt.get_state()

@@ -96,7 +96,7 @@ def test_import_dspolicy_does_not_import_matplotlib_and_plotting_not_pyplot():
     # one subprocess for both checks: importing dspolicy (JAX) takes seconds
     code = (
         "import sys\n"
-        "import dspolicy, dspolicy.data, dspolicy.metrics\n"
+        "import dspolicy, dspolicy.data, dspolicy.evaluate, dspolicy.improve\n"
         "assert 'matplotlib' not in sys.modules, 'import dspolicy imported matplotlib'\n"
         "import numpy as np\n"
         "import dspolicy.plotting as P\n"

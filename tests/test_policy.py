@@ -6,8 +6,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dspolicy import StableDS
-from dspolicy.modelio import load_model
-from dspolicy.policy import DSPolicy
+from dspolicy.learn.modelio import load_model
+from dspolicy.improve.policy import DSPolicy
 
 
 def max_sym_eig(A):

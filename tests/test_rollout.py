@@ -7,10 +7,10 @@ Compilation dominates the run time here, so the tests share a few shapes:
 import numpy as np
 import pytest
 
-from dspolicy.costs import CostWeights, reference_costs
-from dspolicy.obstacles import Box, Sphere
-from dspolicy.policy import DSPolicy
-from dspolicy.rollout import Rollouts
+from dspolicy.improve.costs import CostWeights, reference_costs
+from dspolicy.improve.obstacles import Box, Sphere
+from dspolicy.improve.policy import DSPolicy
+from dspolicy.improve.rollout import Rollouts
 
 T = 200
 DT = 0.01
@@ -238,7 +238,7 @@ def test_bad_arguments():
 
 def test_a_fast_rollout_cannot_jump_over_a_thin_wall():
     """Both samples of a step lie outside a 2 mm wall, but the step crosses it."""
-    from dspolicy.obstacles import Box
+    from dspolicy.improve.obstacles import Box
 
     policy = linear_policy(d=2)
     wall = Box(center=[-0.5, 0.0], half_sizes=[0.001, 1.0])
@@ -273,7 +273,7 @@ def test_tool_spheres_collide_where_the_point_passes():
 
 
 def test_tool_sdf_closed_form_and_bad_spheres():
-    from dspolicy.obstacles import as_tool_spheres, tool_sdf
+    from dspolicy.improve.obstacles import as_tool_spheres, tool_sdf
 
     ob = Sphere([0.0, 0.0, 0.0], 0.5)
     x = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]])

@@ -8,7 +8,7 @@ pytest.importorskip("mujoco")
 
 from dspolicy.cli import main  # noqa: E402
 from dspolicy.data import make_synthetic  # noqa: E402
-from dspolicy.stable import StableDS  # noqa: E402
+from dspolicy.learn.stable import StableDS  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,7 @@
 """Tests of dspolicy.stable: the stable chart, StableDS fits, and their stability (41)."""
 
+import functools
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -7,11 +9,13 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from dspolicy import GMRDS, StableDS
-from dspolicy._jax import jax
+from dspolicy._jax import jax, jnp
 from dspolicy.data import Demonstrations
 from dspolicy.exceptions import DataError
-from dspolicy.metrics import rmse
-from dspolicy.stable import A_from_chart, chart_from_A, project_stable, unpack
+from dspolicy.evaluate.metrics import rmse
+from dspolicy.learn.stability import A_from_chart, chart_from_A
+from dspolicy.learn.stability import project as project_stable
+from dspolicy.learn.stable import unpack
 
 from conftest import SMALL_EPS, SMALL_K
 
@@ -41,7 +45,7 @@ def assert_condition_41(model, eps):
 
 # jitted once per shape: eager JAX would compile every operation separately
 _unpack = jax.jit(unpack, static_argnames=("d",))
-_A_from_chart = jax.jit(A_from_chart)
+_A_from_chart = jax.jit(functools.partial(A_from_chart, xp=jnp))
 
 floats50 = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False)
 
@@ -308,8 +312,8 @@ def test_gmrds_baseline_violates_condition_41(gmr_lasa):
 
 SMALL_MAX_ITER_API = 10
 
-LEARNED = {"priors_", "means_x_", "covariances_x_", "A_", "b_", "attractor_", "means_",
-           "covariances_", "objective_value_", "fit_info_"}
+LEARNED = {"priors_", "means_x_", "covariances_x_", "A_", "b_", "attractor_", "velocity_covariances_",
+           "objective_value_", "fit_info_"}
 
 
 def test_fit_api_with_arrays(synth3_demos):

@@ -24,33 +24,35 @@ Notation
 ``eta_mu, eta_sigma, eta_B``  xNES learning rates
 
 =====================  ===============================================
-:class:`XNES`          exponential NES, Algorithm 1 (``xnes.py``)
+``base``               the ask / tell / stop / result contract
+``state``              the state dataclasses, results, state files
+:class:`XNES`          exponential NES, Algorithm 1 (``xnes.py``);
+                       docs/method.md, section 3.5
 :class:`CMAES`         pycma's CMA-ES behind the same interface
 :class:`PIBB`          PI^BB, Stulp & Sigaud (2012)
 ``purexnes``           a 60-line reference xNES for the tests
 =====================  ===============================================
 
-Every optimizer's complete state is a dataclass (:meth:`Optimizer.get_state`,
-:meth:`Optimizer.set_state`) and a JSON or NPZ file (:meth:`Optimizer.save`,
-:meth:`Optimizer.load`); a resumed run is bit-identical to an uninterrupted
-one.  CMAES needs the ``cma`` package (imported when a CMAES is created).
+Every optimizer's complete state is one dataclass (:attr:`Optimizer.state`;
+:meth:`Optimizer.get_state`, :meth:`Optimizer.set_state`) and a JSON or NPZ
+file (:meth:`Optimizer.save`, :meth:`Optimizer.load`); a resumed run is
+bit-identical to an uninterrupted one.  CMAES imports pycma (and with it
+matplotlib) when a CMAES is created.
 """
 
-from .base import (
+from .base import Optimizer, default_popsize, load_optimizer
+from .cmaes import CMAES, CMAESState
+from .pibb import PIBB, PIBBState, pibb_weights
+from .state import (
     FORMAT_VERSION,
     OptimizerState,
     OptimizerStateError,
     OptimResult,
-    Optimizer,
-    default_popsize,
-    load_optimizer,
     load_state,
     save_state,
     state_from_dict,
     state_to_dict,
 )
-from .cmaes import CMAES, CMAESState
-from .pibb import PIBB, PIBBState, pibb_weights
 from .xnes import XNES, XNESState, xnes_utilities
 
 OPTIMIZERS = {"xnes": XNES, "cmaes": CMAES, "pibb": PIBB}

@@ -1,4 +1,4 @@
-"""The ask/tell contract shared by every optimizer, its state, and its files.
+"""The ask/tell contract shared by every optimizer (pycma's ``interfaces.py``).
 
 An optimizer keeps a search distribution over ``R^m`` and is driven by a
 loop that the caller owns::
@@ -23,48 +23,33 @@ notation):
   feasible set) between ``tell`` and the next ``ask``; it is part of the state.
 * :meth:`Optimizer.stop` returns a dictionary of the criteria that are met,
   each mapped to its threshold (empty when the run should go on).
-* :meth:`Optimizer.get_state` returns a dataclass holding the whole state,
-  the random generator's included, and :meth:`Optimizer.set_state` restores it
+* The whole state is one dataclass, :attr:`Optimizer.state` (static
+  settings -- seed, popsize, options -- and the dynamic distribution and
+  counters); :meth:`Optimizer.get_state` returns a copy, the random
+  generator's state included, and :meth:`Optimizer.set_state` restores it
   exactly: an optimizer restored from a state (or from a file written by
-  :meth:`Optimizer.save`) produces bit-identical ``ask`` outputs to one that
-  was never interrupted.
-
-File format (``format_version`` 1).  JSON::
-
-    {"format": "dspolicy-optimizer", "format_version": 1, "class": "XNES",
-     "state": {field: value, ...}}
-
-where arrays are ``{"__ndarray__": [flat values], "dtype": ..., "shape": ...}``
-and non-finite floats are the strings ``"inf"``, ``"-inf"``, ``"nan"`` (JSON
-floats are written with ``repr``, which round-trips exactly).  NPZ (chosen by
-a ``.npz`` suffix): one array per top-level array field, keyed by the field
-name, plus ``__meta__``, a 0-d string array holding the JSON of the header and
-of every other field.  Loading never unpickles (``allow_pickle=False``).
+  :meth:`Optimizer.save`, :mod:`dspolicy.optim.state`) produces bit-identical
+  ``ask`` outputs to one that was never interrupted.
 """
 
 from __future__ import annotations
 
 import abc
 import copy
-import dataclasses
-import io
-import json
 import logging
 import math
 import numbers
 import os
-import tempfile
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
-from ..exceptions import DSPolicyError
+from . import state as _state
+from .state import OptimizerState, OptimizerStateError, OptimResult
+
+__all__ = ["Optimizer", "COMMON_OPTIONS", "default_popsize", "load_optimizer"]
 
 logger = logging.getLogger(__name__)
-
-FORMAT = "dspolicy-optimizer"
-FORMAT_VERSION = 1
 
 #: options understood by every optimizer, with their defaults
 COMMON_OPTIONS = {
@@ -76,100 +61,10 @@ COMMON_OPTIONS = {
     "stds": None,
 }
 
-#: optimizer class name -> optimizer class (filled by ``Optimizer.__init_subclass__``)
-_REGISTRY: dict[str, type[Optimizer]] = {}
-
-
-class OptimizerStateError(DSPolicyError):
-    """An optimizer state or state file that is corrupt, inconsistent, or of an unknown version."""
-
 
 def default_popsize(m):
-    """The default population size ``l = 4 + floor(3 ln m)``.
-
-    Parameters
-    ----------
-    m : int
-        Search-space dimension (``m >= 1``).
-
-    Returns
-    -------
-    int
-    """
+    """The default population size ``l = 4 + floor(3 ln m)`` for dimension ``m >= 1``."""
     return 4 + int(math.floor(3.0 * math.log(m)))
-
-
-@dataclass(frozen=True)
-class OptimResult:
-    """Summary of a run so far.
-
-    Attributes
-    ----------
-    xbest : ndarray of shape (m,) or None
-        The best solution told so far (``None`` until a cost below ``+inf``
-        has been told).
-    fbest : float
-        Its cost (``inf`` if none).
-    xmean : ndarray of shape (m,)
-        The current mean of the search distribution.
-    evals : int
-        Number of costs told.
-    iterations : int
-        Number of calls to ``tell``.
-    sigma : float
-        The current global step size (see each optimizer for its meaning).
-    """
-
-    xbest: np.ndarray | None
-    fbest: float
-    xmean: np.ndarray
-    evals: int
-    iterations: int
-    sigma: float
-
-
-@dataclass(kw_only=True)
-class OptimizerState:
-    """Fields of the state that every optimizer has.
-
-    Attributes
-    ----------
-    seed : int
-        The seed the random generator was created from.
-    popsize : int
-        Population size ``l``.
-    options : dict
-        All options (common and algorithm-specific), JSON-able.
-    mean : ndarray of shape (m,)
-        Mean of the search distribution.
-    sigma : float
-        Global step size.
-    evals, iterations : int
-        Counters of told costs and of ``tell`` calls.
-    xbest : ndarray of shape (m,) or None
-        Best solution so far.
-    fbest : float
-        Its cost.
-    best_iteration : int
-        The iteration (1-based) at which ``fbest`` last improved (0: never).
-    fhist : ndarray of shape (k,)
-        The best cost of each of the last ``k`` iterations (for ``tolfun``).
-    rng_state : dict
-        ``np.random.Generator.bit_generator.state``.
-    """
-
-    seed: int
-    popsize: int
-    options: dict
-    mean: np.ndarray
-    sigma: float
-    evals: int
-    iterations: int
-    xbest: np.ndarray | None
-    fbest: float
-    best_iteration: int
-    fhist: np.ndarray
-    rng_state: dict
 
 
 def _check_int(name, value, minimum):
@@ -178,9 +73,7 @@ def _check_int(name, value, minimum):
     return int(value)
 
 
-def _make_rng(rng_state=None, seed=None):
-    if rng_state is None:
-        return np.random.default_rng(seed)
+def _make_rng(rng_state):
     name = rng_state.get("bit_generator") if isinstance(rng_state, dict) else None
     bitgen_cls = getattr(np.random, name, None) if isinstance(name, str) else None
     if bitgen_cls is None or not isinstance(bitgen_cls, type) or not issubclass(bitgen_cls, np.random.BitGenerator):
@@ -191,6 +84,74 @@ def _make_rng(rng_state=None, seed=None):
     except (TypeError, ValueError, KeyError) as exc:
         raise OptimizerStateError(f"invalid rng_state: {exc}") from exc
     return np.random.Generator(bitgen)
+
+
+def _checked_start(x0, sigma0):
+    x0 = np.array(x0, dtype=float)
+    if x0.ndim != 1 or x0.size < 1:
+        raise ValueError(f"x0 must be a non-empty 1-d array, got shape {x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise ValueError("x0 must be finite")
+    sigma0 = float(sigma0)
+    if not (np.isfinite(sigma0) and sigma0 > 0):
+        raise ValueError(f"sigma0 must be a positive finite float, got {sigma0!r}")
+    return x0, sigma0
+
+
+def _checked_population(solutions, costs, m):
+    """Told solutions (n, m) and costs (n,), ``NaN`` costs read as ``+inf``."""
+    X = np.array(solutions, dtype=float)
+    if X.ndim == 1 and m == 1:
+        X = X[:, None]
+    if X.ndim != 2 or X.shape[1] != m or X.shape[0] < 1:
+        raise ValueError(f"solutions must have shape (n, {m}), got {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise ValueError("solutions must be finite")
+    f = np.array(costs, dtype=float).reshape(-1)
+    if f.shape[0] != X.shape[0]:
+        raise ValueError(f"got {f.shape[0]} costs for {X.shape[0]} solutions")
+    f[np.isnan(f)] = np.inf
+    return X, f
+
+
+def stop_reasons(state, max_std, window):
+    """The common termination criteria met by ``state`` (see :meth:`Optimizer.stop`)."""
+    o, s = state.options, state
+    reasons = {}
+    if o["max_evals"] is not None and s.evals >= o["max_evals"]:
+        reasons["max_evals"] = o["max_evals"]
+    if o["ftarget"] is not None and s.fbest <= o["ftarget"]:
+        reasons["ftarget"] = o["ftarget"]
+    if o["tolx"] is not None and max_std < o["tolx"]:
+        reasons["tolx"] = o["tolx"]
+    if o["tolfun"] is not None and len(s.fhist) >= window:
+        h = s.fhist
+        if np.all(np.isfinite(h)) and h.max() - h.min() < o["tolfun"]:
+            reasons["tolfun"] = o["tolfun"]
+    if o["stagnation"] is not None and s.iterations - s.best_iteration >= o["stagnation"]:
+        reasons["stagnation"] = o["stagnation"]
+    return reasons
+
+
+def _parse_common(opts):
+    if opts["max_evals"] is not None:
+        opts["max_evals"] = _check_int("max_evals", opts["max_evals"], 1)
+    if opts["stagnation"] is not None:
+        opts["stagnation"] = _check_int("stagnation", opts["stagnation"], 1)
+    if opts["ftarget"] is not None:
+        opts["ftarget"] = float(opts["ftarget"])
+        if math.isnan(opts["ftarget"]):
+            raise ValueError("ftarget must not be NaN")
+    for key in ("tolx", "tolfun"):
+        if opts[key] is not None:
+            opts[key] = float(opts[key])
+            if not opts[key] >= 0:
+                raise ValueError(f"{key} must be >= 0 or None, got {opts[key]!r}")
+    if opts["stds"] is not None:
+        stds = np.asarray(opts["stds"], dtype=float)
+        if stds.ndim != 1 or stds.size < 1 or not np.all(np.isfinite(stds)) or np.any(stds <= 0):
+            raise ValueError("stds must be a 1-d array of positive finite numbers (one per coordinate)")
+        opts["stds"] = [float(v) for v in stds]
 
 
 class Optimizer(abc.ABC):
@@ -228,6 +189,11 @@ class Optimizer(abc.ABC):
         with ``Sigma = sigma0^2 diag(stds^2)``.  Default: all ones.
     **options
         Algorithm-specific options (see the subclass).
+
+    Attributes
+    ----------
+    state : OptimizerState
+        The whole state (an instance of :attr:`state_class`), held once.
     """
 
     #: name used by :func:`dspolicy.optim.make_optimizer`
@@ -240,35 +206,22 @@ class Optimizer(abc.ABC):
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         if cls.name:
-            _REGISTRY[cls.__name__] = cls
+            _state.register(cls)
 
     def __init__(self, x0, sigma0, *, popsize=None, seed=None, **options):
-        x0 = np.array(x0, dtype=float)
-        if x0.ndim != 1 or x0.size < 1:
-            raise ValueError(f"x0 must be a non-empty 1-d array, got shape {x0.shape}")
-        if not np.all(np.isfinite(x0)):
-            raise ValueError("x0 must be finite")
-        sigma0 = float(sigma0)
-        if not (np.isfinite(sigma0) and sigma0 > 0):
-            raise ValueError(f"sigma0 must be a positive finite float, got {sigma0!r}")
+        x0, sigma0 = _checked_start(x0, sigma0)
         m = x0.size
-        self.popsize = default_popsize(m) if popsize is None else _check_int("popsize", popsize, 2)
+        popsize = default_popsize(m) if popsize is None else _check_int("popsize", popsize, 2)
         if seed is None:
             seed = int(np.random.SeedSequence().entropy)
-        self.seed = _check_int("seed", seed, 0)
-        self._options = self._parse_options(options)
-        self._rng = np.random.default_rng(self.seed)
-        self._m = m
-        self._check_stds_length()
-        self._evals = 0
-        self._iterations = 0
-        self._xbest = None
-        self._fbest = math.inf
-        self._best_iteration = 0
-        self._fhist = []
-        self._init_algorithm(x0, sigma0)
-        logger.debug("%s: m=%d popsize=%d seed=%d options=%s", type(self).__name__, m,
-                     self.popsize, self.seed, self._options)
+        seed = _check_int("seed", seed, 0)
+        opts = self._parse_options(options)
+        self._check_stds_length(opts, m)
+        self._rng = np.random.default_rng(seed)
+        common = dict(seed=seed, popsize=popsize, options=opts, mean=x0.copy(), sigma=sigma0, evals=0,
+                      iterations=0, xbest=None, fbest=math.inf, best_iteration=0, fhist=np.zeros(0), rng_state={})
+        self.state = self.state_class(**{**common, **self._init_algorithm(x0, sigma0, opts, popsize)})
+        logger.debug("%s: m=%d popsize=%d seed=%d options=%s", type(self).__name__, m, popsize, seed, opts)
 
     # --- options -------------------------------------------------------------
 
@@ -279,24 +232,7 @@ class Optimizer(abc.ABC):
         if unknown:
             raise TypeError(f"{cls.__name__} got unknown option(s) {unknown}; valid options: {sorted(allowed)}")
         opts = {**allowed, **options}
-        if opts["max_evals"] is not None:
-            opts["max_evals"] = _check_int("max_evals", opts["max_evals"], 1)
-        if opts["stagnation"] is not None:
-            opts["stagnation"] = _check_int("stagnation", opts["stagnation"], 1)
-        if opts["ftarget"] is not None:
-            opts["ftarget"] = float(opts["ftarget"])
-            if math.isnan(opts["ftarget"]):
-                raise ValueError("ftarget must not be NaN")
-        for key in ("tolx", "tolfun"):
-            if opts[key] is not None:
-                opts[key] = float(opts[key])
-                if not opts[key] >= 0:
-                    raise ValueError(f"{key} must be >= 0 or None, got {opts[key]!r}")
-        if opts["stds"] is not None:
-            stds = np.asarray(opts["stds"], dtype=float)
-            if stds.ndim != 1 or stds.size < 1 or not np.all(np.isfinite(stds)) or np.any(stds <= 0):
-                raise ValueError("stds must be a 1-d array of positive finite numbers (one per coordinate)")
-            opts["stds"] = [float(v) for v in stds]
+        _parse_common(opts)
         cls._check_algorithm_options(opts)
         return opts
 
@@ -304,39 +240,58 @@ class Optimizer(abc.ABC):
     def _check_algorithm_options(cls, opts):
         """Validate (and normalise in place) the algorithm-specific options."""
 
+    @staticmethod
+    def _check_stds_length(opts, m):
+        stds = opts["stds"]
+        if stds is not None and len(stds) != m:
+            raise ValueError(f"stds must have shape ({m},), got ({len(stds)},)")
+
     @property
     def options(self):
         """dict: a copy of all options."""
-        return copy.deepcopy(self._options)
+        return copy.deepcopy(self.state.options)
 
-    # --- the algorithm (subclasses) -------------------------------------------
+    @property
+    def _options(self):
+        return self.state.options
 
-    @abc.abstractmethod
-    def _init_algorithm(self, x0, sigma0):
-        """Set up the search distribution."""
+    @property
+    def seed(self):
+        """int: the seed of the random generator."""
+        return self.state.seed
 
-    def _check_stds_length(self):
-        stds = self._options["stds"]
-        if stds is not None and len(stds) != self._m:
-            raise ValueError(f"stds must have shape ({self._m},), got ({len(stds)},)")
+    @property
+    def popsize(self):
+        """int: the population size ``l``."""
+        return self.state.popsize
 
-    def _initial_stds(self):
+    @property
+    def dimension(self):
+        """int: the search-space dimension ``m``."""
+        return int(self.state.mean.size)
+
+    @staticmethod
+    def _stds(opts, m):
         """The ``stds`` option as an array (m,) (ones when not given).
 
         ``stds`` multiplies ``sigma0`` per coordinate, as pycma's
-        ``CMA_stds``: the initial standard deviation of coordinate ``i`` is
-        ``sigma0 * stds[i]``.  Use it when the coordinates have different
-        scales (e.g. the motion ``A_k`` and the stiffness parameters).
+        ``CMA_stds``: use it when the coordinates have different scales (e.g.
+        the motion ``A_k`` and the stiffness parameters).
         """
-        stds = self._options["stds"]  # its length was checked against m (_check_stds_length)
-        return np.ones(self._m) if stds is None else np.asarray(stds, dtype=float)
+        return np.ones(m) if opts["stds"] is None else np.asarray(opts["stds"], dtype=float)
 
     def _as_mean(self, value):
         """``value`` as a finite mean vector of shape (m,), for the ``mean`` setters."""
         value = np.array(value, dtype=float).reshape(-1)
-        if value.shape != (self._m,) or not np.all(np.isfinite(value)):
-            raise ValueError(f"mean must be a finite array of shape ({self._m},)")
+        if value.shape != (self.dimension,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"mean must be a finite array of shape ({self.dimension},)")
         return value
+
+    # --- the algorithm (subclasses) -------------------------------------------
+
+    @abc.abstractmethod
+    def _init_algorithm(self, x0, sigma0, opts, popsize):
+        """The initial fields of the subclass's state (may override ``mean`` and ``sigma``)."""
 
     @abc.abstractmethod
     def ask(self):
@@ -357,26 +312,33 @@ class Optimizer(abc.ABC):
         """Called instead of :meth:`_update` when every cost is ``+inf``."""
 
     @property
-    @abc.abstractmethod
     def mean(self):
         """ndarray of shape (m,): the current mean (a copy)."""
+        return self.state.mean.copy()
+
+    @mean.setter
+    def mean(self, value):
+        self.state.mean = self._as_mean(value)
+        self._mean_changed()
+
+    def _mean_changed(self):
+        """Called after the mean was assigned (xNES forgets its pending population's noise)."""
 
     @property
-    @abc.abstractmethod
     def sigma(self):
         """float: the current global step size."""
+        return self.state.sigma
 
     @abc.abstractmethod
     def _max_std(self):
         """The largest standard deviation of the search distribution (for ``tolx``)."""
 
-    @abc.abstractmethod
-    def _algorithm_state(self):
-        """dict of the subclass's state fields (copies)."""
+    def _snapshot(self, state):
+        """Fill the fields of a copy of the state that live elsewhere (pycma's, for CMAES)."""
 
     @abc.abstractmethod
-    def _set_algorithm_state(self, state):
-        """Restore the subclass's part from a validated ``state``."""
+    def _restore(self, state):
+        """Validate the subclass's fields of ``state`` and rebuild what lives elsewhere."""
 
     def _extra_stop(self):
         """Additional stop reasons of the subclass (dict)."""
@@ -384,24 +346,8 @@ class Optimizer(abc.ABC):
 
     # --- tell ------------------------------------------------------------------
 
-    @property
-    def dimension(self):
-        """int: the search-space dimension ``m``."""
-        return self._m
-
     def _check_tell(self, solutions, costs):
-        X = np.array(solutions, dtype=float)
-        if X.ndim == 1 and self._m == 1:
-            X = X[:, None]
-        if X.ndim != 2 or X.shape[1] != self._m or X.shape[0] < 1:
-            raise ValueError(f"solutions must have shape (n, {self._m}), got {X.shape}")
-        if not np.all(np.isfinite(X)):
-            raise ValueError("solutions must be finite")
-        f = np.array(costs, dtype=float).reshape(-1)
-        if f.shape[0] != X.shape[0]:
-            raise ValueError(f"got {f.shape[0]} costs for {X.shape[0]} solutions")
-        f[np.isnan(f)] = np.inf
-        return X, f
+        return _checked_population(solutions, costs, self.dimension)
 
     def tell(self, solutions, costs):
         """Update the search distribution with evaluated solutions.
@@ -418,30 +364,31 @@ class Optimizer(abc.ABC):
         """
         X, f = self._check_tell(solutions, costs)
         self._record(X, f)
+        s = self.state
         if np.all(f == np.inf):
             logger.debug("%s iteration %d: all %d costs are +inf, distribution unchanged",
-                         type(self).__name__, self._iterations + 1, f.size)
+                         type(self).__name__, s.iterations + 1, f.size)
             self._skip_update(X, f)
         else:
             self._update(X, f)
-        self._iterations += 1
+        s.iterations += 1
         if logger.isEnabledFor(logging.DEBUG):
             logger.debug("%s iteration %d: evals=%d fbest=%.6g sigma=%.3g", type(self).__name__,
-                         self._iterations, self._evals, self._fbest, self.sigma)
+                         s.iterations, s.evals, s.fbest, self.sigma)
 
     @property
     def _tolfun_window(self):
-        return 10 + int(math.ceil(30.0 * self._m / self.popsize))
+        return 10 + int(math.ceil(30.0 * self.dimension / self.popsize))
 
     def _record(self, X, f):
-        self._evals += f.size
+        s = self.state
+        s.evals += f.size
         i = int(np.argmin(f))
-        if f[i] < self._fbest:
-            self._fbest = float(f[i])
-            self._xbest = X[i].copy()
-            self._best_iteration = self._iterations + 1
-        self._fhist.append(float(f[i]))
-        del self._fhist[:-self._tolfun_window]
+        if f[i] < s.fbest:
+            s.fbest = float(f[i])
+            s.xbest = X[i].copy()
+            s.best_iteration = s.iterations + 1
+        s.fhist = np.append(s.fhist, float(f[i]))[-self._tolfun_window:]
 
     # --- stopping and results ----------------------------------------------------
 
@@ -455,78 +402,38 @@ class Optimizer(abc.ABC):
             ``"max_evals"``, ``"ftarget"``, ``"tolx"``, ``"tolfun"``,
             ``"stagnation"`` (and subclass-specific ones); empty if none.
         """
-        o = self._options
-        reasons = {}
-        if o["max_evals"] is not None and self._evals >= o["max_evals"]:
-            reasons["max_evals"] = o["max_evals"]
-        if o["ftarget"] is not None and self._fbest <= o["ftarget"]:
-            reasons["ftarget"] = o["ftarget"]
-        if o["tolx"] is not None and self._max_std() < o["tolx"]:
-            reasons["tolx"] = o["tolx"]
-        if o["tolfun"] is not None and len(self._fhist) >= self._tolfun_window:
-            h = np.asarray(self._fhist)
-            if np.all(np.isfinite(h)) and h.max() - h.min() < o["tolfun"]:
-                reasons["tolfun"] = o["tolfun"]
-        if o["stagnation"] is not None and self._iterations - self._best_iteration >= o["stagnation"]:
-            reasons["stagnation"] = o["stagnation"]
+        reasons = stop_reasons(self.state, self._max_std(), self._tolfun_window)
         reasons.update(self._extra_stop())
         return reasons
 
     @property
     def result(self):
         """OptimResult: best solution, current mean and counters."""
-        return OptimResult(
-            xbest=None if self._xbest is None else self._xbest.copy(),
-            fbest=self._fbest,
-            xmean=self.mean,
-            evals=self._evals,
-            iterations=self._iterations,
-            sigma=self.sigma,
-        )
+        s = self.state
+        return OptimResult(xbest=None if s.xbest is None else s.xbest.copy(), fbest=s.fbest, xmean=self.mean,
+                           evals=s.evals, iterations=s.iterations, sigma=self.sigma)
 
     @property
     def evals(self):
         """int: number of costs told so far."""
-        return self._evals
+        return self.state.evals
 
     @property
     def iterations(self):
         """int: number of ``tell`` calls so far."""
-        return self._iterations
+        return self.state.iterations
 
     # --- state -------------------------------------------------------------------
 
     def get_state(self):
-        """The full state of the optimizer.
-
-        Returns
-        -------
-        OptimizerState
-            An instance of :attr:`state_class` (independent copies).
-        """
-        return self.state_class(
-            seed=self.seed,
-            popsize=self.popsize,
-            options=copy.deepcopy(self._options),
-            mean=self.mean,
-            sigma=float(self.sigma),
-            evals=self._evals,
-            iterations=self._iterations,
-            xbest=None if self._xbest is None else self._xbest.copy(),
-            fbest=self._fbest,
-            best_iteration=self._best_iteration,
-            fhist=np.array(self._fhist, dtype=float),
-            rng_state=copy.deepcopy(self._rng.bit_generator.state),
-            **self._algorithm_state(),
-        )
+        """A copy of the full state, the random generator's included (:attr:`state_class`)."""
+        out = copy.deepcopy(self.state)
+        out.rng_state = copy.deepcopy(self._rng.bit_generator.state)
+        self._snapshot(out)
+        return out
 
     def set_state(self, state):
         """Restore a state returned by :meth:`get_state` (or loaded from a file).
-
-        Parameters
-        ----------
-        state : OptimizerState
-            An instance of :attr:`state_class`.
 
         Raises
         ------
@@ -537,109 +444,37 @@ class Optimizer(abc.ABC):
             raise OptimizerStateError(f"{type(self).__name__}.set_state needs a {self.state_class.__name__}, "
                                       f"got {type(state).__name__}")
         state = copy.deepcopy(state)
-        self._validate_common(state)
-        self.seed = int(state.seed)
-        self.popsize = int(state.popsize)
+        _state.validate_common(state)
         try:
-            self._options = self._parse_options(
-                {k: v for k, v in state.options.items() if k in {**COMMON_OPTIONS, **self.algorithm_options}})
+            allowed = {**COMMON_OPTIONS, **self.algorithm_options}
+            state.options = self._parse_options({k: v for k, v in state.options.items() if k in allowed})
+            self._check_stds_length(state.options, state.mean.size)
         except (TypeError, ValueError) as exc:
             raise OptimizerStateError(f"invalid options in state: {exc}") from exc
-        self._m = state.mean.size
-        try:
-            self._check_stds_length()
-        except ValueError as exc:
-            raise OptimizerStateError(f"invalid options in state: {exc}") from exc
-        self._evals = int(state.evals)
-        self._iterations = int(state.iterations)
-        self._xbest = state.xbest
-        self._fbest = float(state.fbest)
-        self._best_iteration = int(state.best_iteration)
-        self._fhist = [float(v) for v in state.fhist]
+        _state.normalize_common(state)
         self._rng = _make_rng(state.rng_state)
-        self._set_algorithm_state(state)
+        self._restore(state)
+        self.state = state
 
     @classmethod
     def from_state(cls, state):
-        """A new optimizer restored from ``state``.
-
-        Parameters
-        ----------
-        state : OptimizerState
-            A state of this class (or, when called on :class:`Optimizer`, of
-            any registered optimizer).
-
-        Returns
-        -------
-        Optimizer
-        """
-        target = cls
-        if cls is Optimizer or not cls.name:
-            target = next((c for c in _REGISTRY.values() if type(state) is c.state_class), None)
-            if target is None:
-                raise OptimizerStateError(f"no optimizer has state class {type(state).__name__}")
+        """A new optimizer restored from ``state`` (on :class:`Optimizer`: of the state's own class)."""
+        target = _state.optimizer_class(state) if (cls is Optimizer or not cls.name) else cls
         obj = target.__new__(target)
         obj.set_state(state)
         return obj
 
-    @staticmethod
-    def _validate_common(state):
-        def bad(msg):
-            raise OptimizerStateError(f"invalid optimizer state: {msg}")
-
-        for name in ("seed", "popsize", "evals", "iterations", "best_iteration"):
-            v = getattr(state, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0:
-                bad(f"{name} must be a non-negative integer, got {v!r}")
-        if state.popsize < 2:
-            bad("popsize must be >= 2")
-        if not isinstance(state.options, dict):
-            bad("options must be a dict")
-        if not isinstance(state.rng_state, dict):
-            bad("rng_state must be a dict")
-        mean = state.mean
-        if not isinstance(mean, np.ndarray) or mean.ndim != 1 or mean.size < 1 or mean.dtype.kind != "f":
-            bad("mean must be a non-empty 1-d float array")
-        if not np.all(np.isfinite(mean)):
-            bad("mean must be finite")
-        if not isinstance(state.sigma, numbers.Real) or not (np.isfinite(state.sigma) and state.sigma > 0):
-            bad(f"sigma must be positive and finite, got {state.sigma!r}")
-        if state.xbest is not None and (not isinstance(state.xbest, np.ndarray) or state.xbest.shape != mean.shape):
-            bad("xbest must be None or an array shaped like mean")
-        if not isinstance(state.fbest, numbers.Real) or math.isnan(state.fbest):
-            bad("fbest must be a float")
-        if not isinstance(state.fhist, np.ndarray) or state.fhist.ndim != 1:
-            bad("fhist must be a 1-d array")
-        if state.best_iteration > state.iterations:
-            bad("best_iteration exceeds iterations")
-
     # --- files -------------------------------------------------------------------
 
     def save(self, path, format=None):
-        """Write the state to a file (JSON, or NPZ for a ``.npz`` path).
-
-        Parameters
-        ----------
-        path : str or os.PathLike
-            Destination; written atomically (temporary file + rename).
-        format : {"json", "npz"}, optional
-            Overrides the choice by suffix.
-        """
-        save_state(self.get_state(), path, format=format)
+        """Write the state to a file (JSON, or NPZ for a ``.npz`` path), atomically."""
+        _state.save_state(self.get_state(), path, format=format)
 
     @classmethod
     def load(cls, path):
         """An optimizer restored from a file written by :meth:`save`.
 
-        Parameters
-        ----------
-        path : str or os.PathLike
-
-        Returns
-        -------
-        Optimizer
-            Of the class recorded in the file.  Called on a subclass, the file
-            must hold that class.
+        Called on a subclass, the file must hold that class.
 
         Raises
         ------
@@ -647,266 +482,23 @@ class Optimizer(abc.ABC):
             (a ``ValueError``) for a corrupt file, an unknown format version,
             or a state of another class.
         """
-        state = load_state(path)
-        target = cls if cls is not Optimizer and cls.name else _REGISTRY[_class_of(state)]
+        state = _state.load_state(path)
         if cls is not Optimizer and cls.name and type(state) is not cls.state_class:
             raise OptimizerStateError(f"{os.fspath(path)!r} holds a {type(state).__name__}, not a "
                                       f"{cls.state_class.__name__}")
         try:
-            return target.from_state(state)
+            return cls.from_state(state)
         except OptimizerStateError:
             raise
         except (TypeError, ValueError, KeyError, AttributeError, IndexError, np.linalg.LinAlgError) as exc:
             raise OptimizerStateError(f"invalid optimizer state in {os.fspath(path)!r}: {exc}") from exc
 
     def __repr__(self):
-        return (f"{type(self).__name__}(m={self._m}, popsize={self.popsize}, iterations={self._iterations}, "
-                f"evals={self._evals}, fbest={self._fbest:.6g}, sigma={self.sigma:.3g})")
-
-
-# --- encoding ------------------------------------------------------------------------
-
-_NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
-
-
-def _encode_float(v):
-    v = float(v)
-    if math.isfinite(v):
-        return v
-    return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-
-
-def _encode(value):
-    if isinstance(value, np.ndarray):
-        if value.dtype.kind not in "biuf":
-            raise OptimizerStateError(f"cannot store arrays of dtype {value.dtype}")
-        flat = value.ravel().tolist()
-        if value.dtype.kind == "f":
-            flat = [_encode_float(v) for v in flat]
-        return {"__ndarray__": flat, "dtype": value.dtype.str, "shape": list(value.shape)}
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, numbers.Integral):
-        return int(value)
-    if isinstance(value, numbers.Real):
-        v = _encode_float(value)
-        return v if isinstance(v, float) else {"__float__": v}
-    if value is None or isinstance(value, str):
-        return value
-    if isinstance(value, dict):
-        out = {}
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise OptimizerStateError(f"cannot store a dict key of type {type(k).__name__}")
-            out[k] = _encode(v)
-        return out
-    if isinstance(value, (list, tuple)):
-        return [_encode(v) for v in value]
-    raise OptimizerStateError(f"cannot store a value of type {type(value).__name__}")
-
-
-def _decode(value):
-    if isinstance(value, dict):
-        if "__ndarray__" in value:
-            try:
-                dtype = np.dtype(value["dtype"])
-                if dtype.kind not in "biuf":
-                    raise ValueError(f"dtype {dtype}")
-                flat = [(_NONFINITE[v] if isinstance(v, str) else v) for v in value["__ndarray__"]]
-                return np.array(flat, dtype=dtype).reshape([int(s) for s in value["shape"]])
-            except (KeyError, TypeError, ValueError) as exc:
-                raise OptimizerStateError(f"bad array in state: {exc}") from exc
-        if "__float__" in value:
-            try:
-                return _NONFINITE[value["__float__"]]
-            except (KeyError, TypeError) as exc:
-                raise OptimizerStateError(f"bad float in state: {value!r}") from exc
-        return {k: _decode(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_decode(v) for v in value]
-    return value
-
-
-def _class_of(state):
-    cls = next((c for c in _REGISTRY.values() if type(state) is c.state_class), None)
-    if cls is None:
-        raise OptimizerStateError(f"no optimizer has state class {type(state).__name__}")
-    return cls.__name__
-
-
-def _header(state):
-    return {"format": FORMAT, "format_version": FORMAT_VERSION, "class": _class_of(state)}
-
-
-def state_to_dict(state):
-    """The JSON-able dictionary of an optimizer state (see the module docstring).
-
-    Parameters
-    ----------
-    state : OptimizerState
-
-    Returns
-    -------
-    dict
-    """
-    return {**_header(state),
-            "state": {f.name: _encode(getattr(state, f.name)) for f in dataclasses.fields(state)}}
-
-
-def _state_from_fields(cls_name, fields):
-    cls = _REGISTRY.get(cls_name) if isinstance(cls_name, str) else None
-    if cls is None:
-        raise OptimizerStateError(f"unknown optimizer class {cls_name!r}; known: {sorted(_REGISTRY)}")
-    state_cls = cls.state_class
-    if not isinstance(fields, dict):
-        raise OptimizerStateError("'state' must be an object")
-    names = {f.name for f in dataclasses.fields(state_cls)}
-    missing, unknown = sorted(names - set(fields)), sorted(set(fields) - names)
-    if missing or unknown:
-        raise OptimizerStateError(f"{cls_name} state: missing fields {missing}, unknown fields {unknown}")
-    # the values are validated by ``set_state`` (``Optimizer.load``)
-    return state_cls(**fields)
-
-
-def _check_header(d):
-    if not isinstance(d, dict) or d.get("format") != FORMAT:
-        raise OptimizerStateError(f"not a {FORMAT} file")
-    version = d.get("format_version")
-    if version != FORMAT_VERSION:
-        raise OptimizerStateError(f"unsupported format_version {version!r} (this version reads {FORMAT_VERSION})")
-
-
-def state_from_dict(d):
-    """The optimizer state stored in a dictionary made by :func:`state_to_dict`.
-
-    Parameters
-    ----------
-    d : dict
-
-    Returns
-    -------
-    OptimizerState
-
-    Raises
-    ------
-    OptimizerStateError
-        If the dictionary is not a valid state of a known version.
-    """
-    _check_header(d)
-    fields = d.get("state")
-    if not isinstance(fields, dict):
-        raise OptimizerStateError("'state' must be an object")
-    return _state_from_fields(d.get("class"), {k: _decode(v) for k, v in fields.items()})
-
-
-def save_state(state, path, format=None):
-    """Write an optimizer state to ``path`` as JSON or NPZ.
-
-    Parameters
-    ----------
-    state : OptimizerState
-    path : str or os.PathLike
-    format : {"json", "npz"}, optional
-        Default: ``"npz"`` if ``path`` ends with ``.npz``, else ``"json"``.
-    """
-    path = os.fspath(path)
-    if format is None:
-        format = "npz" if path.lower().endswith(".npz") else "json"
-    if format not in ("json", "npz"):
-        raise ValueError(f"format must be 'json' or 'npz', got {format!r}")
-    if format == "json":
-        data = json.dumps(state_to_dict(state), allow_nan=False).encode("utf-8")
-    else:
-        arrays, meta = {}, {}
-        for f in dataclasses.fields(state):
-            v = getattr(state, f.name)
-            if isinstance(v, np.ndarray):
-                if v.dtype.kind not in "biuf":
-                    raise OptimizerStateError(f"cannot store arrays of dtype {v.dtype}")
-                arrays[f.name] = v
-            else:
-                meta[f.name] = _encode(v)
-        if "__meta__" in arrays:
-            raise OptimizerStateError("field name __meta__ is reserved")
-        header = {**_header(state), "state": meta, "arrays": sorted(arrays)}
-        buf = io.BytesIO()
-        np.savez(buf, __meta__=np.array(json.dumps(header, allow_nan=False)), **arrays)
-        data = buf.getvalue()
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".optstate-", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def load_state(path):
-    """Read an optimizer state written by :func:`save_state`.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-
-    Returns
-    -------
-    OptimizerState
-
-    Raises
-    ------
-    OptimizerStateError
-        For a corrupt or truncated file, an unknown format version, or an
-        inconsistent state.
-    """
-    path = os.fspath(path)
-    with open(path, "rb") as fh:
-        raw = fh.read()
-    if raw[:4] == b"PK\x03\x04":
-        try:
-            with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-                header = json.loads(str(z["__meta__"][()]))
-                _check_header(header)
-                names = header.get("arrays")
-                if not isinstance(names, list) or set(names) != set(z.files) - {"__meta__"}:
-                    raise OptimizerStateError("array list in __meta__ does not match the file")
-                arrays = {name: z[name] for name in names}
-        except OptimizerStateError:
-            raise
-        except Exception as exc:  # zipfile.BadZipFile, KeyError, ValueError, OSError, ...
-            raise OptimizerStateError(f"corrupt optimizer state file {path!r}: {exc}") from exc
-        meta = header.get("state")
-        if not isinstance(meta, dict):
-            raise OptimizerStateError("'state' must be an object")
-        fields = {k: _decode(v) for k, v in meta.items()}
-        overlap = set(fields) & set(arrays)
-        if overlap:
-            raise OptimizerStateError(f"fields stored twice: {sorted(overlap)}")
-        fields.update(arrays)
-        return _state_from_fields(header.get("class"), fields)
-    try:
-        d = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise OptimizerStateError(f"corrupt optimizer state file {path!r}: {exc}") from exc
-    try:
-        return state_from_dict(d)
-    except OptimizerStateError:
-        raise
-    except (TypeError, ValueError, KeyError, AttributeError) as exc:
-        raise OptimizerStateError(f"invalid optimizer state in {path!r}: {exc}") from exc
+        s = self.state
+        return (f"{type(self).__name__}(m={self.dimension}, popsize={s.popsize}, iterations={s.iterations}, "
+                f"evals={s.evals}, fbest={s.fbest:.6g}, sigma={self.sigma:.3g})")
 
 
 def load_optimizer(path):
-    """An optimizer of whatever class is recorded in the file at ``path``.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-
-    Returns
-    -------
-    Optimizer
-    """
+    """An optimizer of whatever class is recorded in the file at ``path``."""
     return Optimizer.load(path)

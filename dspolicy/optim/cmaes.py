@@ -41,7 +41,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Optimizer, OptimizerState, OptimizerStateError, _encode
+from .._io import to_json
+from .base import Optimizer
+from .state import OptimizerState, OptimizerStateError
 
 logger = logging.getLogger(__name__)
 
@@ -53,10 +55,9 @@ _COVERED = ("maxfevals", "ftarget", "tolx", "tolfun", "tolfunhist")
 
 
 def _import_cma():
-    try:
-        import cma
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("CMAES needs the 'cma' package (pycma): pip install cma") from exc
+    """pycma, imported when a CMAES is created: importing it loads matplotlib (about 1.5 s)."""
+    import cma
+
     return cma
 
 
@@ -146,10 +147,13 @@ class CMAES(Optimizer):
             raise ValueError(f"cma_options may not set {owned}; the adapter sets them")
         if "CMA_stds" in co and opts.get("stds") is not None:
             raise ValueError("give per-coordinate step sizes once: stds or cma_options['CMA_stds'], not both")
-        _encode(co)  # must be storable
+        try:
+            to_json(co, exact=True)  # must be storable
+        except TypeError as exc:
+            raise ValueError(f"cma_options must be storable as JSON: {exc}") from None
         opts["cma_options"] = dict(co)
 
-    def _new_es(self, x0, sigma0):
+    def _new_es(self, x0, sigma0, opts, popsize):
         cma = _import_cma()
         rng = self._rng
 
@@ -158,9 +162,9 @@ class CMAES(Optimizer):
 
         inopts = {
             "tolx": 0, "tolfun": 0, "tolfunhist": 0, "ftarget": -np.inf,
-            **self._options["cma_options"],
-            **({} if self._options["stds"] is None else {"CMA_stds": self._initial_stds()}),
-            "popsize": self.popsize,
+            **opts["cma_options"],
+            **({} if opts["stds"] is None else {"CMA_stds": self._stds(opts, len(x0))}),
+            "popsize": popsize,
             "seed": np.nan,
             "randn": randn,
             "verbose": -9,
@@ -169,20 +173,17 @@ class CMAES(Optimizer):
             "maxfevals": np.inf,
         }
         es = cma.CMAEvolutionStrategy(np.array(x0, dtype=float), float(sigma0), inopts)
-        if es.popsize != self.popsize:
-            raise ValueError(f"pycma uses popsize {es.popsize}, not {self.popsize}")
+        if es.popsize != popsize:
+            raise ValueError(f"pycma uses popsize {es.popsize}, not {popsize}")
         return es
 
-    def _init_algorithm(self, x0, sigma0):
-        self._x0 = x0.copy()
-        self._sigma0 = float(sigma0)
-        self._es = self._new_es(x0, sigma0)
-        self._hist_x = []
-        self._hist_f = []
-        self._hist_asks = []
-        self._pending_asks = 0
-        self._mean_set_at = []
-        self._mean_set_values = []
+    def _init_algorithm(self, x0, sigma0, opts, popsize):
+        m = x0.size
+        self._es = self._new_es(x0, sigma0, opts, popsize)
+        return {"x0": x0.copy(), "sigma0": float(sigma0), "hist_x": np.zeros((0, popsize, m)),
+                "hist_f": np.zeros((0, popsize)), "hist_asks": np.zeros(0, dtype=np.int64), "pending_asks": 0,
+                "mean_set_at": np.zeros((0, 2), dtype=np.int64), "mean_set_values": np.zeros((0, m)),
+                "cma_version": str(getattr(_import_cma(), "__version__", "unknown"))}
 
     # --- attributes ----------------------------------------------------------------------
 
@@ -193,9 +194,10 @@ class CMAES(Optimizer):
     @mean.setter
     def mean(self, value):
         value = self._as_mean(value)
+        st = self.state
         self._es.mean = value.copy()
-        self._mean_set_at.append((self._iterations, self._pending_asks))
-        self._mean_set_values.append(value.copy())
+        st.mean_set_at = np.vstack([st.mean_set_at, np.array([[st.iterations, st.pending_asks]], np.int64)])
+        st.mean_set_values = np.vstack([st.mean_set_values, value[None]])
 
     @property
     def sigma(self):
@@ -210,7 +212,7 @@ class CMAES(Optimizer):
     def covariance(self):
         """ndarray of shape (m, m): ``sigma^2 C`` of pycma (including ``sigma_vec``)."""
         C = np.asarray(self._es.sm.covariance_matrix, dtype=float)
-        scale = np.ones(self._m) * np.asarray(getattr(self._es.sigma_vec, "scaling", 1.0), dtype=float)
+        scale = np.ones(self.dimension) * np.asarray(getattr(self._es.sigma_vec, "scaling", 1.0), dtype=float)
         return self.sigma ** 2 * scale[:, None] * C * scale[None, :]
 
     def _max_std(self):
@@ -226,7 +228,7 @@ class CMAES(Optimizer):
     # --- ask / tell ------------------------------------------------------------------------
 
     def ask(self):
-        self._pending_asks += 1
+        self.state.pending_asks += 1
         return np.array(self._es.ask(), dtype=float)
 
     def _check_tell(self, solutions, costs):
@@ -258,31 +260,22 @@ class CMAES(Optimizer):
         self._log(X, f)
 
     def _log(self, X, f):
-        self._hist_x.append(X.copy())
-        self._hist_f.append(f.copy())
-        self._hist_asks.append(self._pending_asks)
-        self._pending_asks = 0
+        st = self.state
+        st.hist_x = np.concatenate([st.hist_x, X[None]])
+        st.hist_f = np.concatenate([st.hist_f, f[None]])
+        st.hist_asks = np.append(st.hist_asks, np.int64(st.pending_asks))
+        st.pending_asks = 0
 
     # --- state ---------------------------------------------------------------------------------
 
     state_class = CMAESState
 
-    def _algorithm_state(self):
-        m, n = self._m, self.popsize
-        cma = _import_cma()
-        return {
-            "x0": self._x0.copy(),
-            "sigma0": self._sigma0,
-            "hist_x": np.array(self._hist_x, dtype=float).reshape(len(self._hist_x), n, m),
-            "hist_f": np.array(self._hist_f, dtype=float).reshape(len(self._hist_f), n),
-            "hist_asks": np.array(self._hist_asks, dtype=np.int64),
-            "pending_asks": self._pending_asks,
-            "mean_set_at": np.array(self._mean_set_at, dtype=np.int64).reshape(-1, 2),
-            "mean_set_values": np.array(self._mean_set_values, dtype=float).reshape(-1, m),
-            "cma_version": str(getattr(cma, "__version__", "unknown")),
-        }
+    def _snapshot(self, state):
+        """pycma holds the distribution: its mean and step size go into the copy."""
+        state.mean = self.mean
+        state.sigma = float(self.sigma)
 
-    def _set_algorithm_state(self, state):
+    def _restore(self, state):
         m, n, it = state.mean.size, state.popsize, state.iterations
 
         def bad(msg):
@@ -311,10 +304,9 @@ class CMAES(Optimizer):
                 or not np.all(np.isfinite(values))):
             bad(f"mean_set_at must have shape (k, 2) and mean_set_values shape (k, {m})")
         # replay from the seed
-        self._rng = np.random.default_rng(self.seed)
-        self._x0 = x0.astype(float)
-        self._sigma0 = float(state.sigma0)
-        self._es = self._new_es(self._x0, self._sigma0)
+        self._rng = np.random.default_rng(state.seed)
+        state.x0, state.sigma0 = x0.astype(float), float(state.sigma0)
+        self._es = self._new_es(state.x0, state.sigma0, state.options, n)
         sets = {}
         for (k, j), v in zip(at.tolist(), values):
             sets.setdefault((k, j), []).append(v)
@@ -329,15 +321,11 @@ class CMAES(Optimizer):
                 self._tell_es(self._es, state.hist_x[k], state.hist_f[k])
         if sets:
             bad(f"mean assignments at positions {sorted(sets)} lie outside the history")
-        self._hist_x = [a.astype(float) for a in state.hist_x]
-        self._hist_f = [a.astype(float) for a in state.hist_f]
-        self._hist_asks = [int(a) for a in state.hist_asks]
-        self._pending_asks = int(state.pending_asks)
-        self._mean_set_at = [tuple(r) for r in at.tolist()]
-        self._mean_set_values = [v.astype(float) for v in values]
-        cma = _import_cma()
+        state.hist_x, state.hist_f = state.hist_x.astype(float), state.hist_f.astype(float)
+        state.hist_asks = state.hist_asks.astype(np.int64)
+        state.mean_set_at, state.mean_set_values = at.astype(np.int64), values.astype(float)
         if not (np.array_equal(self.mean, state.mean) and self.sigma == state.sigma
                 and self._rng.bit_generator.state == state.rng_state):
             logger.warning("CMAES replay of %d iterations did not reproduce the saved state "
                            "(saved with pycma %s, running %s): the resumed run is not bit-identical",
-                           it, state.cma_version, getattr(cma, "__version__", "unknown"))
+                           it, state.cma_version, getattr(_import_cma(), "__version__", "unknown"))

@@ -35,7 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Optimizer, OptimizerState, OptimizerStateError
+from .base import Optimizer
+from .state import OptimizerState, OptimizerStateError
 
 logger = logging.getLogger(__name__)
 
@@ -70,6 +71,11 @@ def pibb_weights(costs, h=10.0):
         lo, hi = S[ok].min(), S[ok].max()
         w[ok] = np.exp(-h * (S[ok] - lo) / (hi - lo)) if hi > lo else 1.0
     return w / w.sum()
+
+
+def _largest_std(C):
+    """``sqrt(lambda_max(Sigma))``, PI^BB's ``sigma``."""
+    return math.sqrt(float(np.linalg.eigvalsh(C)[-1]))
 
 
 @dataclass(kw_only=True)
@@ -156,36 +162,24 @@ class PIBB(Optimizer):
             raise ValueError(f"sigma_min must be >= 0, got {opts['sigma_min']!r}")
         opts["diag_only"] = bool(opts["diag_only"])
 
-    def _init_algorithm(self, x0, sigma0):
-        self._mean = x0.copy()
-        self._cov = sigma0 ** 2 * np.diag(self._initial_stds() ** 2)
-
-    @property
-    def mean(self):
-        return self._mean.copy()
-
-    @mean.setter
-    def mean(self, value):
-        value = self._as_mean(value)
-        self._mean = value
-
-    @property
-    def sigma(self):
-        return math.sqrt(float(np.linalg.eigvalsh(self._cov)[-1]))
+    def _init_algorithm(self, x0, sigma0, opts, popsize):
+        cov = sigma0 ** 2 * np.diag(self._stds(opts, x0.size) ** 2)
+        return {"covariance": cov, "sigma": _largest_std(cov)}
 
     @property
     def covariance(self):
         """ndarray of shape (m, m): ``Sigma`` (a copy)."""
-        return self._cov.copy()
+        return self.state.covariance.copy()
 
     def _max_std(self):
         return self.sigma
 
     def ask(self):
-        w, V = np.linalg.eigh(self._cov)
+        st = self.state
+        w, V = np.linalg.eigh(st.covariance)
         A = V * np.sqrt(np.maximum(w, 0.0))
-        Z = self._rng.standard_normal((self.popsize, self._m))
-        return self._mean + Z @ A.T
+        Z = self._rng.standard_normal((st.popsize, self.dimension))
+        return st.mean + Z @ A.T
 
     @staticmethod
     def _eig_floor(C, rel, absolute):
@@ -208,35 +202,33 @@ class PIBB(Optimizer):
         # with per-coordinate scales, the relative floor acts in the scaled coordinates
         # S^-1 C S^-1 (S = diag(stds)); an isotropic floor would lift the small-scale
         # coordinates to the large ones' level after one update
-        s = self._initial_stds()
+        s = self._stds(o, self.dimension)
         Cs = self._eig_floor(C / np.outer(s, s), o["covar_min_relative"], 0.0)
         C = Cs * np.outer(s, s)
         return self._eig_floor(C, 0.0, o["sigma_min"] ** 2) if o["sigma_min"] > 0 else C
 
     def _update(self, X, f):
-        o = self._options
+        o, st = self._options, self.state
         P = pibb_weights(f, o["h"])
-        mean_old = self._mean
-        self._mean = P @ X
+        mean_old = st.mean
+        st.mean = P @ X
         if o["covar_update"] == "fixed":
             return
         if o["covar_update"] == "pibb":
             D = X - mean_old
             C_new = (D.T * P) @ D
             lr = o["covar_learning_rate"]
-            C = C_new if lr == 1.0 else (1.0 - lr) * self._cov + lr * C_new
+            C = C_new if lr == 1.0 else (1.0 - lr) * st.covariance + lr * C_new
         else:
-            C = self._cov
+            C = st.covariance
         if o["covar_decay"] != 1.0:
             C = o["covar_decay"] ** 2 * C
-        self._cov = self._floor(C)
+        st.covariance = self._floor(C)
+        st.sigma = _largest_std(st.covariance)
 
     state_class = PIBBState
 
-    def _algorithm_state(self):
-        return {"covariance": self._cov.copy()}
-
-    def _set_algorithm_state(self, state):
+    def _restore(self, state):
         m = state.mean.size
         C = state.covariance
         if not isinstance(C, np.ndarray) or C.shape != (m, m) or not np.all(np.isfinite(C)):
@@ -244,5 +236,5 @@ class PIBB(Optimizer):
         if not np.allclose(C, C.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(C).max()))) \
                 or np.linalg.eigvalsh(0.5 * (C + C.T))[0] <= 0:
             raise OptimizerStateError("invalid PIBB state: covariance must be symmetric positive definite")
-        self._mean = state.mean.astype(float)
-        self._cov = C.astype(float)
+        state.covariance = C.astype(float)
+        state.sigma = _largest_std(state.covariance)

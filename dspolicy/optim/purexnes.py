@@ -1,6 +1,6 @@
 """A short, readable xNES (in the spirit of pycma's ``purecma.py``).
 
-This is the plain Algorithm 1 (with the NOTES.md corrections), used by the
+This is the plain Algorithm 1 (with the corrections of docs/method.md, section 3.5), used by the
 tests as a reference for :class:`dspolicy.optim.XNES`: with the same seed it
 draws the same normal deviates in the same order, so the two trajectories
 agree to round-off.  It has no repairs, no state files and no stop criteria

@@ -15,8 +15,9 @@ iteration, with ``l`` samples ranked by cost (rank 1 = lowest cost)::
 
 with ``l = 4 + floor(3 ln m)``, ``eta_mu = 1`` and
 ``eta_sigma = eta_B = (9 + 3 ln m) / (5 m sqrt(m))``.  This follows the
-corrections listed in NOTES.md (the paper's (38) drops ``sigma B``; Algorithm 1
-samples with ``B^T`` but updates with ``B``: ``B`` is used in both places).
+corrections of docs/method.md, section 3.5 (the paper's (38) drops
+``sigma B``; Algorithm 1 samples with ``B^T`` but updates with ``B``: ``B`` is
+used in both places).
 
 Details of this implementation:
 
@@ -32,7 +33,7 @@ Details of this implementation:
   convex combination (the negative utilities push the mean away from bad
   samples), so the mean can leave a convex feasible set that every told
   solution lies in.  Assign the projected mean (``opt.mean = project(opt.mean)``
-  after ``tell``) where that matters, as NOTES.md asks for condition (41).
+  after ``tell``) where that matters, as the high level does for condition (41).
   Observed on a ball-constrained sphere in ``m = 3`` (optimum on the
   boundary, repair and mean both projected): the default
   ``eta_B = (9 + 3 ln 3) / (5 * 3^1.5) = 0.47`` over-reacts to the collapse
@@ -66,7 +67,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Optimizer, OptimizerState, OptimizerStateError
+from .base import Optimizer
+from .state import OptimizerState, OptimizerStateError
 
 logger = logging.getLogger(__name__)
 
@@ -213,69 +215,55 @@ class XNES(Optimizer):
         if not opts["max_condition"] > 1:
             raise ValueError(f"max_condition must be > 1, got {opts['max_condition']!r}")
 
-    def _init_algorithm(self, x0, sigma0):
-        self._mean = x0.copy()
+    def _init_algorithm(self, x0, sigma0, opts, popsize):
         # stds: B0 = diag(stds) / g and sigma0 * g with g the geometric mean, so that det(B0) = 1
-        stds = self._initial_stds()
+        stds = self._stds(opts, x0.size)
         g = float(np.exp(np.mean(np.log(stds))))
-        self._sigma = float(sigma0) * g
-        self._B = np.diag(stds / g)
-        self._pending_x = None
-        self._pending_s = None
+        return {"sigma": float(sigma0) * g, "B": np.diag(stds / g), "pending_x": None, "pending_s": None}
 
     # --- attributes ----------------------------------------------------------------
 
-    @property
-    def mean(self):
-        return self._mean.copy()
-
-    @mean.setter
-    def mean(self, value):
-        # assign after ``tell`` (e.g. a projection onto the feasible set);
+    def _mean_changed(self):
+        # the mean was assigned after ``tell`` (e.g. a projection onto the feasible set):
         # the noise of a pending population is recomputed against the new mean
-        value = self._as_mean(value)
-        self._mean = value
-        self._pending_x = self._pending_s = None
-
-    @property
-    def sigma(self):
-        return self._sigma
+        self.state.pending_x = self.state.pending_s = None
 
     @property
     def max_repair_norm(self):
         """float: the cap on the length of a recomputed (repaired) noise vector."""
-        c = self._options["max_repair_norm"]
-        return math.sqrt(self._m) + 2.0 * self._m / (self._m + 2.0) if c is None else c
+        c, m = self._options["max_repair_norm"], self.dimension
+        return math.sqrt(m) + 2.0 * m / (m + 2.0) if c is None else c
 
     @property
     def B(self):
         """ndarray of shape (m, m): the normalised transformation (a copy)."""
-        return self._B.copy()
+        return self.state.B.copy()
 
     @property
     def covariance(self):
         """ndarray of shape (m, m): ``sigma^2 B B^T``."""
-        return self._sigma ** 2 * (self._B @ self._B.T)
+        return self.state.sigma ** 2 * (self.state.B @ self.state.B.T)
 
     @property
     def learning_rates(self):
         """tuple of float: ``(eta_mu, eta_sigma, eta_B)`` in use."""
-        d_mu, d_sigma, d_B = default_learning_rates(self._m)
+        d_mu, d_sigma, d_B = default_learning_rates(self.dimension)
         o = self._options
         return (d_mu if o["eta_mu"] is None else o["eta_mu"],
                 d_sigma if o["eta_sigma"] is None else o["eta_sigma"],
                 d_B if o["eta_B"] is None else o["eta_B"])
 
     def _max_std(self):
-        return self._sigma * float(np.linalg.norm(self._B, 2))
+        return self.state.sigma * float(np.linalg.norm(self.state.B, 2))
 
     # --- ask / tell -------------------------------------------------------------------
 
     def ask(self):
-        S = self._rng.standard_normal((self.popsize, self._m))
-        X = self._mean + self._sigma * (S @ self._B.T)
-        self._pending_s = S
-        self._pending_x = X.copy()
+        st = self.state
+        S = self._rng.standard_normal((st.popsize, self.dimension))
+        X = st.mean + st.sigma * (S @ st.B.T)
+        st.pending_s = S
+        st.pending_x = X.copy()
         return X
 
     def noise_of(self, solutions):
@@ -292,19 +280,20 @@ class XNES(Optimizer):
         -------
         ndarray of shape (n, m)
         """
+        st = self.state
         X = np.asarray(solutions, dtype=float)
         S = np.empty_like(X)
         known = np.zeros(X.shape[0], dtype=bool)
-        if self._pending_x is not None:
-            k = min(X.shape[0], self._pending_x.shape[0])
-            known[:k] = np.all(X[:k] == self._pending_x[:k], axis=1)
-            S[:k][known[:k]] = self._pending_s[:k][known[:k]]
+        if st.pending_x is not None:
+            k = min(X.shape[0], st.pending_x.shape[0])
+            known[:k] = np.all(X[:k] == st.pending_x[:k], axis=1)
+            S[:k][known[:k]] = st.pending_s[:k][known[:k]]
         if not np.all(known):
-            D = (X[~known] - self._mean) / self._sigma
+            D = (X[~known] - st.mean) / st.sigma
             try:
-                R = np.linalg.solve(self._B, D.T).T
+                R = np.linalg.solve(st.B, D.T).T
             except np.linalg.LinAlgError:
-                R = np.linalg.lstsq(self._B, D.T, rcond=None)[0].T
+                R = np.linalg.lstsq(st.B, D.T, rcond=None)[0].T
             norms = np.linalg.norm(R, axis=1)
             cap = self.max_repair_norm
             long = norms > cap
@@ -330,12 +319,13 @@ class XNES(Optimizer):
         G_M = 0.5 * (G_M + G_M.T)
         G_sigma = np.trace(G_M) / m
         G_B = G_M - G_sigma * eye
-        self._pending_x = self._pending_s = None
+        st = self.state
+        st.pending_x = st.pending_s = None
         with np.errstate(over="ignore", invalid="ignore"):
-            mean = self._mean + eta_mu * self._sigma * (self._B @ G_delta)
-            sigma = self._sigma * math.exp(min(0.5 * eta_sigma * G_sigma, 700.0))
+            mean = st.mean + eta_mu * st.sigma * (st.B @ G_delta)
+            sigma = st.sigma * math.exp(min(0.5 * eta_sigma * G_sigma, 700.0))
             w, V = np.linalg.eigh(0.5 * eta_B * G_B)            # expm of a symmetric matrix
-            B = self._B @ ((V * np.exp(w)) @ V.T)
+            B = st.B @ ((V * np.exp(w)) @ V.T)
             ok = bool(np.all(np.isfinite(mean)) and np.isfinite(sigma) and sigma > 0 and np.all(np.isfinite(B)))
             if ok:
                 B = self._limit_condition(B)
@@ -343,15 +333,15 @@ class XNES(Optimizer):
                 ok = bool(np.all(np.isfinite(B)) and sign > 0 and np.isfinite(logdet))
         if not ok:
             logger.warning("xNES iteration %d: the update is not finite; distribution left unchanged",
-                           self._iterations + 1)
+                           st.iterations + 1)
             return
         if abs(logdet) > DET_TOL:
             B = B * math.exp(-logdet / m)
-        self._mean, self._sigma, self._B = mean, sigma, B
+        st.mean, st.sigma, st.B = mean, sigma, B
 
     def _limit_condition(self, B):
         limit = self._options["max_condition"]
-        if self._m == 1:
+        if self.dimension == 1:
             return B
         U, sv, Wt = np.linalg.svd(B)
         sv = sv / sv[0]                      # scale-free; det(B) is restored by the caller
@@ -364,20 +354,13 @@ class XNES(Optimizer):
         return (U * np.sqrt(sq + add)) @ Wt
 
     def _skip_update(self, X, f):
-        self._pending_x = self._pending_s = None
+        self.state.pending_x = self.state.pending_s = None
 
     # --- state --------------------------------------------------------------------------
 
     state_class = XNESState
 
-    def _algorithm_state(self):
-        return {
-            "B": self._B.copy(),
-            "pending_x": None if self._pending_x is None else self._pending_x.copy(),
-            "pending_s": None if self._pending_s is None else self._pending_s.copy(),
-        }
-
-    def _set_algorithm_state(self, state):
+    def _restore(self, state):
         m = state.mean.size
         B = state.B
         if not isinstance(B, np.ndarray) or B.shape != (m, m) or not np.all(np.isfinite(B)):
@@ -392,8 +375,7 @@ class XNES(Optimizer):
             for name, a in (("pending_x", px), ("pending_s", ps)):
                 if not isinstance(a, np.ndarray) or a.ndim != 2 or a.shape[1] != m or a.shape != px.shape:
                     raise OptimizerStateError(f"invalid XNES state: {name} must have shape (n, {m})")
-        self._mean = state.mean.astype(float)
-        self._sigma = float(state.sigma)
-        self._B = B.astype(float)
-        self._pending_x = None if px is None else px.astype(float)
-        self._pending_s = None if ps is None else ps.astype(float)
+        state.sigma = float(state.sigma)
+        state.B = B.astype(float)
+        state.pending_x = None if px is None else px.astype(float)
+        state.pending_s = None if ps is None else ps.astype(float)

@@ -3,12 +3,13 @@
 Importing this subpackage imports MuJoCo; ``import dspolicy`` does not.
 
 ``PandaSim``        scene (floor, table, bucket) + Panda + 1 kHz impedance control
-``run_ds``          integrate a 3-D DS for x_d and track it
+``run_ds``          integrate a 3-D DS for x_d and track it; ``run_summary``
+``controller``      the Cartesian impedance law (paper (50)-(52)), contacts
 ``render_run``      PNG frames and a GIF of a run (``dspolicy.robot.render``)
 """
 
 from .controller import ContactCounter, ImpedanceController, apply_tool_force
-from .panda import BUCKET_CENTER, PandaSim, build_spec, load_panda_spec, panda_asset_dir, run_ds
+from .panda import BUCKET_CENTER, PandaSim, build_spec, load_panda_spec, panda_asset_dir, run_ds, run_summary
 
-__all__ = ["PandaSim", "run_ds", "build_spec", "load_panda_spec", "panda_asset_dir", "ImpedanceController",
-           "ContactCounter", "apply_tool_force", "BUCKET_CENTER"]
+__all__ = ["PandaSim", "run_ds", "run_summary", "build_spec", "load_panda_spec", "panda_asset_dir",
+           "ImpedanceController", "ContactCounter", "apply_tool_force", "BUCKET_CENTER"]

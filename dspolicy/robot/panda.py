@@ -11,12 +11,12 @@ Scene layout (metres, world frame)::
 
     table top        z = 0, the plane the robot base stands on
     robot base       (0, 0, 0) by default; ``PandaSim(base=...)`` moves it
-    bucket           :data:`dspolicy.tasks.BUCKET`: base centre (0.5, 0, 0), inner
+    bucket           :data:`dspolicy.scenes.BUCKET`: base centre (0.5, 0, 0), inner
                      radius 0.15, height 0.15, walls and bottom 0.01
     floor            z = -TABLE_HEIGHT
 
-so the coordinates of the obstacle task's :class:`dspolicy.obstacles.Bucket`
-are world coordinates here (one definition, :data:`dspolicy.tasks.BUCKET`).
+so the coordinates of the obstacle task's :class:`dspolicy.improve.obstacles.Bucket`
+are world coordinates here (one definition, :data:`dspolicy.scenes.BUCKET`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ import time
 import mujoco
 import numpy as np
 
-from ..tasks import BUCKET as _BUCKET
+from ..learn import load_model
+from ..scenes import BUCKET as _BUCKET
 from .controller import QDOT_MAX, TAU_MAX, ContactCounter, ImpedanceController, apply_tool_force
 
 DT = 0.001
@@ -245,7 +246,7 @@ class PandaSim:
         task coordinates stay world coordinates.
     bucket_center : array (3,), optional
         Another place for the bucket on the table (``z = 0``), e.g. for a new
-        goal (:func:`dspolicy.ds.with_goal`).
+        goal (:func:`dspolicy.learn.with_goal`).
     tool : {"fingertip", "end_effector"}
         The controlled tool point: ``"fingertip"`` (default), the centre of
         the tips of the closed fingers, the point that goes into the bucket;
@@ -485,7 +486,7 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     """Execute a dspolicy DS on the simulated arm.
 
     ``model`` is a fitted 3-D DS or the path of a saved one
-    (:func:`dspolicy.modelio.load_model`).  The target ``x_d`` is integrated
+    (:func:`dspolicy.learn.load_model`).  The target ``x_d`` is integrated
     with the DS, ``x_d <- x_d + dt s f(x_d)`` (Euler, dt = 1 ms, the model's
     compiled ``simulate`` with step ``s dt``; the same numbers as calling
     ``predict`` on the current ``x_d`` at each step), and tracked with
@@ -503,8 +504,6 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     if not (0.0 < s <= 1.0):
         raise ValueError(f"time_scale must be in (0, 1], got {time_scale!r}")
     if isinstance(model, (str, os.PathLike)):
-        from ..modelio import load_model
-
         model = load_model(model)
     n_dims = getattr(model, "n_dims_", None)
     if n_dims != 3:
@@ -522,3 +521,30 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     res["attractor"] = np.asarray(model.attractor_, dtype=float) + off
     res["goal_error"] = float(np.linalg.norm(res["x"][-1] - res["attractor"]))
     return res
+
+
+def run_summary(res, x0, via_points=()):
+    """The JSON-able summary of one :func:`run_ds` result (``result.json`` of ``dspolicy simulate``).
+
+    Parameters
+    ----------
+    res : dict
+        From :func:`run_ds`.
+    x0 : array (3,)
+        Its start.
+    via_points : array (n, 3)
+        Points whose closest approach of the tool is reported (m).
+
+    Returns
+    -------
+    dict
+        ``start``, ``contacts``, ``goal_error`` (m), ``via_point_errors``
+        (m), ``tracking_error_rms`` (m), ``real_time_factor``, ``stable``,
+        ``unstable_reason``, ``time_scale``.
+    """
+    return {"start": [float(v) for v in x0], "contacts": int(res["contacts"]),
+            "goal_error": float(res["goal_error"]),
+            "via_point_errors": [float(np.min(np.linalg.norm(res["x"] - v, axis=1))) for v in via_points],
+            "tracking_error_rms": float(res["tracking_error_rms"]),
+            "real_time_factor": float(res["real_time_factor"]), "stable": bool(res["stable"]),
+            "unstable_reason": res.get("unstable_reason"), "time_scale": float(res["time_scale"])}

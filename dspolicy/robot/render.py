@@ -8,6 +8,7 @@ MuJoCo is not imported yet.  Resolution and frame rate are kept modest
 
 from __future__ import annotations
 
+import io
 import os
 import sys
 
@@ -16,6 +17,9 @@ if "mujoco" not in sys.modules:
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+from PIL import Image  # noqa: E402
+
+from .._io import atomic_write  # noqa: E402
 
 
 def _camera():
@@ -59,10 +63,11 @@ def _run_frames(sim, result, fps, width, height, seconds=None):
 
 
 def _save_gif(frames, path, fps, speedup):
-    from PIL import Image
-
     imgs = [Image.fromarray(f) for f in frames]
-    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=round(1000 / (fps * speedup)), loop=0)
+    buf = io.BytesIO()
+    imgs[0].save(buf, format="GIF", save_all=True, append_images=imgs[1:], duration=round(1000 / (fps * speedup)),
+                 loop=0)
+    atomic_write(path, buf.getvalue())
 
 
 def write_gif(sim, result, path, *, fps=2, speedup=1.0, seconds=None, width=320, height=240):
@@ -84,15 +89,15 @@ def render_run(sim, result, out_dir, *, fps=20, width=320, height=240, png=True,
     ``frame_dt`` seconds) and subsampled to ``fps`` frames per simulated
     second; the GIF plays ``speedup`` times faster than simulated time.
     """
-    from PIL import Image
-
     os.makedirs(out_dir, exist_ok=True)
     frames = _run_frames(sim, result, fps, width, height)
     paths = {"png": [], "gif": None}
     if png:
         for i, f in enumerate(frames):
             p = os.path.join(out_dir, f"{name}_{i:04d}.png")
-            Image.fromarray(f).save(p)
+            buf = io.BytesIO()
+            Image.fromarray(f).save(buf, format="PNG")
+            atomic_write(p, buf.getvalue())
             paths["png"].append(p)
     if gif:
         p = os.path.join(out_dir, f"{name}.gif")

@@ -1,7 +1,8 @@
 """The improvable DS policy and stability-preserving exploration, paper (9)-(13), (45)-(49).
 
-During policy improvement the weights ``w_k(x)`` of a fitted
-:class:`~dspolicy.ds.MixtureDS` (priors, ``mu_k^x``, ``S_k^xx``) stay fixed.
+docs/method.md, sections 3.1 and 3.2.  During policy improvement the weights
+``w_k(x)`` of a fitted :class:`~dspolicy.learn.mixture.MixtureDS` (priors,
+``mu_k^x``, ``S_k^xx``) stay fixed.
 Only the local systems ``A_k`` are searched, and ``b_k = -A_k x_g`` always,
 so every policy is
 
@@ -13,12 +14,13 @@ A policy is a flat parameter vector ``theta`` of length ``m``
 ``"paper"``
     ``theta = concat_k vec(A_k)`` (row-major), ``m = K d^2``.  Gaussian
     exploration noise can leave the stable set (41), so samples are shaped
-    with :meth:`DSPolicy.repair` (NOTES.md, corrected (45)-(49)) and the
-    optimizer's mean is projected back with :meth:`DSPolicy.project_mean`.
+    with :meth:`DSPolicy.repair` ((45)-(49), corrected: docs/method.md,
+    section 3.2) and the optimizer's mean is projected back with
+    :meth:`DSPolicy.project_mean`.
 ``"chart"``
     ``theta = concat_k [packed L_k (d(d+1)/2), packed N_k (d(d-1)/2)]`` and
     ``A_k = -(L_k L_k^T + eps/2 I) + (N_k - N_k^T)``
-    (:func:`~dspolicy.stable.A_from_chart`): every ``theta`` is stable by
+    (:func:`~dspolicy.learn.stability.A_from_chart`): every ``theta`` is stable by
     construction, ``m = K d^2`` as well.  Repair and projection are the
     identity.
 
@@ -26,7 +28,8 @@ A policy is a flat parameter vector ``theta`` of length ``m``
 every method here (a hook for parameters that are not part of the motion,
 e.g. stiffness); :meth:`DSPolicy.split` separates them.
 
-The stability condition (41) with margin ``eps`` is the repository's:
+The stability condition (41) with margin ``eps`` and its round-off
+tolerance are those of :mod:`dspolicy.learn.stability`:
 ``lambda_max(A_k + A_k^T) <= -eps``, i.e. ``sym(A_k) <= -(eps/2) I`` with
 ``sym(A) = (A + A^T)/2``.
 
@@ -43,17 +46,18 @@ Plugging in an ask/tell optimizer (samples ``xi_i = mu + sigma B s_i``)::
         opt.mean = policy.project_mean(opt.mean)       # keep the mean in (41)
 
 The optimizer must be told the noise that was actually applied,
-``s_i' = (sigma B)^-1 (xi_i' - mu)`` (NOTES.md); telling the repaired vectors
-``xi_i'`` lets it recompute that.
+``s_i' = (sigma B)^-1 (xi_i' - mu)``; telling the repaired vectors ``xi_i'``
+lets it recompute that.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .stable import chart_from_A, project_stable
+from ..learn import field, stability
+from ..learn.stable import StableDS
 
-__all__ = ["DSPolicy", "MODES"]
+__all__ = ["DSPolicy", "MODES", "shape_noise"]
 
 MODES = ("paper", "chart")
 
@@ -62,21 +66,55 @@ MODES = ("paper", "chart")
 ETA_SAFETY = 1e-9
 
 
-def _sym(A):
-    return 0.5 * (A + np.swapaxes(A, -1, -2))
+def shape_noise(A_base, D, eps, active):
+    """Stability-preserving exploration, (45)-(49) corrected (docs/method.md, section 3.2).
 
+    The noise ``D_k`` of each sample and component is split into its skew
+    part ``W`` (kept: it never changes ``x^T A x``) and its symmetric part
+    ``E``, scaled by the largest ``eta`` in (0, 1] with
+    ``sym(A_base,k) + eta E <= -(eps/2) I``.  With
+    ``M = -(sym(A_base,k) + eps/2 I)`` (positive definite),
+    ``eta* = 1 / lambda_max(M^-1/2 E M^-1/2)``; ``eta = 1`` where the sample is
+    already feasible, else ``(1 - 1e-9) eta*``; a final check halves ``eta``
+    in the round-off case that a component still fails (41).
 
-def _skew(A):
-    return 0.5 * (A - np.swapaxes(A, -1, -2))
+    Parameters
+    ----------
+    A_base : array (K, d, d)
+        The (strictly feasible) mean's matrices.
+    D : array (P, K, d, d)
+        The noise.
+    eps : float
+    active : bool array (P,)
+        Samples to shape; the others get ``eta = 0`` (the mean).
 
-
-def _tol(A):
-    """Round-off tolerance on ``lambda_max(A + A^T)``, as in :func:`~dspolicy.ds.stability_report`.
-
-    ``A`` (..., K, d, d) -> (...,).
+    Returns
+    -------
+    A : array (P, K, d, d)
+        ``A_base + W + eta E``.
+    eta : array (P, K)
     """
-    with np.errstate(invalid="ignore"):
-        return 1e-9 * (1.0 + np.max(np.abs(A), axis=(-3, -2, -1)))
+    E, W = stability.sym(D), stability.skew(D)
+    M = -(stability.sym(A_base) + 0.5 * eps * np.eye(A_base.shape[-1]))
+    mw, mV = np.linalg.eigh(M)
+    Mh = np.einsum("kij,kj,klj->kil", mV, 1.0 / np.sqrt(mw), mV)  # M^-1/2
+    lam = np.linalg.eigvalsh(stability.sym(Mh @ E @ Mh))[..., -1]  # (P, K)
+    with np.errstate(divide="ignore"):
+        eta = np.where(lam <= 1.0, 1.0, (1.0 - ETA_SAFETY) / np.maximum(lam, 1.0))
+    eta = np.where(active[:, None], eta, 0.0)
+
+    def build(eta):
+        return A_base + W + eta[..., None, None] * E
+
+    A = build(eta)
+    for _ in range(64):  # round-off guard; almost never runs
+        bad = ~stability.component_holds(A, eps)
+        if not np.any(bad):
+            break
+        eta = np.where(bad, 0.5 * eta, eta)
+        eta = np.where(bad & (eta < 1e-12), 0.0, eta)
+        A = build(eta)
+    return A, eta
 
 
 class DSPolicy:
@@ -151,21 +189,18 @@ class DSPolicy:
         extra0 = np.zeros(self.n_extra) if extra0 is None else np.asarray(extra0, float).reshape(-1)
         if extra0.shape != (self.n_extra,):
             raise ValueError(f"extra0 has shape {extra0.shape}, expected ({self.n_extra},)")
-        self._tril = np.tril_indices(self.d)
-        self._triu1 = np.triu_indices(self.d, k=1)
-        self.n_L = self.d * (self.d + 1) // 2
+        self.n_L = stability.n_chart_params(self.d)[0]
         if mode == "paper":
             motion0 = self.project_mean(np.concatenate([A.reshape(-1), np.zeros(self.n_extra)]))[: self.n_motion]
         else:
-            L, N = chart_from_A(A, eps)
-            motion0 = np.concatenate([L, N], axis=1).reshape(-1)
+            motion0 = self.from_A(A)[0, : self.n_motion]
         self.theta0 = np.concatenate([motion0, extra0])
         self.A0 = self.to_A(self.theta0)[0]
 
     # -- construction ---------------------------------------------------------
     @classmethod
     def from_model(cls, model, mode="paper", eps=None, **kwargs):
-        """The policy of a fitted :class:`~dspolicy.ds.MixtureDS`.
+        """The policy of a fitted :class:`~dspolicy.learn.mixture.MixtureDS`.
 
         Parameters
         ----------
@@ -215,12 +250,8 @@ class DSPolicy:
         if self.mode == "paper":
             return motion.reshape(P, K, d, d).copy()
         packed = motion.reshape(P, K, d * d)
-        Lm = np.zeros((P, K, d, d))
-        Lm[..., self._tril[0], self._tril[1]] = packed[..., : self.n_L]
-        Nm = np.zeros((P, K, d, d))
-        Nm[..., self._triu1[0], self._triu1[1]] = packed[..., self.n_L:]
         with np.errstate(all="ignore"):
-            return -(Lm @ np.swapaxes(Lm, -1, -2) + 0.5 * self.eps * np.eye(d)) + (Nm - np.swapaxes(Nm, -1, -2))
+            return stability.A_from_chart(packed[..., : self.n_L], packed[..., self.n_L:], self.eps)
 
     def from_A(self, A, extra=None):
         """Parameter vectors of system matrices ``A`` (P, K, d, d) -> (P, m).
@@ -234,133 +265,59 @@ class DSPolicy:
         if self.mode == "paper":
             motion = A.reshape(P, -1)
         else:
-            rows = []
-            for Ap in A:
-                L, N = chart_from_A(Ap, self.eps)
-                rows.append(np.concatenate([L, N], axis=1).reshape(-1))
-            motion = np.stack(rows)
+            L, N = stability.chart_from_A(A, self.eps)
+            motion = np.concatenate([L, N], axis=-1).reshape(P, -1)
         extra = np.zeros((P, self.n_extra)) if extra is None else np.broadcast_to(extra, (P, self.n_extra))
         return np.concatenate([motion, extra], axis=1)
 
     def with_theta(self, theta):
-        """The policy ``theta`` (m,) as a :class:`~dspolicy.stable.StableDS`.
+        """The policy ``theta`` (m,) as a :class:`~dspolicy.learn.stable.StableDS`.
 
         The weights are the source model's, ``A_`` comes from ``theta``,
-        ``b_ = -A x_g`` and ``eps_ = eps``; the joint GMM (``means_``,
-        ``covariances_``) is rebuilt consistently, with the source's velocity
-        covariances ``Q_k`` (Schur complements).  The result saves and loads
-        with :mod:`dspolicy.modelio`.  Extra entries are ignored.
+        ``b_ = -A x_g`` and ``eps_ = eps``; the velocity covariances ``Q_k``
+        are the source's, so the joint GMM stays consistent.  The result
+        saves and loads like any fitted model.  Extra entries are ignored.
 
         Raises
         ------
         ValueError
             If ``theta`` does not satisfy (41).
         """
-        from .stable import StableDS
-
         theta = np.asarray(theta, float).reshape(-1)
         if not self.is_stable(theta[None])[0]:
             raise ValueError("theta violates the stability condition (41); repair or project it first")
-        A = self.to_A(theta)[0]
         src = self.source
-        params = {}
-        if isinstance(src, StableDS):
-            params = {k: v for k, v in src.get_params().items() if k != "eps"}
+        params = {k: v for k, v in src.get_params().items() if k != "eps"} if isinstance(src, StableDS) else {}
         params["n_components"] = self.K
-        model = StableDS(**params, eps=self.eps)
-        xg = self.attractor
-        S = self.covariances_x.copy()
-        model.priors_ = self.priors.copy()
-        model.means_x_ = self.means_x.copy()
-        model.covariances_x_ = S
-        model.A_ = A
-        model.b_ = -np.einsum("kij,j->ki", A, xg)
-        model.attractor_ = xg.copy()
-        model.eps_ = self.eps
-        Q = self._velocity_covariances()
-        AS = A @ S
-        model.means_ = np.hstack([self.means_x, np.einsum("kij,kj->ki", A, self.means_x - xg)])
-        model.covariances_ = np.block([[S, np.swapaxes(AS, 1, 2)],
-                                       [AS, AS @ np.swapaxes(A, 1, 2) + Q]])
-        info = dict(getattr(src, "fit_info_", {}) or {})
-        info["policy_mode"] = self.mode
-        model.fit_info_ = info
-        return model
-
-    def _velocity_covariances(self):
-        """``Q_k`` (K, d, d): the source's conditional velocity covariances, floored."""
-        d = self.d
-        S = self.covariances_x
-        scale2 = float(np.mean(np.trace(S, axis1=1, axis2=2))) / d or 1.0
-        floor = 1e-8 * scale2
-        src_cov = getattr(self.source, "covariances_", None)
-        if src_cov is not None and np.shape(src_cov) == (self.K, 2 * d, 2 * d):
-            C = np.asarray(src_cov, float)
-            Sdx = C[:, d:, :d]
-            Q = C[:, d:, d:] - Sdx @ np.linalg.solve(C[:, :d, :d], np.swapaxes(Sdx, 1, 2))
-            w, V = np.linalg.eigh(_sym(Q))
-            return np.einsum("kij,kj,klj->kil", V, np.maximum(w, floor), V)
-        return np.broadcast_to(floor * np.eye(d), (self.K, d, d)).copy()
+        info = {**(getattr(src, "fit_info_", {}) or {}), "policy_mode": self.mode}
+        return StableDS.from_arrays(self.priors, self.means_x, self.covariances_x, self.to_A(theta)[0],
+                                    self.attractor, velocity_covariances=getattr(src, "velocity_covariances_", None),
+                                    fit_info=info, eps=self.eps, **params)
 
     # -- the fixed weights ----------------------------------------------------
     def weight_params(self):
-        """Fixed weight parameters, precomputed for fast kernels.
-
-        ``log w_k(x) = c_k - 1/2 |P_k x - P_k mu_k|^2 - logsumexp(...)``
-        with ``S_k^-1 = P_k^T P_k``.
-
-        Returns
-        -------
-        c : array (K,)
-            ``log pi_k + log |P_k|`` (the ``-d/2 log 2 pi`` cancels).
-        prec : array (K, d, d)
-            Lower-triangular ``P_k``.
-        prec_mu : array (K, d)
-            ``P_k mu_k``.
-        """
-        from .ds import precision_factors
-
-        prec = precision_factors(self.covariances_x)
-        with np.errstate(divide="ignore"):
-            c = np.log(self.priors) + np.sum(np.log(np.diagonal(prec, axis1=1, axis2=2)), axis=1)
-        return c, prec, np.einsum("kij,kj->ki", prec, self.means_x)
+        """The fixed position marginal of the weights, :class:`~dspolicy.learn.field.WeightParams`."""
+        return field.weight_params(self.priors, self.means_x, self.covariances_x)
 
     def weights(self, X):
         """``w_k(x)`` for points ``X`` (n, d) -> (n, K) (numpy)."""
-        c, prec, pmu = self.weight_params()
-        z = np.einsum("kij,nj->nki", prec, np.asarray(X, float)) - pmu
-        logp = c - 0.5 * np.sum(z * z, axis=-1)
-        logp -= logp.max(axis=1, keepdims=True)
-        w = np.exp(logp)
-        return w / w.sum(axis=1, keepdims=True)
+        return field.weights(np.asarray(X, float), self.weight_params())
 
     def velocity(self, theta, X):
-        """``f(x)`` of one policy ``theta`` (m,) at points ``X`` (n, d) -> (n, d) (numpy)."""
-        A = self.to_A(theta)[0]
+        """``f(x) = sum_k w_k(x) A_k (x - x_g)`` of one policy ``theta`` (m,) at points ``X`` (n, d) -> (n, d)."""
         X = np.asarray(X, float)
-        w = self.weights(X)
-        return np.einsum("nk,kij,nj->ni", w, A, X - self.attractor)
+        return field.affine_mix(self.weights(X), X - self.attractor, self.to_A(theta)[0])
 
     # -- stability ------------------------------------------------------------
     def max_sym_eig(self, theta):
         """``max_k lambda_max(A_k + A_k^T)`` per policy, (P, m) -> (P,); NaN if not finite."""
-        return self._max_sym_eig_A(self.to_A(theta))
-
-    @staticmethod
-    def _max_sym_eig_A(A):
-        out = np.full(A.shape[0], np.nan)
-        ok = np.all(np.isfinite(A), axis=(1, 2, 3))
-        if np.any(ok):
-            out[ok] = np.max(np.linalg.eigvalsh(2.0 * _sym(A[ok])), axis=(1, 2))
-        return out
+        return np.max(stability.sym_eig_max(self.to_A(theta)), axis=-1)
 
     def is_stable(self, theta):
-        """Condition (41) for each policy.
+        """Condition (41) for each policy (:func:`dspolicy.learn.stability.holds`).
 
-        ``lambda_max(A_k + A_k^T) <= -eps + tol`` for every ``k``, with the
-        round-off tolerance ``tol = 1e-9 (1 + max |A|)`` of
-        :func:`~dspolicy.ds.stability_report`.  ``b_k = -A_k x_g`` holds by
-        construction.  Non-finite parameters are unstable.
+        ``b_k = -A_k x_g`` holds by construction.  Non-finite parameters are
+        unstable.
 
         Parameters
         ----------
@@ -375,9 +332,7 @@ class DSPolicy:
 
     def is_stable_A(self, A):
         """:meth:`is_stable` for system matrices ``A`` (P, K, d, d) -> bool (P,)."""
-        lam = self._max_sym_eig_A(A)
-        with np.errstate(invalid="ignore"):
-            return lam <= -self.eps + _tol(A)
+        return stability.holds(A, self.eps)
 
     def project_mean(self, mean):
         """Project a search mean onto (41).
@@ -385,7 +340,7 @@ class DSPolicy:
         In ``"paper"`` mode every ``A_k`` that is not strictly inside the
         stable set is replaced by its Frobenius-nearest matrix with
         ``sym(A_k) <= -(eps/2 + mean_slack) I``
-        (:func:`~dspolicy.stable.project_stable`; the skew part is kept).
+        (:func:`~dspolicy.learn.stability.project`; the skew part is kept).
         Strictly feasible components are returned bit for bit.  In
         ``"chart"`` mode this is the identity.  The extra entries are untouched.
 
@@ -405,33 +360,19 @@ class DSPolicy:
         if self.mode == "chart":
             return mean
         A = self.to_A(mean)[0]
-        bad = ~self._strictly_feasible(A)
+        bad = ~stability.strictly_inside(A, self.eps)
         if np.any(bad):
-            A[bad] = project_stable(A[bad], self.eps, self.mean_slack)
+            A[bad] = stability.project(A[bad], self.eps, self.mean_slack)
             mean[: self.n_motion] = A.reshape(-1)
         return mean
 
-    def _strictly_feasible(self, A):
-        """Per component of ``A`` (K, d, d): ``lambda_min(-(sym A + eps/2 I))`` clearly > 0."""
-        M = -(_sym(A) + 0.5 * self.eps * np.eye(self.d))
-        return np.linalg.eigvalsh(M)[:, 0] > 1e-12 * (1.0 + np.max(np.abs(A)))
-
-    # -- stability-preserving exploration -------------------------------------
     def repair(self, mean, samples):
         """Shape exploration samples so that every one satisfies (41).
 
-        ``"paper"`` mode, per sample and component (NOTES.md, (45)-(49)
-        corrected): the noise ``D = A_k(sample) - A_k(mean)`` is split into
-        its skew part, kept as is (it never affects stability), and its
-        symmetric part ``E``, scaled by the largest ``eta`` in (0, 1] with
-        ``sym(A_k(mean)) + eta E <= -(eps/2) I``.  With
-        ``M = -(sym(A_k(mean)) + eps/2 I)`` (positive definite) this is
-        ``eta* = 1 / lambda_max(M^-1/2 E M^-1/2)`` (a generalized eigenvalue
-        problem); ``eta = 1`` if the sample is already feasible
-        (``lambda_max <= 1``), else ``eta = (1 - 1e-9) eta*``.  Samples that
-        need no shaping are returned bit for bit; a final check shrinks
-        ``eta`` further in the (round-off) case that a shaped component still
-        fails :meth:`is_stable`.  A non-finite sample is replaced by the mean.
+        ``"paper"`` mode: :func:`shape_noise` per sample and component, with
+        the noise ``D = A_k(sample) - A_k(mean)``.  Samples that need no
+        shaping are returned bit for bit.  A non-finite sample is replaced by
+        the mean.
 
         If the mean itself is not strictly feasible, it is first projected
         (:meth:`project_mean`) and the noise is applied to the projected mean;
@@ -460,7 +401,7 @@ class DSPolicy:
         mean = np.asarray(mean, float).reshape(-1)
         if mean.shape != (self.n_params,):
             raise ValueError(f"mean must have shape ({self.n_params},), got {mean.shape}")
-        P, K, d = samples.shape[0], self.K, self.d
+        P, K = samples.shape[0], self.K
         finite = np.all(np.isfinite(samples), axis=1)
         if self.mode == "chart":
             out = samples.copy()
@@ -473,28 +414,7 @@ class DSPolicy:
         mean_projected = bool(np.any(base_mean != mean))
         A_base = self.to_A(base_mean)[0]
         A_s = self.to_A(np.where(finite[:, None], samples, mean))
-        D = A_s - A_mean
-        E, W = _sym(D), _skew(D)
-        M = -(_sym(A_base) + 0.5 * self.eps * np.eye(d))
-        mw, mV = np.linalg.eigh(M)
-        Mh = np.einsum("kij,kj,klj->kil", mV, 1.0 / np.sqrt(mw), mV)  # M^-1/2
-        G = Mh @ E @ Mh
-        lam = np.linalg.eigvalsh(_sym(G))[..., -1]  # (P, K)
-        with np.errstate(divide="ignore"):
-            eta = np.where(lam <= 1.0, 1.0, (1.0 - ETA_SAFETY) / np.maximum(lam, 1.0))
-        eta = np.where(finite[:, None], eta, 0.0)
-
-        def build(eta):
-            return A_base + W + eta[..., None, None] * E
-
-        A_rep = build(eta)
-        for _ in range(64):  # round-off guard; almost never runs
-            bad = self._component_violations(A_rep)
-            if not np.any(bad):
-                break
-            eta = np.where(bad, 0.5 * eta, eta)
-            eta = np.where(bad & (eta < 1e-12), 0.0, eta)
-            A_rep = build(eta)
+        A_rep, eta = shape_noise(A_base, A_s - A_mean, self.eps, finite)
         shaped = eta < 1.0
         unchanged = ~np.any(shaped, axis=1) & finite & (not mean_projected)
         out = samples.copy()
@@ -510,11 +430,6 @@ class DSPolicy:
             "n_nonfinite": int(np.sum(~finite)),
         }
         return out, info
-
-    def _component_violations(self, A):
-        """``A`` (P, K, d, d) -> bool (P, K): components that fail (41) with the :meth:`is_stable` tolerance."""
-        lam = np.linalg.eigvalsh(2.0 * _sym(A))[..., -1]
-        return ~(lam <= -self.eps + _tol(A)[:, None])
 
     def __repr__(self):
         return (f"DSPolicy(K={self.K}, d={self.d}, mode={self.mode!r}, eps={self.eps:g}, "

@@ -23,9 +23,9 @@ import time
 
 import numpy as np
 
+from ..data import LASA_SINGLE_PATTERN, load_lasa
+from ..learn import StableDS
 from . import metrics
-from .data import LASA_SINGLE_PATTERN, load_lasa
-from .stable import StableDS
 
 logger = logging.getLogger(__name__)
 

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jax import jnp
+from .._jax import jnp
 
 __all__ = ["Obstacle", "Sphere", "Box", "Cylinder", "Bucket", "obstacle_from_dict", "obstacles_from_config",
            "check_free", "OBSTACLE_TYPES"]
@@ -375,7 +375,7 @@ def as_tool_spheres(spheres, d):
     when every sphere is outside every obstacle: ``sdf(x + o_j) - r_j >= 0``
     (:func:`tool_sdf`).  That is the distance to the obstacle inflated by
     ``r_j`` and shifted by ``-o_j``, still 1-Lipschitz in ``x``, so the
-    conservative segment test of :mod:`dspolicy.rollout` stays valid.
+    conservative segment test of :mod:`dspolicy.improve.rollout` stays valid (docs/method.md, section 3.4).
 
     Parameters
     ----------

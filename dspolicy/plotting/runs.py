@@ -1,5 +1,7 @@
 """Figures of policy-improvement runs (imports matplotlib; not imported by ``dspolicy``).
 
+docs/method.md, section 3; the figures correspond to the paper's Fig. 5-7.
+
 - :func:`plot_cost_curves` -- cost of the mean policy and its named
   components over the updates (like the paper's Fig. 6 / Fig. 9);
 - :func:`plot_sigma` -- the exploration step size (Fig. 7, left);
@@ -15,10 +17,14 @@ All functions take an ``ax`` (or a path for the composite figures).
 
 from __future__ import annotations
 
+import os
+
+import matplotlib.patches as mpatches
 import numpy as np
 from matplotlib.figure import Figure
 
-from .plotting import _save_png, plot_streamlines, plot_trajectories_3d
+from ..improve.costs import COMPONENTS
+from .ds import plot_streamlines, plot_trajectories_3d, save_png
 
 COLORS = {"xnes": "tab:blue", "xnes-paper": "tab:blue", "xnes-chart": "tab:cyan", "cmaes": "tab:red",
           "pibb": "tab:green"}
@@ -28,8 +34,7 @@ def plot_cost_curves(ax, history, components=None):
     """Mean-policy cost and its non-zero components (log scale) over updates."""
     x = [r["update"] for r in history]
     ax.semilogy(x, [max(r["cost_mean"], 1e-300) for r in history], "k-", lw=2, label="total")
-    names = components or [c for c in ("terminal", "via_point", "acceleration", "velocity", "control",
-                                       "collision") if c in history[0]]
+    names = components or [c for c in COMPONENTS if c in history[0]]
     for c in names:
         y = np.array([r[c] for r in history], float)
         if np.any(y > 0):
@@ -52,8 +57,6 @@ def plot_sigma(ax, history):
 
 def plot_obstacles(ax, obstacles, color="0.4", alpha=0.35):
     """Draw obstacles (2-D patches, or 3-D wireframes on a ``projection='3d'`` axes)."""
-    import matplotlib.patches as mpatches
-
     is3d = hasattr(ax, "get_zlim")
     for ob in obstacles:
         doc = ob.to_dict()
@@ -119,7 +122,7 @@ def plot_rollout_snapshots(path, policy, rollouts, snapshots, *, via_points=None
             if via_points is not None and len(via_points):
                 ax.scatter(*via_points.T, color="tab:orange", s=30)
         ax.set_title(label)
-    _save_png(fig, path, 120)
+    save_png(fig, path, 120)
     return path
 
 
@@ -137,13 +140,11 @@ def plot_speed_profiles(ax, rollouts, theta):
 
 def run_figures(out, run, snapshots):
     """The figures of one run: ``costs.png``, ``rollouts.png`` (and nothing else needs matplotlib)."""
-    import os
-
     fig = Figure(figsize=(12, 3.8))
     plot_cost_curves(fig.add_subplot(1, 3, 1), run.history)
     plot_sigma(fig.add_subplot(1, 3, 2), run.history)
     plot_speed_profiles(fig.add_subplot(1, 3, 3), run.rollouts, run.optimizer.mean)
-    _save_png(fig, os.path.join(out, "costs.png"), 120)
+    save_png(fig, os.path.join(out, "costs.png"), 120)
     plot_rollout_snapshots(os.path.join(out, "rollouts.png"), run.policy, run.rollouts, snapshots,
                            via_points=run.task.via_points, obstacles=run.task.obstacles, demos=run.task.demos)
 
@@ -151,14 +152,15 @@ def run_figures(out, run, snapshots):
 def plot_compare(path, curves):
     """Cost curves per optimizer: median and interquartile band over seeds.
 
-    ``curves`` maps a name to a list (one per seed) of ``(rollouts, cost)`` arrays.
+    ``curves`` maps a name to a list (one per seed) of ``{"rollouts": [...], "cost": [...]}``
+    (the ``curves`` of :func:`dspolicy.improve.compare.compare`).
     """
     fig = Figure(figsize=(6.5, 4.2))
     ax = fig.add_subplot(1, 1, 1)
     for name, runs in curves.items():
-        n = min(len(r[0]) for r in runs)
-        x = np.asarray(runs[0][0][:n], float)
-        Y = np.array([np.asarray(r[1][:n], float) for r in runs])
+        n = min(len(r["rollouts"]) for r in runs)
+        x = np.asarray(runs[0]["rollouts"][:n], float)
+        Y = np.array([np.asarray(r["cost"][:n], float) for r in runs])
         Y = np.where(np.isfinite(Y), Y, np.nan)
         q1, med, q3 = np.nanpercentile(Y, [25, 50, 75], axis=0)
         color = COLORS.get(name)
@@ -168,5 +170,5 @@ def plot_compare(path, curves):
     ax.set_ylabel("cost of the mean policy")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    _save_png(fig, path, 120)
+    save_png(fig, path, 120)
     return path

@@ -13,12 +13,14 @@ After each update the mean policy is rolled out once more for the history
 (not counted in ``rollouts``).  A run directory holds ``config.json``,
 ``history.csv``, ``checkpoint.json`` (written atomically after every
 update, so ``resume`` works after any interruption, kill -9 included),
-``result.json``, ``model.json`` (the improved DS) and figures.
+``result.json``, ``model.json`` (the improved DS) and figures (written by
+:mod:`dspolicy.plotting.runs`).  docs/method.md, section 3.8.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import logging
 import os
@@ -26,37 +28,14 @@ import time
 
 import numpy as np
 
-from .costs import COMPONENTS
+from .._io import atomic_write, from_json, to_json, write_json
+from ..optim import Optimizer, make_optimizer, state_from_dict, state_to_dict
+
+__all__ = ["ImprovementRun", "initial_step_sizes", "CHECKPOINT_VERSION"]
 
 logger = logging.getLogger(__name__)
 
 CHECKPOINT_VERSION = 1
-
-
-def _atomic_write(path, text):
-    tmp = f"{path}.tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        return x if np.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
 
 
 def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
@@ -64,7 +43,7 @@ def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
 
     The motion entries (the ``A_k``) get ``sigma0 * RMS(A_k entries of
     theta0)``.  Extra entries (the stiffness parameters (60) of
-    :func:`dspolicy.impedance.stiffness_policy`) live in logit units of the
+    :func:`dspolicy.improve.impedance.stiffness_policy`) live in logit units of the
     sigmoid that maps them into ``[K_min, K_max]``, unrelated to the scale of
     the ``A_k``; they get the absolute ``sigma0_stiffness``.
 
@@ -94,7 +73,7 @@ def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
 
 
 class ImprovementRun:
-    """A policy-improvement run of a :class:`~dspolicy.tasks.Task`.
+    """A policy-improvement run of a :class:`~dspolicy.improve.config.Task`.
 
     Parameters
     ----------
@@ -110,8 +89,6 @@ class ImprovementRun:
     """
 
     def __init__(self, task, out=None, *, optimizer=None, exploration=None, seed=None, updates=None):
-        from .optim import make_optimizer
-
         self.task = task
         self.out = out
         o = task.optimizer_settings()
@@ -166,15 +143,14 @@ class ImprovementRun:
     def _checkpoint(self):
         if self.out is None:
             return
-        from .optim.base import state_to_dict
-
         p = self._paths()
         # one file, written atomically: the optimizer state and the history always agree
         doc = {"version": CHECKPOINT_VERSION, "settings": self.settings,
-               "optimizer_state": state_to_dict(self.optimizer.get_state()), "history": self.history,
+               "optimizer_state": state_to_dict(self.optimizer.get_state()),
+               "history": to_json(self.history, exact=True),  # inf costs restore as inf
                "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
                "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots}
-        _atomic_write(p["checkpoint.json"], json.dumps(_jsonable(doc)))
+        write_json(p["checkpoint.json"], doc, indent=None)
         self._write_history()
 
     def _write_history(self):
@@ -183,18 +159,15 @@ class ImprovementRun:
         keys = list(self.history[0])
         for row in self.history:
             keys += [k for k in row if k not in keys]
-        tmp = self._paths()["history.csv"] + ".tmp"
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            w = csv.DictWriter(fh, fieldnames=keys)
-            w.writeheader()
-            for row in self.history:
-                w.writerow(row)
-        os.replace(tmp, self._paths()["history.csv"])
+        buf = io.StringIO(newline="")
+        w = csv.DictWriter(buf, fieldnames=keys)
+        w.writeheader()
+        for row in self.history:
+            w.writerow(row)
+        atomic_write(self._paths()["history.csv"], buf.getvalue())
 
     def resume(self):
         """Load the checkpoint of ``out``; returns False if there is none."""
-        from .optim.base import Optimizer, state_from_dict
-
         p = self._paths()
         if not os.path.exists(p["checkpoint.json"]):
             return False
@@ -202,7 +175,7 @@ class ImprovementRun:
             doc = json.load(fh)
         if doc.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"{p['checkpoint.json']}: unknown checkpoint version {doc.get('version')!r}")
-        fixed = {k: v for k, v in _jsonable(self.settings).items() if k != "updates"}
+        fixed = {k: v for k, v in to_json(self.settings).items() if k != "updates"}
         # fields added to the settings later get their defaults, so that older checkpoints still resume
         saved = {"sigma0_stiffness": 0.5, **doc["settings"]}
         if {k: v for k, v in saved.items() if k != "updates"} != fixed:
@@ -212,7 +185,7 @@ class ImprovementRun:
         if len(doc["history"]) != self.optimizer.iterations:
             raise ValueError(f"{self.out}: checkpoint and optimizer state disagree "
                              f"({len(doc['history'])} vs {self.optimizer.iterations} updates)")
-        self.history = doc["history"]
+        self.history = from_json(doc["history"])
         self.n_rollouts = int(doc["n_rollouts"])
         self.n_unstable = int(doc["n_unstable"])
         self.first_success = doc["first_success"]
@@ -226,10 +199,9 @@ class ImprovementRun:
         """Run the remaining updates; returns the result dict (``result.json``)."""
         if self.out is not None:
             os.makedirs(self.out, exist_ok=True)
-            _atomic_write(self._paths()["config.json"], json.dumps(_jsonable(
-                {**self.task.config, "optimizer": self.settings}), indent=1))
+            write_json(self._paths()["config.json"], {**self.task.config, "optimizer": self.settings})
         updates = int(self.settings["updates"])
-        best = min([r["cost_best"] for r in self.history], default=np.inf)
+        best = min([np.inf if r["cost_best"] is None else r["cost_best"] for r in self.history], default=np.inf)
         for update in range(len(self.history) + 1, updates + 1):
             t0 = time.perf_counter()
             X = self.optimizer.ask()
@@ -288,7 +260,7 @@ class ImprovementRun:
         self.result = result
         if self.out is not None:
             p = self._paths()
-            _atomic_write(p["result.json"], json.dumps(_jsonable(result), indent=1))
+            write_json(p["result.json"], result)
             model = self.policy.with_theta(mean)
             model.save(p["model.json"])
         return result
@@ -301,8 +273,3 @@ class ImprovementRun:
         out = [(f"update {k}", np.asarray(v)) for k, v in sorted(self.snapshots.items(), key=lambda kv: int(kv[0]))]
         out.append((f"update {len(self.history)} (final)", self.optimizer.mean))
         return out
-
-
-def history_components(history):
-    """The cost-component names present in a history."""
-    return [c for c in COMPONENTS if history and c in history[0]]

@@ -1,4 +1,4 @@
-"""Rollout costs, paper (14), (61)-(62) as corrected in NOTES.md.
+"""Rollout costs, paper (14), (61)-(62), read as docs/method.md, section 3.3 explains.
 
 A rollout from a start ``x_0`` integrates ``x_{t+1} = x_t + dt xdot_t`` with
 the commanded velocity ``xdot_t = f(x_t)`` for ``t = 0..T-1``
@@ -15,9 +15,10 @@ components, *unweighted* ("raw"), are
 ``control``        ``1/2 sum_{t=0}^{T-1} |xdot_t|^2 dt``; with ``R = alpha_3 I``
                    the weighted term is ``alpha_3/2 |xdot|^2``: R used once,
                    not twice as (61) prints it
-``collision``      ``C (1 + (T - t_c) / T)`` if the rollout collided at step
-                   ``t_c`` (the index of the first state inside an obstacle,
-                   ``1..T``; ``0`` if it started inside), else 0
+``collision``      ``C (1 + (T - t_c) / T)`` if the rollout collided, else 0;
+                   ``t_c`` is the number of steps it took (``1..T``: the
+                   step ``t_c - 1 -> t_c`` was flagged; ``0`` if it started
+                   inside)
 =================  ============================================================
 
 The total is ``sum_c weight_c * raw_c`` with :class:`CostWeights`; the
@@ -41,7 +42,7 @@ of a policy that never moves is ``scale^2``, so a collision always costs
 more than giving up).
 
 Several start states ``s = 1..S``: every component is computed per start, in
-JAX inside the batched rollout (:mod:`dspolicy.rollout`), as arrays
+JAX inside the batched rollout (:mod:`dspolicy.improve.rollout`), as arrays
 (P, S); the reported components and total are the **mean over starts**
 (P,).
 
@@ -62,7 +63,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from ._jax import jnp
+from .._jax import jnp
 
 __all__ = ["CostWeights", "COMPONENTS", "collision_penalty_default", "reference_costs", "normalize_user_costs",
            "evaluate_user_costs", "nonfinite_to_inf"]
@@ -155,15 +156,37 @@ def collision_penalty_default(starts, goal):
 
 # --- JAX pieces used by the rollout scan ------------------------------------------
 
-def norm(v):
-    """Euclidean norm over the last axis (jnp)."""
-    return jnp.sqrt(jnp.sum(v * v, axis=-1))
-
-
 def via_sq_dists(x, via):
     """``|x - x_n^via|^2``: x (N, d), via (n_via, d) -> (N, n_via) (jnp)."""
     diff = x[:, None, :] - via[None, :, :]
     return jnp.sum(diff * diff, axis=-1)
+
+
+def stack_components(goal, x_final, vmin, running, dt, collision):
+    """The raw components of :data:`COMPONENTS`, in order, for a batch of rollouts (jnp), (6, N).
+
+    Parameters
+    ----------
+    goal : (d,)
+    x_final : (N, d)
+        ``x_T``, or where the rollouts stopped.
+    vmin : (N, n_via)
+        ``min_t |x_t - x_n^via|^2``.
+    running : (3, N)
+        The sums over the steps of ``|xdot_t - xdot_{t-1}|``, ``|xdot_t|`` and
+        the control term, each multiplied by ``dt`` here.
+    dt : float
+    collision : (N,)
+        The collision component.
+    """
+    return jnp.stack([
+        jnp.sum((goal - x_final) ** 2, axis=1),
+        jnp.sum(vmin, axis=1),
+        running[0] * dt,
+        running[1] * dt,
+        running[2] * dt,
+        collision,
+    ])
 
 
 def collision_component(collided, step, n_steps, penalty):

@@ -1,4 +1,4 @@
-"""Saving and loading fitted dynamical systems as JSON (no pickle).
+"""Saving and loading fitted dynamical systems as JSON (no pickle); docs/method.md, section 2.7.
 
 File layout, format version 1::
 
@@ -10,14 +10,20 @@ File layout, format version 1::
       "n_dims": d, "n_components": K,
       "priors": [K], "means_x": [K][d], "covariances_x": [K][d][d],
       "A": [K][d][d], "b": [K][d], "attractor": [d],
-      "state": {...class-specific: the joint GMM, fit information...}
+      "state": {"means": [K][2d], "covariances": [K][2d][2d], ...class-specific...}
     }
 
 The DS is fully described by ``priors, means_x, covariances_x, A, b`` (the
-weights and the local linear systems); the joint GMM in ``state`` is kept
-for reference.  Loading checks the version, every shape, finiteness,
-positive definite covariances, and, for a ``StableDS``, the stability
-condition (41): an edited file that breaks it is refused.
+weights and the local linear systems); the joint GMM over ``[x; xdot]`` in
+``state`` gives the velocity covariances ``Q_k`` (its Schur complements).
+Loading checks the version, every shape, finiteness, positive definite
+covariances, and then hands the arrays to the class, which checks what is
+its own: a ``StableDS`` refuses a file that breaks the stability condition
+(41).
+
+This module knows no model class: the classes of
+:mod:`dspolicy.learn.mixture` register themselves (:func:`register`), and
+build themselves from a parsed file with their ``_from_file`` classmethod.
 """
 
 from __future__ import annotations
@@ -27,17 +33,27 @@ import os
 
 import numpy as np
 
-from .exceptions import ModelFileError
+from .._io import write_json
+from ..exceptions import ModelFileError
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "register", "model_classes", "model_to_dict", "model_from_dict",
+           "save_model", "load_model"]
 
 FORMAT = "dspolicy-model"
 FORMAT_VERSION = 1
 
+_CLASSES: dict[str, type] = {}
 
-def _classes():
-    from .ds import GMRDS
-    from .stable import StableDS
 
-    return {"StableDS": StableDS, "GMRDS": GMRDS}
+def register(cls):
+    """Make ``cls`` loadable under its class name (called for every model class)."""
+    _CLASSES[cls.__name__] = cls
+    return cls
+
+
+def model_classes():
+    """Class name -> class of every loadable model."""
+    return dict(_CLASSES)
 
 
 def model_to_dict(model):
@@ -61,13 +77,8 @@ def model_to_dict(model):
 
 
 def save_model(model, path):
-    """Write ``model`` to ``path`` as JSON (atomically: a temporary file, then rename)."""
-    text = json.dumps(model_to_dict(model), indent=1)
-    path = os.fspath(path)
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    """Write ``model`` to ``path`` as JSON (atomically)."""
+    write_json(path, model_to_dict(model))
 
 
 def _array(doc, key, shape, where):
@@ -85,7 +96,13 @@ def _array(doc, key, shape, where):
 
 
 def model_from_dict(doc, where="model"):
-    """Rebuild a model from :func:`model_to_dict` output, validating everything."""
+    """Rebuild a model from :func:`model_to_dict` output, validating everything.
+
+    Raises
+    ------
+    ModelFileError
+        Naming the field that is missing, malformed or inconsistent.
+    """
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise ModelFileError(f"{where}: not a dspolicy model file (no \"format\": \"{FORMAT}\")")
     version = doc.get("format_version")
@@ -93,10 +110,9 @@ def model_from_dict(doc, where="model"):
         raise ModelFileError(
             f"{where}: unknown format_version {version!r}; this dspolicy reads version {FORMAT_VERSION}"
         )
-    classes = _classes()
     name = doc.get("class")
-    if name not in classes:
-        raise ModelFileError(f"{where}: unknown model class {name!r}; expected one of {sorted(classes)}")
+    if name not in _CLASSES:
+        raise ModelFileError(f"{where}: unknown model class {name!r}; expected one of {sorted(_CLASSES)}")
     try:
         d = int(doc["n_dims"])
         K = int(doc["n_components"])
@@ -104,45 +120,36 @@ def model_from_dict(doc, where="model"):
         raise ModelFileError(f"{where}: n_dims and n_components must be integers") from None
     if d < 1 or K < 1:
         raise ModelFileError(f"{where}: n_dims and n_components must be >= 1")
-    priors = _array(doc, "priors", (K,), where)
-    if np.any(priors < 0) or abs(priors.sum() - 1.0) > 1e-6:
+    arrays = {"priors": _array(doc, "priors", (K,), where)}
+    if np.any(arrays["priors"] < 0) or abs(arrays["priors"].sum() - 1.0) > 1e-6:
         raise ModelFileError(f"{where}: priors must be non-negative and sum to 1")
-    means_x = _array(doc, "means_x", (K, d), where)
-    covs = _array(doc, "covariances_x", (K, d, d), where)
+    arrays["means_x"] = _array(doc, "means_x", (K, d), where)
+    arrays["covariances_x"] = _array(doc, "covariances_x", (K, d, d), where)
     try:
-        np.linalg.cholesky(covs)
+        np.linalg.cholesky(arrays["covariances_x"])
     except np.linalg.LinAlgError:
         raise ModelFileError(f"{where}: covariances_x are not all positive definite") from None
-    A = _array(doc, "A", (K, d, d), where)
-    b = _array(doc, "b", (K, d), where)
-    attractor = _array(doc, "attractor", (d,), where)
+    arrays["A"] = _array(doc, "A", (K, d, d), where)
+    arrays["b"] = _array(doc, "b", (K, d), where)
+    arrays["attractor"] = _array(doc, "attractor", (d,), where)
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ModelFileError(f"{where}: 'params' must be an object")
-    cls = classes[name]
+    state = doc.get("state", {})
+    if not isinstance(state, dict):
+        raise ModelFileError(f"{where}: 'state' must be an object")
     try:
-        model = cls(**params)
+        return _CLASSES[name]._from_file(params, arrays, state)
     except TypeError as exc:
         raise ModelFileError(f"{where}: bad constructor parameters: {exc}") from None
-    model.priors_, model.means_x_, model.covariances_x_ = priors, means_x, covs
-    model.A_, model.b_, model.attractor_ = A, b, attractor
-    state = doc.get("state", {})
-    try:
-        model._set_extra_state(state)
-    except (KeyError, TypeError, ValueError) as exc:
+    except ModelFileError as exc:
+        raise ModelFileError(f"{where}: {exc}") from None
+    except (KeyError, ValueError, np.linalg.LinAlgError) as exc:
         raise ModelFileError(f"{where}: bad 'state' section: {exc}") from None
-    if name == "StableDS":
-        report = model.check_stability()
-        if not report.stable:
-            raise ModelFileError(
-                f"{where}: the StableDS in this file violates the stability condition (41) "
-                f"(max eig of A+A^T = {report.max_sym_eig:.3g}, |b + A x_g| = {report.max_bias_residual:.3g})"
-            )
-    return model
 
 
 def load_model(path):
-    """Read a model written by :func:`save_model`.
+    """Read a model written by :func:`save_model` (or ``model.save``).
 
     Raises
     ------

@@ -116,6 +116,22 @@ class GMM:
     n_init: int = 1
     random_state: int | None = None
 
+    @classmethod
+    def from_params(cls, priors, means, covariances):
+        """A mixture with the given parameters, as if fitted (for densities and responsibilities).
+
+        Parameters
+        ----------
+        priors : array (K,)
+        means : array (K, D)
+        covariances : array (K, D, D), symmetric positive definite
+        """
+        gmm = cls(n_components=int(np.shape(priors)[0]))
+        gmm.priors_ = np.array(priors, float)
+        gmm.means_ = np.array(means, float)
+        gmm.covariances_ = np.array(covariances, float)
+        return gmm
+
     def fit(self, X):
         """Fit the mixture to samples ``X`` of shape (n, D). Returns ``self``."""
         X = np.asarray(X, dtype=float)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dspolicy.exceptions import DataError
+from ..exceptions import DataError
 
 __all__ = [
     "rmse",
@@ -85,6 +85,15 @@ def _as_float_array(x, name: str, ndim: int | tuple[int, ...], *, finite: bool) 
     return arr
 
 
+def _velocity_pair(pred, ref) -> tuple[np.ndarray, np.ndarray]:
+    """``pred`` and ``ref`` as finite float arrays of the same shape (n, d), n, d >= 1."""
+    p = _as_float_array(pred, "pred", 2, finite=True)
+    r = _as_float_array(ref, "ref", 2, finite=True)
+    _check_same_shape(p, r, "pred", "ref")
+    _check_nonempty(p, "pred")
+    return p, r
+
+
 def _check_same_shape(a: np.ndarray, b: np.ndarray, na: str, nb: str) -> None:
     if a.shape != b.shape:
         raise DataError(f"{na} and {nb} must have the same shape, got {a.shape} and {b.shape}")
@@ -127,10 +136,7 @@ def rmse(pred, ref) -> float:
         If the shapes differ or are not 2-D, if ``n == 0`` or ``d == 0``, or
         if an input holds NaN or infinite values.
     """
-    p = _as_float_array(pred, "pred", 2, finite=True)
-    r = _as_float_array(ref, "ref", 2, finite=True)
-    _check_same_shape(p, r, "pred", "ref")
-    _check_nonempty(p, "pred")
+    p, r = _velocity_pair(pred, ref)
     diff = p - r
     return float(np.mean(np.sqrt(np.mean(diff * diff, axis=1))))
 
@@ -164,10 +170,7 @@ def edot(pred, ref) -> float:
         If the shapes differ or are not 2-D, if ``n == 0`` or ``d == 0``, or
         if an input holds NaN or infinite values.
     """
-    p = _as_float_array(pred, "pred", 2, finite=True)
-    r = _as_float_array(ref, "ref", 2, finite=True)
-    _check_same_shape(p, r, "pred", "ref")
-    _check_nonempty(p, "pred")
+    p, r = _velocity_pair(pred, ref)
     dot = np.einsum("ij,ij->i", p, r)
     norms = np.linalg.norm(p, axis=1) * np.linalg.norm(r, axis=1)
     cos = dot / (norms + EDOT_EPS)

@@ -27,7 +27,7 @@ Integration: semi-implicit (symplectic) Euler at the step ``dt``, per step
     u_t   = -K_t (x_t - x_d,t) - K_D,t (xdot_t - v_d) + U_f
     xdot_{t+1} = xdot_t + dt (u_t + F_ext(x_t, t dt)) / m
     x_{t+1}    = x_t + dt xdot_{t+1}
-    x_d,t+1    = x_d,t + dt v_d           (explicit Euler, as dspolicy.rollout)
+    x_d,t+1    = x_d,t + dt v_d           (explicit Euler, as dspolicy.improve.rollout)
 
 Semi-implicit Euler is stable for ``dt omega < 2`` with ``omega =
 sqrt(K_max / m)``; :class:`ImpedanceRollouts` rejects a ``dt`` with
@@ -66,9 +66,9 @@ of them is summed):
 
 A vector of the wrong dimension raises ValueError naming the field.
 
-Costs, (63) with NOTES.md's reading (``alpha_2`` multiplies ``|K_P|``),
-raw (unweighted), per start; then weighted and averaged as in
-:mod:`dspolicy.costs`:
+Costs, (63) read with ``alpha_2`` multiplying ``|K_P|`` (docs/method.md,
+section 4), raw (unweighted), per start; then weighted and averaged as in
+:mod:`dspolicy.improve.costs`:
 
 =================  ============================================================
 ``terminal``       ``|x_g - x_T|^2`` (the mass position ``x``)
@@ -85,10 +85,12 @@ Default weights: :meth:`CostWeights.via_point_task` (``alpha_1 = 1e-3``,
 ``alpha_3 = 1e-6``) and ``stiffness_weight = 2e-4`` (``alpha_2``).  NaN or
 inf in a rollout makes its total ``+inf``.
 
-Implementation: as :mod:`dspolicy.rollout` -- one jitted function; the
-population and the starts are flattened into one batch (row ``p * S + s``,
-equivalent to a vmap over both), ``jax.lax.scan`` over time with the cost
-sums in the carry, broadcasting and reductions only, one packed output.
+Implementation: as :mod:`dspolicy.improve.rollout` -- one jitted function,
+the batch layout, the field and the packed output of
+:class:`~dspolicy.improve.rollout.RolloutBase`, ``jax.lax.scan`` over time
+with the cost sums in the carry.  The stiffness policy (60) has the form of
+the field, ``sum_k w_k (M_k x_d + c_k)``, and is evaluated by the same
+:func:`dspolicy.learn.field.affine_mix` with the motion's weights.
 """
 
 from __future__ import annotations
@@ -97,11 +99,12 @@ from functools import partial
 
 import numpy as np
 
+from .._jax import jax, jnp
+from ..learn import field
 from . import costs as _costs
-from ._jax import jax, jnp
 from .costs import COMPONENTS, CostWeights
 from .policy import DSPolicy
-from .rollout import RolloutResult
+from .rollout import RolloutBase, flatten_batch, make_field, pack
 
 __all__ = ["ImpedanceRollouts", "stiffness_policy", "stiffness_map", "check_k_bounds", "n_stiffness_params",
            "constant_stiffness_extra", "IMPEDANCE_COMPONENTS", "DAMPING", "FORCE_TYPES"]
@@ -181,7 +184,7 @@ def stiffness_policy(model, k_bounds, k0=None, mode="paper", exploration="paper"
     mode : {"paper"}
         The stiffness parametrization: (60), ``K d (d+1)`` entries.
     exploration : {"paper", "chart"}
-        The motion part's mode (:data:`dspolicy.policy.MODES`).
+        The motion part's mode (:data:`dspolicy.improve.policy.MODES`).
     **kwargs
         ``eps``, ``mean_slack`` of :meth:`DSPolicy.from_model`.
     """
@@ -294,41 +297,20 @@ def _make_force(kinds, params, d):
 
 # --- the compiled kernels ----------------------------------------------------------------------
 
-def _make_weights(wc, wP, wPmu):
-    """``w(x)`` (N, d) -> (N, K), broadcasting only (see dspolicy.rollout._make_field)."""
-    K = wP.shape[0]
-
-    def w(x):
-        if K == 1:
-            return jnp.ones((x.shape[0], 1))
-        z = jnp.sum(wP[None] * x[:, None, None, :], axis=-1) - wPmu
-        logp = wc - 0.5 * jnp.sum(z * z, axis=-1)
-        logp = logp - jnp.max(logp, axis=1, keepdims=True)
-        e = jnp.exp(logp)
-        return e / jnp.sum(e, axis=1, keepdims=True)
-
-    return w
-
-
-def _setup(A, TH, x0, goal, wc, wP, wPmu, kmin, kmax, mass, unit_damping):
-    P, S = A.shape[0], x0.shape[0]
-    An = jnp.repeat(A, S, axis=0)  # (N, K, d, d)
-    THn = jnp.repeat(TH, S, axis=0)  # (N, K, d, d+1)
-    x = jnp.tile(x0, (P, 1))
-    wfun = _make_weights(wc, wP, wPmu)
+def _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping):
+    An, x, THn = flatten_batch(A, x0, TH)  # (N, K, d, d), (N, d), (N, K, d, d+1)
+    f = make_field(An, goal, wp)
 
     def policy(xd):
         """``(f(x_d), K_P(x_d), K_D)``, each (N, d)."""
-        w = wfun(xd)
-        B = jnp.sum(w[:, :, None, None] * An, axis=1)
-        v = jnp.sum(B * (xd - goal)[:, None, :], axis=-1)
-        C = jnp.sum(w[:, :, None, None] * THn, axis=1)  # (N, d, d+1)
-        raw = jnp.sum(C[..., :-1] * xd[:, None, :], axis=-1) + C[..., -1]
+        w = field.weights(xd, wp, jnp)
+        v = field.affine_mix(w, xd - goal, An, xp=jnp)
+        raw = field.affine_mix(w, xd, THn[..., :-1], THn[..., -1], xp=jnp)  # (60): sum_k w_k [x_d; 1]^T theta_k
         k = stiffness_map(raw, kmin, kmax, jnp)
         kd = 2.0 * jnp.sqrt(k if unit_damping else mass * k)
         return v, k, kd
 
-    return x, policy
+    return x, policy, f
 
 
 def _step_fn(policy, F, dt, mass, ff, via):
@@ -358,15 +340,14 @@ def _step_fn(policy, F, dt, mass, ff, via):
 
 
 @partial(jax.jit, static_argnames=("n_steps", "force_kinds", "unit_damping", "ff"))
-def _impedance_costs(A, TH, x0, goal, wc, wP, wPmu, force_params, via, dt, kmin, kmax, mass, cw, *,
+def _impedance_costs(A, TH, wp, goal, x0, via, cw, force_params, dt, kmin, kmax, mass, *,
                      n_steps, force_kinds, unit_damping, ff):
-    """Packed output (P, S, 7 + 2 + d + n_via): raw components, total, finite, x_T, via minima."""
+    """Raw components (7) and outcomes, packed by :func:`~dspolicy.improve.rollout.pack`."""
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
-    x, policy = _setup(A, TH, x0, goal, wc, wP, wPmu, kmin, kmax, mass, unit_damping)
+    x, policy, f = _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping)
     N = x.shape[0]
     F = _make_force(force_kinds, force_params, d)
-    vd0, _, _ = policy(x)
-    carry0 = (x, jnp.zeros_like(x), x, vd0, jnp.zeros((4, N)))  # vd0 as "previous": no feed-forward kick
+    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((4, N)))  # f(x_0) as "previous": no feed-forward kick
     n_via = via.shape[0]
     if n_via:
         carry0 = carry0 + (_costs.via_sq_dists(x, via),)
@@ -378,31 +359,20 @@ def _impedance_costs(A, TH, x0, goal, wc, wP, wPmu, force_params, via, dt, kmin,
     carry, _ = jax.lax.scan(scan_step, carry0, jnp.arange(n_steps, dtype=float))
     xT, sums = carry[0], carry[4]
     vmin = carry[5] if n_via else jnp.zeros((N, 0))
-    raw = jnp.stack([
-        jnp.sum((goal - xT) ** 2, axis=1),
-        jnp.sum(vmin, axis=1),
-        sums[0] * dt,
-        sums[1] * dt,
-        sums[2] * dt,
-        jnp.zeros(N),
-        sums[3] * dt,
-    ])
-    fin = jnp.all(jnp.isfinite(xT), axis=1) & jnp.all(jnp.isfinite(raw), axis=0)
-    total = _costs.nonfinite_to_inf(jnp.sum(cw[:, None] * jnp.where(jnp.isfinite(raw), raw, 0.0), axis=0), fin)
-    packed = jnp.concatenate([raw.T, total[:, None], fin[:, None].astype(float), xT, vmin], axis=1)
-    return packed.reshape(P, S, -1)
+    raw = jnp.concatenate([_costs.stack_components(goal, xT, vmin, sums[:3], dt, jnp.zeros(N)),
+                           (sums[3] * dt)[None]])  # (7, N): the six of COMPONENTS and "stiffness"
+    never = jnp.zeros(N, dtype=bool)
+    return pack(raw, cw, xT, vmin, never, jnp.full(N, -1), P, S)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "force_kinds", "unit_damping", "ff"))
-def _impedance_paths(A, TH, x0, goal, wc, wP, wPmu, force_params, dt, kmin, kmax, mass, *,
+def _impedance_paths(A, TH, wp, goal, x0, force_params, dt, kmin, kmax, mass, *,
                      n_steps, force_kinds, unit_damping, ff):
     """``x, xdot, x_d`` (P, S, T+1, d) and ``K_P`` (P, S, T, d)."""
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
-    x, policy = _setup(A, TH, x0, goal, wc, wP, wPmu, kmin, kmax, mass, unit_damping)
-    N = x.shape[0]
+    x, policy, f = _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping)
     F = _make_force(force_kinds, force_params, d)
-    vd0, _, _ = policy(x)
-    carry0 = (x, jnp.zeros_like(x), x, vd0, jnp.zeros((4, N)))
+    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((4, x.shape[0])))
     step = _step_fn(policy, F, dt, mass, ff, jnp.zeros((0, d)))
     carry, (xs, vs, xds, ks) = jax.lax.scan(step, carry0, jnp.arange(n_steps, dtype=float))
     xs = jnp.concatenate([x[None], xs], axis=0)
@@ -417,8 +387,8 @@ def _impedance_paths(A, TH, x0, goal, wc, wP, wPmu, force_params, dt, kmin, kmax
 
 # --- the public class -----------------------------------------------------------------------------
 
-class ImpedanceRollouts:
-    """Batched, compiled impedance rollouts with the interface of :class:`~dspolicy.rollout.Rollouts`.
+class ImpedanceRollouts(RolloutBase):
+    """Batched, compiled impedance rollouts with the interface of :class:`~dspolicy.improve.rollout.Rollouts`.
 
     Parameters
     ----------
@@ -452,9 +422,10 @@ class ImpedanceRollouts:
         with ``dt sqrt(K_max/m) > 0.5``.
     """
 
+    components = IMPEDANCE_COMPONENTS
+
     def __init__(self, policy, starts, dt=1e-3, n_steps=5000, force=None, k_bounds=None, mass=1.0,
                  damping="unit", via_points=None, weights=None, stiffness_weight=2e-4, feedforward="none"):
-        self.policy = policy
         d, K = policy.d, policy.K
         if d not in (2, 3):
             raise ValueError(f"the point mass is 2-D or 3-D, the policy has d = {d}")
@@ -476,30 +447,12 @@ class ImpedanceRollouts:
         if feedforward not in FEEDFORWARD:
             raise ValueError(f"feedforward must be one of {FEEDFORWARD}, got {feedforward!r}")
         self.feedforward = feedforward
-        starts = np.atleast_2d(np.asarray(starts, float))
-        if starts.ndim != 2 or starts.shape[1] != d or starts.shape[0] < 1 or not np.all(np.isfinite(starts)):
-            raise ValueError(f"starts must be a non-empty finite array of shape (S, {d}), got {starts.shape}")
-        self.starts = starts
-        dt = float(dt)
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive number, got {dt}")
-        if dt * np.sqrt(self.k_bounds[1] / mass) > MAX_OMEGA_DT:
-            raise ValueError(f"dt = {dt} is too large for K_max = {self.k_bounds[1]} and m = {mass}: "
+        super().__init__(policy, starts, dt, n_steps, via_points)
+        if self.dt * np.sqrt(self.k_bounds[1] / mass) > MAX_OMEGA_DT:
+            raise ValueError(f"dt = {self.dt} is too large for K_max = {self.k_bounds[1]} and m = {mass}: "
                              f"need dt sqrt(K_max/m) <= {MAX_OMEGA_DT}")
-        self.dt = dt
-        self.n_steps = int(n_steps)
-        if self.n_steps < 1:
-            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
         self.force = force
         self._force_kinds, force_params = parse_forces(force, d)
-        via_points = np.zeros((0, d)) if via_points is None else np.asarray(via_points, float)
-        if via_points.size == 0:
-            via_points = np.zeros((0, d))
-        elif via_points.ndim == 1:
-            via_points = via_points[None]
-        if via_points.ndim != 2 or via_points.shape[1] != d or not np.all(np.isfinite(via_points)):
-            raise ValueError(f"via_points must be a finite array of shape (n_via, {d}), got {via_points.shape}")
-        self.via_points = via_points
         if weights is None:
             weights = CostWeights.via_point_task()
         elif isinstance(weights, dict):
@@ -512,82 +465,40 @@ class ImpedanceRollouts:
         if not (np.isfinite(sw) and sw >= 0):
             raise ValueError(f"cost weight 'stiffness' must be a finite number >= 0, got {stiffness_weight!r}")
         self.stiffness_weight = sw
-        self.goal = np.asarray(policy.attractor, float)
-        c, prec, pmu = policy.weight_params()
-        self._wparams, self._force_params, self._goal, self._x0, self._via, self._cw = jax.device_put((
-            tuple(np.asarray(a, float) for a in (c, prec, pmu)), tuple(force_params),
-            self.goal.copy(), starts.copy(), via_points.copy(), self.weight_vector()))
+        self._consts = self._device_constants(tuple(force_params))
 
-    # -- helpers ----------------------------------------------------------------------------
     def weight_vector(self):
         """Weights of :data:`IMPEDANCE_COMPONENTS`, in order, (7,)."""
         return np.concatenate([self.weights.vector(), [self.stiffness_weight]])
 
-    @property
-    def n_starts(self):
-        return int(self.starts.shape[0])
-
-    def _params(self, theta_batch):
-        theta = np.asarray(theta_batch, float)
-        if theta.ndim == 1:
-            theta = theta[None]
-        with np.errstate(all="ignore"):
-            A = self.policy.to_A(theta)
+    def _stiffness(self, theta):
         K, d = self.policy.K, self.policy.d
-        TH = theta[:, self.policy.n_motion:].reshape(theta.shape[0], K, d, d + 1)
-        return theta, A, TH
-
-    def _common(self):
-        kmin, kmax = self.k_bounds
-        return (self.dt, kmin, kmax, self.mass)
+        return theta[:, self.policy.n_motion:].reshape(theta.shape[0], K, d, d + 1)
 
     def _static(self):
         return dict(n_steps=self.n_steps, force_kinds=self._force_kinds, unit_damping=self.damping == "unit",
                     ff=self.feedforward == "acceleration")
 
-    # -- the interface of Rollouts ------------------------------------------------------------
+    def _kernel(self, theta, A):
+        wp, goal, x0, via, cw, forces = self._consts
+        kmin, kmax = self.k_bounds
+        return _impedance_costs(A, self._stiffness(theta), wp, goal, x0, via, cw, forces, self.dt, kmin, kmax,
+                                self.mass, **self._static())
+
     def evaluate(self, theta_batch):
-        """Roll out every policy from every start; :class:`~dspolicy.rollout.RolloutResult`.
+        """Roll out every policy from every start; a :class:`~dspolicy.improve.rollout.RolloutResult`.
 
         ``components`` has :data:`IMPEDANCE_COMPONENTS` (``"stiffness"`` added);
         ``collided`` is all False.
         """
-        theta, A, TH = self._params(theta_batch)
-        dt, kmin, kmax, mass = self._common()
-        out = np.asarray(_impedance_costs(A, TH, self._x0, self._goal, *self._wparams, self._force_params,
-                                          self._via, dt, kmin, kmax, mass, self._cw, **self._static()))
-        n, d = len(IMPEDANCE_COMPONENTS), self.policy.d
-        raw = np.moveaxis(out[..., :n], -1, 0)  # (7, P, S)
-        cw = self.weight_vector()
-        with np.errstate(invalid="ignore", over="ignore"):
-            weighted = cw[:, None, None] * raw
-            w_mean, r_mean = weighted.mean(axis=2), raw.mean(axis=2)
-        names = IMPEDANCE_COMPONENTS
-        total_ps = out[..., n]
-        total_ps = np.where(np.isfinite(total_ps), total_ps, np.inf)
-        finite = np.all(out[..., n + 1] > 0.5, axis=1)
-        final = out[..., n + 2:n + 2 + d]
-        vmin = out[..., n + 2 + d:]
-        P, S = total_ps.shape
-        with np.errstate(invalid="ignore"):
-            total = np.mean(total_ps, axis=1)
-            goal_error = np.linalg.norm(final - self.goal, axis=-1)
-            via_err = np.sqrt(np.max(vmin, axis=1)) if self.via_points.shape[0] else np.zeros((P, 0))
-        total = np.where(np.isfinite(total) & finite, total, np.inf)
-        return RolloutResult(
-            total=total, components={c: w_mean[i] for i, c in enumerate(names)},
-            raw_components={c: r_mean[i] for i, c in enumerate(names)},
-            components_per_start={c: weighted[i] for i, c in enumerate(names)}, total_per_start=total_ps,
-            collided=np.zeros((P, S), bool), collision_step=np.full((P, S), -1, np.int64), final=final,
-            goal_error=goal_error, via_point_errors=via_err, finite=finite,
-            stable=self.policy.is_stable_A(A) & np.all(np.isfinite(theta), axis=1))
+        return super().evaluate(theta_batch)
 
     def _paths(self, theta_batch):
-        _, A, TH = self._params(theta_batch)
-        dt, kmin, kmax, mass = self._common()
-        return [np.asarray(a) for a in _impedance_paths(A, TH, self._x0, self._goal, *self._wparams,
-                                                        self._force_params, dt, kmin, kmax, mass,
-                                                        **self._static())]
+        theta, A = self._thetas(theta_batch)
+        wp, goal, x0, _, _, forces = self._consts
+        kmin, kmax = self.k_bounds
+        return [np.asarray(a) for a in _impedance_paths(A, self._stiffness(theta), wp, goal, x0, forces, self.dt,
+                                                        kmin, kmax, self.mass, **self._static())]
 
     def trajectories(self, theta_batch, return_velocities=False, return_desired=False):
         """Mass positions ``x`` (P, S, T+1, d); optionally ``xdot`` and ``x_d`` (same shape)."""

@@ -1,13 +1,8 @@
-"""The Lyapunov-constrained GMR fit, paper (41)-(44): :class:`StableDS`.
+"""The Lyapunov-constrained GMR fit, paper (41)-(44): :class:`StableDS`; docs/method.md, section 2.5.
 
-With ``V(x) = 1/2 |x - x_g|^2``, the DS ``f(x) = sum_k w_k(x) (A_k x + b_k)``
-is globally asymptotically stable at ``x_g`` if, for every ``k``,
-
-    b_k = -A_k x_g   and   A_k + A_k^T <= -eps I            (41)
-
-(the SEDS condition of Khansari-Zadeh and Billard, 2011).  The fit searches
-a *chart* that is stable by construction, so every iterate of an
-unconstrained optimiser is feasible (NOTES.md):
+The fit searches the chart of :mod:`dspolicy.learn.stability`, which is
+stable by construction, so every iterate of an unconstrained optimiser
+satisfies (41) with margin ``eps`` (docs/method.md, section 2.4)::
 
     A_k      = -(L_k L_k^T + eps/2 I) + (N_k - N_k^T)      L_k lower, N_k strictly upper
     mu_k^xd  = A_k (mu_k^x - x_g)                           so b_k = -A_k x_g
@@ -21,11 +16,11 @@ joint log-likelihood needs no 2d x 2d matrices.
 
 Two objectives: ``"mse"``, the mean squared velocity error (the SEDS default
 and the objective behind the published LASA figures), and ``"likelihood"``,
-the joint log-likelihood of (44).  Gradients are exact (JAX autodiff) and the
-optimiser is L-BFGS.  Fitting happens in goal-centred coordinates scaled by
-the data's RMS radius ``s``: ``z = (x - x_g) / s``.  A uniform scaling leaves
-every ``A_k`` unchanged, so the margin ``eps`` (in 1/s) means the same thing
-in both.
+the joint log-likelihood of (44); ``"rmse"`` fits the LASA metric itself.
+Gradients are exact (JAX autodiff) and the optimiser is L-BFGS.  Fitting
+happens in goal-centred coordinates scaled by the data's RMS radius ``s``:
+``z = (x - x_g) / s``.  A uniform scaling leaves every ``A_k`` unchanged, so
+the margin ``eps`` (in 1/s) means the same thing in both.
 """
 
 from __future__ import annotations
@@ -37,10 +32,14 @@ from functools import partial
 import numpy as np
 import scipy.optimize
 
-from . import gmr
-from ._jax import jax, jnp
-from .ds import MixtureDS, as_fit_data, demo_positions, precision_factors, resolve_n_components
+from .._jax import jax, jnp
+from ..exceptions import ModelFileError
+from . import field, stability
+from .fitdata import as_fit_data, demo_positions, resolve_n_components, rms_radius
 from .gmm import GMM
+from .mixture import MixtureDS
+
+__all__ = ["StableDS", "OBJECTIVES", "unpack"]
 
 logger = logging.getLogger(__name__)
 
@@ -50,76 +49,7 @@ OBJECTIVES = ("mse", "likelihood", "rmse")
 CHOL_FLOOR = 1e-3
 
 
-# --- the stable chart ---------------------------------------------------------
-
-def _tril_to_matrix(v, d):
-    """Lower-triangular matrices from their packed entries, (..., d(d+1)/2) -> (..., d, d)."""
-    rows, cols = np.tril_indices(d)
-    out = jnp.zeros(v.shape[:-1] + (d, d), dtype=v.dtype)
-    return out.at[..., rows, cols].set(v)
-
-
-def _triu1_to_matrix(v, d):
-    """Strictly upper-triangular matrices from packed entries, (..., d(d-1)/2) -> (..., d, d)."""
-    rows, cols = np.triu_indices(d, k=1)
-    out = jnp.zeros(v.shape[:-1] + (d, d), dtype=v.dtype)
-    return out.at[..., rows, cols].set(v)
-
-
-def A_from_chart(L, N, eps):
-    """Stable system matrices from chart coordinates.
-
-    Parameters
-    ----------
-    L : array, shape (K, d(d+1)/2)
-        Packed lower-triangular ``L_k``.
-    N : array, shape (K, d(d-1)/2)
-        Packed strictly upper-triangular ``N_k``.
-    eps : float
-        Margin: ``A_k + A_k^T = -2 L_k L_k^T - eps I <= -eps I``.
-
-    Returns
-    -------
-    A : array, shape (K, d, d)
-    """
-    L = jnp.asarray(L)
-    m = L.shape[-1]
-    d = int(round((np.sqrt(8 * m + 1) - 1) / 2))
-    Lm = _tril_to_matrix(L, d)
-    Nm = _triu1_to_matrix(jnp.asarray(N), d)
-    return -(Lm @ jnp.swapaxes(Lm, -1, -2) + 0.5 * eps * jnp.eye(d)) + (Nm - jnp.swapaxes(Nm, -1, -2))
-
-
-def project_stable(A, eps, slack=1e-9):
-    """Nearest matrices (Frobenius) whose symmetric part is ``<= -(eps/2 + slack) I``.
-
-    The skew-symmetric part is kept; the symmetric part's eigenvalues are
-    clipped.  Shape (K, d, d) in and out.
-    """
-    A = np.asarray(A, float)
-    sym = 0.5 * (A + np.swapaxes(A, -1, -2))
-    skew = 0.5 * (A - np.swapaxes(A, -1, -2))
-    w, V = np.linalg.eigh(sym)
-    w = np.minimum(w, -(0.5 * eps + slack))
-    return np.einsum("...ij,...j,...kj->...ik", V, w, V) + skew
-
-
-def chart_from_A(A, eps, slack=1e-9):
-    """Chart coordinates ``(L, N)`` of (the stable projection of) ``A`` (K, d, d).
-
-    The inverse of :func:`A_from_chart` on stable matrices.
-    """
-    A = project_stable(A, eps, slack)
-    d = A.shape[-1]
-    sym = 0.5 * (A + np.swapaxes(A, -1, -2))
-    skew = 0.5 * (A - np.swapaxes(A, -1, -2))
-    M = -sym - 0.5 * eps * np.eye(d)
-    M = 0.5 * (M + np.swapaxes(M, -1, -2))
-    Lm = np.linalg.cholesky(M)
-    rows, cols = np.tril_indices(d)
-    urows, ucols = np.triu_indices(d, k=1)
-    return Lm[..., rows, cols], skew[..., urows, ucols]
-
+# --- the parameters -----------------------------------------------------------
 
 #: bounds that keep every S_k^xx and Q_k well conditioned, for any parameter
 #: values: standard deviations at most ``floor + exp(RAW_MAX)`` and the
@@ -138,7 +68,7 @@ def _prec_from_packed(v, d, floor):
     entries ``M_MAX tanh(m / M_MAX)``.  Any finite parameters give a
     well-conditioned positive definite ``S``.
     """
-    Pm = _tril_to_matrix(v, d)
+    Pm = stability.tril_from_packed(v, d, jnp)
     raw = jnp.minimum(jnp.diagonal(Pm, axis1=-2, axis2=-1), RAW_MAX)
     D = 1.0 / (floor + jnp.exp(raw))
     M = M_MAX * jnp.tanh(jnp.tril(Pm, k=-1) / M_MAX)
@@ -148,7 +78,7 @@ def _prec_from_packed(v, d, floor):
 def _packed_from_cov(S, floor):
     """Inverse of :func:`_prec_from_packed` for covariances ``S`` (K, d, d)."""
     d = S.shape[-1]
-    P = np.array(precision_factors(S))
+    P = field.precision_factors(S)
     idx = np.arange(d)
     D = P[..., idx, idx]
     raw = np.log(np.maximum(1.0 / D - floor, 1e-12))
@@ -170,19 +100,18 @@ def unpack(params, d, eps, min_std):
     """
     log_priors = jax.nn.log_softmax(params["logits"])
     prec_S = _prec_from_packed(params["P"], d, min_std)
-    A = A_from_chart(params["L"], params["N"], eps)
+    A = stability.A_from_chart(params["L"], params["N"], eps, jnp)
     prec_Q = _prec_from_packed(params["R"], d, CHOL_FLOOR) if "R" in params else None
     return log_priors, params["mu"], prec_S, A, prec_Q
 
 
 _unpack_jit = jax.jit(unpack, static_argnames=("d",))
-_weights_jit = jax.jit(gmr.weights)
+_weights_jit = jax.jit(partial(field.weights, xp=jnp))
 
 
 def _velocity_error(params, z, zdot, d, eps, min_std):
     log_priors, mu, prec_S, A, _ = unpack(params, d, eps, min_std)
-    w = gmr.weights(z, log_priors, mu, prec_S)
-    v = jnp.sum(w[:, :, None] * gmr._stacked_matvec(A, z), axis=1)
+    v = field.field(z, field.WeightParams(log_priors, mu, prec_S), A, xp=jnp)  # b = 0: the goal is z = 0
     return jnp.sum((v - zdot) ** 2, axis=1), jnp.mean(jnp.sum(zdot**2, axis=1))
 
 
@@ -205,11 +134,11 @@ def _rmse_loss(params, z, zdot, d, eps, min_std):
 
 def _nll_loss(params, z, zdot, d, eps, min_std):
     log_priors, mu, prec_S, A, prec_Q = unpack(params, d, eps, min_std)
-    logp_x = gmr.component_log_density(z, log_priors, mu, prec_S)  # (n, K)
-    resid = zdot[:, None, :] - gmr._stacked_matvec(A, z)  # (n, K, d)
+    logp_x = field.component_log_density(z, field.WeightParams(log_priors, mu, prec_S), jnp)  # (n, K)
+    resid = zdot[:, None, :] - field.stacked_matvec(A, z, jnp)  # zdot - A_k z, (n, K, d)
     y = jnp.einsum("kij,nkj->nki", prec_Q, resid)
     log_det = jnp.sum(jnp.log(jnp.diagonal(prec_Q, axis1=1, axis2=2)), axis=1)
-    logp_v = -0.5 * jnp.sum(y * y, axis=-1) + log_det[None] - 0.5 * d * gmr.LOG_2PI
+    logp_v = -0.5 * jnp.sum(y * y, axis=-1) + log_det[None] - 0.5 * d * field.LOG_2PI
     return -jnp.mean(jax.scipy.special.logsumexp(logp_x + logp_v, axis=1))
 
 
@@ -272,11 +201,9 @@ def _initial_params(z, zdot, K, eps, min_std, objective, seed):
     priors, means, covs = gmm.priors_, gmm.means_, gmm.covariances_
     mu = means[:, :d]
     S = covs[:, :d, :d] + min_std**2 * np.eye(d)
-    W = GMM(n_components=K)  # weights of the position marginal
-    W.priors_, W.means_, W.covariances_ = priors, mu, S
-    Wn = W.predict_proba(z)
+    Wn = GMM.from_params(priors, mu, S).predict_proba(z)  # the position marginal's responsibilities
     A = _least_squares_A(Wn, z, zdot)
-    L, N = chart_from_A(A, eps, slack=1e-3 * np.median(np.abs(np.linalg.eigvals(A))) + 1e-9)
+    L, N = stability.chart_from_A(A, eps, slack=1e-3 * np.median(np.abs(np.linalg.eigvals(A))) + 1e-9)
     params = {
         "logits": np.log(priors),
         "mu": mu,
@@ -285,7 +212,7 @@ def _initial_params(z, zdot, K, eps, min_std, objective, seed):
         "N": N,
     }
     if objective == "likelihood":
-        A_s = np.asarray(A_from_chart(L, N, eps))
+        A_s = stability.A_from_chart(L, N, eps)
         resid = zdot[:, None, :] - np.einsum("kij,nj->nki", A_s, z)
         Q = np.einsum("nk,nki,nkj->kij", Wn, resid, resid) / (Wn.sum(0)[:, None, None] + 1e-12)
         Q += (4 * CHOL_FLOOR) ** 2 * np.eye(d)
@@ -349,8 +276,8 @@ class StableDS(MixtureDS):
 
     Attributes
     ----------
-    priors_, means_x_, covariances_x_, A_, b_, attractor_
-        See :class:`~dspolicy.ds.MixtureDS`.
+    priors_, means_x_, covariances_x_, A_, b_, attractor_, velocity_covariances_
+        See :class:`~dspolicy.learn.mixture.MixtureDS`.
     eps_ : float
         The margin of the returned model (``eps``, or larger after the
         convergence check).
@@ -376,10 +303,25 @@ class StableDS(MixtureDS):
         self.convergence = convergence
         self.random_state = random_state
 
+    _tied_bias = True
+
     def check_stability(self, eps=None):
+        """Report (41) with the model's own margin ``eps_`` unless ``eps`` is given."""
         if eps is None:
             eps = getattr(self, "eps_", self.eps)
         return super().check_stability(eps)
+
+    def _set_fitted(self, *args, **kwargs):
+        super()._set_fitted(*args, **kwargs)
+        if not hasattr(self, "eps_"):
+            self.eps_ = float(self.eps)
+
+    def _validate_fitted(self):
+        report = self.check_stability()
+        if not report.stable:
+            raise ValueError(f"the arrays violate the stability condition (41) of a {type(self).__name__} "
+                             f"(max eig of A+A^T = {report.max_sym_eig:.3g} with margin {report.eps:g}, "
+                             f"|b + A x_g| = {report.max_bias_residual:.3g})")
 
     def _validate(self):
         if self.objective not in OBJECTIVES:
@@ -414,7 +356,7 @@ class StableDS(MixtureDS):
         starts_all = demo_positions(X)
         X, Xdot, attractor = as_fit_data(X, Xdot, attractor)
         d = X.shape[1]
-        scale = float(np.sqrt(np.mean(np.sum((X - attractor) ** 2, axis=1)))) or 1.0
+        scale = rms_radius(X, attractor)
         z = (X - attractor) / scale
         zdot = Xdot / scale
         seed0 = 0 if self.random_state is None else int(self.random_state)
@@ -450,6 +392,7 @@ class StableDS(MixtureDS):
         self.objective_value_ = best[0]
         self.fit_info_ = {"K": K, "seconds": time.perf_counter() - t0, "n_iter": n_iter,
                           "restarts": restarts, "eps": tried, "scale": scale}
+        self._validate_fitted()  # the chart guarantees (41); checked, not assumed
         return self
 
     def _minimize(self, init, zj, zdotj, eps, d):
@@ -475,6 +418,7 @@ class StableDS(MixtureDS):
         return bool(np.all(dist < float(conv.get("tol", 0.1))))
 
     def _set_from_params(self, params, d, scale, attractor, z, zdot):
+        """The fitted arrays from chart parameters (scaled coordinates) and the data ``z, zdot``."""
         params = {k: jnp.asarray(v) for k, v in params.items()}
         eps = getattr(self, "eps_", self.eps)
         log_priors, mu, prec_S, A, prec_Q = (None if a is None else np.asarray(a)
@@ -482,26 +426,16 @@ class StableDS(MixtureDS):
         P_inv = np.linalg.inv(prec_S)
         S = P_inv @ np.swapaxes(P_inv, 1, 2)  # (P^T P)^-1 = P^-1 P^-T
         if prec_Q is None:  # mse, rmse: residual covariance of each component
-            w = np.asarray(_weights_jit(jnp.asarray(z), jnp.asarray(log_priors), jnp.asarray(mu),
-                                        jnp.asarray(prec_S)))
+            w = np.asarray(_weights_jit(jnp.asarray(z), field.WeightParams(*(jnp.asarray(a) for a in
+                                                                              (log_priors, mu, prec_S)))))
             resid = zdot[:, None, :] - np.einsum("kij,nj->nki", A, z)
             Q = np.einsum("nk,nki,nkj->kij", w, resid, resid) / (w.sum(0)[:, None, None] + 1e-12)
             Q += CHOL_FLOOR**2 * np.eye(d)
         else:
             Q_inv = np.linalg.inv(prec_Q)
             Q = Q_inv @ np.swapaxes(Q_inv, 1, 2)
-        self.priors_ = np.exp(log_priors)
-        self.means_x_ = attractor + scale * mu
-        self.covariances_x_ = scale**2 * S
-        self.A_ = A
-        self.b_ = -np.einsum("kij,j->ki", A, attractor)
-        self.attractor_ = attractor
-        AS = np.einsum("kij,kjl->kil", A, self.covariances_x_)
-        self.means_ = np.hstack([self.means_x_, scale * np.einsum("kij,kj->ki", A, mu)])
-        self.covariances_ = np.block([
-            [self.covariances_x_, np.swapaxes(AS, 1, 2)],
-            [AS, np.einsum("kij,klj->kil", AS, A) + scale**2 * Q],
-        ])
+        self._set_fitted(np.exp(log_priors), attractor + scale * mu, scale**2 * S, A, attractor,
+                         velocity_covariances=scale**2 * Q)
 
     @classmethod
     def from_chart(cls, params, attractor, scale=1.0, eps=1e-3):
@@ -520,19 +454,23 @@ class StableDS(MixtureDS):
         return model
 
     def _extra_state(self):
-        state = {"means": self.means_.tolist(), "covariances": self.covariances_.tolist(),
-                 "eps": self.eps_}
+        state = {**super()._extra_state(), "eps": self.eps_}
         if hasattr(self, "objective_value_"):
             state["objective_value"] = self.objective_value_
         if hasattr(self, "fit_info_"):
             state["fit_info"] = self.fit_info_
         return state
 
-    def _set_extra_state(self, state):
-        self.means_ = np.asarray(state["means"], float)
-        self.covariances_ = np.asarray(state["covariances"], float)
+    def _read_extra_state(self, state):
         self.eps_ = float(state.get("eps", self.eps))
         if "objective_value" in state:
             self.objective_value_ = float(state["objective_value"])
         if "fit_info" in state:
             self.fit_info_ = dict(state["fit_info"])
+
+    def _validate_file(self):
+        report = self.check_stability()
+        if not report.stable:
+            raise ModelFileError(
+                f"the StableDS in this file violates the stability condition (41) "
+                f"(max eig of A+A^T = {report.max_sym_eig:.3g}, |b + A x_g| = {report.max_bias_residual:.3g})")

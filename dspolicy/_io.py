@@ -1,0 +1,177 @@
+"""Writing files, and the one JSON codec.
+
+Every file dspolicy writes goes through :func:`atomic_write`: the bytes go to
+a temporary file with a unique name in the destination's folder, are flushed
+to disk, and the temporary file is renamed over the destination
+(``os.replace``, atomic on POSIX).  A reader, or a process killed half way,
+sees either the old file or the new one, never a mixture, and two processes
+never share a temporary file.
+
+:func:`to_json` turns Python and NumPy values into JSON-able ones, in one of
+two modes:
+
+``exact=False`` (results, configs, metrics: files that people read)
+    arrays become nested lists, NumPy scalars Python numbers, tuples lists,
+    and non-finite floats ``null``.
+``exact=True`` (optimizer states: files that must restore bit for bit)
+    arrays become ``{"__ndarray__": [flat values], "dtype": ..., "shape":
+    [...]}`` with non-finite entries as the strings ``"inf"``, ``"-inf"``,
+    ``"nan"``; a non-finite scalar becomes ``{"__float__": "inf"}``.  Finite
+    floats are written by ``json`` with ``repr``, which round-trips exactly.
+    :func:`from_json` inverts it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import os
+import secrets
+
+import numpy as np
+
+__all__ = ["atomic_write", "write_json", "read_json", "to_json", "from_json"]
+
+_NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def atomic_write(path, data):
+    """Write ``data`` (str or bytes) to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The destination; its folder must exist.
+    data : str or bytes
+        Text is encoded as UTF-8.
+
+    Returns
+    -------
+    str
+        ``path``.
+    """
+    path = os.fspath(path)
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    folder, name = os.path.split(os.path.abspath(path))
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    # os.open with 0o666 honours the umask, as a plain open() would
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _float(v, exact):
+    v = float(v)
+    if math.isfinite(v):
+        return v
+    if not exact:
+        return None
+    return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+
+
+def to_json(value, *, exact=False):
+    """A JSON-able copy of ``value`` (see the module docstring for the two modes).
+
+    Parameters
+    ----------
+    value : dict, list, tuple, ndarray, number, str, bool or None
+    exact : bool
+        Lossless, tagged arrays and non-finite floats (``True``), or plain
+        JSON for people (``False``).
+
+    Returns
+    -------
+    object
+        Built of dicts, lists, str, int, float, bool and None.
+
+    Raises
+    ------
+    TypeError
+        For a value of another type, an array of a non-numeric dtype, or
+        (``exact=True``) a dict key that is not a string.
+    """
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "biuf":
+            raise TypeError(f"cannot store arrays of dtype {value.dtype}")
+        if not exact:
+            return to_json(value.tolist())
+        flat = value.ravel().tolist()
+        if value.dtype.kind == "f":
+            flat = [_float(v, True) for v in flat]
+        return {"__ndarray__": flat, "dtype": value.dtype.str, "shape": list(value.shape)}
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        v = _float(value, exact)
+        return {"__float__": v} if isinstance(v, str) else v
+    if isinstance(value, dict):
+        if exact:
+            bad = [k for k in value if not isinstance(k, str)]
+            if bad:
+                raise TypeError(f"cannot store a dict key of type {type(bad[0]).__name__}")
+        return {k: to_json(v, exact=exact) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_json(v, exact=exact) for v in value]
+    raise TypeError(f"cannot store a value of type {type(value).__name__}")
+
+
+def from_json(value):
+    """Invert :func:`to_json` with ``exact=True``.
+
+    Raises
+    ------
+    ValueError
+        For a malformed array or float tag.
+    """
+    if isinstance(value, dict):
+        if "__ndarray__" in value:
+            try:
+                dtype = np.dtype(value["dtype"])
+                if dtype.kind not in "biuf":
+                    raise ValueError(f"dtype {dtype}")
+                flat = [(_NONFINITE[v] if isinstance(v, str) else v) for v in value["__ndarray__"]]
+                return np.array(flat, dtype=dtype).reshape([int(s) for s in value["shape"]])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"bad array: {exc}") from exc
+        if "__float__" in value:
+            try:
+                return _NONFINITE[value["__float__"]]
+            except (KeyError, TypeError) as exc:
+                raise ValueError(f"bad float: {value!r}") from exc
+        return {k: from_json(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [from_json(v) for v in value]
+    return value
+
+
+def write_json(path, doc, *, indent=1, exact=False):
+    """Write ``doc`` as JSON to ``path``, atomically (:func:`to_json` first).
+
+    Returns
+    -------
+    str
+        ``path``.
+    """
+    text = json.dumps(to_json(doc, exact=exact), indent=indent, allow_nan=False)
+    return atomic_write(path, text + "\n")
+
+
+def read_json(path):
+    """Parse the JSON file at ``path`` (errors are ``OSError`` or ``ValueError``)."""
+    with open(os.fspath(path), encoding="utf-8") as fh:
+        return json.load(fh)

@@ -1,0 +1,73 @@
+"""How well a fitted model reproduces its demonstrations: the report of ``dspolicy fit`` (``metrics.json``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import metrics
+
+__all__ = ["reproduction_settings", "fit_report"]
+
+
+def reproduction_settings(demos):
+    """Integration step, horizon and arrival tolerance for reproducing ``demos``.
+
+    ``dt`` is the demonstrations' median step, the horizon three times their
+    length, and the tolerance 1% of the diagonal of their bounding box.
+
+    Returns
+    -------
+    dt : float
+    n_steps : int
+    tol : float
+    """
+    X, _ = demos.stacked()
+    extent = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0))) or 1.0
+    return float(demos.dt), int(3 * demos.n_steps), 0.01 * extent
+
+
+def fit_report(model, demos):
+    """Training metrics, and reproductions from every demonstration's start.
+
+    Parameters
+    ----------
+    model : MixtureDS
+        Fitted.
+    demos : Demonstrations
+        The data it was fitted on (or any data of the same dimension).
+
+    Returns
+    -------
+    report : dict
+        ``rmse``, ``edot`` (velocities at the demonstration points),
+        ``dtwd_mean`` and, for ``d >= 2``, ``sea_mean`` (reproductions, cut
+        at their arrival), ``converged_fraction``, ``final_distance_max``,
+        the ``stability`` report (41) and the ``reproduction`` settings.
+    traj : ndarray (n_demos, n_steps + 1, d)
+        The reproductions.
+    """
+    X, Xdot = demos.stacked()
+    pred = model.predict(X)
+    dt, n_steps, tol = reproduction_settings(demos)
+    traj = model.simulate(demos.positions[:, 0], dt, n_steps)
+    goal = model.attractor_
+    trimmed = [metrics.trim_at_arrival(t, goal, tol) for t in traj]
+    refs = [demos.trajectory(i)[0] for i in range(demos.n_demos)]
+    result = {
+        "model": type(model).__name__,
+        "n_components": model.n_components_,
+        "n_dims": model.n_dims_,
+        "n_demos": demos.n_demos,
+        "rmse": metrics.rmse(pred, Xdot),
+        "edot": metrics.edot(pred, Xdot),
+        "dtwd_mean": float(np.mean([metrics.dtw_distance(r, g) for r, g in zip(trimmed, refs)])),
+        "converged_fraction": metrics.converged_fraction(traj, goal, tol),
+        "reproduction": {"dt": dt, "n_steps": n_steps, "tol": tol},
+        "final_distance_max": float(np.max(np.linalg.norm(traj[:, -1] - goal, axis=1))),
+        "stability": model.check_stability().as_dict(),
+    }
+    if demos.n_dims >= 2:
+        result["sea_mean"] = float(np.mean([metrics.swept_error_area(r, g) for r, g in zip(trimmed, refs)]))
+    if hasattr(model, "fit_info_"):
+        result["fit_seconds"] = model.fit_info_["seconds"]
+    return result, traj

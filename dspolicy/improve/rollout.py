@@ -1,0 +1,499 @@
+"""Compiled, batched rollouts of DS policies and their costs; docs/method.md, sections 3.3-3.4.
+
+:class:`RolloutBase` holds what both kinds of rollouts share: the checks of
+the starts, the step, the horizon and the via-points, the batch layout and
+the assembly of a :class:`RolloutResult` from the compiled kernel's packed
+output.  Its subclasses are
+
+- :class:`Rollouts` (here): the state follows the policy exactly,
+  ``x_{t+1} = x_t + dt f(x_t)`` (explicit Euler), with obstacles and a tool
+  model; the cost components of :mod:`dspolicy.improve.costs`;
+- :class:`~dspolicy.improve.impedance.ImpedanceRollouts`: a point mass tracks
+  the policy under a learned variable stiffness and an external force.
+
+Implementation: one jitted function per kind.  The population and the
+starts are flattened into one batch of ``N = P * S`` rollouts (row
+``p * S + s``) and ``jax.lax.scan`` runs over time; the cost accumulators
+live in the scan carry, so the cost path never stores a trajectory (only
+``trajectories`` does).  The field is :func:`dspolicy.learn.field.affine_mix`
+of the fixed weights, with one ``A`` per rollout.  A step during which the
+state may touch an obstacle is a collision: the rollout stops there (its
+state freezes and no running cost accrues).  JAX compiles once per
+(P, S, n_steps, K, d, obstacle types x number of tool spheres, n_via);
+obstacle sizes, positions, tool-sphere offsets and radii, ``dt``, weights and
+the policy parameters are arguments, so changing them does not recompile.
+
+Nothing here raises for bad parameters: a rollout that produces NaN or inf
+gets total cost ``+inf``.
+
+Use with an ask/tell optimizer (see :mod:`dspolicy.improve.policy`)::
+
+    policy = DSPolicy.from_model(model, mode="paper")
+    ro = Rollouts(policy, starts, dt=0.01, n_steps=1000, obstacles=[Sphere(c, r)],
+                  weights=CostWeights.obstacle_task())
+    X, info = policy.repair(opt.mean, opt.ask())
+    res = ro.evaluate(X)             # res.total (P,), res.components {name: (P,)}
+    assert res.n_unstable == 0
+    opt.tell(X, res.total)
+    opt.mean = policy.project_mean(opt.mean)
+
+Performance (benchmarks/bench_rollouts.py): at the paper's size (P = 10,
+T = 1000, K = 5, d = 3) one :meth:`Rollouts.evaluate` takes about 2 ms on
+CPU, some 25x faster than a numpy loop over time; compiling takes about
+0.6 s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+
+from .._jax import jax, jnp
+from ..learn import field
+from . import costs as _costs
+from .costs import COMPONENTS, CostWeights
+from .obstacles import OBSTACLE_TYPES, as_tool_spheres, obstacles_from_config
+
+__all__ = ["Rollouts", "RolloutResult", "RolloutBase"]
+
+#: ``jax.lax.scan`` unroll factor used by default (measured in benchmarks/bench_rollouts.py)
+DEFAULT_UNROLL = 4
+
+
+@dataclass
+class RolloutResult:
+    """Costs and outcomes of a batch of rollouts (all numpy).
+
+    Attributes
+    ----------
+    total : array (P,)
+        ``sum_c weight_c * component_c`` (+ user costs), mean over starts;
+        ``+inf`` where any rollout of the policy had NaN or inf.
+    components : dict name -> array (P,)
+        Weighted contributions (they sum to ``total`` when finite), mean
+        over starts: the built-in components and the user costs.
+    raw_components : dict name -> array (P,)
+        The same, unweighted.
+    components_per_start : dict name -> array (P, S)
+        Weighted, per start.
+    total_per_start : array (P, S)
+    collided : bool array (P, S)
+    collision_step : int array (P, S)
+        The number of steps a colliding rollout took before it stopped
+        (``t_c``, see :mod:`dspolicy.improve.costs`; 0: it started inside),
+        ``-1`` if it did not collide.
+    final : array (P, S, d)
+        ``x_T``, or the point where the rollout stopped.
+    goal_error : array (P, S)
+        ``|x_T - x_g|``.
+    via_point_errors : array (P, n_via)
+        ``min_t |x_t - x_n^via|``, the worst (max) over starts.
+    finite : bool array (P,)
+        Whether every rollout of the policy stayed finite.
+    stable : bool array (P,)
+        :meth:`DSPolicy.is_stable` of each ``theta`` (condition (41)).
+    """
+
+    total: np.ndarray
+    components: dict
+    raw_components: dict
+    components_per_start: dict
+    total_per_start: np.ndarray
+    collided: np.ndarray
+    collision_step: np.ndarray
+    final: np.ndarray
+    goal_error: np.ndarray
+    via_point_errors: np.ndarray
+    finite: np.ndarray
+    stable: np.ndarray
+
+    @property
+    def n_unstable(self):
+        return int(np.sum(~self.stable))
+
+
+# --- pieces shared by the compiled kernels ------------------------------------------------
+
+def flatten_batch(A, x0, *extra):
+    """The batch layout: policies (P, ...) and starts (S, d) -> rows ``p * S + s`` (N = P S)."""
+    P, S = A.shape[0], x0.shape[0]
+    return (jnp.repeat(A, S, axis=0), jnp.tile(x0, (P, 1))) + tuple(jnp.repeat(e, S, axis=0) for e in extra)
+
+
+def make_field(An, goal, wp):
+    """``f(x) = sum_k w_k(x) A_k (x - x_g)`` for a flat batch: A (N, K, d, d), x (N, d) -> (N, d)."""
+
+    def f(x):
+        return field.affine_mix(field.weights(x, wp, jnp), x - goal, An, xp=jnp)
+
+    return f
+
+
+def pack(raw, cw, x_final, vmin, collided, cstep, P, S):
+    """The kernels' one output array (one device-to-host copy), (P, S, n + 4 + d + n_via).
+
+    ``raw`` (n, N) raw components, ``cw`` (n,) their weights; the total is
+    ``+inf`` where a state or a component is not finite.
+    """
+    fin = jnp.all(jnp.isfinite(x_final), axis=1) & jnp.all(jnp.isfinite(raw), axis=0)
+    total = _costs.nonfinite_to_inf(jnp.sum(cw[:, None] * jnp.where(jnp.isfinite(raw), raw, 0.0), axis=0), fin)
+    packed = jnp.concatenate([
+        raw.T, total[:, None], fin[:, None].astype(float), collided[:, None].astype(float),
+        cstep[:, None].astype(float), x_final, vmin,
+    ], axis=1)
+    return packed.reshape(P, S, -1)
+
+
+def unpack(packed, n, d):
+    """The dict of numpy arrays in :func:`pack`'s output, ``n`` components in dimension ``d``."""
+    return {
+        "raw": np.moveaxis(packed[..., :n], -1, 0),  # (n, P, S)
+        "total": packed[..., n],
+        "finite": packed[..., n + 1] > 0.5,
+        "collided": packed[..., n + 2] > 0.5,
+        "collision_step": packed[..., n + 3].astype(np.int64),
+        "final": packed[..., n + 4:n + 4 + d],
+        "via_min": packed[..., n + 4 + d:],
+    }
+
+
+def as_points(value, d, field_name):
+    """Points (n, d) from ``value``: None or empty gives (0, d); ValueError naming ``field_name``."""
+    pts = np.zeros((0, d)) if value is None else np.asarray(value, float)
+    if pts.size == 0:
+        return np.zeros((0, d))
+    if pts.ndim == 1:
+        pts = pts[None]
+    if pts.ndim != 2 or pts.shape[1] != d:
+        raise ValueError(f"{field_name} must have shape (n, {d}), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError(f"{field_name} contain NaN or inf")
+    return pts
+
+
+class RolloutBase:
+    """What every kind of batched rollout shares: checks, layout, result assembly.
+
+    Parameters
+    ----------
+    policy : DSPolicy
+    starts : array (S, d) or (d,)
+    dt : float
+        Time step (s).
+    n_steps : int
+        ``T``.
+    via_points : array (n_via, d) or None
+
+    Subclasses set :attr:`components` (the names of the raw cost components
+    in kernel order), :meth:`weight_vector` and :meth:`_kernel`, which
+    returns :func:`pack`'s output for ``A`` (P, K, d, d) and ``theta`` (P, m).
+    """
+
+    components = COMPONENTS
+
+    def __init__(self, policy, starts, dt, n_steps, via_points=None):
+        self.policy = policy
+        d = policy.d
+        starts = np.atleast_2d(np.asarray(starts, float))
+        if starts.ndim != 2 or starts.shape[1] != d:
+            raise ValueError(f"starts must have shape (S, {d}), got {starts.shape}")
+        if starts.shape[0] < 1 or not np.all(np.isfinite(starts)):
+            raise ValueError("starts must be a non-empty array of finite numbers")
+        self.starts = starts
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number, got {dt}")
+        self.dt = dt
+        self.n_steps = int(n_steps)
+        if self.n_steps < 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+        self.via_points = as_points(via_points, d, "via_points")
+        self.goal = np.asarray(policy.attractor, float)
+
+    @property
+    def n_starts(self):
+        return int(self.starts.shape[0])
+
+    def _device_constants(self, *extra):
+        """The constant kernel arguments, on the device once (``device_put`` runs no JAX op)."""
+        wp = self.policy.weight_params()
+        return jax.device_put((field.WeightParams(*(np.asarray(a, float) for a in wp)), self.goal.copy(),
+                               self.starts.copy(), self.via_points.copy(), self.weight_vector()) + extra)
+
+    def _thetas(self, theta_batch):
+        theta = np.asarray(theta_batch, float)
+        if theta.ndim == 1:
+            theta = theta[None]
+        with np.errstate(all="ignore"):
+            return theta, self.policy.to_A(theta)
+
+    def weight_vector(self):
+        """The weights of :attr:`components`, in order."""
+        raise NotImplementedError
+
+    def _kernel(self, theta, A):
+        raise NotImplementedError
+
+    def evaluate(self, theta_batch):
+        """Roll out every policy from every start and compute the costs.
+
+        Parameters
+        ----------
+        theta_batch : array (P, m) or (m,)
+
+        Returns
+        -------
+        RolloutResult
+        """
+        theta, A = self._thetas(theta_batch)
+        return self._result(unpack(np.asarray(self._kernel(theta, A)), len(self.components), self.policy.d),
+                            theta, A)
+
+    def _extra_costs(self, theta):
+        """Costs added per start (P, S) after the kernel, by name (user costs)."""
+        return {}
+
+    def _result(self, out, theta, A):
+        raw = out["raw"]  # (n, P, S)
+        cw = self.weight_vector()
+        with np.errstate(invalid="ignore", over="ignore"):
+            weighted = cw[:, None, None] * raw
+            w_mean, r_mean = weighted.mean(axis=2), raw.mean(axis=2)
+        names = self.components
+        per_start = {c: weighted[i] for i, c in enumerate(names)}
+        raw_d = {c: r_mean[i] for i, c in enumerate(names)}
+        comps = {c: w_mean[i] for i, c in enumerate(names)}
+        total_ps = out["total"].copy()
+        for name, v in self._extra_costs(theta).items():
+            per_start[name] = v
+            comps[name] = raw_d[name] = v.mean(axis=1)
+            total_ps = total_ps + v
+        total_ps = np.where(np.isfinite(total_ps), total_ps, np.inf)
+        finite = np.all(out["finite"], axis=1)
+        P = theta.shape[0]
+        with np.errstate(invalid="ignore"):
+            total = np.mean(total_ps, axis=1)
+            goal_error = np.linalg.norm(out["final"] - self.goal, axis=-1)
+            via_err = (np.sqrt(np.max(out["via_min"], axis=1)) if self.via_points.shape[0]
+                       else np.zeros((P, 0)))
+        total = np.where(np.isfinite(total) & finite, total, np.inf)
+        return RolloutResult(
+            total=total, components=comps, raw_components=raw_d, components_per_start=per_start,
+            total_per_start=total_ps, collided=out["collided"], collision_step=out["collision_step"],
+            final=out["final"], goal_error=goal_error, via_point_errors=via_err, finite=finite,
+            stable=self.policy.is_stable_A(A) & np.all(np.isfinite(theta), axis=1))
+
+
+# --- the kinematic kernels ----------------------------------------------------------------------
+
+def _pair_sdf(kind, params, x):
+    """Clearance of one (obstacle, tool sphere) pair: ``params = [obstacle params, o (d), r]``."""
+    d = x.shape[-1]
+    return OBSTACLE_TYPES[kind].sdf_from_params(params[: -(d + 1)], x + params[-(d + 1):-1], jnp) - params[-1]
+
+
+def _make_collide(obs_kinds, obs_params):
+    """``hit(x)`` (N, d) -> bool (N,): a tool sphere inside an obstacle."""
+
+    def hit(x):
+        out = jnp.zeros(x.shape[0], dtype=bool)
+        for kind, params in zip(obs_kinds, obs_params):
+            out = out | (_pair_sdf(kind, params, x) < 0.0)
+        return out
+
+    return hit
+
+
+def _make_collide_segment(obs_kinds, obs_params):
+    """``hit(x0, x1)`` (N, d) x 2 -> bool (N,): the Euler step x0 -> x1 may touch an obstacle.
+
+    Checking only the sampled states lets a fast rollout jump over a thin
+    wall (a 1 cm bucket wall at 1.4 m/s and dt = 0.01 s).  The test here is
+    conservative and never misses a crossing: with the (exact, outside)
+    distances ``r0 = sdf(x0)``, ``r1 = sdf(x1)``, the segment lies in the
+    union of the two free balls when ``|x1 - x0| <= r0 + r1``; otherwise,
+    or when ``x1`` is inside, the step counts as a collision.  That needs
+    every signed distance to be 1-Lipschitz; so are the tool spheres'
+    clearances ``sdf(x + o_j) - r_j`` (docs/method.md, section 3.4).
+    """
+
+    def hit(x0, x1):
+        L = jnp.sqrt(jnp.sum((x1 - x0) ** 2, axis=1))
+        out = jnp.zeros(x0.shape[0], dtype=bool)
+        for kind, params in zip(obs_kinds, obs_params):
+            r0, r1 = _pair_sdf(kind, params, x0), _pair_sdf(kind, params, x1)
+            out = out | (r1 < 0.0) | (r0 + r1 < L)
+        return out
+
+    return hit
+
+
+@partial(jax.jit, static_argnames=("n_steps", "obs_kinds", "unroll"))
+def _rollout_costs(A, wp, goal, x0, via, cw, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
+    """Batched rollouts and their raw cost components, packed by :func:`pack`.
+
+    Shapes: A (P, K, d, d), x0 (S, d), goal (d,), wp the fixed weights,
+    obs_params tuple of 1-D arrays, via (n_via, d), cw (6,).
+
+    The carry holds the state, the previous command, the ``alive`` flag
+    (not yet stopped by a collision), the running sums
+    ``(sum |dxdot|, sum |xdot|, sum |xdot|^2 / 2, number of steps taken)``
+    stacked as one (4, N) array, and the via-point minima.  The step of the
+    collision is the number of steps taken by a rollout that stopped.
+    """
+    P, S = A.shape[0], x0.shape[0]
+    n_via = via.shape[0]
+    An, x = flatten_batch(A, x0)
+    N = x.shape[0]
+    f = make_field(An, goal, wp)
+    hit = _make_collide(obs_kinds, obs_params)
+    hit_step = _make_collide_segment(obs_kinds, obs_params)
+    carry0 = (x, f(x), ~hit(x), jnp.zeros((4, N)))  # f(x_0) as "previous": no jump at t = 0
+    if n_via:
+        carry0 = carry0 + (_costs.via_sq_dists(x, via),)
+
+    def step(carry, _):
+        x, vprev, alive, sums = carry[:4]
+        v = f(x)
+        dv = v - vprev
+        speed2 = jnp.sum(v * v, axis=1)
+        inc = jnp.stack([jnp.sqrt(jnp.sum(dv * dv, axis=1)), jnp.sqrt(speed2), 0.5 * speed2, jnp.ones(N)])
+        sums = sums + jnp.where(alive, inc, 0.0)
+        x_new = jnp.where(alive[:, None], x + dt * v, x)
+        alive = alive & ~hit_step(x, x_new)
+        x = x_new
+        out = (x, v, alive, sums)
+        if n_via:
+            out = out + (jnp.minimum(carry[4], _costs.via_sq_dists(x, via)),)
+        return out, None
+
+    carry, _ = jax.lax.scan(step, carry0, None, length=n_steps, unroll=unroll)
+    x, _, alive, sums = carry[:4]
+    vmin = carry[4] if n_via else jnp.zeros((N, 0))
+    collided = ~alive
+    cstep = jnp.where(collided, sums[3].astype(jnp.int64), -1)
+    raw = _costs.stack_components(goal, x, vmin, sums[:3], dt,
+                                  _costs.collision_component(collided, cstep, n_steps, penalty))  # (6, N)
+    return pack(raw, cw, x, vmin, collided, cstep, P, S)
+
+
+@partial(jax.jit, static_argnames=("n_steps", "obs_kinds"))
+def _rollout_paths(A, wp, goal, x0, obs_params, dt, *, n_steps, obs_kinds):
+    """States and applied velocities, (P, S, T+1, d) each (``xdot[T] = 0``; 0 once stopped)."""
+    P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
+    An, x = flatten_batch(A, x0)
+    f = make_field(An, goal, wp)
+    hit = _make_collide(obs_kinds, obs_params)
+    hit_step = _make_collide_segment(obs_kinds, obs_params)
+
+    def step(carry, t):
+        x, alive = carry
+        v = jnp.where(alive[:, None], f(x), 0.0)
+        x_new = x + dt * v
+        alive = alive & ~hit_step(x, x_new)
+        return (x_new, alive), (x_new, v)
+
+    _, (xs, vs) = jax.lax.scan(step, (x, ~hit(x)), jnp.arange(n_steps))
+    xs = jnp.concatenate([x[None], xs], axis=0)  # (T+1, N, d)
+    vs = jnp.concatenate([vs, jnp.zeros_like(x)[None]], axis=0)
+    shape = (n_steps + 1, P, S, d)
+    return (jnp.transpose(xs.reshape(shape), (1, 2, 0, 3)), jnp.transpose(vs.reshape(shape), (1, 2, 0, 3)))
+
+
+class Rollouts(RolloutBase):
+    """Batched, compiled kinematic rollouts of a :class:`~dspolicy.improve.policy.DSPolicy`.
+
+    Parameters
+    ----------
+    policy : DSPolicy
+    starts : array (S, d) or (d,)
+    dt : float
+        Euler step (s).
+    n_steps : int
+        ``T``.
+    obstacles : sequence of Obstacle or config dicts
+    via_points : array (n_via, d) or None
+    tool_spheres : array (J, d + 1) or None
+        A tool model (:func:`dspolicy.improve.obstacles.as_tool_spheres`):
+        spheres at offsets ``o_j`` from the state with radii ``r_j``; a state
+        collides when any sphere overlaps an obstacle.  None: the state is a
+        point.
+    weights : CostWeights, dict or None
+        None: ``CostWeights()`` (the paper's (62) alphas).
+    user_costs : callable, sequence or dict of callables, or None
+        See :mod:`dspolicy.improve.costs`; evaluated in numpy on the
+        trajectories.
+    unroll : int
+        ``jax.lax.scan`` unroll factor.
+
+    Notes
+    -----
+    The goal is the policy's attractor ``x_g``.  A start inside an obstacle
+    collides at step 0 (configs reject that with
+    :func:`~dspolicy.improve.obstacles.check_free`).
+    """
+
+    def __init__(self, policy, starts, dt=0.01, n_steps=1000, obstacles=(), via_points=None, weights=None,
+                 user_costs=None, unroll=DEFAULT_UNROLL, tool_spheres=None):
+        super().__init__(policy, starts, dt, n_steps, via_points)
+        d = policy.d
+        self.obstacles = obstacles_from_config(obstacles, d)
+        self.tool_spheres = as_tool_spheres(tool_spheres, d)
+        if weights is None:
+            weights = CostWeights()
+        elif isinstance(weights, dict):
+            weights = CostWeights.from_dict(weights)
+        self.weights = weights
+        self.collision_penalty = (float(weights.collision_penalty) if weights.collision_penalty is not None
+                                  else _costs.collision_penalty_default(self.starts, self.goal))
+        self.user_costs = _costs.normalize_user_costs(user_costs)
+        self.unroll = max(1, int(unroll))
+        # one (kind, params) pair per obstacle and tool sphere: params = [obstacle params, o_j, r_j]
+        self._obs_kinds = tuple(o.kind for o in self.obstacles for _ in self.tool_spheres)
+        obs_params = tuple(np.concatenate([np.asarray(o.params(), float), sph]) for o in self.obstacles
+                           for sph in self.tool_spheres)
+        self._consts = self._device_constants(obs_params)
+
+    def weight_vector(self):
+        """The weights of the six built-in components, in order (6,)."""
+        return self.weights.vector()
+
+    def _kernel(self, theta, A):
+        wp, goal, x0, via, cw, obs = self._consts
+        return _rollout_costs(A, wp, goal, x0, via, cw, obs, self.dt, self.collision_penalty,
+                              n_steps=self.n_steps, obs_kinds=self._obs_kinds, unroll=self.unroll)
+
+    def _extra_costs(self, theta):
+        if not self.user_costs:
+            return {}
+        trajs, xdots = self.trajectories(theta, return_velocities=True)
+        with np.errstate(all="ignore"):
+            return _costs.evaluate_user_costs(self.user_costs, trajs, xdots)
+
+    def trajectories(self, theta_batch, return_velocities=False):
+        """States of every rollout, for plotting.
+
+        Parameters
+        ----------
+        theta_batch : array (P, m) or (m,)
+        return_velocities : bool
+
+        Returns
+        -------
+        traj : array (P, S, T+1, d)
+            Frozen at the stop point after a collision.
+        xdot : array (P, S, T+1, d), only if ``return_velocities``
+            Applied commands (0 once stopped, and at ``T``).
+        """
+        _, A = self._thetas(theta_batch)
+        wp, goal, x0, _, _, obs = self._consts
+        xs, vs = _rollout_paths(A, wp, goal, x0, obs, self.dt, n_steps=self.n_steps, obs_kinds=self._obs_kinds)
+        if return_velocities:
+            return np.asarray(xs), np.asarray(vs)
+        return np.asarray(xs)
+
+    def __repr__(self):
+        return (f"Rollouts(S={self.n_starts}, dt={self.dt}, n_steps={self.n_steps}, "
+                f"obstacles={len(self.obstacles)}, n_via={self.via_points.shape[0]})")

@@ -1,0 +1,160 @@
+"""The GMR weights ``w_k(x)`` and velocity field ``f(x)``, paper (4)-(8); docs/method.md, section 2.2.
+
+One implementation, for NumPy and JAX alike: every function takes the array
+module ``xp`` (``numpy`` or ``jax.numpy``), as the signed distances of
+:mod:`dspolicy.improve.obstacles` do.  With ``xp = jax.numpy`` the functions
+trace into jitted, differentiated and scanned code: the fit's objectives
+(:mod:`dspolicy.learn.stable`), ``predict`` and ``simulate``
+(:mod:`dspolicy.learn.mixture`), and the rollouts of the high level
+(:mod:`dspolicy.improve.rollout`, :mod:`dspolicy.improve.impedance`).
+
+Notation (shapes): ``x`` (N, d) points; ``K`` components; the position
+marginal of component ``k`` is ``N(mu_k, S_k)`` with prior ``pi_k`` and the
+precision factor ``P_k`` (lower triangular, ``S_k^-1 = P_k^T P_k``)::
+
+    log pi_k N(x; mu_k, S_k) = log pi_k - 1/2 |P_k (x - mu_k)|^2 + log |P_k| - d/2 log 2 pi
+    w_k(x) = pi_k N(x; mu_k, S_k) / sum_i pi_i N(x; mu_i, S_i)              (6)
+    f(x)   = sum_k w_k(x) (A_k x + b_k)                                    (5), (7), (8)
+
+The weights are normalised in log space (log-sum-exp), so they stay finite
+far from the data, where every density underflows.
+
+:func:`affine_mix` evaluates ``sum_k w_k (M_k y + c_k)``, which is the field
+in any origin: ``f(x)`` with ``(y, c) = (x, b)``, or, for a model with
+``b_k = -A_k x_g``, ``sum_k w_k A_k (x - x_g)`` with ``y = x - x_g`` and no
+``c`` (the policies of the high level, without cancellation near the goal).
+The stiffness policy (60) has the same form.  ``M`` is shared by all points
+(K, n, m) -- evaluated with one matrix product -- or given per point
+(N, K, n, m) -- evaluated with broadcasting, which XLA fuses into the loop
+of a rollout scan (a batch of rollouts of different policies).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg
+import scipy.special
+
+from .._jax import jax
+
+__all__ = ["LOG_2PI", "WeightParams", "precision_factors", "weight_params", "component_log_density",
+           "log_weights", "weights", "stacked_matvec", "affine_mix", "field"]
+
+LOG_2PI = 1.8378770664093453
+
+
+class WeightParams(NamedTuple):
+    """The position marginal that defines the weights.
+
+    Attributes
+    ----------
+    log_priors : array (K,)
+        ``log pi_k`` (``-inf`` for a prior of 0: that component never has weight).
+    means : array (K, d)
+        ``mu_k``.
+    prec : array (K, d, d)
+        Lower-triangular ``P_k`` with ``S_k^-1 = P_k^T P_k``.
+    """
+
+    log_priors: object
+    means: object
+    prec: object
+
+
+def precision_factors(covariances):
+    """Lower-triangular ``P_k = chol(S_k)^-1``, so that ``S_k^-1 = P_k^T P_k``.
+
+    Parameters
+    ----------
+    covariances : array (K, d, d), symmetric positive definite
+
+    Returns
+    -------
+    ndarray (K, d, d)
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If a covariance is not positive definite.
+    """
+    L = np.linalg.cholesky(np.asarray(covariances, float))
+    eye = np.eye(L.shape[-1])
+    return np.stack([scipy.linalg.solve_triangular(Lk, eye, lower=True) for Lk in L])
+
+
+def weight_params(priors, means, covariances):
+    """:class:`WeightParams` from priors (K,), means (K, d) and covariances (K, d, d) (NumPy)."""
+    with np.errstate(divide="ignore"):
+        log_priors = np.log(np.asarray(priors, float))
+    return WeightParams(log_priors, np.asarray(means, float), precision_factors(covariances))
+
+
+def stacked_matvec(M, y, xp=np):
+    """``M_k y_n`` for every point and component -> (N, K, n).
+
+    ``M`` (K, n, m) shared by all points: one matrix product; ``M``
+    (N, K, n, m) per point: broadcasting and a reduction.
+    """
+    if M.ndim == 3:
+        K, n, m = M.shape
+        return (y @ M.reshape(K * n, m).T).reshape(y.shape[0], K, n)
+    return xp.sum(M * y[:, None, None, :], axis=-1)
+
+
+def component_log_density(x, wp, xp=np):
+    """``log pi_k + log N(x; mu_k, S_k)``, (N, d) -> (N, K)."""
+    d = x.shape[-1]
+    y = stacked_matvec(wp.prec, x, xp) - xp.einsum("kij,kj->ki", wp.prec, wp.means)[None]  # P_k (x - mu_k)
+    log_det = xp.sum(xp.log(xp.diagonal(wp.prec, axis1=1, axis2=2)), axis=1)  # log |P_k|
+    return wp.log_priors[None, :] - 0.5 * xp.sum(y * y, axis=-1) + log_det[None, :] - 0.5 * d * LOG_2PI
+
+
+def _logsumexp(a, xp):
+    if xp is np:
+        return scipy.special.logsumexp(a, axis=1, keepdims=True)
+    return jax.scipy.special.logsumexp(a, axis=1, keepdims=True)
+
+
+def log_weights(x, wp, xp=np):
+    """Normalised log weights ``log w_k(x)``, (N, d) -> (N, K)."""
+    logp = component_log_density(x, wp, xp)
+    return logp - _logsumexp(logp, xp)
+
+
+def weights(x, wp, xp=np):
+    """Mixture weights ``w_k(x)``, (N, d) -> (N, K); each row sums to 1."""
+    if wp.prec.shape[0] == 1:
+        return xp.ones((x.shape[0], 1))
+    return xp.exp(log_weights(x, wp, xp))
+
+
+def affine_mix(w, y, M, c=None, xp=np):
+    """``sum_k w_k (M_k y + c_k)`` for every point.
+
+    Parameters
+    ----------
+    w : array (N, K)
+        Weights.
+    y : array (N, m)
+    M : array (K, n, m) or (N, K, n, m)
+    c : array (K, n) or (N, K, n), or None (zeros)
+    xp : module
+
+    Returns
+    -------
+    array (N, n)
+    """
+    out = xp.sum(w[:, :, None] * stacked_matvec(M, y, xp), axis=1)
+    if c is None:
+        return out
+    return out + (w @ c if c.ndim == 2 else xp.sum(w[:, :, None] * c, axis=1))
+
+
+def field(x, wp, A, b=None, xp=np):
+    """The velocity field ``f(x) = sum_k w_k(x) (A_k x + b_k)``, (N, d) -> (N, d).
+
+    ``A`` (K, d, d) or (N, K, d, d); ``b`` (K, d), (N, K, d) or None (zeros).
+    """
+    return affine_mix(weights(x, wp, xp), x, A, b, xp)
