@@ -66,9 +66,8 @@ def _write_gif(sim, res, path):
 
 
 def run(gifs=True):
-    from dspolicy.learn import load_model
     from dspolicy.improve import build_task, preset
-
+    from dspolicy.learn import load_model
     from dspolicy.robot import PandaSim, run_ds
 
     t0 = time.perf_counter()
@@ -111,9 +110,9 @@ def run(gifs=True):
             "n_stable": sum(r["stable"] for r in rows),
         }
     # --- a new goal (Fig. 13): the bucket moved to NEW_BUCKET, the improved DS translated with it
-    from dspolicy.learn import with_goal
     from dspolicy.improve.policy import DSPolicy
     from dspolicy.improve.rollout import Rollouts
+    from dspolicy.learn import with_goal
     from dspolicy.scenes import BUCKET, PANDA_HAND_SPHERES
 
     delta = np.asarray(NEW_BUCKET) - np.asarray(BUCKET["center"])

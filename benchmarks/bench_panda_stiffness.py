@@ -64,9 +64,7 @@ def to_world(p):
 
 
 def learn(seed=0):
-    from dspolicy.improve import build_task, preset
-
-    from dspolicy.improve import ImprovementRun
+    from dspolicy.improve import ImprovementRun, build_task, preset
 
     task = build_task(preset("stiffness"))
     run = ImprovementRun(task, None, seed=seed)

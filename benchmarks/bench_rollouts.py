@@ -27,13 +27,12 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from dspolicy._jax import jax  # noqa: E402
+from dspolicy.data import make_synthetic  # noqa: E402
 from dspolicy.improve.obstacles import Sphere  # noqa: E402
 from dspolicy.improve.policy import DSPolicy  # noqa: E402
 from dspolicy.improve.rollout import DEFAULT_UNROLL, Rollouts  # noqa: E402
 from dspolicy.learn.stability import project as project_stable  # noqa: E402
-
-from dspolicy._jax import jax  # noqa: E402
-from dspolicy.data import make_synthetic  # noqa: E402
 
 DT = 0.01
 EPS = 1e-3

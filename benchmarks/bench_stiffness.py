@@ -147,10 +147,9 @@ def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, 
 
 
 def make_figures(S, history, snapshots, final, grid):
-    from dspolicy.plotting import plot_cost_curves, plot_sigma
     from matplotlib.figure import Figure
 
-    from dspolicy.plotting import save_png
+    from dspolicy.plotting import plot_cost_curves, plot_sigma, save_png
 
     os.makedirs(FIGDIR, exist_ok=True)
     ro, via, demos = S["ro"], S["via"], S["demos"]

@@ -44,10 +44,10 @@ def bench_gradient():
     """
     import scipy.optimize
     import scipy.special
-    from dspolicy.evaluate.lasa_benchmark import split_shape
 
-    from dspolicy.learn import stable
     from dspolicy._jax import jnp
+    from dspolicy.evaluate.lasa_benchmark import split_shape
+    from dspolicy.learn import stable
 
     train, _ = split_shape("Sine")
     X, Xdot = train.stacked()

@@ -42,7 +42,9 @@ def atomic_write(path, data):
     Parameters
     ----------
     path : str or os.PathLike
-        The destination; its folder must exist.
+        The destination; its folder must exist.  A symbolic link is written
+        through (its target is replaced); a device or a pipe is written to
+        directly.
     data : str or bytes
         Text is encoded as UTF-8.
 
@@ -54,7 +56,13 @@ def atomic_write(path, data):
     path = os.fspath(path)
     if isinstance(data, str):
         data = data.encode("utf-8")
-    folder, name = os.path.split(os.path.abspath(path))
+    real = os.path.realpath(path)  # through a symbolic link: replace its target, not the link
+    if os.path.exists(real) and not os.path.isfile(real):
+        # a device or a pipe (/dev/null, /dev/stdout): nothing to rename over, write through
+        with open(real, "wb") as fh:
+            fh.write(data)
+        return path
+    folder, name = os.path.split(real)
     tmp = os.path.join(folder, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     # os.open with 0o666 honours the umask, as a plain open() would
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
@@ -63,7 +71,7 @@ def atomic_write(path, data):
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, real)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -204,10 +204,10 @@ def _figure(path, model, demos, traj, title):
 
 
 def _fit_to_dir(demos, model, out, title):
-    os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
     model.fit(demos)
     seconds = time.perf_counter() - t0
+    os.makedirs(out, exist_ok=True)
     metrics_doc, traj = fit_report(model, demos)
     metrics_doc["fit_seconds"] = seconds
     metrics_doc["data"] = demos.name
@@ -279,6 +279,8 @@ def cmd_fit(args):
 def cmd_plot(args):
     model = load_model(args.model)
     demos = _load_data(args) if args.data else None
+    if demos is not None and demos.n_dims != model.n_dims_:
+        raise ValueError(f"--data {args.data} is {demos.n_dims}-D but the model {args.model} is {model.n_dims_}-D")
     traj = None
     if demos is not None and not args.no_repro:
         dt, n_steps, _ = reproduction_settings(demos)
@@ -330,14 +332,15 @@ def cmd_benchmark_lasa(args):
 def cmd_improve(args):
     doc, name = _task_doc(args)
     out = args.out or os.path.join("runs", name)
-    task = build_task(doc, fit_progress=logger.info)
-    run = ImprovementRun(task, out, optimizer=args.optimizer, exploration=args.exploration, seed=args.seed,
-                         updates=args.updates)
-    if args.resume:
-        if not run.resume():
-            logger.info("no checkpoint in %s; starting a new run", out)
-    elif os.path.exists(os.path.join(out, "checkpoint.json")):
+    # the overrides go into the config, so that they are checked with it, before the model is fitted
+    overrides = {"name": args.optimizer, "exploration": args.exploration, "seed": args.seed, "updates": args.updates}
+    doc.setdefault("optimizer", {}).update({k: v for k, v in overrides.items() if v is not None})
+    if not args.resume and os.path.exists(os.path.join(out, "checkpoint.json")):
         raise ValueError(f"{out} already holds a run; use --resume to continue it or --out for a new one")
+    task = build_task(doc, fit_progress=logger.info)
+    run = ImprovementRun(task, out)
+    if args.resume and not run.resume():
+        logger.info("no checkpoint in %s; starting a new run", out)
     s = run.settings
     print(f"improving {name}: {s['name']} ({s['exploration']} exploration), {s['updates']} updates x "
           f"{s['popsize']} rollouts, seed {s['seed']}")

@@ -58,7 +58,15 @@ from ..learn import StableDS, load_model, scaled
 from ..learn.stable import OBJECTIVES
 from ..scenes import make_bucket_demos
 from .costs import CostWeights
-from .impedance import ImpedanceRollouts, check_k_bounds, stiffness_policy
+from .impedance import (
+    DAMPING,
+    FEEDFORWARD,
+    ImpedanceRollouts,
+    check_k_bounds,
+    constant_stiffness_extra,
+    parse_forces,
+    stiffness_policy,
+)
 from .obstacles import as_tool_spheres, check_free, obstacles_from_config
 from .policy import DSPolicy
 from .rollout import Rollouts
@@ -152,13 +160,10 @@ def _check_optimizer(o):
     o["name"] = name
     if o["exploration"] not in EXPLORATION:
         raise ConfigError(f"optimizer.exploration: must be one of {list(EXPLORATION)}, got {o['exploration']!r}")
-    try:
-        popsize = int(o["popsize"])
-    except (TypeError, ValueError):
-        raise ConfigError(f"optimizer.popsize: must be an integer, got {o['popsize']!r}") from None
-    if popsize < 2:
-        raise ConfigError(f"optimizer.popsize: must be at least 2, got {popsize}")
-    o["popsize"] = popsize
+    if not _is_int(o["popsize"]):
+        raise ConfigError(f"optimizer.popsize: must be an integer, got {o['popsize']!r}")
+    if o["popsize"] < 2:
+        raise ConfigError(f"optimizer.popsize: must be at least 2, got {o['popsize']}")
     for key in ("updates", "seed"):
         if not _is_int(o[key]) or o[key] < (1 if key == "updates" else 0):
             raise ConfigError(f"optimizer.{key}: must be a {'positive' if key == 'updates' else 'non-negative'} "
@@ -196,6 +201,29 @@ def _check_impedance(imp):
         check_k_bounds(imp["k_bounds"])
     except ValueError as exc:
         raise ConfigError(f"task.impedance.k_bounds: {exc}") from None
+    if "mass" in imp and not (_is_number(imp["mass"]) and imp["mass"] > 0):
+        raise ConfigError(f"task.impedance.mass: must be a positive number (kg), got {imp['mass']!r}")
+    for key, allowed in (("damping", DAMPING), ("feedforward", FEEDFORWARD)):
+        if key in imp and imp[key] not in allowed:
+            raise ConfigError(f"task.impedance.{key}: must be one of {list(allowed)}, got {imp[key]!r}")
+
+
+def _check_impedance_geometry(imp, d):
+    """The parts of ``task.impedance`` that depend on the dimension: the force and ``k0``."""
+    if imp is None:
+        return
+    try:
+        parse_forces(imp.get("force"), d)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"task.impedance.force: {exc}") from None
+    if isinstance(imp.get("force"), (list, tuple)) and all(isinstance(v, (int, float)) for v in imp["force"]) \
+            and len(imp["force"]) != d:
+        raise ConfigError(f"task.impedance.force: has {len(imp['force'])} entries, the model is {d}-D")
+    if imp.get("k0") is not None:
+        try:
+            constant_stiffness_extra(1, d, imp["k_bounds"], imp["k0"])
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"task.impedance.k0: {exc}") from None
 
 
 def _check_task_numbers(t):
@@ -238,12 +266,18 @@ def _model_data(m):
     (in the data's units) and None, or None and the loaded model.
     """
     if m["path"] is not None:
-        model = load_model(m["path"])
+        try:
+            model = load_model(m["path"])
+        except DSPolicyError as exc:
+            raise ConfigError(f"model.path: {exc}") from None
         if not isinstance(model, StableDS):
             raise ConfigError(f"model.path: {m['path']} holds a {type(model).__name__}; a StableDS is needed")
         return None, model
     source = m["source"]
-    demos = make_bucket_demos() if source == "bucket" else load_demonstrations(source)
+    try:
+        demos = make_bucket_demos() if source == "bucket" else load_demonstrations(source)
+    except DSPolicyError as exc:
+        raise ConfigError(f"model.source: {exc}") from None
     if m["subsample"] > 1:
         demos = demos.subsample(m["subsample"])
     if m["demos"] is not None:
@@ -257,10 +291,7 @@ def _model_data(m):
 def _geometry(t, d, goal, demos):
     """Starts, test starts, via-points, obstacles and the tool model, checked against each other."""
     imp = t.get("impedance")
-    if imp is not None and imp.get("force") is not None:
-        f = imp["force"]
-        if isinstance(f, (list, tuple)) and all(isinstance(v, (int, float)) for v in f) and len(f) != d:
-            raise ConfigError(f"task.impedance.force: has {len(f)} entries, the model is {d}-D")
+    _check_impedance_geometry(imp, d)
     starts = _starts(t["starts"], d, demos, "task.starts")
     if len(starts) == 0:
         raise ConfigError("task.starts: at least one start is needed")
@@ -272,7 +303,7 @@ def _geometry(t, d, goal, demos):
     test_starts = (np.zeros((0, d)) if t["test_starts"] is None
                    else _starts(t["test_starts"], d, demos, "task.test_starts"))
     names = ([f"start {i}" for i in range(len(starts))] + [f"test start {i}" for i in range(len(test_starts))]
-             + ["the goal"])
+             + ["goal"])
     tool = None
     if t["tool_spheres"] is not None:
         try:
@@ -347,7 +378,10 @@ def _starts(spec, d, demos, field):
         high = _points(spec.get("high"), d, f"{field}.high")
         if len(low) != 1 or len(high) != 1 or np.any(high[0] <= low[0]):
             raise ConfigError(f"{field}: low and high must be single points with low < high")
-        rng = np.random.default_rng(int(spec.get("seed", 0)))
+        seed = spec.get("seed", 0)
+        if not (_is_int(seed) and seed >= 0):
+            raise ConfigError(f"{field}.seed: must be a non-negative integer, got {seed!r}")
+        rng = np.random.default_rng(int(seed))
         return rng.uniform(low[0], high[0], size=(n, d))
     if isinstance(spec, list) and any(isinstance(e, (str, dict)) for e in spec):
         parts = [_starts(e, d, demos, f"{field}[{i}]") if isinstance(e, (str, dict))

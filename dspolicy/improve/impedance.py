@@ -303,7 +303,7 @@ def _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping):
 
     def policy(xd):
         """``(f(x_d), K_P(x_d), K_D)``, each (N, d)."""
-        w = field.weights(xd, wp, jnp)
+        w = field.weights(xd, wp, jnp, fused=True)
         v = field.affine_mix(w, xd - goal, An, xp=jnp)
         raw = field.affine_mix(w, xd, THn[..., :-1], THn[..., -1], xp=jnp)  # (60): sum_k w_k [x_d; 1]^T theta_k
         k = stiffness_map(raw, kmin, kmax, jnp)

@@ -69,7 +69,10 @@ def _rho_z(x, c, xp):
 
 
 def _positive(name, value, field):
-    v = float(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: {field} must be a positive number, got {value!r}") from None
     if not np.isfinite(v) or v <= 0:
         raise ValueError(f"{name}: {field} must be a positive number, got {value!r}")
     return v

@@ -33,17 +33,29 @@ tolerance are those of :mod:`dspolicy.learn.stability`:
 ``lambda_max(A_k + A_k^T) <= -eps``, i.e. ``sym(A_k) <= -(eps/2) I`` with
 ``sym(A) = (A + A^T)/2``.
 
-Plugging in an ask/tell optimizer (samples ``xi_i = mu + sigma B s_i``)::
+Plugging in an ask/tell optimizer (samples ``xi_i = mu + sigma B s_i``), with
+the rollouts of :mod:`dspolicy.improve.rollout` (``DSPolicy.from_model(model)``
+builds the policy of a fitted model; here a two-component one from arrays):
 
-    policy = DSPolicy.from_model(model, mode="paper")
-    opt = XNES(policy.theta0, sigma0)
-    for _ in range(n_updates):
-        X = opt.ask()                                  # (popsize, m)
-        X_rep, info = policy.repair(opt.mean, X)       # stable samples
-        assert policy.is_stable(X_rep).all()
-        res = rollouts.evaluate(X_rep)
-        opt.tell(X_rep, res.total)                     # tell the *repaired* vectors
-        opt.mean = policy.project_mean(opt.mean)       # keep the mean in (41)
+>>> import numpy as np
+>>> from dspolicy.improve import DSPolicy, Rollouts
+>>> from dspolicy.optim import XNES
+>>> A = np.array([[[-1.0, 0.5], [-0.5, -1.0]], [[-2.0, 0.0], [1.0, -0.5]]])
+>>> policy = DSPolicy([0.5, 0.5], [[1.0, 1.0], [2.0, 0.0]], [np.eye(2), np.eye(2)], A, [0.0, 0.0])
+>>> rollouts = Rollouts(policy, [[3.0, 1.0]], dt=0.05, n_steps=100, via_points=[[2.0, 1.5]])
+>>> opt = XNES(policy.theta0, 0.3, popsize=8, seed=0)
+>>> for _ in range(20):
+...     X = opt.ask()                                  # (popsize, m)
+...     X_rep, info = policy.repair(opt.mean, X)       # stable samples
+...     res = rollouts.evaluate(X_rep)
+...     opt.tell(X_rep, res.total)                     # tell the *repaired* vectors
+...     opt.mean = policy.project_mean(opt.mean)       # keep the mean in (41)
+>>> A_rep = policy.to_A(X_rep)                         # every sample satisfies (41):
+>>> bool(np.linalg.eigvalsh(A_rep + np.swapaxes(A_rep, -1, -2)).max() <= -policy.eps)
+True
+>>> final = rollouts.evaluate(opt.mean)
+>>> bool(final.total[0] < rollouts.evaluate(policy.theta0).total[0])
+True
 
 The optimizer must be told the noise that was actually applied,
 ``s_i' = (sigma B)^-1 (xi_i' - mu)``; telling the repaired vectors ``xi_i'``

@@ -26,16 +26,22 @@ the policy parameters are arguments, so changing them does not recompile.
 Nothing here raises for bad parameters: a rollout that produces NaN or inf
 gets total cost ``+inf``.
 
-Use with an ask/tell optimizer (see :mod:`dspolicy.improve.policy`)::
+The loop with an ask/tell optimizer is the example of
+:mod:`dspolicy.improve.policy`.  One evaluation, with an obstacle on the way:
 
-    policy = DSPolicy.from_model(model, mode="paper")
-    ro = Rollouts(policy, starts, dt=0.01, n_steps=1000, obstacles=[Sphere(c, r)],
-                  weights=CostWeights.obstacle_task())
-    X, info = policy.repair(opt.mean, opt.ask())
-    res = ro.evaluate(X)             # res.total (P,), res.components {name: (P,)}
-    assert res.n_unstable == 0
-    opt.tell(X, res.total)
-    opt.mean = policy.project_mean(opt.mean)
+>>> import numpy as np
+>>> from dspolicy.improve import DSPolicy, Rollouts, Sphere
+>>> policy = DSPolicy([1.0], [[0.0, 0.0]], [np.eye(2)], [-np.eye(2)], [0.0, 0.0])
+>>> ro = Rollouts(policy, [[2.0, 0.0], [0.0, 2.0]], dt=0.1, n_steps=50,
+...               obstacles=[Sphere([1.0, 0.0], 0.2)])
+>>> res = ro.evaluate(policy.theta0)           # res.total (P,), res.components {name: (P,)}
+>>> res.collided.tolist()                      # the first start runs into the sphere
+[[True, False]]
+>>> round(float(res.final[0, 0, 0]), 4), res.n_unstable
+(1.181, 0)
+
+(``x_t = 2 * 0.9^t``: the step from 1.312 to 1.181 enters the sphere, whose
+surface is at 1.2, and the rollout stops where that step ended.)
 
 Performance (benchmarks/bench_rollouts.py): at the paper's size (P = 10,
 T = 1000, K = 5, d = 3) one :meth:`Rollouts.evaluate` takes about 2 ms on
@@ -126,7 +132,7 @@ def make_field(An, goal, wp):
     """``f(x) = sum_k w_k(x) A_k (x - x_g)`` for a flat batch: A (N, K, d, d), x (N, d) -> (N, d)."""
 
     def f(x):
-        return field.affine_mix(field.weights(x, wp, jnp), x - goal, An, xp=jnp)
+        return field.affine_mix(field.weights(x, wp, jnp, fused=True), x - goal, An, xp=jnp)
 
     return f
 

@@ -26,7 +26,8 @@ in any origin: ``f(x)`` with ``(y, c) = (x, b)``, or, for a model with
 The stiffness policy (60) has the same form.  ``M`` is shared by all points
 (K, n, m) -- evaluated with one matrix product -- or given per point
 (N, K, n, m) -- evaluated with broadcasting, which XLA fuses into the loop
-of a rollout scan (a batch of rollouts of different policies).
+of a rollout scan (a batch of rollouts of different policies); the rollouts
+also evaluate the weights that way (``fused=True``).
 """
 
 from __future__ import annotations
@@ -91,22 +92,26 @@ def weight_params(priors, means, covariances):
     return WeightParams(log_priors, np.asarray(means, float), precision_factors(covariances))
 
 
-def stacked_matvec(M, y, xp=np):
+def stacked_matvec(M, y, xp=np, fused=False):
     """``M_k y_n`` for every point and component -> (N, K, n).
 
-    ``M`` (K, n, m) shared by all points: one matrix product; ``M``
-    (N, K, n, m) per point: broadcasting and a reduction.
+    ``M`` (K, n, m) shared by all points: one matrix product, or, with
+    ``fused=True``, broadcasting and a reduction; ``M`` (N, K, n, m) per
+    point: broadcasting.  Broadcasting is what XLA fuses into the loop of a
+    rollout scan over a few points (a matrix product there is a separate
+    library call at every step); one matrix product is faster for many
+    points.  The two agree to round-off.
     """
-    if M.ndim == 3:
+    if M.ndim == 3 and not fused:
         K, n, m = M.shape
         return (y @ M.reshape(K * n, m).T).reshape(y.shape[0], K, n)
-    return xp.sum(M * y[:, None, None, :], axis=-1)
+    return xp.sum((M if M.ndim == 4 else M[None]) * y[:, None, None, :], axis=-1)
 
 
-def component_log_density(x, wp, xp=np):
-    """``log pi_k + log N(x; mu_k, S_k)``, (N, d) -> (N, K)."""
+def component_log_density(x, wp, xp=np, fused=False):
+    """``log pi_k + log N(x; mu_k, S_k)``, (N, d) -> (N, K); ``fused`` as in :func:`stacked_matvec`."""
     d = x.shape[-1]
-    y = stacked_matvec(wp.prec, x, xp) - xp.einsum("kij,kj->ki", wp.prec, wp.means)[None]  # P_k (x - mu_k)
+    y = stacked_matvec(wp.prec, x, xp, fused) - xp.einsum("kij,kj->ki", wp.prec, wp.means)[None]  # P_k (x - mu_k)
     log_det = xp.sum(xp.log(xp.diagonal(wp.prec, axis1=1, axis2=2)), axis=1)  # log |P_k|
     return wp.log_priors[None, :] - 0.5 * xp.sum(y * y, axis=-1) + log_det[None, :] - 0.5 * d * LOG_2PI
 
@@ -117,17 +122,17 @@ def _logsumexp(a, xp):
     return jax.scipy.special.logsumexp(a, axis=1, keepdims=True)
 
 
-def log_weights(x, wp, xp=np):
+def log_weights(x, wp, xp=np, fused=False):
     """Normalised log weights ``log w_k(x)``, (N, d) -> (N, K)."""
-    logp = component_log_density(x, wp, xp)
+    logp = component_log_density(x, wp, xp, fused)
     return logp - _logsumexp(logp, xp)
 
 
-def weights(x, wp, xp=np):
+def weights(x, wp, xp=np, fused=False):
     """Mixture weights ``w_k(x)``, (N, d) -> (N, K); each row sums to 1."""
     if wp.prec.shape[0] == 1:
         return xp.ones((x.shape[0], 1))
-    return xp.exp(log_weights(x, wp, xp))
+    return xp.exp(log_weights(x, wp, xp, fused))
 
 
 def affine_mix(w, y, M, c=None, xp=np):

@@ -237,6 +237,7 @@ class MixtureDS:
         return field.WeightParams(*(jnp.asarray(a) for a in wp)), jnp.asarray(self.A_), jnp.asarray(self.b_)
 
     def _as_points(self, X):
+        self._check_fitted()
         X = np.asarray(X, dtype=float)
         if X.ndim == 1:
             X = X[None, :]

@@ -10,7 +10,8 @@ File layout, format version 1::
       "n_dims": d, "n_components": K,
       "priors": [K], "means_x": [K][d], "covariances_x": [K][d][d],
       "A": [K][d][d], "b": [K][d], "attractor": [d],
-      "state": {"means": [K][2d], "covariances": [K][2d][2d], ...class-specific...}
+      "state": {"velocity_covariances": [K][d][d],
+                "means": [K][2d], "covariances": [K][2d][2d], ...class-specific...}
     }
 
 The DS is fully described by ``priors, means_x, covariances_x, A, b`` (the

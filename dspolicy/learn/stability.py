@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 __all__ = ["ROUNDOFF", "StabilityReport", "sym", "skew", "sym_eig_max", "tolerance", "holds", "component_holds",
-           "bias_residual", "report", "strictly_inside", "project", "A_from_chart", "chart_from_A",
+           "bias_residual", "bias_tied", "report", "strictly_inside", "project", "A_from_chart", "chart_from_A",
            "n_chart_params", "tril_from_packed", "triu1_from_packed"]
 
 #: relative round-off tolerance of the test: ``tol(A) = ROUNDOFF (1 + max |A|)``
@@ -64,9 +64,13 @@ def sym_eig_max(A):
 
 
 def tolerance(A):
-    """Round-off tolerance ``1e-9 (1 + max |A|)`` of a model's matrices, (..., K, d, d) -> (...)."""
-    with np.errstate(invalid="ignore"):
-        return ROUNDOFF * (1.0 + np.max(np.abs(np.asarray(A, float)), axis=(-3, -2, -1)))
+    """Round-off tolerance ``1e-9 (1 + max |A|)`` of a model's matrices, (..., K, d, d) -> (...).
+
+    The maximum is over the finite entries (a non-finite component fails the
+    test by itself, without changing the others' tolerance).
+    """
+    A = np.asarray(A, float)
+    return ROUNDOFF * (1.0 + np.max(np.where(np.isfinite(A), np.abs(A), 0.0), axis=(-3, -2, -1)))
 
 
 def component_holds(A, eps):
@@ -90,6 +94,11 @@ def bias_residual(A, b, goal):
     """``max_k |b_k + A_k x_g|``: A (K, d, d), b (K, d), goal (d,) -> float."""
     A, b = np.asarray(A, float), np.asarray(b, float)
     return float(np.max(np.linalg.norm(b + np.einsum("kij,j->ki", A, np.asarray(goal, float)), axis=1)))
+
+
+def bias_tied(A, b, goal):
+    """The first part of (41), ``b_k = -A_k x_g``, up to ``tol(A) (1 + |x_g|)``."""
+    return bias_residual(A, b, goal) <= float(tolerance(A)) * (1.0 + float(np.linalg.norm(np.asarray(goal, float))))
 
 
 @dataclass(frozen=True)
@@ -122,10 +131,8 @@ def report(A, b, goal, eps=0.0):
     """Evaluate both parts of (41) for a model: ``A`` (K, d, d), ``b`` (K, d), ``goal`` (d,)."""
     A = np.asarray(A, float)
     goal = np.asarray(goal, float)
-    residual = bias_residual(A, b, goal)
-    tied = residual <= tolerance(A) * (1.0 + float(np.linalg.norm(goal)))
-    return StabilityReport(float(np.max(sym_eig_max(A))), residual, float(eps),
-                           bool(holds(A, eps) and tied))
+    return StabilityReport(float(np.max(sym_eig_max(A))), bias_residual(A, b, goal), float(eps),
+                           bool(holds(A, eps) and bias_tied(A, b, goal)))
 
 
 def strictly_inside(A, eps):

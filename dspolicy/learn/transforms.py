@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import stability
+
 __all__ = ["with_goal", "scaled", "GOAL_MODES"]
 
 GOAL_MODES = ("translate", "attractor")
@@ -56,8 +58,7 @@ def with_goal(model, goal, mode="translate"):
     if mode == "translate":
         delta = goal - np.asarray(model.attractor_, float)
         return model.with_arrays(means_x=model.means_x_ + delta, b=model.b_ - A @ delta, attractor=goal)
-    tied = -np.einsum("kij,j->ki", A, np.asarray(model.attractor_, float))
-    if not np.allclose(model.b_, tied, rtol=1e-9, atol=1e-9 * (1.0 + np.max(np.abs(tied)))):
+    if not stability.bias_tied(A, model.b_, model.attractor_):
         raise ValueError("mode='attractor' needs b_k = -A_k x_g (a StableDS); use mode='translate'")
     return model.with_arrays(b=-np.einsum("kij,j->ki", A, goal), attractor=goal)
 

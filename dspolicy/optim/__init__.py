@@ -2,13 +2,18 @@
 
 Used to improve a fitted DS policy from rollout costs (the paper's Section
 IV).  All optimizers minimise, run on NumPy only, and share the contract of
-:class:`Optimizer`::
+:class:`Optimizer`:
 
-    opt = make_optimizer("xnes", x0, sigma0, seed=0, max_evals=2000)
-    while not opt.stop():
-        X = opt.ask()                        # (popsize, m)
-        opt.tell(X, [cost(x) for x in X])
-    opt.result.xbest, opt.result.fbest
+>>> import numpy as np
+>>> from dspolicy.optim import make_optimizer
+>>> def cost(x):
+...     return float(np.sum((x - 1.0) ** 2))
+>>> opt = make_optimizer("xnes", np.zeros(4), 0.5, seed=0, max_evals=3000)
+>>> while not opt.stop():
+...     X = opt.ask()                        # (popsize, m)
+...     opt.tell(X, [cost(x) for x in X])
+>>> bool(np.allclose(opt.result.xbest, 1.0, atol=1e-3)), opt.result.evals <= 3000
+(True, True)
 
 Notation
 --------

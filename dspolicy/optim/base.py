@@ -1,14 +1,17 @@
 """The ask/tell contract shared by every optimizer (pycma's ``interfaces.py``).
 
 An optimizer keeps a search distribution over ``R^m`` and is driven by a
-loop that the caller owns::
+loop that the caller owns:
 
-    opt = XNES(x0, sigma0, seed=0, max_evals=5000)
-    while not opt.stop():
-        X = opt.ask()                      # (popsize, m)
-        X = repair(X)                      # optional, e.g. a projection
-        opt.tell(X, [cost(x) for x in X])  # lower is better
-    opt.result.xbest
+>>> import numpy as np
+>>> from dspolicy.optim import PIBB
+>>> opt = PIBB(np.full(3, 2.0), 0.5, seed=0, max_evals=2000)
+>>> while not opt.stop():
+...     X = opt.ask()                      # (popsize, m)
+...     X = np.clip(X, 0.5, None)          # optional, e.g. a projection onto x >= 0.5
+...     opt.tell(X, (X ** 2).sum(axis=1))  # lower is better
+>>> np.round(opt.result.xbest, 2).tolist()
+[0.5, 0.5, 0.5]
 
 Conventions shared by all optimizers (see the subpackage docstring for the
 notation):

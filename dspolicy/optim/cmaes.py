@@ -196,6 +196,7 @@ class CMAES(Optimizer):
         value = self._as_mean(value)
         st = self.state
         self._es.mean = value.copy()
+        st.mean = value.copy()
         st.mean_set_at = np.vstack([st.mean_set_at, np.array([[st.iterations, st.pending_asks]], np.int64)])
         st.mean_set_values = np.vstack([st.mean_set_values, value[None]])
 
@@ -210,8 +211,13 @@ class CMAES(Optimizer):
 
     @property
     def covariance(self):
-        """ndarray of shape (m, m): ``sigma^2 C`` of pycma (including ``sigma_vec``)."""
-        C = np.asarray(self._es.sm.covariance_matrix, dtype=float)
+        """ndarray of shape (m, m): ``sigma^2 C`` of pycma (including ``sigma_vec``).
+
+        With ``CMA_diagonal`` pycma's sampler holds no matrix (its ``C`` is
+        the identity and the adaptation lives in ``sigma_vec``).
+        """
+        C = self._es.sm.covariance_matrix
+        C = np.diag(np.asarray(self._es.sm.variances, dtype=float)) if C is None else np.asarray(C, dtype=float)
         scale = np.ones(self.dimension) * np.asarray(getattr(self._es.sigma_vec, "scaling", 1.0), dtype=float)
         return self.sigma ** 2 * scale[:, None] * C * scale[None, :]
 
@@ -261,6 +267,7 @@ class CMAES(Optimizer):
 
     def _log(self, X, f):
         st = self.state
+        st.mean, st.sigma = self.mean, self.sigma  # pycma's, copied after every change
         st.hist_x = np.concatenate([st.hist_x, X[None]])
         st.hist_f = np.concatenate([st.hist_f, f[None]])
         st.hist_asks = np.append(st.hist_asks, np.int64(st.pending_asks))

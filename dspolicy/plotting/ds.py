@@ -25,19 +25,18 @@ Units are the data's own (unknown here), so the axes are labelled ``x1``,
 
 Example
 -------
-::
-
-    from matplotlib.figure import Figure
-    from dspolicy import StableDS, load_lasa
-    from dspolicy.plotting import plot_demonstrations, plot_streamlines, save_ds_figure
-
-    demos = load_lasa("Angle")
-    model = StableDS(5).fit(demos)
-    fig = Figure()
-    ax = fig.add_subplot()
-    plot_streamlines(ax, model, demos=demos)
-    plot_demonstrations(ax, demos)
-    save_ds_figure("angle.png", model, demos, reproductions="auto")
+>>> import os, tempfile
+>>> from matplotlib.figure import Figure
+>>> from dspolicy import GMRDS, load_lasa
+>>> from dspolicy.plotting import plot_demonstrations, plot_streamlines, save_ds_figure
+>>> demos = load_lasa("Angle").subsample(4)
+>>> model = GMRDS(4, random_state=0).fit(demos)
+>>> ax = Figure().add_subplot()
+>>> drawn = plot_streamlines(ax, model, demos=demos, resolution=30)
+>>> lines = plot_demonstrations(ax, demos)
+>>> path = save_ds_figure(os.path.join(tempfile.mkdtemp(), "angle.png"), model, demos, resolution=30)
+>>> path.stat().st_size > 0
+True
 """
 
 from __future__ import annotations

@@ -66,6 +66,10 @@ def plot_obstacles(ax, obstacles, color="0.4", alpha=0.35):
             if kind == "box":
                 h = np.asarray(doc["half_sizes"], float)
                 ax.add_patch(mpatches.Rectangle(c[:2] - h[:2], 2 * h[0], 2 * h[1], color=color, alpha=alpha))
+            elif kind == "bucket":  # the "U" cross-section: two walls and the bottom plate, the cup free
+                r, h, w, b = doc["radius"], doc["height"], doc["wall"], doc["bottom"]
+                for x0, width, height in ((c[0] - r - w, w, h), (c[0] + r, w, h), (c[0] - r - w, 2 * (r + w), b)):
+                    ax.add_patch(mpatches.Rectangle((x0, c[1]), width, height, color=color, alpha=alpha))
             else:
                 ax.add_patch(mpatches.Circle(c[:2], doc["radius"], color=color, alpha=alpha))
             continue

@@ -1,0 +1,227 @@
+"""``dspolicy fit`` and ``dspolicy plot``: the files they write, and their input errors.
+
+Commands run in-process through ``dspolicy.cli.main`` (so JAX compiles once
+per process; the fits use the shapes and settings of the session's small fits
+of tests/conftest.py).  What ``fit`` writes is recomputed here with the
+library: the model is the StableDS the options describe, ``metrics.json`` is
+``fit_report`` of the saved model, and the saved model satisfies the
+stability condition (41) judged from its ``A_k`` with numpy (docs/method.md,
+section 2.3).  One test runs the installed console script in a subprocess.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from cli_helpers import assert_input_error, assert_json_close, assert_stable_model_file, linear_ds_file, run_cli
+from matplotlib.image import imread
+
+from dspolicy.cli import main
+from dspolicy.data import load_demonstrations, make_synthetic, save_csv
+from dspolicy.evaluate import fit_report
+from dspolicy.learn import GMRDS, StableDS
+from dspolicy.learn.modelio import load_model
+
+EXAMPLE_CSV = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "demos_3d.csv")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: the settings of the session's small fits (tests/conftest.py: SMALL_K, SMALL_MAX_ITER, SMALL_EPS)
+FIT_ARGS = ["-K", "3", "--eps", "1e-2", "--max-iter", "30", "--restarts", "1"]
+
+
+@pytest.fixture(scope="module")
+def synth3_csv(tmp_path_factory, synth3_demos):
+    path = tmp_path_factory.mktemp("data") / "s3.csv"
+    save_csv(synth3_demos, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory, synth3_csv, stable_synth3):
+    """``dspolicy fit`` on the session's 3-D data (``stable_synth3`` first: its JAX compile is shared)."""
+    out = tmp_path_factory.mktemp("fit")
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        code = main(["-q", "fit", "--data", str(synth3_csv), *FIT_ARGS, "--out", str(out)])
+    assert code == 0
+    return out, stdout.getvalue()
+
+
+def assert_metrics_are_the_fit_report(out, demos, **extra):
+    metrics = json.loads((out / "metrics.json").read_text())
+    expected, _ = fit_report(load_model(out / "model.json"), demos)
+    expected.pop("fit_seconds", None)
+    assert metrics.pop("fit_seconds") > 0
+    assert metrics.pop("data") == demos.name
+    assert_json_close(metrics, json.loads(json.dumps(expected)))
+    for k, v in extra.items():
+        assert metrics[k] == v, k
+    return metrics
+
+
+def test_fit_writes_the_model_that_the_options_describe(fitted, synth3_csv):
+    out, _ = fitted
+    model = load_model(out / "model.json")
+    assert type(model) is StableDS and model.n_dims_ == 3 and model.n_components_ == 3
+    demos = load_demonstrations(str(synth3_csv))
+    ref = StableDS(3, objective="mse", eps=1e-2, min_std=0.05, n_restarts=1, max_iter=30, random_state=0).fit(demos)
+    for name in ("priors_", "means_x_", "covariances_x_", "A_", "b_", "attractor_"):
+        np.testing.assert_allclose(getattr(model, name), getattr(ref, name), rtol=1e-12, atol=1e-12, err_msg=name)
+    assert_stable_model_file(out / "model.json", eps=1e-2)
+
+
+def test_fit_metrics_are_the_fit_report_of_the_saved_model(fitted, synth3_csv):
+    out, stdout = fitted
+    demos = load_demonstrations(str(synth3_csv))
+    m = assert_metrics_are_the_fit_report(out, demos)
+    A = np.array(json.loads((out / "model.json").read_text())["A"])
+    assert m["stability"]["max_sym_eig"] == pytest.approx(max(np.linalg.eigvalsh(a + a.T).max() for a in A))
+    # the printed summary is these numbers
+    assert f"StableDS K=3 d=3: rmse {m['rmse']:.3g}, edot {m['edot']:.3g}" in stdout
+    assert f"max eig(A+A^T) {m['stability']['max_sym_eig']:.3g} (stable)" in stdout
+    assert f"wrote {out}/model.json, metrics.json, figure.png" in stdout
+
+
+def test_fit_figure_is_a_3d_ds_figure(fitted):
+    out, _ = fitted
+    path = out / "figure.png"
+    assert path.read_bytes()[:8] == PNG_MAGIC
+    assert imread(path).shape[:2] == (720, 780)  # ds_figure of a 3-D model: 6.5 x 6 inches at 120 dpi
+
+
+def test_fit_2d_gmr_baseline(capsys, tmp_path):
+    path = tmp_path / "d2.csv"
+    save_csv(make_synthetic(n_demos=3, n_steps=60, d=2, seed=3), path)
+    code, stdout, _ = run_cli(capsys, "-q", "fit", "--data", path, "--model", "gmr", "-K", "2",
+                              "--out", tmp_path / "gmr")
+    assert code == 0
+    assert stdout.startswith("GMRDS K=2 d=2:")
+    model = load_model(tmp_path / "gmr" / "model.json")
+    ref = GMRDS(2, random_state=0).fit(load_demonstrations(str(path)))
+    assert type(model) is GMRDS
+    np.testing.assert_allclose(model.means_x_, ref.means_x_, rtol=1e-12)
+    np.testing.assert_allclose(model.A_, ref.A_, rtol=1e-12)
+
+
+@pytest.mark.slow  # a 1-D fit: a JAX compile of its own
+def test_fit_1d_data_writes_a_time_series_figure(capsys, tmp_path):
+    path = tmp_path / "d1.csv"
+    save_csv(make_synthetic(n_demos=3, n_steps=60, d=1, seed=1), path)
+    code, _, stderr = run_cli(capsys, "-q", "fit", "--data", path, *FIT_ARGS, "--out", tmp_path / "one")
+    assert code == 0, stderr
+    assert load_model(tmp_path / "one" / "model.json").n_dims_ == 1
+    assert imread(tmp_path / "one" / "figure.png").shape[:2] == (408, 720)  # one panel: 6 x 3.4 inches
+
+
+def test_outlier_demo_is_warned_by_name(capsys, tmp_path):
+    demos = make_synthetic(n_demos=3, n_steps=20, d=2, seed=1)
+    pos = np.array(demos.positions)
+    pos[2] += np.array([3.0, 0.0])  # demo 2 ends far from the others
+    path = tmp_path / "outlier.csv"
+    rows = ["demo,t,x1,x2"]
+    for i in range(pos.shape[0]):
+        for j in range(pos.shape[1]):
+            rows.append(f"{i},{0.01 * j:.2f},{pos[i, j, 0]:.6f},{pos[i, j, 1]:.6f}")
+    path.write_text("\n".join(rows) + "\n")
+    # the warning comes while loading the data; -K 99 then stops the command before any fitting
+    code, _, stderr = run_cli(capsys, "-q", "fit", "--data", path, "-K", "99", "--out", tmp_path / "o")
+    assert code == 2
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in stderr  # -q keeps warnings and errors
+    assert lines[0].startswith("dspolicy: warning: demo 2 ends")
+    assert lines[1].startswith("dspolicy: error:") and "more components" in lines[1]
+
+
+def _bad_inputs(tmp_path):
+    nan_csv = tmp_path / "nan.csv"
+    nan_csv.write_text("demo,t,x1,x2\n0,0,1,1\n0,0.1,nan,1\n0,0.2,0,0\n")
+    short_csv = tmp_path / "short.csv"
+    short_csv.write_text("demo,t,x1\n0,0,1\n0,0.1,0.5\n")
+    mixed = tmp_path / "mixed.npz"
+    np.savez(mixed, positions=np.zeros((2, 5, 2)), velocities=np.zeros((2, 5, 3)), dt=0.1)
+    still_csv = tmp_path / "still.csv"
+    still_csv.write_text("demo,t,x1,dx1\n0,0,1,0\n0,0.1,1,0\n0,0.2,1,0\n0,0.3,1,0\n")
+    bad_csv = tmp_path / "bad.csv"
+    bad_csv.write_text("demo,t,x1\n0,0,1\n0,abc,0.5\n0,0.2,0\n")
+    tiny = tmp_path / "tiny.csv"
+    tiny.write_text("demo,t,x1\n" + "".join(f"0,{0.1 * i:.1f},{1 - 0.2 * i:.1f}\n" for i in range(4)))
+    return [
+        (["fit", "--data", nan_csv], "nan"),
+        (["fit", "--data", short_csv], "only 2 samples"),
+        (["fit", "--data", mixed], "shape"),
+        (["fit", "--data", still_csv], "zero"),
+        (["fit", "--data", tiny, "-K", "9"], "more components"),
+        (["fit", "--data", "lasa:NoSuchShape"], "NoSuchShape"),
+        (["fit", "--data", bad_csv], "line 3"),
+        (["fit", "--data", tmp_path / "missing.csv"], "missing.csv"),
+    ]
+
+
+def test_fit_bad_input_exits_2_with_one_line(capsys, tmp_path):
+    for args, needle in _bad_inputs(tmp_path):
+        assert_input_error(capsys, [*args, "--out", tmp_path / "out"], needle)
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())  # nothing written
+
+
+@pytest.mark.slow  # the shipped example's own shapes: a JAX compile of its own
+def test_fit_the_shipped_example(capsys, tmp_path):
+    code, _, stderr = run_cli(capsys, "-q", "fit", "--data", EXAMPLE_CSV, "-K", "2", "--max-iter", "40",
+                              "--restarts", "1", "--out", tmp_path)
+    assert code == 0, stderr
+    assert_stable_model_file(tmp_path / "model.json", eps=1e-3)
+    assert_metrics_are_the_fit_report(tmp_path, load_demonstrations(EXAMPLE_CSV), n_components=2, n_dims=3)
+
+
+# --------------------------------------------------------------------------
+# plot
+# --------------------------------------------------------------------------
+
+
+def test_plot_writes_png(fitted, synth3_csv, capsys, tmp_path):
+    out_dir, _ = fitted
+    out = tmp_path / "plot.png"
+    code, stdout, _ = run_cli(capsys, "plot", out_dir / "model.json", "--data", synth3_csv, "--out", out)
+    assert code == 0 and stdout.strip() == f"wrote {out}"
+    assert out.read_bytes()[:8] == PNG_MAGIC and imread(out).shape[:2] == (720, 780)
+    # without --out: next to the model
+    model = tmp_path / "m.json"
+    shutil.copy(out_dir / "model.json", model)
+    code, stdout, _ = run_cli(capsys, "plot", model, "--data", synth3_csv, "--no-repro")
+    assert code == 0 and stdout.strip() == f"wrote {tmp_path / 'm.png'}"
+    assert imread(tmp_path / "m.png").shape[:2] == (720, 780)
+
+
+def test_plot_bad_input_exits_2_with_one_line(capsys, tmp_path):
+    corrupt = tmp_path / "corrupt.json"
+    corrupt.write_text('{"format": "dspolicy-model", "format_version": 1, "cla')
+    future = tmp_path / "future.json"
+    future.write_text(json.dumps({"format": "dspolicy-model", "format_version": 99}))
+    one_d = linear_ds_file(tmp_path / "m1.json", 1, [0.0])
+    for args, needle in [
+        (["plot", corrupt], "corrupt"),
+        (["plot", future], "format_version"),
+        (["plot", tmp_path / "missing.json"], "no such"),
+        (["plot", one_d], "nothing to draw"),
+    ]:
+        assert_input_error(capsys, args, needle)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["corrupt.json", "future.json", "m1.json"]
+
+
+@pytest.mark.slow  # a fresh interpreter importing JAX
+@pytest.mark.skipif(shutil.which("dspolicy") is None and not os.path.exists(
+    os.path.join(os.path.dirname(sys.executable), "dspolicy")), reason="console script not installed")
+def test_console_script_error_has_no_traceback(tmp_path):
+    exe = shutil.which("dspolicy") or os.path.join(os.path.dirname(sys.executable), "dspolicy")
+    proc = subprocess.run([exe, "fit", "--data", "lasa:Nope", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]  # one line
+    assert proc.stderr.startswith("dspolicy: error: unknown LASA shape 'Nope'")
+    assert "Traceback" not in proc.stderr
