@@ -59,6 +59,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from dspolicy._io import atomic_write  # noqa: E402
 from dspolicy.optim import CMAES, XNES  # noqa: E402
 
 FUNCTIONS = {1: "sphere", 2: "ellipsoid", 8: "Rosenbrock", 10: "rotated ellipsoid", 15: "rotated Rastrigin"}
@@ -292,10 +293,7 @@ if __name__ == "__main__":
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     result = run(quick="--quick" in sys.argv)
     print(markdown(result))
-    os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     path = os.path.join(HERE, "results", "coco.json")
-    with open(path, "w", encoding="utf-8") as fh:
-        # inf ERTs are written as the JSON extension Infinity (Python's json reads it back)
-        json.dump({"benchmark": "coco", **result}, fh, indent=1, default=_json_default)
-        fh.write("\n")
+    # inf ERTs are written as the JSON extension Infinity (Python's json reads it back)
+    atomic_write(path, json.dumps({"benchmark": "coco", **result}, indent=1, default=_json_default) + "\n")
     print(f"wrote {os.path.relpath(path)}")

@@ -20,7 +20,6 @@ the run stayed within the limits (``stable``).
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -148,9 +147,9 @@ def run(gifs=True):
 
 if __name__ == "__main__":
     res = run(gifs="--no-gifs" not in sys.argv)
-    os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
-    with open(os.path.join(HERE, "results", "panda_bucket.json"), "w") as fh:
-        json.dump(res, fh, indent=1)
+    from dspolicy._io import write_json
+
+    write_json(os.path.join(HERE, "results", "panda_bucket.json"), res)
     for k, v in res["models"].items():
         print(k, {kk: vv for kk, vv in v.items() if kk != "runs"})
     print("new goal", {kk: vv for kk, vv in res["new_goal"].items() if kk != "runs"})

@@ -33,7 +33,6 @@ tracking RMS, contacts (none in the empty scene), the real-time factor.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -199,9 +198,9 @@ def run(figures=True):
 
 def main():
     out = run(figures="--no-figures" not in sys.argv)
-    os.makedirs(os.path.dirname(RESULT), exist_ok=True)
-    with open(RESULT, "w", encoding="utf-8") as fh:
-        json.dump(out, fh, indent=1)
+    from dspolicy._io import write_json
+
+    write_json(RESULT, out)
     print(f"wrote {os.path.relpath(RESULT, ROOT)}")
     return 0
 

@@ -83,7 +83,7 @@ if __name__ == "__main__":
     doc = run()
     print(json.dumps(doc, indent=1))
     out = os.path.join(HERE, "results", "robot.json")
-    os.makedirs(os.path.dirname(out), exist_ok=True)
-    with open(out, "w") as fh:
-        json.dump(doc, fh, indent=1)
+    from dspolicy._io import write_json
+
+    write_json(out, doc)
     print("wrote", out)

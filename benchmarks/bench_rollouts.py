@@ -16,7 +16,6 @@ xNES with stability-preserving repair) timed end to end, JIT compile included.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -27,6 +26,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from dspolicy._io import write_json  # noqa: E402
 from dspolicy._jax import jax  # noqa: E402
 from dspolicy.data import make_synthetic  # noqa: E402
 from dspolicy.improve.obstacles import Sphere  # noqa: E402
@@ -346,9 +346,5 @@ if __name__ == "__main__":
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     result = run(quick="--quick" in sys.argv)
     _print(result)
-    os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
-    path = os.path.join(HERE, "results", "rollouts.json")
-    with open(path, "w", encoding="utf-8") as fh:
-        json.dump({"benchmark": "rollouts", **result}, fh, indent=1)
-        fh.write("\n")
+    path = write_json(os.path.join(HERE, "results", "rollouts.json"), {"benchmark": "rollouts", **result})
     print(f"wrote {os.path.relpath(path)}")

@@ -222,18 +222,6 @@ def make_figures(S, history, snapshots, final, grid):
     return [os.path.relpath(p, ROOT) for p in paths]
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return float(x) if np.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
-
-
 def full():
     """Seed 0 with figures, seeds 1-4, and the force-window variant (what ``make bench`` reports)."""
     out = run()
@@ -251,14 +239,15 @@ def full():
     out["force_window_0_3s"] = {k: w[k] for k in ("learned", "rollouts_to_success", "unstable",
                                                  "learned_stiffness_thirds", "learned_stiffness_first_last")}
     out["force_window_0_3s"]["stiffness_profile_y_every_500ms"] = w["stiffness_profile_y_every_500ms"]
-    return _jsonable(out)
+    return out
 
 
 def main(argv=None):
     out = full()
-    os.makedirs(os.path.dirname(RESULT), exist_ok=True)
-    with open(RESULT, "w", encoding="utf-8") as fh:
-        json.dump(out, fh, indent=1)
+    from dspolicy._io import to_json, write_json
+
+    write_json(RESULT, out)
+    out = to_json(out)
     brief = {k: v for k, v in out.items() if k != "history"}
     print(json.dumps(brief, indent=1))
     return 0

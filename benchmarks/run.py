@@ -10,7 +10,6 @@ that numbers from a shared, noisy machine stay comparable.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -25,13 +24,11 @@ RESULTS = os.path.join(HERE, "results")
 
 
 def _write(name, doc):
-    os.makedirs(RESULTS, exist_ok=True)
+    from dspolicy._io import write_json
+
     doc = {"benchmark": name, "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                                           "platform": platform.platform()}, **doc}
-    path = os.path.join(RESULTS, f"{name}.json")
-    with open(path, "w", encoding="utf-8") as fh:
-        json.dump(doc, fh, indent=1)
-        fh.write("\n")
+    path = write_json(os.path.join(RESULTS, f"{name}.json"), doc)
     print(f"wrote {os.path.relpath(path)}")
     return doc
 

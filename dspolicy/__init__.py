@@ -1,11 +1,14 @@
 """dspolicy: stable dynamical-system policies from demonstrations, improved by xNES.
 
 The maths is in ``docs/method.md``; the package follows it, from the data to
-the robot.  Each subpackage imports only the ones above it in this table
-(a test checks it):
+the robot.  The table is in layers: a subpackage imports only subpackages
+of the layers above its own, never one beside it (``learn`` and ``optim``,
+``evaluate`` and ``scenes``, ``improve`` and ``robot`` share a layer), and
+never the top-level ``dspolicy``; tests/test_layout.py checks it:
 
 ==============================  ==============================================
-``dspolicy.exceptions``         input errors (``ValueError`` subclasses)
+``dspolicy.exceptions``         input errors (``ValueError`` subclasses),
+                                ``NotFittedError``
 ``dspolicy._io``                atomic file writes, the JSON codec
 ``dspolicy._jax``               JAX in 64-bit mode
 ``dspolicy.data``               demonstrations: the container, LASA, CSV,
@@ -47,7 +50,7 @@ All public functions take and return NumPy arrays; JAX is used inside, in
 """
 
 from .data import Demonstrations, load_lasa
-from .exceptions import DataError, DSPolicyError, ModelFileError, OutlierDemoWarning
+from .exceptions import DataError, DSPolicyError, ModelFileError, NotFittedError, OutlierDemoWarning
 from .learn import GMRDS, StabilityReport, StableDS, load_model, with_goal
 
 __version__ = "0.1.0"
@@ -63,6 +66,7 @@ __all__ = [
     "DSPolicyError",
     "DataError",
     "ModelFileError",
+    "NotFittedError",
     "OutlierDemoWarning",
     "__version__",
 ]

@@ -42,9 +42,9 @@ def atomic_write(path, data):
     Parameters
     ----------
     path : str or os.PathLike
-        The destination; its folder must exist.  A symbolic link is written
-        through (its target is replaced); a device or a pipe is written to
-        directly.
+        The destination; missing folders are created.  A symbolic link is
+        written through (its target is replaced); a device or a pipe is
+        written to directly.
     data : str or bytes
         Text is encoded as UTF-8.
 
@@ -64,8 +64,12 @@ def atomic_write(path, data):
         return path
     folder, name = os.path.split(real)
     tmp = os.path.join(folder, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    # os.open with 0o666 honours the umask, as a plain open() would
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        # os.open with 0o666 honours the umask, as a plain open() would
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    except OSError as exc:
+        raise OSError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

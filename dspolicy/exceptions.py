@@ -18,5 +18,14 @@ class ModelFileError(DSPolicyError):
     """A model file that is corrupt, truncated, or of an unknown version."""
 
 
+class NotFittedError(RuntimeError, AttributeError):
+    """A model used before ``fit`` (or ``from_arrays``/``load_model``).
+
+    Not an input error: it is a :class:`RuntimeError`, and also an
+    :class:`AttributeError`, so that ``hasattr(model, "means_")`` is False
+    on an unfitted model, as scikit-learn's estimator checks expect.
+    """
+
+
 class OutlierDemoWarning(UserWarning):
     """A demonstration ends far from where the others end."""

@@ -130,10 +130,20 @@ def test_atomic_write_interrupt_cleans_up(tmp_path, monkeypatch):
     assert _listing(tmp_path) == []
 
 
-def test_atomic_write_missing_folder(tmp_path):
-    with pytest.raises(FileNotFoundError):
-        atomic_write(tmp_path / "no" / "such" / "file.txt", "x")
-    assert _listing(tmp_path) == []
+def test_atomic_write_creates_missing_folders(tmp_path):
+    target = tmp_path / "no" / "such" / "file.txt"
+    assert atomic_write(target, "x") == str(target)
+    assert target.read_text() == "x"
+    assert (_listing(tmp_path), _listing(tmp_path / "no"), _listing(target.parent)) == (["no"], ["such"], ["file.txt"])
+
+
+def test_atomic_write_under_a_file_names_the_path(tmp_path):
+    (tmp_path / "plain").write_text("keep")
+    target = tmp_path / "plain" / "file.txt"
+    with pytest.raises(OSError, match=f"cannot write {target}"):
+        atomic_write(target, "x")
+    assert (tmp_path / "plain").read_text() == "keep"
+    assert _listing(tmp_path) == ["plain"]
 
 
 @pytest.mark.parametrize("mask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])

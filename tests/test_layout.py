@@ -40,8 +40,8 @@ DEFERRED = {
     "dspolicy.optim.cmaes": {"cma": "pycma imports matplotlib"},
 }
 
-MAX_FILE_LINES = 620
-MAX_CLASS_LINES = 350
+MAX_FILE_LINES = 600
+MAX_CLASS_LINES = 320
 
 
 def _modules():
@@ -112,7 +112,7 @@ def test_every_module_is_in_a_layer():
 
 
 def test_no_import_cycles():
-    graph = {m: {n for n, _, _ in IMPORTS[m] if n in MODULES and n != m and n != "dspolicy"} for m in MODULES}
+    graph = {m: {n for n, _, _ in IMPORTS[m] if n in MODULES and n != m} for m in MODULES}
     state, stack, cycles = {}, [], []
 
     def visit(m):

@@ -10,7 +10,8 @@ runs the loop and keeps the books.
 ``obstacles``               spheres, boxes, cylinders, buckets (signed
                             distances, NumPy and JAX), tool spheres
 ``costs``                   the named cost terms (14), (61)-(62)
-``rollout``                 batched, compiled rollouts; the base shared with
+``rollout``                 batched, compiled rollouts, and ``RolloutBase``,
+                            the part shared with the impedance rollouts
 ``impedance``               variable-impedance rollouts and the stiffness
                             policy (50)-(60), (63)
 ``config``                  task configs: schema, validation, ``Task``

@@ -27,11 +27,11 @@ def parse_entries(spec):
     for item in [s.strip() for s in str(spec).split(",") if s.strip()]:
         opt, _, mode = item.partition("-")
         if opt not in OPTIMIZERS or mode not in ("",) + EXPLORATION:
-            raise ConfigError(f"--optimizers: unknown entry {item!r}; use {list(OPTIMIZERS)}, "
+            raise ConfigError(f"optimizers: unknown entry {item!r}; use {list(OPTIMIZERS)}, "
                               f"optionally with -paper or -chart")
         entries.append((item, opt, mode or None))
     if not entries:
-        raise ConfigError("--optimizers: give at least one optimizer")
+        raise ConfigError("optimizers: give at least one optimizer")
     return entries
 
 
@@ -71,7 +71,7 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
         ``{"rollouts": [...], "cost": [...]}``).
     """
     if not (isinstance(seeds, int) and seeds >= 1):
-        raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+        raise ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
     summary, curves, unstable_total = {}, {}, 0
     for label, opt, mode in entries:
         per_seed, finals, curve = [], [], []

@@ -63,6 +63,7 @@ from .impedance import (
     FEEDFORWARD,
     ImpedanceRollouts,
     check_k_bounds,
+    check_step,
     constant_stiffness_extra,
     parse_forces,
     stiffness_policy,
@@ -229,6 +230,12 @@ def _check_impedance_geometry(imp, d):
 def _check_task_numbers(t):
     if not (_is_number(t["dt"]) and t["dt"] > 0):
         raise ConfigError(f"task.dt: must be a positive number, got {t['dt']!r}")
+    imp = t.get("impedance")
+    if imp is not None:
+        try:
+            check_step(t["dt"], check_k_bounds(imp["k_bounds"])[1], imp.get("mass", 1.0))
+        except ValueError as exc:
+            raise ConfigError(f"task.dt: {exc}") from None
     if not (_is_int(t["n_steps"]) and t["n_steps"] >= 1):
         raise ConfigError(f"task.n_steps: must be a positive integer, got {t['n_steps']!r}")
     succ = t["success"]

@@ -104,10 +104,10 @@ from ..learn import field
 from . import costs as _costs
 from .costs import COMPONENTS, CostWeights
 from .policy import DSPolicy
-from .rollout import RolloutBase, flatten_batch, make_field, pack
+from .rollout import RolloutBase, flatten_batch, make_field, pack_outcomes
 
 __all__ = ["ImpedanceRollouts", "stiffness_policy", "stiffness_map", "check_k_bounds", "n_stiffness_params",
-           "constant_stiffness_extra", "IMPEDANCE_COMPONENTS", "DAMPING", "FORCE_TYPES"]
+           "constant_stiffness_extra", "check_step", "IMPEDANCE_COMPONENTS", "DAMPING", "FORCE_TYPES"]
 
 #: cost components reported by :class:`ImpedanceRollouts`, in order
 IMPEDANCE_COMPONENTS = COMPONENTS + ("stiffness",)
@@ -120,6 +120,20 @@ MAX_OMEGA_DT = 0.5
 
 
 # --- parameters --------------------------------------------------------------------------
+
+def check_step(dt, k_max, mass):
+    """ValueError unless the explicit integrator is stable at the stiffest gain.
+
+    The point mass ``m`` on a spring ``K_max`` oscillates at ``omega =
+    sqrt(K_max / m)``; the semi-implicit Euler step of :class:`ImpedanceRollouts`
+    needs ``dt omega <= MAX_OMEGA_DT`` (0.5, well inside its stability limit 2)
+    to follow it accurately.
+    """
+    if dt * np.sqrt(k_max / mass) > MAX_OMEGA_DT:
+        raise ValueError(f"dt = {dt} is too large for K_max = {k_max} and m = {mass}: "
+                         f"need dt sqrt(K_max/m) <= {MAX_OMEGA_DT}, i.e. dt <= "
+                         f"{MAX_OMEGA_DT / np.sqrt(k_max / mass):.3g}")
+
 
 def check_k_bounds(k_bounds):
     """``(K_min, K_max)`` as floats; ValueError unless ``0 < K_min <= K_max < inf``."""
@@ -342,7 +356,7 @@ def _step_fn(policy, F, dt, mass, ff, via):
 @partial(jax.jit, static_argnames=("n_steps", "force_kinds", "unit_damping", "ff"))
 def _impedance_costs(A, TH, wp, goal, x0, via, cw, force_params, dt, kmin, kmax, mass, *,
                      n_steps, force_kinds, unit_damping, ff):
-    """Raw components (7) and outcomes, packed by :func:`~dspolicy.improve.rollout.pack`."""
+    """Raw components (7) and outcomes, packed by :func:`~dspolicy.improve.rollout.pack_outcomes`."""
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
     x, policy, f = _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping)
     N = x.shape[0]
@@ -362,7 +376,7 @@ def _impedance_costs(A, TH, wp, goal, x0, via, cw, force_params, dt, kmin, kmax,
     raw = jnp.concatenate([_costs.stack_components(goal, xT, vmin, sums[:3], dt, jnp.zeros(N)),
                            (sums[3] * dt)[None]])  # (7, N): the six of COMPONENTS and "stiffness"
     never = jnp.zeros(N, dtype=bool)
-    return pack(raw, cw, xT, vmin, never, jnp.full(N, -1), P, S)
+    return pack_outcomes(raw, cw, xT, vmin, never, jnp.full(N, -1), P, S)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "force_kinds", "unit_damping", "ff"))
@@ -419,7 +433,13 @@ class ImpedanceRollouts(RolloutBase):
     ------
     ValueError
         Bad bounds, damping, force (naming the field), shapes, or a ``dt``
-        with ``dt sqrt(K_max/m) > 0.5``.
+        with ``dt sqrt(K_max/m) > 0.5`` (:func:`check_step`).
+
+    Notes
+    -----
+    :meth:`evaluate` returns a :class:`~dspolicy.improve.rollout.RolloutResult`
+    whose ``components`` are :data:`IMPEDANCE_COMPONENTS` (``"stiffness"``
+    added); its ``collided`` is all False (the point mass meets no obstacle).
     """
 
     components = IMPEDANCE_COMPONENTS
@@ -448,9 +468,7 @@ class ImpedanceRollouts(RolloutBase):
             raise ValueError(f"feedforward must be one of {FEEDFORWARD}, got {feedforward!r}")
         self.feedforward = feedforward
         super().__init__(policy, starts, dt, n_steps, via_points)
-        if self.dt * np.sqrt(self.k_bounds[1] / mass) > MAX_OMEGA_DT:
-            raise ValueError(f"dt = {self.dt} is too large for K_max = {self.k_bounds[1]} and m = {mass}: "
-                             f"need dt sqrt(K_max/m) <= {MAX_OMEGA_DT}")
+        check_step(self.dt, self.k_bounds[1], mass)
         self.force = force
         self._force_kinds, force_params = parse_forces(force, d)
         if weights is None:
@@ -484,14 +502,6 @@ class ImpedanceRollouts(RolloutBase):
         kmin, kmax = self.k_bounds
         return _impedance_costs(A, self._stiffness(theta), wp, goal, x0, via, cw, forces, self.dt, kmin, kmax,
                                 self.mass, **self._static())
-
-    def evaluate(self, theta_batch):
-        """Roll out every policy from every start; a :class:`~dspolicy.improve.rollout.RolloutResult`.
-
-        ``components`` has :data:`IMPEDANCE_COMPONENTS` (``"stiffness"`` added);
-        ``collided`` is all False.
-        """
-        return super().evaluate(theta_batch)
 
     def _paths(self, theta_batch):
         theta, A = self._thetas(theta_batch)

@@ -137,7 +137,7 @@ def make_field(An, goal, wp):
     return f
 
 
-def pack(raw, cw, x_final, vmin, collided, cstep, P, S):
+def pack_outcomes(raw, cw, x_final, vmin, collided, cstep, P, S):
     """The kernels' one output array (one device-to-host copy), (P, S, n + 4 + d + n_via).
 
     ``raw`` (n, N) raw components, ``cw`` (n,) their weights; the total is
@@ -152,8 +152,8 @@ def pack(raw, cw, x_final, vmin, collided, cstep, P, S):
     return packed.reshape(P, S, -1)
 
 
-def unpack(packed, n, d):
-    """The dict of numpy arrays in :func:`pack`'s output, ``n`` components in dimension ``d``."""
+def unpack_outcomes(packed, n, d):
+    """The dict of numpy arrays in :func:`pack_outcomes`'s output, ``n`` components in dimension ``d``."""
     return {
         "raw": np.moveaxis(packed[..., :n], -1, 0),  # (n, P, S)
         "total": packed[..., n],
@@ -194,7 +194,7 @@ class RolloutBase:
 
     Subclasses set :attr:`components` (the names of the raw cost components
     in kernel order), :meth:`weight_vector` and :meth:`_kernel`, which
-    returns :func:`pack`'s output for ``A`` (P, K, d, d) and ``theta`` (P, m).
+    returns :func:`pack_outcomes`'s output for ``A`` (P, K, d, d) and ``theta`` (P, m).
     """
 
     components = COMPONENTS
@@ -254,7 +254,7 @@ class RolloutBase:
         RolloutResult
         """
         theta, A = self._thetas(theta_batch)
-        return self._result(unpack(np.asarray(self._kernel(theta, A)), len(self.components), self.policy.d),
+        return self._result(unpack_outcomes(np.asarray(self._kernel(theta, A)), len(self.components), self.policy.d),
                             theta, A)
 
     def _extra_costs(self, theta):
@@ -338,7 +338,7 @@ def _make_collide_segment(obs_kinds, obs_params):
 
 @partial(jax.jit, static_argnames=("n_steps", "obs_kinds", "unroll"))
 def _rollout_costs(A, wp, goal, x0, via, cw, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
-    """Batched rollouts and their raw cost components, packed by :func:`pack`.
+    """Batched rollouts and their raw cost components, packed by :func:`pack_outcomes`.
 
     Shapes: A (P, K, d, d), x0 (S, d), goal (d,), wp the fixed weights,
     obs_params tuple of 1-D arrays, via (n_via, d), cw (6,).
@@ -382,7 +382,7 @@ def _rollout_costs(A, wp, goal, x0, via, cw, obs_params, dt, penalty, *, n_steps
     cstep = jnp.where(collided, sums[3].astype(jnp.int64), -1)
     raw = _costs.stack_components(goal, x, vmin, sums[:3], dt,
                                   _costs.collision_component(collided, cstep, n_steps, penalty))  # (6, N)
-    return pack(raw, cw, x, vmin, collided, cstep, P, S)
+    return pack_outcomes(raw, cw, x, vmin, collided, cstep, P, S)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "obs_kinds"))

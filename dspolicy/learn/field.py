@@ -25,9 +25,9 @@ in any origin: ``f(x)`` with ``(y, c) = (x, b)``, or, for a model with
 ``c`` (the policies of the high level, without cancellation near the goal).
 The stiffness policy (60) has the same form.  ``M`` is shared by all points
 (K, n, m) -- evaluated with one matrix product -- or given per point
-(N, K, n, m) -- evaluated with broadcasting, which XLA fuses into the loop
-of a rollout scan (a batch of rollouts of different policies); the rollouts
-also evaluate the weights that way (``fused=True``).
+(N, K, n, m) -- the matrices mixed first, with broadcasting, which XLA fuses
+into the loop of a rollout scan (a batch of rollouts of different
+policies); the rollouts also evaluate the weights that way (``fused=True``).
 """
 
 from __future__ import annotations
@@ -57,11 +57,18 @@ class WeightParams(NamedTuple):
         ``mu_k``.
     prec : array (K, d, d)
         Lower-triangular ``P_k`` with ``S_k^-1 = P_k^T P_k``.
+    c : array (K,) or None
+        ``log pi_k + log |P_k|``, precomputed for the loop kernel
+        (``fused=True``); filled in by :func:`weight_params`.
+    prec_mu : array (K, d) or None
+        ``P_k mu_k``, likewise.
     """
 
     log_priors: object
     means: object
     prec: object
+    c: object = None
+    prec_mu: object = None
 
 
 def precision_factors(covariances):
@@ -86,32 +93,31 @@ def precision_factors(covariances):
 
 
 def weight_params(priors, means, covariances):
-    """:class:`WeightParams` from priors (K,), means (K, d) and covariances (K, d, d) (NumPy)."""
+    """:class:`WeightParams` from priors (K,), means (K, d) and covariances (K, d, d) (NumPy), all fields."""
+    means = np.asarray(means, float)
+    prec = precision_factors(covariances)
     with np.errstate(divide="ignore"):
         log_priors = np.log(np.asarray(priors, float))
-    return WeightParams(log_priors, np.asarray(means, float), precision_factors(covariances))
+        c = log_priors + np.sum(np.log(np.diagonal(prec, axis1=1, axis2=2)), axis=1)
+    return WeightParams(log_priors, means, prec, c, np.einsum("kij,kj->ki", prec, means))
 
 
-def stacked_matvec(M, y, xp=np, fused=False):
+def stacked_matvec(M, y, xp=np):
     """``M_k y_n`` for every point and component -> (N, K, n).
 
-    ``M`` (K, n, m) shared by all points: one matrix product, or, with
-    ``fused=True``, broadcasting and a reduction; ``M`` (N, K, n, m) per
-    point: broadcasting.  Broadcasting is what XLA fuses into the loop of a
-    rollout scan over a few points (a matrix product there is a separate
-    library call at every step); one matrix product is faster for many
-    points.  The two agree to round-off.
+    ``M`` (K, n, m) shared by all points: one matrix product; ``M``
+    (N, K, n, m) per point: broadcasting and a reduction.
     """
-    if M.ndim == 3 and not fused:
+    if M.ndim == 3:
         K, n, m = M.shape
         return (y @ M.reshape(K * n, m).T).reshape(y.shape[0], K, n)
-    return xp.sum((M if M.ndim == 4 else M[None]) * y[:, None, None, :], axis=-1)
+    return xp.sum(M * y[:, None, None, :], axis=-1)
 
 
-def component_log_density(x, wp, xp=np, fused=False):
-    """``log pi_k + log N(x; mu_k, S_k)``, (N, d) -> (N, K); ``fused`` as in :func:`stacked_matvec`."""
+def component_log_density(x, wp, xp=np):
+    """``log pi_k + log N(x; mu_k, S_k)``, (N, d) -> (N, K)."""
     d = x.shape[-1]
-    y = stacked_matvec(wp.prec, x, xp, fused) - xp.einsum("kij,kj->ki", wp.prec, wp.means)[None]  # P_k (x - mu_k)
+    y = stacked_matvec(wp.prec, x, xp) - xp.einsum("kij,kj->ki", wp.prec, wp.means)[None]  # P_k (x - mu_k)
     log_det = xp.sum(xp.log(xp.diagonal(wp.prec, axis1=1, axis2=2)), axis=1)  # log |P_k|
     return wp.log_priors[None, :] - 0.5 * xp.sum(y * y, axis=-1) + log_det[None, :] - 0.5 * d * LOG_2PI
 
@@ -122,17 +128,34 @@ def _logsumexp(a, xp):
     return jax.scipy.special.logsumexp(a, axis=1, keepdims=True)
 
 
-def log_weights(x, wp, xp=np, fused=False):
+def log_weights(x, wp, xp=np):
     """Normalised log weights ``log w_k(x)``, (N, d) -> (N, K)."""
-    logp = component_log_density(x, wp, xp, fused)
+    logp = component_log_density(x, wp, xp)
     return logp - _logsumexp(logp, xp)
 
 
 def weights(x, wp, xp=np, fused=False):
-    """Mixture weights ``w_k(x)``, (N, d) -> (N, K); each row sums to 1."""
+    """Mixture weights ``w_k(x)``, (N, d) -> (N, K); each row sums to 1.
+
+    ``fused=False``: ``exp(log_weights)``, one matrix product for all
+    points.  ``fused=True``: the kernel for a compiled loop over a few points
+    (a rollout scan), written with broadcasting and reductions only, which
+    XLA fuses into the loop (a matrix product there is a separate library
+    call at every step): ``c_k - 1/2 |P_k x - P_k mu_k|^2`` with the
+    precomputed ``c`` and ``prec_mu`` of :class:`WeightParams`, normalised by
+    its largest entry.  Both are the log-sum-exp normalisation of the same
+    densities (the ``-d/2 log 2 pi`` cancels) and agree to round-off.
+    """
     if wp.prec.shape[0] == 1:
         return xp.ones((x.shape[0], 1))
-    return xp.exp(log_weights(x, wp, xp, fused))
+    if not fused:
+        return xp.exp(log_weights(x, wp, xp))
+    if wp.c is None or wp.prec_mu is None:
+        raise ValueError("weights(fused=True) needs WeightParams.c and .prec_mu (use weight_params)")
+    z = xp.sum(wp.prec[None] * x[:, None, None, :], axis=-1) - wp.prec_mu  # P_k x - P_k mu_k, (N, K, d)
+    logp = wp.c - 0.5 * xp.sum(z * z, axis=-1)
+    w = xp.exp(logp - xp.max(logp, axis=1, keepdims=True))
+    return w / xp.sum(w, axis=1, keepdims=True)
 
 
 def affine_mix(w, y, M, c=None, xp=np):
@@ -150,8 +173,18 @@ def affine_mix(w, y, M, c=None, xp=np):
     Returns
     -------
     array (N, n)
+
+    Notes
+    -----
+    Shared ``M``: ``sum_k w_k (M_k y)``, the products first (one matrix
+    product for all points).  Per-point ``M``: ``(sum_k w_k M_k) y``, the
+    matrices mixed first, with broadcasting only (the form XLA fuses into a
+    rollout scan).  The two orders agree to round-off.
     """
-    out = xp.sum(w[:, :, None] * stacked_matvec(M, y, xp), axis=1)
+    if M.ndim == 3:
+        out = xp.sum(w[:, :, None] * stacked_matvec(M, y, xp), axis=1)
+    else:
+        out = xp.sum(xp.sum(w[:, :, None, None] * M, axis=1) * y[:, None, :], axis=-1)
     if c is None:
         return out
     return out + (w @ c if c.ndim == 2 else xp.sum(w[:, :, None] * c, axis=1))

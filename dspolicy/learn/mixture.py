@@ -28,7 +28,7 @@ from functools import partial
 import numpy as np
 
 from .._jax import jax, jnp
-from ..exceptions import DataError, ModelFileError
+from ..exceptions import DataError, ModelFileError, NotFittedError
 from . import field, modelio, stability
 from .fitdata import as_fit_data, resolve_n_components, rms_radius
 from .gmm import GMM
@@ -228,7 +228,7 @@ class MixtureDS:
 
     def _check_fitted(self):
         if not hasattr(self, "A_"):
-            raise RuntimeError(f"this {type(self).__name__} is not fitted yet; call fit() first")
+            raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit() first")
 
     def kernel_params(self):
         """The model as JAX arrays for :mod:`dspolicy.learn.field`: ``(WeightParams, A, b)``."""

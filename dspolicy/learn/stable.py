@@ -213,11 +213,19 @@ def _initial_params(z, zdot, K, eps, min_std, objective, seed):
     }
     if objective == "likelihood":
         A_s = stability.A_from_chart(L, N, eps)
-        resid = zdot[:, None, :] - np.einsum("kij,nj->nki", A_s, z)
-        Q = np.einsum("nk,nki,nkj->kij", Wn, resid, resid) / (Wn.sum(0)[:, None, None] + 1e-12)
-        Q += (4 * CHOL_FLOOR) ** 2 * np.eye(d)
+        Q = _residual_covariances(Wn, A_s, z, zdot) + (4 * CHOL_FLOOR) ** 2 * np.eye(d)
         params["R"] = _packed_from_cov(Q, CHOL_FLOOR)
     return {k: np.asarray(v, float) for k, v in params.items()}
+
+
+def _residual_covariances(w, A, z, zdot):
+    """Weighted covariance of each component's residual ``zdot - A_k z``.
+
+    ``w`` (n, K) responsibilities, ``A`` (K, d, d), ``z, zdot`` (n, d);
+    returns (K, d, d): ``sum_n w_nk r_nk r_nk^T / sum_n w_nk``.
+    """
+    resid = zdot[:, None, :] - np.einsum("kij,nj->nki", A, z)
+    return np.einsum("nk,nki,nkj->kij", w, resid, resid) / (w.sum(0)[:, None, None] + 1e-12)
 
 
 def _neighbourhood(starts, X, radii=(0.05, 0.1)):
@@ -428,9 +436,7 @@ class StableDS(MixtureDS):
         if prec_Q is None:  # mse, rmse: residual covariance of each component
             w = np.asarray(_weights_jit(jnp.asarray(z), field.WeightParams(*(jnp.asarray(a) for a in
                                                                               (log_priors, mu, prec_S)))))
-            resid = zdot[:, None, :] - np.einsum("kij,nj->nki", A, z)
-            Q = np.einsum("nk,nki,nkj->kij", w, resid, resid) / (w.sum(0)[:, None, None] + 1e-12)
-            Q += CHOL_FLOOR**2 * np.eye(d)
+            Q = _residual_covariances(w, A, z, zdot) + CHOL_FLOOR**2 * np.eye(d)
         else:
             Q_inv = np.linalg.inv(prec_Q)
             Q = Q_inv @ np.swapaxes(Q_inv, 1, 2)

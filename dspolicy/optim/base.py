@@ -28,8 +28,12 @@ notation):
   each mapped to its threshold (empty when the run should go on).
 * The whole state is one dataclass, :attr:`Optimizer.state` (static
   settings -- seed, popsize, options -- and the dynamic distribution and
-  counters); :meth:`Optimizer.get_state` returns a copy, the random
-  generator's state included, and :meth:`Optimizer.set_state` restores it
+  counters).  It is the optimizer's own: read it, never write it (use
+  ``opt.mean = ...`` and :meth:`Optimizer.set_state`).  The live state's
+  ``rng_state`` is left empty, since the generator holds it;
+  :meth:`Optimizer.get_state` returns a copy with ``rng_state`` (and, for
+  CMA-ES, pycma's mean and step size) filled in, and
+  :meth:`Optimizer.set_state` restores it
   exactly: an optimizer restored from a state (or from a file written by
   :meth:`Optimizer.save`, :mod:`dspolicy.optim.state`) produces bit-identical
   ``ask`` outputs to one that was never interrupted.
@@ -157,6 +161,31 @@ def _parse_common(opts):
         opts["stds"] = [float(v) for v in stds]
 
 
+def _parse_options(cls, options, m):
+    """The common and ``cls``'s algorithm options with their defaults, checked, for dimension ``m``."""
+    allowed = {**COMMON_OPTIONS, **cls.algorithm_options}
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise TypeError(f"{cls.__name__} got unknown option(s) {unknown}; valid options: {sorted(allowed)}")
+    opts = {**allowed, **options}
+    _parse_common(opts)
+    cls._check_algorithm_options(opts)
+    stds = opts["stds"]
+    if stds is not None and len(stds) != m:
+        raise ValueError(f"stds must have shape ({m},), got ({len(stds)},)")
+    return opts
+
+
+def initial_stds(opts, m):
+    """The ``stds`` option as an array (m,) (ones when not given).
+
+    ``stds`` multiplies ``sigma0`` per coordinate, as pycma's ``CMA_stds``:
+    use it when the coordinates have different scales (e.g. the motion
+    ``A_k`` and the stiffness parameters).
+    """
+    return np.ones(m) if opts["stds"] is None else np.asarray(opts["stds"], dtype=float)
+
+
 class Optimizer(abc.ABC):
     """Base class of the ask/tell optimizers (pycma-style interface).
 
@@ -218,8 +247,7 @@ class Optimizer(abc.ABC):
         if seed is None:
             seed = int(np.random.SeedSequence().entropy)
         seed = _check_int("seed", seed, 0)
-        opts = self._parse_options(options)
-        self._check_stds_length(opts, m)
+        opts = _parse_options(type(self), options, m)
         self._rng = np.random.default_rng(seed)
         common = dict(seed=seed, popsize=popsize, options=opts, mean=x0.copy(), sigma=sigma0, evals=0,
                       iterations=0, xbest=None, fbest=math.inf, best_iteration=0, fhist=np.zeros(0), rng_state={})
@@ -229,25 +257,8 @@ class Optimizer(abc.ABC):
     # --- options -------------------------------------------------------------
 
     @classmethod
-    def _parse_options(cls, options):
-        allowed = {**COMMON_OPTIONS, **cls.algorithm_options}
-        unknown = sorted(set(options) - set(allowed))
-        if unknown:
-            raise TypeError(f"{cls.__name__} got unknown option(s) {unknown}; valid options: {sorted(allowed)}")
-        opts = {**allowed, **options}
-        _parse_common(opts)
-        cls._check_algorithm_options(opts)
-        return opts
-
-    @classmethod
     def _check_algorithm_options(cls, opts):
         """Validate (and normalise in place) the algorithm-specific options."""
-
-    @staticmethod
-    def _check_stds_length(opts, m):
-        stds = opts["stds"]
-        if stds is not None and len(stds) != m:
-            raise ValueError(f"stds must have shape ({m},), got ({len(stds)},)")
 
     @property
     def options(self):
@@ -272,16 +283,6 @@ class Optimizer(abc.ABC):
     def dimension(self):
         """int: the search-space dimension ``m``."""
         return int(self.state.mean.size)
-
-    @staticmethod
-    def _stds(opts, m):
-        """The ``stds`` option as an array (m,) (ones when not given).
-
-        ``stds`` multiplies ``sigma0`` per coordinate, as pycma's
-        ``CMA_stds``: use it when the coordinates have different scales (e.g.
-        the motion ``A_k`` and the stiffness parameters).
-        """
-        return np.ones(m) if opts["stds"] is None else np.asarray(opts["stds"], dtype=float)
 
     def _as_mean(self, value):
         """``value`` as a finite mean vector of shape (m,), for the ``mean`` setters."""
@@ -450,8 +451,8 @@ class Optimizer(abc.ABC):
         _state.validate_common(state)
         try:
             allowed = {**COMMON_OPTIONS, **self.algorithm_options}
-            state.options = self._parse_options({k: v for k, v in state.options.items() if k in allowed})
-            self._check_stds_length(state.options, state.mean.size)
+            state.options = _parse_options(type(self), {k: v for k, v in state.options.items() if k in allowed},
+                                           state.mean.size)
         except (TypeError, ValueError) as exc:
             raise OptimizerStateError(f"invalid options in state: {exc}") from exc
         _state.normalize_common(state)

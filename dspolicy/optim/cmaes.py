@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._io import to_json
-from .base import Optimizer
+from .base import Optimizer, initial_stds
 from .state import OptimizerState, OptimizerStateError
 
 logger = logging.getLogger(__name__)
@@ -163,7 +163,7 @@ class CMAES(Optimizer):
         inopts = {
             "tolx": 0, "tolfun": 0, "tolfunhist": 0, "ftarget": -np.inf,
             **opts["cma_options"],
-            **({} if opts["stds"] is None else {"CMA_stds": self._stds(opts, len(x0))}),
+            **({} if opts["stds"] is None else {"CMA_stds": initial_stds(opts, len(x0))}),
             "popsize": popsize,
             "seed": np.nan,
             "randn": randn,

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Optimizer
+from .base import Optimizer, initial_stds
 from .state import OptimizerState, OptimizerStateError
 
 logger = logging.getLogger(__name__)
@@ -163,7 +163,7 @@ class PIBB(Optimizer):
         opts["diag_only"] = bool(opts["diag_only"])
 
     def _init_algorithm(self, x0, sigma0, opts, popsize):
-        cov = sigma0 ** 2 * np.diag(self._stds(opts, x0.size) ** 2)
+        cov = sigma0 ** 2 * np.diag(initial_stds(opts, x0.size) ** 2)
         return {"covariance": cov, "sigma": _largest_std(cov)}
 
     @property
@@ -202,7 +202,7 @@ class PIBB(Optimizer):
         # with per-coordinate scales, the relative floor acts in the scaled coordinates
         # S^-1 C S^-1 (S = diag(stds)); an isotropic floor would lift the small-scale
         # coordinates to the large ones' level after one update
-        s = self._stds(o, self.dimension)
+        s = initial_stds(o, self.dimension)
         Cs = self._eig_floor(C / np.outer(s, s), o["covar_min_relative"], 0.0)
         C = Cs * np.outer(s, s)
         return self._eig_floor(C, 0.0, o["sigma_min"] ** 2) if o["sigma_min"] > 0 else C

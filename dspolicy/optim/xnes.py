@@ -67,7 +67,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Optimizer
+from .base import Optimizer, initial_stds
 from .state import OptimizerState, OptimizerStateError
 
 logger = logging.getLogger(__name__)
@@ -217,7 +217,7 @@ class XNES(Optimizer):
 
     def _init_algorithm(self, x0, sigma0, opts, popsize):
         # stds: B0 = diag(stds) / g and sigma0 * g with g the geometric mean, so that det(B0) = 1
-        stds = self._stds(opts, x0.size)
+        stds = initial_stds(opts, x0.size)
         g = float(np.exp(np.mean(np.log(stds))))
         return {"sigma": float(sigma0) * g, "B": np.diag(stds / g), "pending_x": None, "pending_s": None}
 

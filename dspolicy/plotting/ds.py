@@ -416,7 +416,7 @@ def plot_reproductions(ax, trajectories, *, label="reproductions", goal=None, to
     goal : array (d,), optional
     tol : float, optional
         With both, each trajectory is cut after it first comes within
-        ``tol`` of ``goal`` (:func:`dspolicy.metrics.trim_at_arrival`).
+        ``tol`` of ``goal`` (:func:`dspolicy.evaluate.metrics.trim_at_arrival`).
     **style
         ``ax.plot`` keyword arguments; defaults ``color="k", linewidth=1.5``.
 

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from support import linear_ds_file  # noqa: F401  (re-exported for the CLI tests)
 
 from dspolicy.cli import main
 
@@ -37,21 +38,6 @@ def assert_stable_model_file(path, eps):
         assert np.linalg.eigvalsh(A_k + A_k.T).max() <= -eps + 1e-9
         np.testing.assert_allclose(b_k + A_k @ g, 0.0, atol=1e-9 * (1 + np.abs(b_k).max()))
     return doc
-
-
-def linear_ds_file(path, d, goal, rate=3.0):
-    """A one-component GMRDS file, xdot = -rate (x - goal)."""
-    A = -rate * np.eye(d)
-    doc = {
-        "format": "dspolicy-model", "format_version": 1, "class": "GMRDS", "params": {},
-        "n_dims": d, "n_components": 1, "priors": [1.0],
-        "means_x": [list(goal)], "covariances_x": [np.eye(d).tolist()],
-        "A": [A.tolist()], "b": [(-A @ np.asarray(goal)).tolist()], "attractor": list(goal),
-        "state": {"means": [[0.0] * (2 * d)], "covariances": [np.eye(2 * d).tolist()]},
-    }
-    with open(path, "w") as fh:
-        json.dump(doc, fh)
-    return str(path)
 
 
 def require_robot():

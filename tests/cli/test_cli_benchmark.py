@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from cli_helpers import assert_input_error, run_cli
 
@@ -30,7 +31,12 @@ def test_benchmark_lasa_json_and_markdown(capsys, tmp_path):
     row = doc["shapes"]["Sine"]
     assert row["K"] == 10
     assert row["max_sym_eig"] <= -1e-3 + 1e-12
-    assert row["rmse_test"] > 0 and row["dtwd_train"] > 0
+    # the field predicts the demonstrated velocities far better than xdot = 0 does; the
+    # zero field's error is the mean over points of the RMS speed, computed here from the data
+    for part, demos in zip(("train", "test"), lasa_benchmark.split_shape("Sine")):
+        v = demos.velocities.reshape(-1, 2)
+        zero_field = np.mean(np.sqrt(np.mean(v**2, axis=1)))
+        assert row[f"rmse_{part}"] < 0.4 * zero_field, (part, row[f"rmse_{part}"], zero_field)
     # one shape: the summary is its row
     summary = doc["summary"]
     assert summary["n_shapes"] == 1

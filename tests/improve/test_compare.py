@@ -37,7 +37,7 @@ def test_quartiles():
 
 @pytest.mark.parametrize("seeds", [0, -1, 2.0, "3"])
 def test_bad_seeds(seeds):
-    with pytest.raises(ConfigError, match="--seeds"):
+    with pytest.raises(ConfigError, match="seeds: must be an integer >= 1"):
         compare(None, parse_entries("xnes"), seeds)
 
 

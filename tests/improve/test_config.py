@@ -304,3 +304,17 @@ def test_load_config_toml_json_and_errors(tmp_path, no_fit):
     with pytest.raises(ConfigError, match="cannot parse"):
         load_config(tmp_path / "bad.json")
 
+
+
+def test_a_step_too_large_for_the_stiffest_gain_names_task_dt(no_fit):
+    # the point mass on the stiffest spring oscillates at omega = sqrt(K_max / m); the
+    # integrator needs dt omega <= 0.5, here 0.01 * sqrt(10000 / 1) = 1
+    doc = preset("stiffness")
+    doc["task"]["dt"] = 0.01
+    doc["task"]["impedance"].update(k_bounds=[100.0, 10000.0], mass=1.0)
+    _fails(doc, "task.dt: dt = 0.01 is too large for K_max = 10000.0", no_fit)
+    # four times the mass halves omega: dt omega = 0.5 is accepted and the fit is reached
+    doc["task"]["impedance"]["mass"] = 4.0
+    with pytest.raises(FitReached):
+        build_task(doc)
+    assert len(no_fit) == 1

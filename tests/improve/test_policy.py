@@ -88,22 +88,21 @@ def test_chart_from_A_inverts_to_A_for_stable_matrices():
     np.testing.assert_allclose(pol.to_A(theta)[0], A, atol=1e-10)
 
 
-def test_from_model_uses_model_eps_and_projects_unstable_A():
+def test_from_model_uses_the_model_eps_and_projects_onto_a_larger_one():
     rng = np.random.default_rng(3)
     K, d = 2, 2
-    A = rng.standard_normal((K, d, d)) + 0.5 * np.eye(d)  # unstable
-    model = StableDS(K, eps=0.05)
-    model.priors_ = np.full(K, 0.5)
-    model.means_x_ = rng.standard_normal((K, d))
-    model.covariances_x_ = np.stack([np.eye(d)] * K)
-    model.A_, model.attractor_ = A, np.ones(d)
-    model.b_ = -A @ np.ones(d)
-    model.eps_ = 0.05
-    assert not oracle_stable(A[None], 0.05)[0]
+    A = random_stable_A(rng, K, d, 0.05, margin=0.05, scale=0.1)  # lambda_max(A + A^T) near -0.15
+    model = StableDS.from_arrays(np.full(K, 0.5), rng.standard_normal((K, d)), np.stack([np.eye(d)] * K), A,
+                                 np.ones(d), eps=0.05)
     pol = DSPolicy.from_model(model)
     assert pol.eps == 0.05
-    assert oracle_stable(pol.to_A(pol.theta0), 0.05)[0]
-    assert DSPolicy.from_model(model, eps=0.2).eps == 0.2
+    np.testing.assert_array_equal(pol.A0, A)  # feasible: kept bit for bit
+    # a larger margin than the model's: every component is moved onto it
+    assert np.all(lam_max(A) > -0.2)
+    strict = DSPolicy.from_model(model, eps=0.2)
+    assert strict.eps == 0.2
+    assert oracle_stable(strict.to_A(strict.theta0), 0.2)[0]
+    np.testing.assert_allclose(skew(strict.A0), skew(A), atol=1e-15)
 
 
 def test_from_model_of_a_gmrds_projects_it_and_defaults_eps():
@@ -297,8 +296,12 @@ def test_repair_keeps_every_sample_stable(case):
     np.testing.assert_allclose(skew(D_rep), skew(D), rtol=0, atol=1e-12 * scale)
     # the symmetric part is scaled by eta
     np.testing.assert_allclose(sym(D_rep), eta[..., None, None] * sym(D), rtol=0, atol=1e-12 * scale)
-    # eta is the largest feasible one: a shaped component sits on the boundary
+    # eta is the largest feasible one: a component left alone (eta = 1) was stable as sampled,
+    # and a shaped component sits on the boundary
     shaped = eta < 1
+    lam_sampled = lam_max(paper_A(X, K, d))
+    assert np.all(lam_sampled[~shaped] <= -eps + 1e-9 * scale)
+    assert np.all(lam_sampled[shaped] > -eps)
     if np.any(shaped):
         lam = lam_max(paper_A(R, K, d))[shaped]
         M = -(sym(A_mean) + 0.5 * eps * np.eye(d))

@@ -21,7 +21,7 @@ from dspolicy.improve.costs import COMPONENTS, CostWeights, reference_costs
 from dspolicy.improve.impedance import IMPEDANCE_COMPONENTS, ImpedanceRollouts, stiffness_policy
 from dspolicy.improve.obstacles import Box, Bucket, Cylinder, Sphere, tool_sdf
 from dspolicy.improve.policy import DSPolicy
-from dspolicy.improve.rollout import Rollouts, flatten_batch, pack, unpack
+from dspolicy.improve.rollout import Rollouts, flatten_batch, pack_outcomes, unpack_outcomes
 
 T = 200
 DT = 0.01
@@ -180,7 +180,7 @@ def test_pack_unpack_round_trip_and_the_total():
     vmin = rng.random((P * S, 1))
     collided = np.array([False, True, False, False, True, False])
     cstep = np.where(collided, 7, -1)
-    out = unpack(np.asarray(pack(raw, cw, x_final, vmin, collided, cstep, P, S)), n, d)
+    out = unpack_outcomes(np.asarray(pack_outcomes(raw, cw, x_final, vmin, collided, cstep, P, S)), n, d)
     np.testing.assert_array_equal(out["raw"], raw.reshape(n, P, S))
     np.testing.assert_array_equal(out["final"], x_final.reshape(P, S, d))
     np.testing.assert_array_equal(out["via_min"], vmin.reshape(P, S, 1))

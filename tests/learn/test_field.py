@@ -22,8 +22,6 @@ _field_nob_j = jax.jit(lambda x, wp, A: field.field(x, wp, A, None, jnp))
 _mix_j = jax.jit(lambda w, y, M, c: field.affine_mix(w, y, M, c, jnp))
 _mix_noc_j = jax.jit(lambda w, y, M: field.affine_mix(w, y, M, None, jnp))
 _matvec_j = jax.jit(lambda M, y: field.stacked_matvec(M, y, jnp))
-_fused_matvec_j = jax.jit(lambda M, y: field.stacked_matvec(M, y, jnp, fused=True))
-_fused_log_density_j = jax.jit(lambda x, wp: field.component_log_density(x, wp, jnp, fused=True))
 _fused_weights_j = jax.jit(lambda x, wp: field.weights(x, wp, jnp, fused=True))
 
 #: the sizes shared by most tests (one compile per function)
@@ -198,25 +196,20 @@ def test_stacked_matvec_shared_and_per_point(xp):
 
 
 @pytest.mark.parametrize("xp", ["numpy", "jax"])
-def test_fused_evaluation_agrees_with_the_matrix_product(model, xp):
-    # fused=True broadcasts a shared M instead of one matrix product (the rollouts' form)
-    M = np.random.default_rng(7).normal(size=(K, 4, D))
+def test_fused_weights_agree_with_the_log_sum_exp_ones_and_scipy(model, xp):
+    # fused=True (the rollouts' loop kernel: precomputed c_k, P_k mu_k, max-normalised) against the
+    # log-sum-exp weights, and both against scipy's densities
     x, wp = model["x"], model["wp"]
     if xp == "numpy":
-        pairs = [(field.stacked_matvec(M, x, fused=True), field.stacked_matvec(M, x)),
-                 (field.component_log_density(x, wp, fused=True), field.component_log_density(x, wp)),
-                 (field.log_weights(x, wp, fused=True), field.log_weights(x, wp)),
-                 (field.weights(x, wp, fused=True), field.weights(x, wp))]
+        fused, plain = field.weights(x, wp, fused=True), field.weights(x, wp)
     else:
         xj, wpj = jnp.asarray(x), as_jax(wp)
-        pairs = [(_fused_matvec_j(jnp.asarray(M), xj), _matvec_j(jnp.asarray(M), xj)),
-                 (_fused_log_density_j(xj, wpj), _log_density_j(xj, wpj)),
-                 (_fused_weights_j(xj, wpj), _weights_j(xj, wpj))]
-    for i, (fused, plain) in enumerate(pairs):
-        np.testing.assert_allclose(np.asarray(fused), np.asarray(plain), rtol=1e-13, atol=1e-14, strict=True,
-                                   err_msg=str(i))
-    expected = np.array([[M[k] @ x[n] for k in range(K)] for n in range(N)])
-    np.testing.assert_allclose(np.asarray(pairs[0][0]), expected, rtol=1e-13, atol=1e-14)
+        fused, plain = np.asarray(_fused_weights_j(xj, wpj)), np.asarray(_weights_j(xj, wpj))
+    logp = scipy_log_density(x, model["priors"], model["means"], model["covs"])
+    ref = np.exp(logp - logp.max(axis=1, keepdims=True))
+    ref /= ref.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(fused, plain, rtol=1e-13, atol=1e-15, strict=True)
+    np.testing.assert_allclose(fused, ref, rtol=1e-10, atol=1e-14)
 
 
 @pytest.mark.parametrize("xp", ["numpy", "jax"])

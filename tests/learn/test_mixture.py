@@ -11,7 +11,7 @@ from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 from sklearn.base import clone
 
-from dspolicy import GMRDS, StableDS
+from dspolicy import GMRDS, NotFittedError, StableDS
 from dspolicy.evaluate.metrics import rmse
 from dspolicy.learn import mixture
 from dspolicy.learn.fitdata import rms_radius
@@ -294,8 +294,12 @@ def test_predict_bad_points(two_equal):
 def test_unfitted_model_raises():
     for call in (lambda m: m.check_stability(), lambda m: m.means_, lambda m: m.covariances_,
                  lambda m: m.kernel_params()):
-        with pytest.raises(RuntimeError, match="not fitted"):
+        with pytest.raises(NotFittedError, match="not fitted"):
             call(GMRDS())
+    # an AttributeError too, so hasattr tells fitted from unfitted models (as scikit-learn checks)
+    assert not hasattr(GMRDS(), "means_") and not hasattr(StableDS(), "covariances_")
+    fitted = GMRDS.from_arrays([1.0], [[0.0, 0.0]], [np.eye(2)], [-np.eye(2)], [0.0, 0.0], b=[[0.0, 0.0]])
+    assert hasattr(fitted, "means_")
 
 
 @pytest.mark.parametrize("method", ["predict", "weights", "simulate"])

@@ -27,6 +27,8 @@ try:
 except ImportError as exc:  # gymnasium-robotics (the Panda model) missing
     pytest.skip(f"dspolicy.robot unavailable: {exc}", allow_module_level=True)
 
+from support import linear_ds_file  # noqa: E402
+
 from dspolicy.scenes import BUCKET  # noqa: E402
 
 X0 = np.array([0.5, 0.0, 0.45])  # above the bucket
@@ -37,21 +39,6 @@ RATE = 3.0
 @pytest.fixture(scope="module")
 def sim_bucket():
     return PandaSim("bucket")
-
-
-def linear_ds_file(path, d, goal, rate=RATE):
-    """A one-component GMRDS file, xdot = -rate (x - goal)."""
-    A = -rate * np.eye(d)
-    doc = {
-        "format": "dspolicy-model", "format_version": 1, "class": "GMRDS", "params": {},
-        "n_dims": d, "n_components": 1, "priors": [1.0],
-        "means_x": [list(goal)], "covariances_x": [np.eye(d).tolist()],
-        "A": [A.tolist()], "b": [(-A @ np.asarray(goal)).tolist()], "attractor": list(goal),
-        "state": {"means": [[0.0] * (2 * d)], "covariances": [np.eye(2 * d).tolist()]},
-    }
-    with open(path, "w") as fh:
-        json.dump(doc, fh)
-    return str(path)
 
 
 @pytest.fixture(scope="module")
