@@ -34,7 +34,8 @@ Protocol
 * targets ``f - f_opt <= 1e-2`` and ``<= 1e-8``.  ERT (Hansen et al., COCO)
   = (evaluations summed over all runs, each counted until it first reached the
   target, or its whole budget if it never did) / (number of runs that reached
-  it); ``inf`` if none did.  Evaluations are counted one by one, so a target
+  it); ``inf`` if none did (``null`` in the JSON, like a ratio that cannot
+  be formed).  Evaluations are counted one by one, so a target
   reached by the 3rd member of a population costs 3 evaluations of it.
 
     python benchmarks/bench_coco.py            # prints tables, writes benchmarks/results/coco.json
@@ -44,7 +45,6 @@ Protocol
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import multiprocessing
 import os
@@ -59,7 +59,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from dspolicy._io import atomic_write  # noqa: E402
+from dspolicy._io import write_json  # noqa: E402
 from dspolicy.optim import CMAES, XNES  # noqa: E402
 
 FUNCTIONS = {1: "sphere", 2: "ellipsoid", 8: "Rosenbrock", 10: "rotated ellipsoid", 15: "rotated Rastrigin"}
@@ -255,7 +255,8 @@ def run(quick=False, workers=None):
 # --- output -------------------------------------------------------------------------------
 
 def _fmt_ert(x):
-    return "inf" if not math.isfinite(x) else f"{x:.0f}"
+    """An ERT for the tables: ``inf`` (or ``None``, as read back from the JSON) when never reached."""
+    return "inf" if x is None or not math.isfinite(x) else f"{x:.0f}"
 
 
 def markdown(result):
@@ -283,17 +284,9 @@ def markdown(result):
     return "\n".join(out)
 
 
-def _json_default(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(type(x))
-
-
 if __name__ == "__main__":
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     result = run(quick="--quick" in sys.argv)
     print(markdown(result))
-    path = os.path.join(HERE, "results", "coco.json")
-    # inf ERTs are written as the JSON extension Infinity (Python's json reads it back)
-    atomic_write(path, json.dumps({"benchmark": "coco", **result}, indent=1, default=_json_default) + "\n")
+    path = write_json(os.path.join(HERE, "results", "coco.json"), {"benchmark": "coco", **result})
     print(f"wrote {os.path.relpath(path)}")

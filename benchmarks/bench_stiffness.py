@@ -243,11 +243,10 @@ def full():
 
 
 def main(argv=None):
-    out = full()
     from dspolicy._io import to_json, write_json
 
+    out = to_json(full())
     write_json(RESULT, out)
-    out = to_json(out)
     brief = {k: v for k, v in out.items() if k != "history"}
     print(json.dumps(brief, indent=1))
     return 0

@@ -69,7 +69,9 @@ def atomic_write(path, data):
         # os.open with 0o666 honours the umask, as a plain open() would
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     except OSError as exc:
-        raise OSError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
+        # name the destination, and the folder that failed (not the temporary file)
+        culprit = os.fspath(path) if exc.filename in (None, tmp) else exc.filename
+        raise OSError(exc.errno, f"cannot write {path}: {exc.strerror}", culprit) from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

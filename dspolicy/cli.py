@@ -207,7 +207,6 @@ def _fit_to_dir(demos, model, out, title):
     t0 = time.perf_counter()
     model.fit(demos)
     seconds = time.perf_counter() - t0
-    os.makedirs(out, exist_ok=True)
     metrics_doc, traj = fit_report(model, demos)
     metrics_doc["fit_seconds"] = seconds
     metrics_doc["data"] = demos.name
@@ -448,7 +447,6 @@ def cmd_simulate(args):
         "stable": all(r["stable"] for r in runs),
         "runs": runs,
     }
-    os.makedirs(args.out, exist_ok=True)
     write_json(os.path.join(args.out, "result.json"), result)
     if args.render:
         from .robot.render import render_run

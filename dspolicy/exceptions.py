@@ -22,8 +22,8 @@ class NotFittedError(RuntimeError, AttributeError):
     """A model used before ``fit`` (or ``from_arrays``/``load_model``).
 
     Not an input error: it is a :class:`RuntimeError`, and also an
-    :class:`AttributeError`, so that ``hasattr(model, "means_")`` is False
-    on an unfitted model, as scikit-learn's estimator checks expect.
+    :class:`AttributeError` (as scikit-learn's ``NotFittedError`` is), so
+    that ``hasattr(model, "means_")`` is False on an unfitted model.
     """
 
 

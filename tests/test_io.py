@@ -140,8 +140,9 @@ def test_atomic_write_creates_missing_folders(tmp_path):
 def test_atomic_write_under_a_file_names_the_path(tmp_path):
     (tmp_path / "plain").write_text("keep")
     target = tmp_path / "plain" / "file.txt"
-    with pytest.raises(OSError, match=f"cannot write {target}"):
+    with pytest.raises(OSError) as err:  # FileExistsError: "plain" is a file where a folder is needed
         atomic_write(target, "x")
+    assert f"cannot write {target}" in str(err.value) and err.value.filename == str(tmp_path / "plain")
     assert (tmp_path / "plain").read_text() == "keep"
     assert _listing(tmp_path) == ["plain"]
 

@@ -140,7 +140,10 @@ def test_lower_layers_never_import_higher_ones():
             continue
         own = m.split(".")[1]
         for n, line, _ in found:
-            if not _internal(n) or n == "dspolicy":
+            if n == "dspolicy":
+                bad.append(f"{m}:{line} imports the top-level dspolicy (import the subpackage itself)")
+                continue
+            if not _internal(n):
                 continue
             other = n.split(".")[1]
             if other == own:

@@ -60,6 +60,7 @@ from ..scenes import make_bucket_demos
 from .costs import CostWeights
 from .impedance import (
     DAMPING,
+    DEFAULT_MASS,
     FEEDFORWARD,
     ImpedanceRollouts,
     check_k_bounds,
@@ -188,7 +189,8 @@ def _check_cost(cost, impedance):
         raise ConfigError(f"cost: {exc}") from None
 
 
-def _check_impedance(imp):
+def _check_impedance(imp, dt):
+    """``task.impedance``, and the step ``dt`` (checked already) against its stiffest gain."""
     if imp is None:
         return
     if not isinstance(imp, dict):
@@ -199,7 +201,7 @@ def _check_impedance(imp):
     if "k_bounds" not in imp:
         raise ConfigError("task.impedance.k_bounds: required, e.g. [100, 2000] (N/m)")
     try:
-        check_k_bounds(imp["k_bounds"])
+        k_max = check_k_bounds(imp["k_bounds"])[1]
     except ValueError as exc:
         raise ConfigError(f"task.impedance.k_bounds: {exc}") from None
     if "mass" in imp and not (_is_number(imp["mass"]) and imp["mass"] > 0):
@@ -207,6 +209,10 @@ def _check_impedance(imp):
     for key, allowed in (("damping", DAMPING), ("feedforward", FEEDFORWARD)):
         if key in imp and imp[key] not in allowed:
             raise ConfigError(f"task.impedance.{key}: must be one of {list(allowed)}, got {imp[key]!r}")
+    try:
+        check_step(dt, k_max, imp.get("mass", DEFAULT_MASS))
+    except ValueError as exc:
+        raise ConfigError(f"task.dt: {exc}") from None
 
 
 def _check_impedance_geometry(imp, d):
@@ -230,12 +236,6 @@ def _check_impedance_geometry(imp, d):
 def _check_task_numbers(t):
     if not (_is_number(t["dt"]) and t["dt"] > 0):
         raise ConfigError(f"task.dt: must be a positive number, got {t['dt']!r}")
-    imp = t.get("impedance")
-    if imp is not None:
-        try:
-            check_step(t["dt"], check_k_bounds(imp["k_bounds"])[1], imp.get("mass", 1.0))
-        except ValueError as exc:
-            raise ConfigError(f"task.dt: {exc}") from None
     if not (_is_int(t["n_steps"]) and t["n_steps"] >= 1):
         raise ConfigError(f"task.n_steps: must be a positive integer, got {t['n_steps']!r}")
     succ = t["success"]
@@ -341,8 +341,8 @@ def build_task(doc, *, fit_progress=None, user_costs=None):
     m, t = cfg["model"], cfg["task"]
     _check_optimizer(cfg["optimizer"])
     weights, stiffness_weight = _check_cost(cfg["cost"], t.get("impedance"))
-    _check_impedance(t.get("impedance"))
     _check_task_numbers(t)
+    _check_impedance(t.get("impedance"), t["dt"])
     _check_model_section(m)
     demos, model = _model_data(m)
     if model is None:
@@ -477,11 +477,10 @@ class Task:
         starts = self.starts if starts is None else starts
         imp = self.impedance
         if imp is not None:
-            return ImpedanceRollouts(policy, starts, dt=t["dt"], n_steps=t["n_steps"], force=imp.get("force"),
-                                     k_bounds=imp["k_bounds"], mass=imp.get("mass", 1.0),
-                                     damping=imp.get("damping", "unit"), via_points=self.via_points,
-                                     weights=self.weights, stiffness_weight=self.stiffness_weight,
-                                     feedforward=imp.get("feedforward", "none"))
+            given = {k: imp[k] for k in ("force", "mass", "damping", "feedforward") if k in imp}  # else its defaults
+            return ImpedanceRollouts(policy, starts, dt=t["dt"], n_steps=t["n_steps"], k_bounds=imp["k_bounds"],
+                                     via_points=self.via_points, weights=self.weights,
+                                     stiffness_weight=self.stiffness_weight, **given)
         return Rollouts(policy, starts, dt=t["dt"], n_steps=t["n_steps"],
                         obstacles=self.obstacles, via_points=self.via_points, weights=self.weights,
                         user_costs=self.user_costs, tool_spheres=self.tool_spheres)

@@ -117,6 +117,8 @@ FORCE_TYPES = ("constant", "sine", "region", "window")
 STIFFNESS_MODES = ("paper",)
 #: the largest ``dt sqrt(K_max / m)`` accepted
 MAX_OMEGA_DT = 0.5
+#: the point mass ``m`` unless one is given (kg)
+DEFAULT_MASS = 1.0
 
 
 # --- parameters --------------------------------------------------------------------------
@@ -444,7 +446,7 @@ class ImpedanceRollouts(RolloutBase):
 
     components = IMPEDANCE_COMPONENTS
 
-    def __init__(self, policy, starts, dt=1e-3, n_steps=5000, force=None, k_bounds=None, mass=1.0,
+    def __init__(self, policy, starts, dt=1e-3, n_steps=5000, force=None, k_bounds=None, mass=DEFAULT_MASS,
                  damping="unit", via_points=None, weights=None, stiffness_weight=2e-4, feedforward="none"):
         d, K = policy.d, policy.K
         if d not in (2, 3):

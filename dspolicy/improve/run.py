@@ -198,7 +198,6 @@ class ImprovementRun:
     def run(self, progress=None):
         """Run the remaining updates; returns the result dict (``result.json``)."""
         if self.out is not None:
-            os.makedirs(self.out, exist_ok=True)
             write_json(self._paths()["config.json"], {**self.task.config, "optimizer": self.settings})
         updates = int(self.settings["updates"])
         best = min([np.inf if r["cost_best"] is None else r["cost_best"] for r in self.history], default=np.inf)

@@ -16,8 +16,9 @@ precision factor ``P_k`` (lower triangular, ``S_k^-1 = P_k^T P_k``)::
     w_k(x) = pi_k N(x; mu_k, S_k) / sum_i pi_i N(x; mu_i, S_i)              (6)
     f(x)   = sum_k w_k(x) (A_k x + b_k)                                    (5), (7), (8)
 
-The weights are normalised in log space (log-sum-exp), so they stay finite
-far from the data, where every density underflows.
+The weights are normalised in log space (log-sum-exp; in the rollouts'
+loop kernel, ``weights(fused=True)``, by the largest log density), so they
+stay finite far from the data, where every density underflows.
 
 :func:`affine_mix` evaluates ``sum_k w_k (M_k y + c_k)``, which is the field
 in any origin: ``f(x)`` with ``(y, c) = (x, b)``, or, for a model with
@@ -102,22 +103,19 @@ def weight_params(priors, means, covariances):
     return WeightParams(log_priors, means, prec, c, np.einsum("kij,kj->ki", prec, means))
 
 
-def stacked_matvec(M, y, xp=np):
-    """``M_k y_n`` for every point and component -> (N, K, n).
+def stacked_matvec(M, y):
+    """``M_k y_n`` for every point and component, ``M`` (K, n, m) and ``y`` (N, m) -> (N, K, n).
 
-    ``M`` (K, n, m) shared by all points: one matrix product; ``M``
-    (N, K, n, m) per point: broadcasting and a reduction.
+    One matrix product for all points and components (NumPy or JAX arrays).
     """
-    if M.ndim == 3:
-        K, n, m = M.shape
-        return (y @ M.reshape(K * n, m).T).reshape(y.shape[0], K, n)
-    return xp.sum(M * y[:, None, None, :], axis=-1)
+    K, n, m = M.shape
+    return (y @ M.reshape(K * n, m).T).reshape(y.shape[0], K, n)
 
 
 def component_log_density(x, wp, xp=np):
     """``log pi_k + log N(x; mu_k, S_k)``, (N, d) -> (N, K)."""
     d = x.shape[-1]
-    y = stacked_matvec(wp.prec, x, xp) - xp.einsum("kij,kj->ki", wp.prec, wp.means)[None]  # P_k (x - mu_k)
+    y = stacked_matvec(wp.prec, x) - xp.einsum("kij,kj->ki", wp.prec, wp.means)[None]  # P_k (x - mu_k)
     log_det = xp.sum(xp.log(xp.diagonal(wp.prec, axis1=1, axis2=2)), axis=1)  # log |P_k|
     return wp.log_priors[None, :] - 0.5 * xp.sum(y * y, axis=-1) + log_det[None, :] - 0.5 * d * LOG_2PI
 
@@ -182,7 +180,7 @@ def affine_mix(w, y, M, c=None, xp=np):
     rollout scan).  The two orders agree to round-off.
     """
     if M.ndim == 3:
-        out = xp.sum(w[:, :, None] * stacked_matvec(M, y, xp), axis=1)
+        out = xp.sum(w[:, :, None] * stacked_matvec(M, y), axis=1)
     else:
         out = xp.sum(xp.sum(w[:, :, None, None] * M, axis=1) * y[:, None, :], axis=-1)
     if c is None:

@@ -135,7 +135,7 @@ def _rmse_loss(params, z, zdot, d, eps, min_std):
 def _nll_loss(params, z, zdot, d, eps, min_std):
     log_priors, mu, prec_S, A, prec_Q = unpack(params, d, eps, min_std)
     logp_x = field.component_log_density(z, field.WeightParams(log_priors, mu, prec_S), jnp)  # (n, K)
-    resid = zdot[:, None, :] - field.stacked_matvec(A, z, jnp)  # zdot - A_k z, (n, K, d)
+    resid = zdot[:, None, :] - field.stacked_matvec(A, z)  # zdot - A_k z, (n, K, d)
     y = jnp.einsum("kij,nkj->nki", prec_Q, resid)
     log_det = jnp.sum(jnp.log(jnp.diagonal(prec_Q, axis1=1, axis2=2)), axis=1)
     logp_v = -0.5 * jnp.sum(y * y, axis=-1) + log_det[None] - 0.5 * d * field.LOG_2PI

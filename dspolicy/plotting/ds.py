@@ -550,8 +550,6 @@ def save_png(fig, path, dpi=DPI):
     ``fig``.  Returns the ``pathlib.Path`` written.
     """
     path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)  # attaches itself as fig.canvas
     buf = io.BytesIO()
     fig.savefig(buf, dpi=dpi, format="png")

@@ -305,7 +305,6 @@ def test_load_config_toml_json_and_errors(tmp_path, no_fit):
         load_config(tmp_path / "bad.json")
 
 
-
 def test_a_step_too_large_for_the_stiffest_gain_names_task_dt(no_fit):
     # the point mass on the stiffest spring oscillates at omega = sqrt(K_max / m); the
     # integrator needs dt omega <= 0.5, here 0.01 * sqrt(10000 / 1) = 1

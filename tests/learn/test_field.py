@@ -21,7 +21,7 @@ _field_j = jax.jit(lambda x, wp, A, b: field.field(x, wp, A, b, jnp))
 _field_nob_j = jax.jit(lambda x, wp, A: field.field(x, wp, A, None, jnp))
 _mix_j = jax.jit(lambda w, y, M, c: field.affine_mix(w, y, M, c, jnp))
 _mix_noc_j = jax.jit(lambda w, y, M: field.affine_mix(w, y, M, None, jnp))
-_matvec_j = jax.jit(lambda M, y: field.stacked_matvec(M, y, jnp))
+_matvec_j = jax.jit(field.stacked_matvec)
 _fused_weights_j = jax.jit(lambda x, wp: field.weights(x, wp, jnp, fused=True))
 
 #: the sizes shared by most tests (one compile per function)
@@ -180,19 +180,13 @@ def test_zero_prior_component_never_has_weight(model):
 
 
 @pytest.mark.parametrize("xp", ["numpy", "jax"])
-def test_stacked_matvec_shared_and_per_point(xp):
+def test_stacked_matvec(xp):
     rng = np.random.default_rng(3)
     M = rng.normal(size=(K, 4, D))  # not square: (K, n, m) with n = 4, m = 2
-    Mp = rng.normal(size=(N, K, 4, D))
     y = rng.normal(size=(N, D))
-    if xp == "numpy":
-        out, outp = field.stacked_matvec(M, y), field.stacked_matvec(Mp, y)
-    else:
-        out, outp = (np.asarray(_matvec_j(jnp.asarray(a), jnp.asarray(y))) for a in (M, Mp))
+    out = field.stacked_matvec(M, y) if xp == "numpy" else np.asarray(_matvec_j(jnp.asarray(M), jnp.asarray(y)))
     ref = np.array([[M[k] @ y[n] for k in range(K)] for n in range(N)])
-    refp = np.array([[Mp[n, k] @ y[n] for k in range(K)] for n in range(N)])
     np.testing.assert_allclose(out, ref, rtol=1e-13, atol=1e-14, strict=True)
-    np.testing.assert_allclose(outp, refp, rtol=1e-13, atol=1e-14, strict=True)
 
 
 @pytest.mark.parametrize("xp", ["numpy", "jax"])

@@ -43,7 +43,7 @@ def sim_bucket():
 
 @pytest.fixture(scope="module")
 def ds3(tmp_path_factory):
-    return linear_ds_file(tmp_path_factory.mktemp("ds") / "ds3.json", 3, GOAL)
+    return linear_ds_file(tmp_path_factory.mktemp("ds") / "ds3.json", 3, GOAL, rate=RATE)
 
 
 def euler_targets(x0, goal, n, step, rate=RATE):
