@@ -11,6 +11,9 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
                                 ``NotFittedError``
 ``dspolicy._io``                atomic file writes, the JSON codec
 ``dspolicy._jax``               JAX in 64-bit mode
+``dspolicy.limits``             the size limits checked before any work
+``dspolicy._rundir``            run directories: one writer (a lock), files
+                                owned by the run that wrote them
 ``dspolicy.data``               demonstrations: the container, LASA, CSV,
                                 NPZ, synthetic data
 ``dspolicy.learn``              the low level: EM, the GMR field (4)-(8), the
@@ -29,6 +32,8 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
 ``dspolicy.robot``              a simulated Franka Emika Panda (MuJoCo), 1 kHz
                                 impedance control; imports MuJoCo
 ``dspolicy.plotting``           figures; imports matplotlib
+``dspolicy._cliutil``           the command line's checks and progress line
+``dspolicy._demo``              ``dspolicy demo``
 ``dspolicy.cli``                the ``dspolicy`` command line
 ==============================  ==============================================
 

@@ -19,6 +19,15 @@ two modes:
     ``"nan"``; a non-finite scalar becomes ``{"__float__": "inf"}``.  Finite
     floats are written by ``json`` with ``repr``, which round-trips exactly.
     :func:`from_json` inverts it.
+
+:func:`read_json` is the one reader of JSON files (and :func:`parse_json` of
+JSON text held elsewhere, such as the header inside an NPZ file).  Whatever
+is wrong with the file, it raises a
+:class:`~dspolicy.exceptions.FileFormatError` (a ``ValueError``) with a
+one-line message that starts with the path: not UTF-8, not valid JSON (with
+the line and column), nested more than :data:`MAX_JSON_DEPTH` levels, or a
+top-level value of another type than the caller expects.  A file that
+cannot be opened raises ``OSError``, which names the path too.
 """
 
 from __future__ import annotations
@@ -27,13 +36,31 @@ import json
 import math
 import numbers
 import os
+import re
 import secrets
 
 import numpy as np
 
-__all__ = ["atomic_write", "write_json", "read_json", "to_json", "from_json"]
+from .exceptions import FileFormatError
+
+__all__ = ["MAX_JSON_DEPTH", "atomic_write", "write_json", "read_json", "parse_json", "to_json", "from_json"]
 
 _NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+#: The deepest nesting of arrays and objects that :func:`read_json` accepts.
+#: Python's ``json`` parser recurses once per level, and the recursion limit
+#: (1000 by default) is shared with the caller's own stack, so a deeper
+#: document would fail with a ``RecursionError`` at a depth that depends on
+#: where it is read from.  A fixed, documented limit well below it makes the
+#: outcome the same everywhere; dspolicy's own files nest at most 5 levels.
+MAX_JSON_DEPTH = 100
+
+#: a complete JSON string (in valid JSON, every quote outside a string opens one)
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
+
+_JSON_TYPE_NAMES = {dict: "an object", list: "an array", str: "a string", bool: "a boolean",
+                    int: "a number", float: "a number", type(None): "null"}
+_EXPECTED = {dict: "a JSON object", list: "a JSON array"}
 
 
 def atomic_write(path, data):
@@ -185,7 +212,103 @@ def write_json(path, doc, *, indent=1, exact=False):
     return atomic_write(path, text + "\n")
 
 
-def read_json(path):
-    """Parse the JSON file at ``path`` (errors are ``OSError`` or ``ValueError``)."""
-    with open(os.fspath(path), encoding="utf-8") as fh:
-        return json.load(fh)
+def _json_depth_exceeds(text, limit):
+    """Whether ``text`` nests arrays and objects more than ``limit`` levels (brackets in strings do not count).
+
+    Cheap: a text with at most ``limit`` opening brackets in all cannot be
+    deeper, and is not scanned.  For a text that is not valid JSON (an
+    unterminated string) the answer is False: the parser reports the error.
+    """
+    if text.count("[") + text.count("{") <= limit:
+        return False
+    outside = _JSON_STRING.sub("", text)
+    if '"' in outside:
+        return False
+    codes = np.frombuffer(outside.encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    step = np.zeros(codes.shape, dtype=np.int32)
+    step[(codes == ord("[")) | (codes == ord("{"))] = 1
+    step[(codes == ord("]")) | (codes == ord("}"))] = -1
+    return bool(np.cumsum(step, dtype=np.int32).max(initial=0) > limit)
+
+
+def parse_json(data, where, *, expect=None):
+    """Parse JSON text, with one-line errors that name ``where``.
+
+    Parameters
+    ----------
+    data : str or bytes
+        Bytes must be UTF-8 (a leading byte order mark is allowed).
+    where : str or os.PathLike
+        The file the text came from, for the messages.
+    expect : {None, dict, list}
+        The type the top-level value must have (``dict``: a JSON object).
+
+    Returns
+    -------
+    object
+        The parsed document (``NaN``, ``Infinity`` and ``-Infinity`` are read
+        as floats, as Python's ``json`` does).
+
+    Raises
+    ------
+    FileFormatError
+        ``"{where}: not UTF-8 text (...)"``, ``"{where}: not valid JSON (line L,
+        column C: ...)"``, ``"{where}: nested too deeply (more than N levels)"``
+        or ``"{where}: expected a JSON object at the top level, got an array"``.
+    """
+    where = os.fspath(where)
+    if expect is not None and expect not in _EXPECTED:
+        raise TypeError(f"expect must be None, dict or list, got {expect!r}")
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        try:
+            text = bytes(data).decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            bad = exc.object[exc.start:exc.start + 1].hex()
+            raise FileFormatError(where, f"not UTF-8 text (byte 0x{bad} at offset {exc.start})") from None
+    else:
+        text = data
+    too_deep = f"nested too deeply (more than {MAX_JSON_DEPTH} levels of arrays and objects)"
+    if _json_depth_exceeds(text, MAX_JSON_DEPTH):
+        raise FileFormatError(where, too_deep)
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        reason = "empty file" if not text.strip() else f"line {exc.lineno}, column {exc.colno}: {exc.msg}"
+        raise FileFormatError(where, f"not valid JSON ({reason})") from None
+    except RecursionError:  # not expected below MAX_JSON_DEPTH; a deep invalid text may get here
+        raise FileFormatError(where, too_deep) from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise FileFormatError(where, f"not valid JSON ({exc})") from None
+    if expect is not None and not isinstance(doc, expect):
+        got = _JSON_TYPE_NAMES.get(type(doc), type(doc).__name__)
+        raise FileFormatError(where, f"expected {_EXPECTED[expect]} at the top level, got {got}")
+    return doc
+
+
+def read_json(path, *, expect=None):
+    """Parse the JSON file at ``path``: the one reader of JSON files.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    expect : {None, dict, list}
+        The type the top-level value must have (``dict``: a JSON object).
+
+    Returns
+    -------
+    object
+        The parsed document.
+
+    Raises
+    ------
+    FileFormatError
+        (a ``ValueError``) naming the path: not UTF-8, not valid JSON (line
+        and column), nested more than :data:`MAX_JSON_DEPTH` levels, or a
+        top-level value that is not ``expect`` (see :func:`parse_json`).
+    OSError
+        If the file cannot be read (the message names the path).
+    """
+    path = os.fspath(path)
+    with open(path, "rb") as fh:
+        data = fh.read()
+    return parse_json(data, path, expect=expect)

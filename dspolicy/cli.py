@@ -12,24 +12,44 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import shutil
 import sys
-import time
 import warnings
 
 import numpy as np
 
 from . import scenes
+from ._cliutil import (
+    FIT_FILES,
+    SIM_FILES,
+    ArgumentError,
+    Progress,
+    check_number,
+    check_output_file,
+    figure,
+    fit_line,
+    fit_to_dir,
+    summary_line,
+    vector3,
+)
+from ._demo import cmd_demo
 from ._io import atomic_write, write_json
+from ._rundir import RunDir
 from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
-from .evaluate import fit_report, lasa_benchmark, reproduction_settings
+from .evaluate import lasa_benchmark, reproduction_settings
 from .exceptions import DSPolicyError
-from .improve import ConfigError, ImprovementRun, build_task, compare, load_config, parse_entries, preset
-from .learn import GMRDS, StableDS, load_model, with_goal
+from .improve import ConfigError, ImprovementRun, compare, load_config, parse_entries, preset
+from .improve.config import prepare_task
+from .improve.run import RUN_FILES
+from .learn import GMRDS, StableDS, load_model, stability, with_goal
+from .limits import SIM_STEPS, check_limit
 
 logger = logging.getLogger("dspolicy.cli")
 
 EXIT_INPUT_ERROR = 2
+EXIT_INTERNAL_ERROR = 1
+COMPARE_FILES = ("compare.json", "compare.png")
+#: the simulated arm's control period (s), dspolicy.robot.panda.DT (not imported: it loads MuJoCo)
+SIM_DT = 0.001
 
 
 class _CLIFormatter(logging.Formatter):
@@ -90,6 +110,13 @@ def _add_data_args(p, required=True):
     p.add_argument("--trim-rest", action="store_true", help="trim the resting tail of each demo")
 
 
+def _add_limit_args(p):
+    p.add_argument("--max-memory", type=float, default=None, metavar="GIB",
+                   help="override limits.memory_gib, the memory limit of a run (default: 4)")
+    p.add_argument("--max-steps", type=float, default=None,
+                   help="override limits.rollout_steps, the integration steps of a run (default: 1e10)")
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="dspolicy", description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug output")
@@ -129,6 +156,7 @@ def build_parser():
     p.add_argument("--seed", type=int, default=None, help="override optimizer.seed")
     p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    _add_limit_args(p)
 
     p = sub.add_parser("compare", help="compare optimizers over seeds on a task")
     p.add_argument("config", nargs="?", help="task config (.toml or .json)")
@@ -138,6 +166,7 @@ def build_parser():
     p.add_argument("--seeds", type=int, default=5, help="seeds per optimizer (default: %(default)s)")
     p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
     p.add_argument("--out", default=None, help="output directory (default: runs/compare-<name>)")
+    _add_limit_args(p)
 
     p = sub.add_parser("simulate", help="execute a 3-D DS on the simulated Panda (MuJoCo)")
     p.add_argument("--robot", choices=["panda"], default="panda")
@@ -159,6 +188,10 @@ def build_parser():
                         "with it")
     p.add_argument("--render", default=None, metavar="PATH", help="write a GIF (and PNG frames) of the first start")
     p.add_argument("--out", default="runs/simulate", help="directory for result.json (default: %(default)s)")
+    p.add_argument("--max-steps", type=float, default=SIM_STEPS,
+                   help="limit on the 1 kHz control steps per start (default: %(default)g)")
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="run a model that is not certified stable by (41) (e.g. a GMRDS)")
 
     p = sub.add_parser("demo", help="the main job on built-in data")
     p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
@@ -173,15 +206,40 @@ def build_parser():
 
 # --- helpers -------------------------------------------------------------------
 
+def _check_data_args(args):
+    check_number("--subsample", args.subsample, low=1, integer=True)
+    check_number("--smooth", args.smooth, low=0, integer=True)
+
+
+def _check_model_args(args):
+    check_number("--eps", args.eps, low=0, low_open=True)
+    check_number("--min-std", args.min_std, low=0)
+    check_number("--restarts", args.restarts, low=1, integer=True)
+    check_number("--max-iter", args.max_iter, low=1, integer=True)
+    check_number("--seed", args.seed, low=0, integer=True)
+
+
 def _load_data(args):
+    _check_data_args(args)
     demos = load_demonstrations(args.data)
-    if args.subsample and args.subsample > 1:
+    if args.subsample > 1:
+        if args.subsample >= demos.n_steps:
+            raise ArgumentError(f"--subsample: {args.subsample} would leave one sample of the {demos.n_steps} per "
+                                f"demonstration; use 1..{max(1, demos.n_steps // 2)}")
         demos = demos.subsample(args.subsample)
     if args.smooth:
-        demos = demos.smooth(window=args.smooth)
+        try:
+            demos = demos.smooth(window=args.smooth)
+        except ValueError as exc:
+            raise ArgumentError(f"--smooth: {exc}") from None
     if args.trim_rest:
         demos = demos.trim_rest()
     return demos
+
+
+def _data_file(spec):
+    """The file behind a ``--data`` / ``model.source`` spec, if it is one."""
+    return spec if spec and os.path.isfile(spec) else None
 
 
 def _make_model(args, kind="stable"):
@@ -192,85 +250,35 @@ def _make_model(args, kind="stable"):
                     n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed)
 
 
-def _figure(path, model, demos, traj, title):
-    from .plotting import save_ds_figure, save_time_series_figure
-
-    if model.n_dims_ in (2, 3):
-        save_ds_figure(path, model, demos, traj, title=title)
-    elif demos is not None:
-        save_time_series_figure(path, demos, traj, title=title)
-    else:
-        raise ValueError(f"nothing to draw for a {model.n_dims_}-D model without --data")
-
-
-def _fit_to_dir(demos, model, out, title):
-    t0 = time.perf_counter()
-    model.fit(demos)
-    seconds = time.perf_counter() - t0
-    metrics_doc, traj = fit_report(model, demos)
-    metrics_doc["fit_seconds"] = seconds
-    metrics_doc["data"] = demos.name
-    model.save(os.path.join(out, "model.json"))
-    write_json(os.path.join(out, "metrics.json"), metrics_doc)
-    _figure(os.path.join(out, "figure.png"), model, demos, traj, title)
-    return metrics_doc
-
-
-def _summary_line(m):
-    s = m["stability"]
-    return (f"{m['model']} K={m['n_components']} d={m['n_dims']}: rmse {m['rmse']:.3g}, edot {m['edot']:.3g}, "
-            f"converged {m['converged_fraction']:.0%}, max eig(A+A^T) {s['max_sym_eig']:.3g} "
-            f"({'stable' if s['stable'] else 'NOT stable'}), fit {m['fit_seconds']:.2f} s")
-
-
 def _task_doc(args):
     if (args.config is None) == (args.preset is None):
         raise ConfigError("give a config file or --preset NAME (one of them)")
     if args.preset:
-        return preset(args.preset), args.preset
-    return load_config(args.config), os.path.splitext(os.path.basename(args.config))[0]
-
-
-class _Progress:
-    """A one-line live progress bar on stderr (plain lines when not a terminal)."""
-
-    def __init__(self, total, label=""):
-        self.total, self.label = total, label
-        self.tty = sys.stderr.isatty()
-        self.t0 = time.perf_counter()
-
-    def __call__(self, update, total, row):
-        width = 24
-        done = int(width * update / max(total, 1))
-        line = (f"{self.label}[{'#' * done}{'.' * (width - done)}] {update}/{total} "
-                f"cost {row['cost_mean']:.4g} (best {row['cost_best']:.4g}) sigma {row['sigma']:.3g} "
-                f"rollouts {row['rollouts']} unstable {row['unstable']}"
-                f"{' success' if row.get('success') else ''} {time.perf_counter() - self.t0:.1f}s")
-        if self.tty:
-            print("\r" + line, end="" if update < total else "\n", file=sys.stderr, flush=True)
-        elif update == total or update % max(1, total // 10) == 0:
-            print(line, file=sys.stderr, flush=True)
-
-
-def _vector3(text, what):
-    try:
-        v = np.array([float(t) for t in text.split(",")])
-    except ValueError:
-        raise ValueError(f"{what}: expected three comma-separated numbers, got {text!r}") from None
-    if v.shape != (3,):
-        raise ValueError(f"{what}: expected three comma-separated numbers, got {text!r}")
-    return v
+        doc, name = preset(args.preset), args.preset
+    else:
+        doc, name = load_config(args.config), os.path.splitext(os.path.basename(args.config))[0]
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{args.config}: a task config must be a table (a JSON object), got a "
+                          f"{type(doc).__name__}")
+    limits = {"memory_gib": args.max_memory, "rollout_steps": args.max_steps}
+    if any(v is not None for v in limits.values()):
+        if not isinstance(doc.get("limits", {}), dict):
+            raise ConfigError("limits: must be a table")
+        doc.setdefault("limits", {}).update({k: v for k, v in limits.items() if v is not None})
+    return doc, name
 
 
 # --- commands ------------------------------------------------------------------
 
 def cmd_fit(args):
+    _check_model_args(args)
     demos = _load_data(args)
     model = _make_model(args, args.model)
-    logger.info("fitting %s to %s: %d demos x %d steps, d=%d", type(model).__name__, demos.name,
-                demos.n_demos, demos.n_steps, demos.n_dims)
-    m = _fit_to_dir(demos, model, args.out, f"{type(model).__name__} on {demos.name}")
-    print(_summary_line(m))
+    with RunDir(args.out, "fit", FIT_FILES, inputs=[_data_file(args.data)]).open() as rd:
+        logger.info("fitting %s to %s: %d demos x %d steps, d=%d", type(model).__name__, demos.name,
+                    demos.n_demos, demos.n_steps, demos.n_dims)
+        m = fit_to_dir(demos, model, rd, f"{type(model).__name__} on {demos.name}")
+    print(summary_line(m))
     print(f"wrote {args.out}/model.json, metrics.json, figure.png")
     return 0
 
@@ -280,21 +288,28 @@ def cmd_plot(args):
     demos = _load_data(args) if args.data else None
     if demos is not None and demos.n_dims != model.n_dims_:
         raise ValueError(f"--data {args.data} is {demos.n_dims}-D but the model {args.model} is {model.n_dims_}-D")
+    out = args.out or os.path.splitext(args.model)[0] + ".png"
+    check_output_file("--out", out)
     traj = None
     if demos is not None and not args.no_repro:
         dt, n_steps, _ = reproduction_settings(demos)
         traj = model.simulate(demos.positions[:, 0], dt, n_steps)
-    out = args.out or os.path.splitext(args.model)[0] + ".png"
-    _figure(out, model, demos, traj, os.path.basename(args.model))
+    figure(out, model, demos, traj, os.path.basename(args.model))
     print(f"wrote {out}")
     return 0
 
 
 def cmd_benchmark_lasa(args):
     lb = lasa_benchmark
+    _check_model_args(args)
+    check_number("--repetitions", args.repetitions, low=1, integer=True)
+    for flag, path in (("--json", args.json), ("--markdown", args.markdown), ("--plot", args.plot)):
+        check_output_file(flag, path)  # before the benchmark, not after it
     shapes = None
-    if args.shapes:
+    if args.shapes is not None:
         shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
+        if not shapes:
+            raise ArgumentError(f"--shapes: expected comma-separated LASA shape names, got {args.shapes!r}")
         for s in shapes:
             load_lasa(s)  # validates the name before any fitting
     K = 10 if args.K is None else args.K
@@ -303,10 +318,10 @@ def cmd_benchmark_lasa(args):
           f"repetitions={args.repetitions}")
 
     def progress(i, total, name, row):
-        print(f"[{i + 1:2d}/{total}] {name:18s} K={row['K']:2d} rmse {row['rmse_train']:6.3f} / "
-              f"{row['rmse_test']:6.3f}  dtwd {row['dtwd_train']:7.0f} / {row['dtwd_test']:7.0f}  "
-              f"conv {row['converged_fraction']:.2f}  eig {row['max_sym_eig']:.2g}  {row['fit_seconds']:.2f} s",
-              flush=True)
+        print(fit_line(f"[{i + 1:2d}/{total}] {name:14.14s} K={row['K']:2d} rmse {row['rmse_train']:5.2f}/"
+                       f"{row['rmse_test']:5.2f} dtwd {row['dtwd_train']:5.0f}/{row['dtwd_test']:5.0f} "
+                       f"conv {row['converged_fraction']:.2f} eig {row['max_sym_eig']:.2g} "
+                       f"{row['fit_seconds']:.1f}s"), flush=True)
 
     kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts)
     result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
@@ -328,30 +343,36 @@ def cmd_benchmark_lasa(args):
     return 0
 
 
+def _task_inputs(task):
+    m = task.config["model"]
+    return [m["path"], _data_file(m["source"])]
+
+
 def cmd_improve(args):
     doc, name = _task_doc(args)
     out = args.out or os.path.join("runs", name)
     # the overrides go into the config, so that they are checked with it, before the model is fitted
     overrides = {"name": args.optimizer, "exploration": args.exploration, "seed": args.seed, "updates": args.updates}
+    if not isinstance(doc.get("optimizer", {}), dict):
+        raise ConfigError("optimizer: must be a table")
     doc.setdefault("optimizer", {}).update({k: v for k, v in overrides.items() if v is not None})
-    if not args.resume and os.path.exists(os.path.join(out, "checkpoint.json")):
-        raise ValueError(f"{out} already holds a run; use --resume to continue it or --out for a new one")
-    task = build_task(doc, fit_progress=logger.info)
-    run = ImprovementRun(task, out)
-    if args.resume and not run.resume():
-        logger.info("no checkpoint in %s; starting a new run", out)
-    s = run.settings
-    print(f"improving {name}: {s['name']} ({s['exploration']} exploration), {s['updates']} updates x "
-          f"{s['popsize']} rollouts, seed {s['seed']}")
-    result = run.run(_Progress(s["updates"]))
-    if not args.no_figures:
-        from .plotting import run_figures
+    task = prepare_task(doc)  # every check but the fit's
+    rd = RunDir(out, "improve", RUN_FILES, inputs=_task_inputs(task))
+    with rd.open(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json"):
+        task.fit(logger.info)
+        run = ImprovementRun(task, rd).open(resume=args.resume)
+        s = run.settings
+        print(f"improving {name}: {s['name']} ({s['exploration']} exploration), {s['updates']} updates x "
+              f"{s['popsize']} rollouts, seed {s['seed']}")
+        result = run.run(Progress(s["updates"]))
+        if not args.no_figures:
+            from .plotting import run_figures
 
-        run_figures(out, run, run.snapshot_list())
+            run_figures(out, run, run.snapshot_list())
     print(f"{'success' if result['success'] else 'no success'}: final cost {result['final_cost']:.4g}, "
-          f"via-point errors {[round(e, 4) for e in result['via_point_errors']]}, collisions "
-          f"{result['collisions']}, goal error {result['goal_error']:.3g}, {result['rollouts']} rollouts, "
-          f"{result['seconds']:.1f} s, unstable {result['unstable']}")
+          f"goal error {result['goal_error']:.3g}, collisions {result['collisions']}")
+    print(f"  via-point errors {[round(e, 4) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g})")
+    print(f"  {result['rollouts']} rollouts, {result['seconds']:.1f} s, unstable policies {result['unstable']}")
     print(f"wrote {out}/config.json, history.csv, result.json, model.json"
           f"{'' if args.no_figures else ', costs.png, rollouts.png'}")
     return 0
@@ -361,50 +382,69 @@ def cmd_compare(args):
     doc, name = _task_doc(args)
     out = args.out or os.path.join("runs", f"compare-{name}")
     entries = parse_entries(args.optimizers)
-    if args.seeds < 1:
-        raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
-    task = build_task(doc, fit_progress=logger.info)
-    os.makedirs(out, exist_ok=True)
+    check_number("--seeds", args.seeds, low=1, integer=True)
+    if args.updates is not None:
+        doc.setdefault("optimizer", {})["updates"] = args.updates  # checked by the schema
+    task = prepare_task(doc)
+    task.check_limits(runs=len(entries) * args.seeds)
+    with RunDir(out, "compare", COMPARE_FILES, inputs=_task_inputs(task)).open() as rd:
+        task.fit(logger.info)
 
-    def progress(label, seed, updates):
-        return _Progress(updates, label=f"{label} seed {seed} ")
+        def progress(label, seed, updates):
+            return Progress(updates, label=f"{label} seed {seed} ")
 
-    def on_entry(label, s):
-        print(f"{label}: success {s['success_rate']:.0%}, rollouts to success median {s['median']} "
-              f"(IQR {s['q1']}-{s['q3']}), final cost median {s['final_cost_median']:.4g}")
+        def on_entry(label, s):
+            med = "none" if s["median"] is None else f"{s['median']:g} (IQR {s['q1']:g}-{s['q3']:g})"
+            print(fit_line(f"{label}: success {s['success_rate']:.0%}, rollouts to success {med}, "
+                           f"final cost median {s['final_cost_median']:.4g}"))
 
-    result = {"task": name, **compare(task, entries, args.seeds, updates=args.updates, progress=progress,
-                                      on_entry=on_entry)}
-    write_json(os.path.join(out, "compare.json"), result)
-    from .plotting import plot_compare
+        result = {"task": name, **compare(task, entries, args.seeds, updates=args.updates, progress=progress,
+                                          on_entry=on_entry)}
+        write_json(rd.path("compare.json"), result)
+        from .plotting import plot_compare
 
-    plot_compare(os.path.join(out, "compare.png"), result["curves"])
+        plot_compare(rd.path("compare.png"), result["curves"])
     print(f"wrote {out}/compare.json, {out}/compare.png (unstable policies: {result['unstable_total']})")
     return 0
 
 
-def cmd_simulate(args):
-    model = load_model(args.model)
+def _simulate_settings(args, model):
+    """Every check of ``simulate`` that does not need MuJoCo: starts, vias, force, gains, durations, stability."""
     if model.n_dims_ != 3:
-        raise ValueError(f"the Panda needs a 3-D model; {args.model} is {model.n_dims_}-D")
+        raise ValueError(f"--model: the Panda needs a 3-D model; {args.model} is {model.n_dims_}-D")
+    rep = stability.report(model.A_, model.b_, model.attractor_)
+    if not rep.stable and not args.allow_unstable:
+        raise ArgumentError(f"--model: {args.model} is not certified stable (max eig(A_k + A_k^T) = "
+                            f"{rep.max_sym_eig:.3g}, must be < 0, and b_k = -A_k x_g); it may not reach its goal. "
+                            f"Pass --allow-unstable to run it anyway")
     if args.start:
-        starts = np.array([_vector3(s, "--start") for s in args.start])
+        starts = np.array([vector3(s, "--start") for s in args.start])
     elif args.scene == "bucket":
         starts = scenes.make_bucket_demos().positions[:, 0]
     else:
-        raise ValueError("give at least one --start X,Y,Z")
-    vias = np.array([_vector3(v, "--via") for v in args.via]) if args.via else np.zeros((0, 3))
-    force = _vector3(args.force, "--force") if args.force else None
-    if not (args.k_p > 0):
-        raise ValueError(f"--k-p must be positive, got {args.k_p}")
-    base = (_vector3(args.base, "--base") if args.base
-            else (np.array([-0.25, 0.0, 0.0]) if args.scene == "bucket" else None))
+        raise ArgumentError("--start: give at least one --start X,Y,Z (the empty scene has no default starts)")
+    vias = np.array([vector3(v, "--via") for v in args.via]) if args.via else np.zeros((0, 3))
+    force = vector3(args.force, "--force") if args.force else None
+    check_number("--k-p", args.k_p, low=0, low_open=True)
+    check_number("--duration", args.duration, low=0, low_open=True)
     time_scale = args.time_scale if args.time_scale is not None else (0.2 if args.scene == "bucket" else 1.0)
-    if not (0.0 < time_scale <= 1.0):
-        raise ValueError(f"--time-scale must be in (0, 1], got {time_scale}")
+    check_number("--time-scale", time_scale, low=0, low_open=True, high=1)
+    check_number("--max-steps", args.max_steps, low=1)
+    steps = args.duration / time_scale / SIM_DT
+    check_limit("--duration / --time-scale", steps, args.max_steps, kind="steps",
+                how=f"--max-steps (each start runs duration / time-scale = {args.duration / time_scale:g} s "
+                    f"at 1 kHz)")
+    return starts, vias, force, time_scale
+
+
+def cmd_simulate(args):
+    model = load_model(args.model)
+    starts, vias, force, time_scale = _simulate_settings(args, model)
+    base = (vector3(args.base, "--base") if args.base
+            else (np.array([-0.25, 0.0, 0.0]) if args.scene == "bucket" else None))
     bucket_center = None
     if args.goal:
-        goal = _vector3(args.goal, "--goal")
+        goal = vector3(args.goal, "--goal")
         delta = goal - np.asarray(model.attractor_, float)
         if args.scene == "bucket":
             if abs(delta[2]) > 1e-9:
@@ -413,15 +453,22 @@ def cmd_simulate(args):
             bucket_center = (np.asarray(scenes.BUCKET["center"], float) + delta).tolist()
         model = with_goal(model, goal)
     if args.render:
+        check_output_file("--render", args.render if args.render.endswith(".gif")
+                          else os.path.join(args.render, "run.gif"))
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must be set before MuJoCo loads
+    rd = RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model])
+    rd.check()  # writes nothing: the folder is opened (locked) once the starts and the goal are checked
     from .robot import PandaSim, run_ds, run_summary
 
     sim = PandaSim(scene=args.scene, base=base, bucket_center=bucket_center)
-    for i, x0 in enumerate(starts):  # every start is checked before anything runs
+    points = [(f"start {i} {np.round(x0, 3).tolist()}", x0) for i, x0 in enumerate(starts)]
+    points.append((f"--goal {np.round(model.attractor_, 3).tolist()}", np.asarray(model.attractor_, float)))
+    for what, x in points:  # every start, and the goal, is checked before anything runs
         try:
-            sim.ik(x0)
+            sim.ik(x)
         except ValueError as exc:
-            raise ValueError(f"start {i} {np.round(x0, 3).tolist()}: {exc}") from None
+            raise ArgumentError(f"{what}: {exc}") from None
+    rd.open()
     runs, first = [], None
     print(f"simulating {args.model} on the Panda ({args.scene} scene): {len(starts)} start(s), "
           f"{args.duration:g} s each, K_P = {args.k_p:g} N/m")
@@ -430,9 +477,10 @@ def cmd_simulate(args):
                      time_scale=time_scale)
         r = run_summary(res, x0, vias)
         runs.append(r)
-        print(f"  start {i}: contacts {r['contacts']}, goal error {r['goal_error']:.4f} m, "
-              f"tracking rms {r['tracking_error_rms']:.4f} m, {r['real_time_factor']:.1f}x real time"
-              f"{'' if r['stable'] else ', UNSTABLE: ' + str(r['unstable_reason'])}")
+        print(fit_line(f"  start {i}: contacts {r['contacts']}, goal error {r['goal_error']:.4f} m, "
+                       f"tracking rms {r['tracking_error_rms']:.4f} m, {r['real_time_factor']:.1f}x real time"))
+        if not r["stable"]:
+            print(f"    UNSTABLE: {r['unstable_reason']}")
         if first is None:
             first = res
     result = {
@@ -447,7 +495,8 @@ def cmd_simulate(args):
         "stable": all(r["stable"] for r in runs),
         "runs": runs,
     }
-    write_json(os.path.join(args.out, "result.json"), result)
+    with rd:
+        write_json(rd.path("result.json"), result)
     if args.render:
         from .robot.render import render_run
 
@@ -457,94 +506,6 @@ def cmd_simulate(args):
         print(f"wrote {paths['gif']}")
     print(f"wrote {args.out}/result.json: contacts {result['contacts']}, goal error {result['goal_error']:.4f} m")
     return 0
-
-
-def cmd_demo(args):
-    t0 = time.perf_counter()
-    demos = load_lasa(args.shape).subsample(2)
-    print(f"dspolicy demo: learning a stable DS from the LASA '{args.shape}' shape "
-          f"({demos.n_demos} demos x {demos.n_steps} samples)")
-    model = StableDS(10, objective="rmse", n_restarts=1, random_state=0,
-                     convergence={"dt": 0.01, "n_steps": 3000, "tol": 0.1})
-    m = _fit_to_dir(demos, model, args.out, f"StableDS on LASA {args.shape}")
-    print(_summary_line(m))
-    print(f"wrote {args.out}/model.json, {args.out}/metrics.json, {args.out}/figure.png")
-
-    out = os.path.join(args.out, "viapoint")
-    print(f"policy improvement: two via-points off the demonstrated '{preset('viapoint')['model']['source']}' "
-          f"path, xNES with stability-preserving exploration, {args.updates} updates x 10 rollouts")
-    run, result = _demo_improvement("viapoint", args.updates, out)
-    print(f"  {'success' if result['success'] else 'no success yet'}: via-point errors "
-          f"{[round(e, 3) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g}), "
-          f"first success after {result['rollouts_to_success']} rollouts, unstable policies "
-          f"{result['unstable']}")
-    print(f"wrote {out}/result.json, history.csv, model.json, costs.png, rollouts.png")
-    if not args.no_robot:
-        _demo_bucket_on_panda(args)
-    print(f"done ({time.perf_counter() - t0:.1f} s in all)")
-    return 0
-
-
-def _demo_improvement(preset_name, updates, out):
-    """One improvement run of the demo, from scratch in ``out``, with figures; returns ``(run, result)``."""
-    from .plotting import run_figures
-
-    doc = preset(preset_name)
-    doc["optimizer"]["updates"] = updates
-    run = ImprovementRun(build_task(doc, fit_progress=logger.info), out)
-    _clear_previous_run(out)
-    result = run.run(_Progress(updates))
-    run_figures(out, run, run.snapshot_list())
-    return run, result
-
-
-def _clear_previous_run(out):
-    """The demo always starts afresh: remove what an earlier demo wrote to ``out`` (files and folders)."""
-    if os.path.exists(os.path.join(out, "checkpoint.json")):
-        for name in os.listdir(out):
-            path = os.path.join(out, name)
-            if os.path.isdir(path) and not os.path.islink(path):
-                shutil.rmtree(path)
-            else:
-                os.remove(path)
-
-
-def _demo_bucket_on_panda(args):
-    """The demo's last part: improve the bucket reach (3-D, hand model) and run it on the simulated Panda."""
-    out = os.path.join(args.out, "bucket")
-    print(f"obstacle avoidance: reach into a bucket that the 5 demonstrations pass through, "
-          f"xNES, {args.bucket_updates} updates x 10 rollouts (the Panda's hand modelled as spheres)")
-    run, result = _demo_improvement("bucket", args.bucket_updates, out)
-    test = result.get("test_starts", {})
-    print(f"  {'success' if result['success'] else 'no success'}: collisions {result['collisions']} of "
-          f"{run.rollouts.n_starts} training starts, {test.get('collisions', '-')} of {test.get('n', 0)} held-out "
-          f"starts; goal error {result['goal_error']:.2g} m; unstable policies {result['unstable']}")
-    os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; before MuJoCo loads
-    from .robot import PandaSim, run_ds, run_summary
-
-    sim = PandaSim("bucket", base=(-0.25, 0.0, 0.0))
-    x0 = scenes.make_bucket_demos().positions[0, 0]
-    time_scale = 0.2
-    res = run_ds(sim, run.mean_model(), x0, duration=5.0 / time_scale, k_p=1000.0, time_scale=time_scale,
-                 record_every=100)
-    sim_result = {**run_summary(res, x0), "k_p": 1000.0}
-    del sim_result["via_point_errors"]
-    print(f"  on the simulated Panda (1 kHz impedance control, K_P = 1000 N/m, DS slowed to 0.2x): "
-          f"robot-bucket contacts {res['contacts']}, fingertip {1000 * res['goal_error']:.1f} mm from the goal, "
-          f"tracking rms {1000 * res['tracking_error_rms']:.1f} mm, {res['real_time_factor']:.0f}x real time")
-    panda_dir = os.path.join(out, "panda")
-    os.makedirs(panda_dir, exist_ok=True)
-    try:
-        from .robot.render import render_run
-
-        paths = render_run(sim, res, panda_dir, fps=1, speedup=5.0, png=False, name="reach")
-        sim_result["render"] = paths["gif"]
-        print(f"wrote {paths['gif']}")
-    except Exception as exc:  # noqa: BLE001 - rendering needs OpenGL (EGL); the run itself is done
-        sim_result["render_error"] = f"{type(exc).__name__}: {exc}"
-        print(f"  (no render: {sim_result['render_error']}; set MUJOCO_GL=egl or osmesa)")
-    write_json(os.path.join(panda_dir, "result.json"), sim_result)
-    print(f"wrote {out}/result.json, model.json, rollouts.png, {panda_dir}/result.json")
 
 
 def main(argv=None):
@@ -566,6 +527,18 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("dspolicy: interrupted", file=sys.stderr)
         return 130
+    except (RecursionError, MemoryError) as exc:
+        if args.verbose:
+            raise
+        print(f"dspolicy: error: out of {'memory' if isinstance(exc, MemoryError) else 'stack'} "
+              f"(an input too large or nested too deeply); rerun with -v for details", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    except Exception as exc:  # noqa: BLE001 - a bug: no traceback unless -v, but say so
+        if args.verbose:
+            raise
+        print(f"dspolicy: internal error ({type(exc).__name__}); please report it with the output of "
+              f"'dspolicy -v ...'", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
 
 
 if __name__ == "__main__":

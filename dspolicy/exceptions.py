@@ -10,6 +10,27 @@ class DSPolicyError(ValueError):
     """Base class of dspolicy's input errors."""
 
 
+class FileFormatError(DSPolicyError):
+    """A file that cannot be parsed: not UTF-8, not valid JSON, nested too deeply, or of the wrong shape.
+
+    Attributes
+    ----------
+    path : str
+        The file (or a description of where the text came from).
+    reason : str
+        What is wrong, without the path (``"not valid JSON (line 3, column 7: Expecting value)"``);
+        the message is ``f"{path}: {reason}"``, one line.
+    """
+
+    def __init__(self, path, reason):
+        super().__init__(f"{path}: {reason}")
+        self.path = path
+        self.reason = reason
+
+    def __reduce__(self):
+        return type(self), (self.path, self.reason)
+
+
 class DataError(DSPolicyError):
     """Demonstrations that cannot be used (NaN, too short, bad file, ...)."""
 

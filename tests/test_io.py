@@ -1,8 +1,14 @@
-"""Tests of dspolicy._io: atomic file writes and the JSON codec (plain and exact modes)."""
+"""Tests of dspolicy._io: atomic file writes, the JSON codec (plain and exact modes), and the one JSON reader.
 
+The last section checks that optimizer state files are read through it (model files: tests/learn/test_modelio.py).
+"""
+
+import copy
+import io
 import json
 import math
 import os
+import pickle
 import stat
 
 import numpy as np
@@ -11,7 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dspolicy._io import atomic_write, from_json, read_json, to_json, write_json
+from dspolicy._io import MAX_JSON_DEPTH, atomic_write, from_json, parse_json, read_json, to_json, write_json
+from dspolicy.exceptions import DSPolicyError, FileFormatError
+from dspolicy.optim import XNES, OptimizerStateError, load_state
 
 
 def _listing(folder):
@@ -362,3 +370,186 @@ def test_read_json_errors(tmp_path):
     (tmp_path / "broken.json").write_text('{"a": ')
     with pytest.raises(ValueError):
         read_json(tmp_path / "broken.json")
+
+
+def _read_error(path, **kwargs):
+    """The one-line message of the FileFormatError that ``read_json(path)`` raises."""
+    with pytest.raises(FileFormatError) as err:
+        read_json(path, **kwargs)
+    assert isinstance(err.value, DSPolicyError) and isinstance(err.value, ValueError)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"{path}: ")
+    assert err.value.path == str(path) and msg == f"{path}: {err.value.reason}"
+    return msg
+
+
+def test_read_json_deep_nesting_is_refused_not_a_recursion_error(tmp_path):
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 100000 + "]" * 100000)
+    assert _read_error(path) == f"{path}: nested too deeply (more than {MAX_JSON_DEPTH} levels of arrays and objects)"
+    # unbalanced and mixed brackets too
+    path.write_text('{"a": ' * 5000 + "1" + "}" * 5000)
+    assert "nested too deeply" in _read_error(path)
+    path.write_text("[" * 100000)
+    assert "nested too deeply" in _read_error(path)
+
+
+def test_read_json_depth_limit_is_exact_and_ignores_brackets_in_strings(tmp_path):
+    path = tmp_path / "d.json"
+    path.write_text("[" * MAX_JSON_DEPTH + "]" * MAX_JSON_DEPTH)
+    doc = read_json(path)
+    for _ in range(MAX_JSON_DEPTH - 1):
+        doc = doc[0]
+    assert doc == []
+    path.write_text("[" * (MAX_JSON_DEPTH + 1) + "]" * (MAX_JSON_DEPTH + 1))
+    assert "more than 100 levels" in _read_error(path)
+    text = json.dumps(["[{" * 10000 + '\\"', '"[[', "]]"])  # brackets inside strings, escaped quotes
+    path.write_text(text)
+    assert read_json(path) == json.loads(text)
+    # many brackets, little depth: a long flat list of short lists
+    flat = [[i] for i in range(5000)]
+    path.write_text(json.dumps(flat))
+    assert read_json(path) == flat
+
+
+def test_read_json_truncated_file_names_file_line_and_column(tmp_path):
+    path = tmp_path / "cut.json"
+    text = json.dumps({"a": list(range(10)), "b": {"c": [1.5, 2.5]}}, indent=1)
+    path.write_text(text[:40])
+    msg = _read_error(path)
+    err = pytest.raises(json.JSONDecodeError, json.loads, text[:40]).value
+    assert msg == f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
+    assert err.lineno > 1  # the position is the file's own
+    path.write_text("")
+    assert _read_error(path) == f"{path}: not valid JSON (empty file)"
+    path.write_text("1" * 5000)  # a ValueError of json other than JSONDecodeError
+    assert "not valid JSON" in _read_error(path)
+
+
+def test_read_json_non_utf8_file(tmp_path):
+    path = tmp_path / "latin1.json"
+    path.write_bytes('{"name": "caf\xe9"}'.encode("latin-1"))
+    assert _read_error(path) == f"{path}: not UTF-8 text (byte 0xe9 at offset 13)"
+    path.write_bytes(b"\xef\xbb\xbf" + b'{"a": 1}')  # a UTF-8 byte order mark is fine
+    assert read_json(path, expect=dict) == {"a": 1}
+
+
+@pytest.mark.parametrize("text, got", [("[1, 2]", "an array"), ('"x"', "a string"), ("3", "a number"),
+                                       ("null", "null"), ("true", "a boolean")])
+def test_read_json_expect_object(tmp_path, text, got):
+    path = tmp_path / "top.json"
+    path.write_text(text)
+    assert read_json(path) == json.loads(text)  # no expectation: any document
+    assert _read_error(path, expect=dict) == f"{path}: expected a JSON object at the top level, got {got}"
+
+
+def test_read_json_expect_array_and_bad_expect(tmp_path):
+    path = tmp_path / "top.json"
+    path.write_text('{"a": 1}')
+    assert _read_error(path, expect=list) == f"{path}: expected a JSON array at the top level, got an object"
+    path.write_text("[1]")
+    assert read_json(path, expect=list) == [1]
+    with pytest.raises(TypeError, match="expect"):
+        read_json(path, expect=int)
+
+
+def test_read_json_keeps_nan_and_infinity_tokens(tmp_path):
+    path = tmp_path / "nan.json"
+    path.write_text("[NaN, Infinity, -Infinity]")
+    out = read_json(path)
+    assert math.isnan(out[0]) and out[1:] == [math.inf, -math.inf]
+
+
+def test_parse_json_names_where_the_text_came_from():
+    with pytest.raises(FileFormatError, match=r"^state.npz \(__meta__\): not valid JSON \(line 1, column 2"):
+        parse_json("{not json", "state.npz (__meta__)")
+    assert parse_json(b'{"a": [1]}', "x", expect=dict) == {"a": [1]}
+
+
+def test_file_format_error_pickles():
+    err = pickle.loads(pickle.dumps(FileFormatError("f.json", "not UTF-8 text")))
+    assert (err.path, err.reason, str(err)) == ("f.json", "not UTF-8 text", "f.json: not UTF-8 text")
+
+
+# --------------------------------------------------------------------------
+# the package's JSON files go through read_json / parse_json: optimizer state files
+# (model files: tests/learn/test_modelio.py)
+# --------------------------------------------------------------------------
+
+
+def _state_error(path):
+    with pytest.raises(OptimizerStateError) as err:
+        load_state(path)
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert msg.startswith((f"{path}: ", f"corrupt optimizer state file {path}")), msg
+    assert msg.count(str(path)) == 1, msg
+    return msg
+
+
+@pytest.fixture
+def state_json(tmp_path):
+    path = tmp_path / "state.json"
+    XNES(np.ones(3), 0.5, seed=0).save(path)
+    return path
+
+
+def test_state_file_missing_field_names_the_file_and_the_field(state_json):
+    doc = json.loads(state_json.read_text())
+    del doc["state"]["sigma"]
+    state_json.write_text(json.dumps(doc))
+    msg = _state_error(state_json)
+    assert msg.startswith(f"{state_json}: ") and "missing fields ['sigma']" in msg
+
+
+def test_state_file_wrong_types_name_the_file(state_json):
+    doc = json.loads(state_json.read_text())
+    for edit, needle in ((lambda d: d.update(state=[1]), "'state' must be an object"),
+                         (lambda d: d["state"].update(mean={"__ndarray__": 5, "dtype": "<f8", "shape": [3]}),
+                          "bad array"),
+                         (lambda d: d.update({"class": 7}), "unknown optimizer class 7")):
+        bad = copy.deepcopy(doc)
+        edit(bad)
+        state_json.write_text(json.dumps(bad))
+        assert needle in _state_error(state_json)
+    state_json.write_text("[1, 2]")
+    assert "expected a JSON object at the top level, got an array" in _state_error(state_json)
+
+
+def test_state_file_corrupt_json_names_the_file(state_json):
+    text = state_json.read_text()
+    state_json.write_text(text[: len(text) // 2])
+    assert f"{state_json}: not valid JSON (line 1, column " in _state_error(state_json)
+    state_json.write_text("[" * 100000 + "]" * 100000)
+    assert "nested too deeply" in _state_error(state_json)
+    state_json.write_bytes(b'{"format": "\xe9"}')
+    assert "not UTF-8 text" in _state_error(state_json)
+
+
+def test_state_npz_header_errors_name_the_file(tmp_path):
+    good = tmp_path / "good.npz"
+    XNES(np.ones(3), 0.5, seed=0).save(good)
+    with np.load(good) as z:
+        content = {k: z[k] for k in z.files}
+    bad = tmp_path / "bad.npz"
+
+    def write(**arrays):
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        bad.write_bytes(buf.getvalue())
+        return bad
+
+    msg = _state_error(write(**dict(content, __meta__=np.array('{"format": '))))
+    assert msg.startswith(f"corrupt optimizer state file {bad} (__meta__): not valid JSON (line 1, column 12")
+    msg = _state_error(write(**dict(content, __meta__=np.array("[" * 5000 + "]" * 5000))))
+    assert "(__meta__): nested too deeply" in msg
+    msg = _state_error(write(**dict(content, __meta__=np.array("[]"))))
+    assert "(__meta__): expected a JSON object at the top level, got an array" in msg
+    msg = _state_error(write(**dict(content, __meta__=np.array([1.0, 2.0]))))
+    assert "__meta__ must be a 0-d string" in msg
+    msg = _state_error(write(**{k: v for k, v in content.items() if k != "__meta__"}))
+    assert "no __meta__ header" in msg
+    meta = json.loads(str(content["__meta__"][()]))
+    del meta["state"]["sigma"]
+    msg = _state_error(write(**dict(content, __meta__=np.array(json.dumps(meta)))))
+    assert msg.startswith(f"{bad}: ") and "missing fields ['sigma']" in msg

@@ -23,12 +23,15 @@ PKG = ROOT / "dspolicy"
 
 #: the layers, lowest first; a module may import its own layer's package and lower layers only
 LAYERS = [
-    {"exceptions", "_io", "_jax"},
-    {"data"},
+    {"exceptions"},
+    {"_io", "_jax", "limits"},
+    {"data", "_rundir"},
     {"learn", "optim"},
     {"evaluate", "scenes"},
     {"improve", "robot"},
     {"plotting"},
+    {"_cliutil"},
+    {"_demo"},
     {"cli"},
 ]
 LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}
@@ -38,6 +41,10 @@ DEFERRED = {
     "dspolicy.cli": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",
                      "dspolicy.robot.render": "MuJoCo"},
     "dspolicy.optim.cmaes": {"cma": "pycma imports matplotlib"},
+    "dspolicy.data.demonstrations": {"scipy.signal": "1 s to import, for smooth() only"},
+    "dspolicy._cliutil": {"dspolicy.plotting": "matplotlib"},
+    "dspolicy._demo": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",
+                       "dspolicy.robot.render": "MuJoCo"},
 }
 
 MAX_FILE_LINES = 600
@@ -251,3 +258,34 @@ def test_docs_name_modules_and_objects_that_exist():
             except AttributeError:
                 bad.append(f"{path.name}: {m.group(0)}")
     assert not bad, bad
+
+
+#: the modules that may open files for writing: the atomic writer, and the run folder's lock file
+WRITERS = {"dspolicy._io", "dspolicy._rundir"}
+
+
+def test_every_file_is_written_through_the_atomic_writer():
+    # open(..., "w"/"a"/"x"), os.open, and savefig / np.save* / Image.save given a path write a file outside
+    # dspolicy._io.atomic_write; they may only write to buffers (io.BytesIO) that atomic_write then stores
+    bad = []
+    for m, path in MODULES.items():
+        if m in WRITERS:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.Call):
+                continue
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else (f.id if isinstance(f, ast.Name) else "")
+            if name == "open" and isinstance(f, ast.Attribute) and getattr(f.value, "id", "") == "os":
+                bad.append(f"{m}:{node.lineno} os.open")
+            elif name == "open":
+                modes = [a for a in node.args[1:2]] + [k.value for k in node.keywords if k.arg == "mode"]
+                if any(isinstance(a, ast.Constant) and set(str(a.value)) & set("wax+") for a in modes):
+                    bad.append(f"{m}:{node.lineno} open(..., {ast.unparse(modes[0])})")
+            elif name in ("savefig", "save", "savez", "savez_compressed", "savetxt", "to_csv") and node.args:
+                target = node.args[0]
+                if not (isinstance(target, ast.Name) and target.id in ("buf", "fh")):
+                    if name == "save" and isinstance(f, ast.Attribute) and getattr(f.value, "id", "") != "np":
+                        continue  # model.save(path): our own method, which goes through atomic_write
+                    bad.append(f"{m}:{node.lineno} {name}({ast.unparse(target)})")
+    assert not bad, "\n".join(bad)

@@ -13,7 +13,7 @@ import numpy as np
 
 from .._io import atomic_write
 from ..exceptions import DataError
-from .demonstrations import MIN_SAMPLES, Demonstrations
+from .demonstrations import MAX_ABS_VALUE, MIN_SAMPLES, Demonstrations
 
 __all__ = ["load_csv", "save_csv"]
 
@@ -104,20 +104,32 @@ def load_csv(path, name: str | None = None, goal=None) -> Demonstrations:
     ------
     DataError
         Missing file, missing or unknown columns, a cell that is not a
-        number, a row with the wrong number of fields (each naming the line
-        number), non-increasing times, or any :class:`Demonstrations`
-        validation error.
+        number, is NaN or inf, or is above
+        :data:`~dspolicy.data.demonstrations.MAX_ABS_VALUE` (1e12) in
+        magnitude, a row with the wrong number of fields (each naming the
+        line number), non-increasing times, or any :class:`Demonstrations`
+        validation error.  Every message starts with the path.
     """
     path = Path(path)
     if not path.is_file():
         raise DataError(f"no such file: {path}")
+    try:
+        demos = _load_csv(path, name, goal)
+    except DataError as e:
+        msg = str(e)
+        raise DataError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
+    logger.info("loaded %s from %s", demos, path)
+    return demos
+
+
+def _load_csv(path, name, goal):
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
             rows = _read_csv_rows(f)
     except UnicodeDecodeError as e:
         raise DataError(f"{path}: not a UTF-8 text file ({e})") from None
     except OSError as e:
-        raise DataError(f"cannot read {path}: {e}") from None
+        raise DataError(f"{path}: cannot read the file: {e.strerror or e}") from None
     names, d, has_vel, demo_rows = rows
     P, V, T = [], [], []
     for rows_i in demo_rows:
@@ -126,15 +138,13 @@ def load_csv(path, name: str | None = None, goal=None) -> Demonstrations:
         P.append(A[:, [names.index(f"x{k}") for k in range(1, d + 1)]])
         if has_vel:
             V.append(A[:, [names.index(f"dx{k}") for k in range(1, d + 1)]])
-    demos = Demonstrations.from_list(
+    return Demonstrations.from_list(
         P,
         velocities=V if has_vel else None,
         times=T,
         goal=goal,
         name=path.stem if name is None else name,
     )
-    logger.info("loaded %s from %s", demos, path)
-    return demos
 
 
 def _read_csv_rows(f):
@@ -173,6 +183,9 @@ def _read_csv_rows(f):
                 ) from None
             if not math.isfinite(v):
                 raise DataError(f"line {line}: NaN or inf in column {col!r}")
+            if abs(v) > MAX_ABS_VALUE:
+                raise DataError(f"line {line}: {c} in column {col!r} is too large; values must be at most "
+                                f"{MAX_ABS_VALUE:g} in magnitude (rescale the data, or subtract an offset)")
             values.append(v)
         did = values[i_demo]
         if did != round(did):

@@ -31,7 +31,8 @@ def load_npz(path) -> Demonstrations:
         optionally ``velocities`` (n_demos, n_steps, d), ``times``
         (n_demos, n_steps) or ``dt`` (scalar), ``lengths`` (n_demos,),
         ``goal`` (d,), ``name`` (0-d string) and ``format_version``.
-        Without ``times`` or ``dt`` the file cannot be used.
+        Exactly one of ``times`` and ``dt`` must be present (``save_npz``
+        writes ``times``).
 
     Returns
     -------
@@ -42,8 +43,11 @@ def load_npz(path) -> Demonstrations:
     ------
     DataError
         Missing file, not an ``.npz`` archive, object (pickled) arrays,
-        missing ``positions``, bad shapes, an unknown format version, or any
-        :class:`Demonstrations` validation error.
+        missing ``positions``, neither or both of ``times`` and ``dt``, bad
+        shapes, an unknown format version, or any :class:`Demonstrations`
+        validation error (values above
+        :data:`~dspolicy.data.demonstrations.MAX_ABS_VALUE` in magnitude
+        included).  Every message names the path.
     """
     path = Path(path)
     if not path.is_file():
@@ -91,29 +95,36 @@ def load_npz(path) -> Demonstrations:
     for key, value in data.items():
         if key != "name" and value.dtype.kind not in "biuf":
             raise DataError(f"{not_ours} (key {key!r} has non-numeric dtype {value.dtype})")
+    if "dt" in data and "times" in data:
+        raise DataError(f"{path}: has both 'dt' and 'times'; give one of them (a constant time step 'dt', "
+                        "or the sample times 'times')")
+    if "dt" not in data and "times" not in data:
+        raise DataError(f"{path}: has neither 'dt' nor 'times'; give one of them (a constant time step 'dt', "
+                        "or the sample times 'times')")
     dt = None
     if "dt" in data:
         if data["dt"].size != 1:
             raise DataError(f"{path}: 'dt' must be a scalar, got shape {data['dt'].shape}")
         dt = float(data["dt"].reshape(()))
     times = data.get("times")
-    if times is not None and dt is not None:
-        dt = None  # explicit times win
     name = path.stem
     if "name" in data:
         nm = data["name"]
         if nm.shape != () or nm.dtype.kind != "U":
             raise DataError(f"{not_ours} ('name' must be a 0-d string)")
         name = str(nm[()])
-    demos = Demonstrations(
-        data["positions"],
-        data.get("velocities"),
-        dt=dt,
-        times=times,
-        goal=data.get("goal"),
-        name=name,
-        lengths=data.get("lengths"),
-    )
+    try:
+        demos = Demonstrations(
+            data["positions"],
+            data.get("velocities"),
+            dt=dt,
+            times=times,
+            goal=data.get("goal"),
+            name=name,
+            lengths=data.get("lengths"),
+        )
+    except DataError as e:
+        raise DataError(f"{path}: {e}") from None
     logger.info("loaded %s from %s", demos, path)
     return demos
 

@@ -19,11 +19,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from ..exceptions import DataError, OutlierDemoWarning
 
-__all__ = ["Demonstrations", "MIN_SAMPLES", "OUTLIER_FRACTION"]
+__all__ = ["Demonstrations", "MIN_SAMPLES", "OUTLIER_FRACTION", "MAX_ABS_VALUE"]
 
 logger = logging.getLogger(__name__)
 
@@ -33,6 +32,18 @@ MIN_SAMPLES = 3
 #: A demo whose end point is farther than this fraction of the bounding-box
 #: diagonal from the median end point triggers :class:`OutlierDemoWarning`.
 OUTLIER_FRACTION = 0.1
+
+#: The largest magnitude of a position, velocity, time or goal coordinate
+#: (docs/data_format.md, "Validation").  Up to it, every quantity computed
+#: from the data stays far from float64 overflow (1.8e308): differences,
+#: squares and covariances, summed over a billion samples, stay below 1e34,
+#: and a difference of two values is still resolved to about 1e-4.  A cell
+#: of 1e308 instead overflows in its first difference or square, and would
+#: surface later as "all velocities are zero", NaN or a failed fit.  Larger
+#: values nearly always mean a unit mistake or a corrupt value: rescale the
+#: data (:meth:`Demonstrations.scaled`), or subtract an offset (the start
+#: time from time stamps).
+MAX_ABS_VALUE = 1e12
 
 #: Velocities are "all zero" when every speed is below this fraction of the
 #: data's position scale divided by its duration.
@@ -66,8 +77,8 @@ def _times_from_dt(dt, n):
         dt_f = float(dt)
     except (TypeError, ValueError):
         raise DataError(f"dt must be a number, got {dt!r}") from None
-    if not (math.isfinite(dt_f) and dt_f > 0):
-        raise DataError(f"dt must be a positive finite number, got {dt!r}")
+    if not (math.isfinite(dt_f) and 0 < dt_f <= MAX_ABS_VALUE):
+        raise DataError(f"dt must be a positive finite number of at most {MAX_ABS_VALUE:g}, got {dt!r}")
     return np.arange(n, dtype=np.float64) * dt_f
 
 
@@ -80,6 +91,24 @@ def _pad(parts, n_steps, fill):
     return out
 
 
+def check_bounded(a, what):
+    """DataError naming the first entry of ``a`` above :data:`MAX_ABS_VALUE` in magnitude (``a`` finite).
+
+    ``what`` describes the array, e.g. ``"demo 2 positions"``; for a 2-D
+    array the message names the sample and the coordinate.
+    """
+    big = np.abs(a) > MAX_ABS_VALUE
+    if np.any(big):
+        idx = np.unravel_index(int(np.argmax(big)), a.shape)
+        at = ""
+        if len(idx) == 2:
+            at = f" at sample {idx[0]}, coordinate {idx[1] + 1}"
+        elif len(idx) == 1:
+            at = f" at sample {idx[0]}" if what.endswith("times") else f" in coordinate {idx[0] + 1}"
+        raise DataError(f"{what}: value {float(a[idx])!r}{at} is too large; values must be at most "
+                        f"{MAX_ABS_VALUE:g} in magnitude (rescale the data, or subtract an offset)")
+
+
 def _check_demo(i, p, t):
     if p.shape[0] < MIN_SAMPLES:
         raise DataError(f"demo {i} has only {p.shape[0]} samples; at least {MIN_SAMPLES} are needed")
@@ -87,6 +116,8 @@ def _check_demo(i, p, t):
         raise DataError(f"demo {i} contains NaN or inf in its positions")
     if not np.all(np.isfinite(t)):
         raise DataError(f"demo {i} contains NaN or inf in its times")
+    check_bounded(p, f"demo {i} positions")
+    check_bounded(t, f"demo {i} times")
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0)) + 1
@@ -209,13 +240,21 @@ def _checked_fields(P, V, T, goal):
     V = [None] * len(P) if V is None else list(V)
     for i, v in enumerate(V):
         if v is None:
-            V[i] = finite_difference(P[i], T[i])
+            with np.errstate(all="ignore"):  # steps too small overflow: refused below
+                v = V[i] = finite_difference(P[i], T[i])
+            if not (np.all(np.isfinite(v)) and np.all(np.abs(v) <= MAX_ABS_VALUE)):
+                raise DataError(f"demo {i}: the velocities computed from its positions and times exceed "
+                                f"{MAX_ABS_VALUE:g} in magnitude; the time steps are too small for the positions "
+                                "(check the units of t)")
         elif not np.all(np.isfinite(v)):
             raise DataError(f"demo {i} contains NaN or inf in its velocities")
+        else:
+            check_bounded(v, f"demo {i} velocities")
     vmax = max(float(np.max(np.abs(v))) for v in V)
     xmax = max(float(np.max(np.abs(p))) for p in P)
     duration = max(float(t[-1] - t[0]) for t in T)
-    if vmax <= _ZERO_VELOCITY_RTOL * max(xmax / duration, np.finfo(np.float64).tiny):
+    # speeds below RTOL x (position scale / duration), written without a division (all factors are bounded)
+    if vmax == 0.0 or vmax * duration <= _ZERO_VELOCITY_RTOL * xmax:
         raise DataError("all velocities are zero: there is no motion to learn")
     d = P[0].shape[1]
     if goal is None:
@@ -227,6 +266,7 @@ def _checked_fields(P, V, T, goal):
                             f"got shape {np.shape(goal)}")
         if not np.all(np.isfinite(g)):
             raise DataError("goal contains NaN or inf")
+        check_bounded(g, "goal")
     n_steps = max(len(p) for p in P)
     return {
         "positions": _pad(P, n_steps, lambda p, k: p[-1]),
@@ -282,7 +322,8 @@ class Demonstrations:
     Raises
     ------
     DataError
-        NaN or inf in the valid data, a demo with fewer than 3 samples,
+        NaN or inf in the valid data, a value above :data:`MAX_ABS_VALUE`
+        (1e12) in magnitude, a demo with fewer than 3 samples,
         wrong array ranks or shapes, non-increasing times, all velocities
         zero, a goal of the wrong dimension, or neither/both of ``dt`` and
         ``times``.
@@ -479,12 +520,14 @@ class Demonstrations:
             raise DataError(f"polyorder must be a non-negative integer, got {polyorder!r}")
         if window <= polyorder:
             raise DataError(f"window ({window}) must be larger than polyorder ({polyorder})")
+        import scipy.signal  # deferred: 1 s to import, and only smoothing needs it
+
         P, _, T = self._parts()
         out = []
         for p in P:
             n = p.shape[0]
             w = min(int(window), n if n % 2 == 1 else n - 1)
-            out.append(savgol_filter(p, w, min(int(polyorder), w - 1), axis=0) if w > 1 else p.copy())
+            out.append(scipy.signal.savgol_filter(p, w, min(int(polyorder), w - 1), axis=0) if w > 1 else p.copy())
         return self._from_parts(out, None, T, self.goal, self.name)
 
     def subsample(self, step):

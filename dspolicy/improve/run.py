@@ -20,22 +20,43 @@ update, so ``resume`` works after any interruption, kill -9 included),
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
-import json
 import logging
 import os
 import time
 
 import numpy as np
 
-from .._io import atomic_write, from_json, to_json, write_json
+from .._io import atomic_write, from_json, read_json, to_json, write_json
+from .._rundir import RunDir
+from ..exceptions import DSPolicyError
 from ..optim import Optimizer, make_optimizer, state_from_dict, state_to_dict
+from .schema import config_hash
 
-__all__ = ["ImprovementRun", "initial_step_sizes", "CHECKPOINT_VERSION"]
+__all__ = ["ImprovementRun", "initial_step_sizes", "CHECKPOINT_VERSION", "RUN_FILES"]
 
 logger = logging.getLogger(__name__)
 
-CHECKPOINT_VERSION = 1
+#: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only)
+CHECKPOINT_VERSION = 2
+#: the files an improvement run writes in its folder (dspolicy._rundir.RunDir owns them)
+RUN_FILES = ("config.json", "history.csv", "checkpoint.json", "result.json", "model.json", "costs.png",
+             "rollouts.png")
+
+
+class CheckpointError(DSPolicyError):
+    """A checkpoint that cannot be resumed: corrupt, of another version, or of another task."""
+
+
+def policy_hash(policy):
+    """SHA-256 of what the rollouts of ``policy`` depend on: ``theta0`` and the fixed weights."""
+    h = hashlib.sha256()
+    for a in (policy.theta0, *policy.weight_params()):
+        a = np.ascontiguousarray(np.asarray(a, float))
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
@@ -78,8 +99,11 @@ class ImprovementRun:
     Parameters
     ----------
     task : Task
-    out : str or None
+    out : str, RunDir or None
         Run directory; None keeps everything in memory (used by ``compare``).
+        A folder is opened as a :class:`dspolicy._rundir.RunDir` (locked,
+        owned) by :meth:`open`, which :meth:`run` calls if needed; an open
+        ``RunDir`` is used as it is.
     optimizer : str or None
         Overrides ``task.config["optimizer"]["name"]``.
     exploration : str or None
@@ -90,7 +114,11 @@ class ImprovementRun:
 
     def __init__(self, task, out=None, *, optimizer=None, exploration=None, seed=None, updates=None):
         self.task = task
-        self.out = out
+        self.rundir = out if isinstance(out, RunDir) else None
+        self._auto_close = False
+        self.out = out.root if isinstance(out, RunDir) else out
+        if self.rundir is not None and self.rundir.manifest is None:
+            raise ValueError("ImprovementRun: pass a RunDir after RunDir.open(), or a folder")
         o = task.optimizer_settings()
         if optimizer is not None:
             o["name"] = optimizer
@@ -101,6 +129,8 @@ class ImprovementRun:
         if updates is not None:
             o["updates"] = int(updates)
         self.settings = o
+        #: the run's identity: the hash of the resolved config with these settings
+        self.identity = config_hash({**task.config, "optimizer": o})
         self.policy = task.make_policy(o["exploration"])
         self.rollouts = task.make_rollouts(self.policy)
         theta0 = self.policy.theta0
@@ -137,15 +167,52 @@ class ImprovementRun:
 
     # -- checkpointing ------------------------------------------------------------
     def _paths(self):
-        return {name: os.path.join(self.out, name) for name in
-                ("config.json", "history.csv", "checkpoint.json", "result.json", "model.json")}
+        return {name: os.path.join(self.out, name) for name in RUN_FILES}
+
+    def open(self, *, resume=False, fresh=False, owner="improve"):
+        """Lock and check the run folder, and load its checkpoint if ``resume``; returns ``self``.
+
+        A resume is refused, before anything is written, unless the
+        checkpoint was made with the same resolved config (its hash) and the
+        same initial policy (the fitted model); ``fresh`` (the demo) replaces
+        an earlier run of the same ``owner``.
+        """
+        if self.out is None:
+            return self
+        if self.rundir is None:
+            self._auto_close = True  # opened here: released when run() ends
+            self.rundir = RunDir(self.out, "improve", RUN_FILES, owner=owner,
+                                 inputs=[self.task.config["model"]["path"]]).open(
+                resume=resume, fresh=fresh, identity=self.identity, has_run="checkpoint.json")
+        try:
+            if resume and not self._load_checkpoint():
+                logger.info("no checkpoint in %s; starting a new run", self.out)
+        except BaseException:
+            self.close()
+            self.rundir = None
+            raise
+        return self
+
+    def close(self):
+        """Release the run folder's lock."""
+        if self.rundir is not None:
+            self.rundir.close()
+        self._auto_close = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
     def _checkpoint(self):
         if self.out is None:
             return
         p = self._paths()
         # one file, written atomically: the optimizer state and the history always agree
-        doc = {"version": CHECKPOINT_VERSION, "settings": self.settings,
+        doc = {"version": CHECKPOINT_VERSION, "config_hash": self.identity, "policy_hash": policy_hash(self.policy),
+               "settings": self.settings,
                "optimizer_state": state_to_dict(self.optimizer.get_state()),
                "history": to_json(self.history, exact=True),  # inf costs restore as inf
                "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
@@ -167,36 +234,61 @@ class ImprovementRun:
         atomic_write(self._paths()["history.csv"], buf.getvalue())
 
     def resume(self):
-        """Load the checkpoint of ``out``; returns False if there is none."""
-        p = self._paths()
-        if not os.path.exists(p["checkpoint.json"]):
+        """Open the run folder and load its checkpoint; returns False if there is none (see :meth:`open`)."""
+        self.open(resume=True)
+        return bool(self.history)
+
+    def _load_checkpoint(self):
+        path = self._paths()["checkpoint.json"]
+        if not os.path.exists(path):
             return False
-        with open(p["checkpoint.json"], encoding="utf-8") as fh:
-            doc = json.load(fh)
+        doc = read_json(path)
+        if not isinstance(doc, dict):
+            raise CheckpointError(f"{path}: not a checkpoint (expected a JSON object)")
         if doc.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"{p['checkpoint.json']}: unknown checkpoint version {doc.get('version')!r}")
-        fixed = {k: v for k, v in to_json(self.settings).items() if k != "updates"}
-        # fields added to the settings later get their defaults, so that older checkpoints still resume
-        saved = {"sigma0_stiffness": 0.5, **doc["settings"]}
-        if {k: v for k, v in saved.items() if k != "updates"} != fixed:
-            raise ValueError(f"{self.out}: the checkpoint was made with other optimizer settings "
-                             f"({doc['settings']}); use another --out or drop --resume")
-        self.optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))
-        if len(doc["history"]) != self.optimizer.iterations:
-            raise ValueError(f"{self.out}: checkpoint and optimizer state disagree "
-                             f"({len(doc['history'])} vs {self.optimizer.iterations} updates)")
-        self.history = from_json(doc["history"])
-        self.n_rollouts = int(doc["n_rollouts"])
-        self.n_unstable = int(doc["n_unstable"])
-        self.first_success = doc["first_success"]
-        self.seconds = float(doc["seconds"])
-        self.snapshots = doc.get("snapshots", self.snapshots)
+            raise CheckpointError(f"{path}: checkpoint version {doc.get('version')!r}, this dspolicy reads version "
+                                  f"{CHECKPOINT_VERSION}; start a new run with another --out")
+        if doc.get("config_hash") != self.identity:
+            raise CheckpointError(f"{path}: made with another task config (hash {str(doc.get('config_hash'))[:12]}, "
+                                  f"this one {self.identity[:12]}); --resume needs the same config, or use another "
+                                  f"--out")
+        if doc.get("policy_hash") != policy_hash(self.policy):
+            raise CheckpointError(f"{path}: made from another model (the data or the fit changed); --resume needs "
+                                  f"the same model, or use another --out")
+        try:
+            optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))
+            history = from_json(doc["history"])
+            counts = int(doc["n_rollouts"]), int(doc["n_unstable"]), float(doc["seconds"])
+            first, snapshots = doc["first_success"], doc.get("snapshots", self.snapshots)
+        except KeyError as exc:
+            raise CheckpointError(f"{path}: missing field {exc.args[0]!r}; the file is damaged") from None
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: a field has a bad value ({exc}); the file is damaged") from None
+        if not isinstance(history, list) or len(history) != optimizer.iterations:
+            raise CheckpointError(f"{path}: history and optimizer state disagree "
+                                  f"({len(history) if isinstance(history, list) else '?'} vs "
+                                  f"{optimizer.iterations} updates); the file is damaged")
+        if optimizer.dimension != self.policy.theta0.size:
+            raise CheckpointError(f"{path}: the optimizer has {optimizer.dimension} parameters, the policy "
+                                  f"{self.policy.theta0.size}; the file is damaged")
+        self.optimizer, self.history = optimizer, history
+        self.n_rollouts, self.n_unstable, self.seconds = counts
+        self.first_success, self.snapshots = first, snapshots
         logger.info("resuming %s after update %d", self.out, len(self.history))
         return True
 
     # -- the loop -----------------------------------------------------------------
     def run(self, progress=None):
         """Run the remaining updates; returns the result dict (``result.json``)."""
+        if self.out is not None and self.rundir is None:
+            self.open()
+        try:
+            return self._run(progress)
+        finally:
+            if self._auto_close:
+                self.close()
+
+    def _run(self, progress):
         if self.out is not None:
             write_json(self._paths()["config.json"], {**self.task.config, "optimizer": self.settings})
         updates = int(self.settings["updates"])

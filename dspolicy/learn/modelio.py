@@ -29,13 +29,12 @@ build themselves from a parsed file with their ``_from_file`` classmethod.
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
 
-from .._io import write_json
-from ..exceptions import ModelFileError
+from .._io import read_json, write_json
+from ..exceptions import FileFormatError, ModelFileError
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "register", "model_classes", "model_to_dict", "model_from_dict",
            "save_model", "load_model"]
@@ -82,18 +81,43 @@ def save_model(model, path):
     write_json(path, model_to_dict(model))
 
 
-def _array(doc, key, shape, where):
+def _array(doc, key, shape, where, section=""):
+    """The field ``key`` of ``doc`` as a finite float array of ``shape`` (``section``: ``"state."`` for the label)."""
+    label = section + key
     if key not in doc:
-        raise ModelFileError(f"{where}: missing field '{key}'")
+        raise ModelFileError(f"{where}: missing field '{label}'")
     try:
         arr = np.asarray(doc[key], dtype=float)
-    except (TypeError, ValueError):
-        raise ModelFileError(f"{where}: field '{key}' is not a numeric array") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ModelFileError(f"{where}: field '{label}' is not a numeric array") from None
     if arr.shape != shape:
-        raise ModelFileError(f"{where}: field '{key}' has shape {arr.shape}, expected {shape}")
+        raise ModelFileError(f"{where}: field '{label}' has shape {arr.shape}, expected {shape}")
     if not np.all(np.isfinite(arr)):
-        raise ModelFileError(f"{where}: field '{key}' contains NaN or inf")
+        raise ModelFileError(f"{where}: field '{label}' contains NaN or inf")
     return arr
+
+
+def _size(doc, key, where):
+    """The integer field ``key`` (``n_dims``, ``n_components``), at least 1."""
+    if key not in doc:
+        raise ModelFileError(f"{where}: missing field '{key}' (n_dims and n_components must be integers)")
+    value = doc[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ModelFileError(f"{where}: field '{key}' must be an integer >= 1, got {value!r} "
+                             "(n_dims and n_components must be integers)")
+    return value
+
+
+def _check_state_arrays(state, K, d, where):
+    """The arrays every model class reads from ``state``: ``Q_k``, or (older files) the joint GMM."""
+    if "velocity_covariances" in state:
+        _array(state, "velocity_covariances", (K, d, d), where, "state.")
+        return
+    for key, shape in (("means", (K, 2 * d)), ("covariances", (K, 2 * d, 2 * d))):
+        if key not in state:
+            raise ModelFileError(f"{where}: bad 'state' section: missing field 'state.velocity_covariances' "
+                                 f"(or, in an older file, 'state.means' and 'state.covariances')")
+        _array(state, key, shape, where, "state.")
 
 
 def model_from_dict(doc, where="model"):
@@ -114,13 +138,8 @@ def model_from_dict(doc, where="model"):
     name = doc.get("class")
     if name not in _CLASSES:
         raise ModelFileError(f"{where}: unknown model class {name!r}; expected one of {sorted(_CLASSES)}")
-    try:
-        d = int(doc["n_dims"])
-        K = int(doc["n_components"])
-    except (KeyError, TypeError, ValueError):
-        raise ModelFileError(f"{where}: n_dims and n_components must be integers") from None
-    if d < 1 or K < 1:
-        raise ModelFileError(f"{where}: n_dims and n_components must be >= 1")
+    d = _size(doc, "n_dims", where)
+    K = _size(doc, "n_components", where)
     arrays = {"priors": _array(doc, "priors", (K,), where)}
     if np.any(arrays["priors"] < 0) or abs(arrays["priors"].sum() - 1.0) > 1e-6:
         raise ModelFileError(f"{where}: priors must be non-negative and sum to 1")
@@ -136,9 +155,12 @@ def model_from_dict(doc, where="model"):
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ModelFileError(f"{where}: 'params' must be an object")
-    state = doc.get("state", {})
+    if "state" not in doc:
+        raise ModelFileError(f"{where}: bad 'state' section: missing field 'state'")
+    state = doc["state"]
     if not isinstance(state, dict):
         raise ModelFileError(f"{where}: 'state' must be an object")
+    _check_state_arrays(state, K, d, where)
     try:
         return _CLASSES[name]._from_file(params, arrays, state)
     except TypeError as exc:
@@ -160,12 +182,11 @@ def load_model(path):
     """
     path = os.fspath(path)
     try:
-        with open(path, encoding="utf-8") as fh:
-            doc = json.load(fh)
+        doc = read_json(path)
     except FileNotFoundError:
         raise ModelFileError(f"no such model file: {path}") from None
     except OSError as exc:
         raise ModelFileError(f"cannot read model file {path}: {exc.strerror or exc}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{path}: corrupt model file (not valid JSON: {exc})") from None
+    except FileFormatError as exc:
+        raise ModelFileError(f"{path}: corrupt model file ({exc.reason})") from None
     return model_from_dict(doc, where=path)

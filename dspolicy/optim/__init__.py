@@ -45,7 +45,7 @@ bit-identical to an uninterrupted one.  CMAES imports pycma (and with it
 matplotlib) when a CMAES is created.
 """
 
-from .base import Optimizer, default_popsize, load_optimizer
+from .base import Optimizer, default_popsize, load_optimizer, memory_estimate
 from .cmaes import CMAES, CMAESState
 from .pibb import PIBB, PIBBState, pibb_weights
 from .state import (
@@ -63,7 +63,7 @@ from .xnes import XNES, XNESState, xnes_utilities
 OPTIMIZERS = {"xnes": XNES, "cmaes": CMAES, "pibb": PIBB}
 
 
-def make_optimizer(name, x0, sigma0, **kw):
+def make_optimizer(name, x0, sigma0, *, max_memory=None, **kw):
     """Create an optimizer by name.
 
     Parameters
@@ -74,6 +74,10 @@ def make_optimizer(name, x0, sigma0, **kw):
         Initial mean.
     sigma0 : float
         Initial step size.
+    max_memory : float, optional
+        Limit in bytes on the optimizer's estimated memory
+        (:func:`~dspolicy.optim.base.memory_estimate`); default
+        ``dspolicy.limits.MEMORY_BYTES`` (4 GiB).  Not part of the state.
     **kw
         ``popsize``, ``seed`` and options of the optimizer.
 
@@ -85,11 +89,14 @@ def make_optimizer(name, x0, sigma0, **kw):
     ------
     ValueError
         For an unknown name.
+    dspolicy.limits.LimitError
+        If the population and the ``(m, m)`` matrices would need more than
+        ``max_memory`` (nothing is allocated then).
     """
     key = str(name).lower()
     if key not in OPTIMIZERS:
         raise ValueError(f"unknown optimizer {name!r}; valid names: {sorted(OPTIMIZERS)}")
-    return OPTIMIZERS[key](x0, sigma0, **kw)
+    return OPTIMIZERS[key](x0, sigma0, max_memory=max_memory, **kw)
 
 
 __all__ = [
@@ -107,6 +114,7 @@ __all__ = [
     "FORMAT_VERSION",
     "make_optimizer",
     "default_popsize",
+    "memory_estimate",
     "xnes_utilities",
     "pibb_weights",
     "save_state",

@@ -16,12 +16,19 @@ loop that the caller owns:
 Conventions shared by all optimizers (see the subpackage docstring for the
 notation):
 
-* ``tell`` accepts solutions that differ from what ``ask`` returned; the
-  update uses the solutions *told*.
-* Costs are floats; ``NaN`` is read as ``+inf``.  Non-finite costs rank last
-  and never become the best.  If every cost of a generation is ``+inf`` the
-  distribution is left unchanged, but the evaluations and the iteration are
-  still counted.
+* ``tell`` takes exactly ``popsize`` solutions, one per row that ``ask``
+  returned, and one cost per solution; any other shape is refused (a rollout
+  that failed is told with the cost ``+inf``, not left out).  The solutions
+  may differ from what ``ask`` returned; the update uses the solutions *told*.
+* Costs are floats; ``NaN`` is read as ``+inf`` (a failed rollout); ``-inf``
+  is refused.  ``+inf`` costs rank last and never become the best.  If every
+  cost of a generation is ``+inf`` the distribution is left unchanged, but the
+  evaluations and the iteration are still counted.
+* The constructor estimates the memory the population and the ``(m, m)``
+  matrices need (:func:`memory_estimate`) and refuses, before allocating
+  anything, an estimate above ``max_memory`` (default
+  :data:`dspolicy.limits.MEMORY_BYTES`, 4 GiB) with a
+  :class:`dspolicy.limits.LimitError`.
 * ``opt.mean = value`` replaces the mean (e.g. by its projection onto a
   feasible set) between ``tell`` and the next ``ask``; it is part of the state.
 * :meth:`Optimizer.stop` returns a dictionary of the criteria that are met,
@@ -51,10 +58,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .. import limits
+from ..exceptions import DSPolicyError
 from . import state as _state
 from .state import OptimizerState, OptimizerStateError, OptimResult
 
-__all__ = ["Optimizer", "COMMON_OPTIONS", "default_popsize", "load_optimizer"]
+__all__ = ["Optimizer", "COMMON_OPTIONS", "default_popsize", "load_optimizer", "memory_estimate", "check_memory"]
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +76,13 @@ COMMON_OPTIONS = {
     "stagnation": None,
     "stds": None,
 }
+
+#: arrays of the population's shape (popsize, m) alive at once in ask/tell (the
+#: caller's, the told copy, the noise, sorted and weighted copies, pending rows)
+POPULATION_COPIES = 8
+#: (m, m) matrices alive at once (the covariance or B, its eigenvectors, the
+#: gradient, the updated matrix and the temporaries of their products)
+MATRIX_COPIES = 8
 
 
 def default_popsize(m):
@@ -105,20 +121,90 @@ def _checked_start(x0, sigma0):
     return x0, sigma0
 
 
-def _checked_population(solutions, costs, m):
-    """Told solutions (n, m) and costs (n,), ``NaN`` costs read as ``+inf``."""
-    X = np.array(solutions, dtype=float)
+def _checked_max_memory(max_memory):
+    """The memory limit in bytes: ``max_memory`` checked, or the default."""
+    if max_memory is None:
+        return limits.MEMORY_BYTES
+    if isinstance(max_memory, bool) or not isinstance(max_memory, numbers.Real) or not max_memory > 0:
+        raise ValueError(f"max_memory must be a positive number of bytes or None, got {max_memory!r}")
+    return max_memory
+
+
+def memory_estimate(m, popsize):
+    """Bytes an optimizer of dimension ``m`` and population ``popsize`` needs (estimate).
+
+    ``8 * (POPULATION_COPIES * popsize * m + MATRIX_COPIES * m * m)``: the
+    copies of the population that ask/tell hold at once, and the full
+    ``(m, m)`` covariance (xNES's ``B``) with the matrices of its update.
+    CMA-ES's history of told populations (``popsize * m * 8`` bytes more per
+    iteration) is not included.
+
+    Returns
+    -------
+    int
+    """
+    return 8 * (POPULATION_COPIES * popsize * m + MATRIX_COPIES * m * m)
+
+
+def check_memory(m, popsize, max_memory=None):
+    """Refuse a dimension and population whose :func:`memory_estimate` exceeds ``max_memory`` bytes.
+
+    The default limit is :data:`dspolicy.limits.MEMORY_BYTES` (4 GiB).
+
+    Raises
+    ------
+    dspolicy.limits.LimitError
+        Naming ``popsize`` (or ``x0`` when the ``(m, m)`` term dominates), the
+        estimate and the limit.
+    ValueError
+        For a ``max_memory`` that is not a positive number.
+    """
+    limit = _checked_max_memory(max_memory)
+    estimate = memory_estimate(m, popsize)
+    field = "popsize" if POPULATION_COPIES * popsize >= MATRIX_COPIES * m else f"x0 (dimension m={m})"
+    estimate = float(estimate) if estimate < 1e300 else math.inf   # float() of a huge int overflows
+    limits.check_limit(field, estimate, limit, kind="memory", how="the max_memory keyword")
+
+
+def _as_floats(name, value):
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DSPolicyError(f"tell: {name} must be an array of numbers: {exc}") from None
+
+
+def _checked_population(solutions, costs, m, popsize):
+    """Told solutions (popsize, m) and costs (popsize,), ``NaN`` costs read as ``+inf``, ``-inf`` refused."""
+    X = _as_floats("solutions", solutions)
     if X.ndim == 1 and m == 1:
         X = X[:, None]
-    if X.ndim != 2 or X.shape[1] != m or X.shape[0] < 1:
-        raise ValueError(f"solutions must have shape (n, {m}), got {X.shape}")
-    if not np.all(np.isfinite(X)):
-        raise ValueError("solutions must be finite")
-    f = np.array(costs, dtype=float).reshape(-1)
-    if f.shape[0] != X.shape[0]:
-        raise ValueError(f"got {f.shape[0]} costs for {X.shape[0]} solutions")
+    if X.shape != (popsize, m):
+        raise DSPolicyError(f"tell: solutions has shape {X.shape}; expected {(popsize, m)}, "
+                            "one row per ask() sample")
+    bad = np.argwhere(~np.isfinite(X))
+    if bad.size:
+        i, j = bad[0]
+        raise DSPolicyError(f"tell: solutions must be finite; solutions[{i}, {j}] is {X[i, j]}")
+    f = _as_floats("costs", costs)
+    if f.shape != (popsize,):
+        raise DSPolicyError(f"tell: costs has shape {f.shape}; expected {(popsize,)}, one cost per row of solutions")
+    bad = np.flatnonzero(f == -np.inf)
+    if bad.size:
+        raise DSPolicyError(f"tell: costs[{bad[0]}] is -inf; a cost must be finite, or +inf or NaN "
+                            "(both read as a failed rollout)")
     f[np.isnan(f)] = np.inf
     return X, f
+
+
+def _record(state, X, f, window):
+    """Count the told costs and keep the best solution and the per-iteration best costs."""
+    state.evals += f.size
+    i = int(np.argmin(f))
+    if f[i] < state.fbest:
+        state.fbest = float(f[i])
+        state.xbest = X[i].copy()
+        state.best_iteration = state.iterations + 1
+    state.fhist = np.append(state.fhist, float(f[i]))[-window:]
 
 
 def stop_reasons(state, max_std, window):
@@ -219,6 +305,9 @@ class Optimizer(abc.ABC):
         xNES starts with ``B = diag(stds) / g`` and ``sigma = g sigma0``
         (``g`` the geometric mean of ``stds``, so that ``det B = 1``); PI^BB
         with ``Sigma = sigma0^2 diag(stds^2)``.  Default: all ones.
+    max_memory : float, optional
+        Limit in bytes on :func:`memory_estimate`, above which the constructor raises
+        :class:`~dspolicy.limits.LimitError` (default 4 GiB, ``limits.MEMORY_BYTES``); not part of the state.
     **options
         Algorithm-specific options (see the subclass).
 
@@ -240,10 +329,11 @@ class Optimizer(abc.ABC):
         if cls.name:
             _state.register(cls)
 
-    def __init__(self, x0, sigma0, *, popsize=None, seed=None, **options):
+    def __init__(self, x0, sigma0, *, popsize=None, seed=None, max_memory=None, **options):
         x0, sigma0 = _checked_start(x0, sigma0)
         m = x0.size
         popsize = default_popsize(m) if popsize is None else _check_int("popsize", popsize, 2)
+        check_memory(m, popsize, max_memory)  # before anything of the population's size is allocated
         if seed is None:
             seed = int(np.random.SeedSequence().entropy)
         seed = _check_int("seed", seed, 0)
@@ -350,24 +440,28 @@ class Optimizer(abc.ABC):
 
     # --- tell ------------------------------------------------------------------
 
-    def _check_tell(self, solutions, costs):
-        return _checked_population(solutions, costs, self.dimension)
-
     def tell(self, solutions, costs):
         """Update the search distribution with evaluated solutions.
 
         Parameters
         ----------
-        solutions : array_like of shape (n, m)
-            The solutions that were evaluated.  They may differ from those
-            returned by :meth:`ask` (e.g. repaired or projected); the update
-            uses these.
-        costs : array_like of shape (n,)
-            Their costs, lower is better.  ``NaN`` counts as ``+inf``;
-            non-finite costs rank last.
+        solutions : array_like of shape (popsize, m)
+            The solutions that were evaluated, one row per sample of the last
+            :meth:`ask` (for ``m = 1`` also shape ``(popsize,)``).  They may
+            differ from those returned by :meth:`ask` (e.g. repaired or
+            projected); the update uses these.
+        costs : array_like of shape (popsize,)
+            Their costs, lower is better.  ``+inf`` marks a failed rollout and
+            ``NaN`` counts as ``+inf``: they rank last and never become the
+            best.  ``-inf`` is refused.
+
+        Raises
+        ------
+        DSPolicyError
+            (a ValueError) for any other shape, non-finite solutions or a ``-inf`` cost; nothing is recorded.
         """
-        X, f = self._check_tell(solutions, costs)
-        self._record(X, f)
+        X, f = _checked_population(solutions, costs, self.dimension, self.popsize)
+        _record(self.state, X, f, self._tolfun_window)
         s = self.state
         if np.all(f == np.inf):
             logger.debug("%s iteration %d: all %d costs are +inf, distribution unchanged",
@@ -383,16 +477,6 @@ class Optimizer(abc.ABC):
     @property
     def _tolfun_window(self):
         return 10 + int(math.ceil(30.0 * self.dimension / self.popsize))
-
-    def _record(self, X, f):
-        s = self.state
-        s.evals += f.size
-        i = int(np.argmin(f))
-        if f[i] < s.fbest:
-            s.fbest = float(f[i])
-            s.xbest = X[i].copy()
-            s.best_iteration = s.iterations + 1
-        s.fhist = np.append(s.fhist, float(f[i]))[-self._tolfun_window:]
 
     # --- stopping and results ----------------------------------------------------
 

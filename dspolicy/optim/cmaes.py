@@ -120,6 +120,9 @@ class CMAES(Optimizer):
         owns ``popsize, seed, randn, verbose, verb_log, verb_disp,
         maxfevals``.  pycma's own ``tolx``, ``tolfun`` and ``ftarget`` are
         disabled (``tolfunhist`` too) in favour of the common options.
+    max_memory : float, optional
+        Limit in bytes on the estimated memory (default 4 GiB); see
+        :class:`~dspolicy.optim.base.Optimizer`.
     **options
         ``max_evals``, ``ftarget``, ``tolx``, ``tolfun``, ``stagnation``.
         ``tolx`` applies to ``sigma * sqrt(lambda_max(C))``.
@@ -128,7 +131,8 @@ class CMAES(Optimizer):
     -----
     :meth:`stop` also reports pycma's remaining termination criteria that
     are met (e.g. ``"cma_tolstagnation"``, ``"cma_conditioncov"``), prefixed
-    with ``cma_``.  ``tell`` needs exactly ``popsize`` solutions.
+    with ``cma_``.  ``tell`` needs exactly ``popsize`` solutions (as every optimizer).  The state keeps
+    every told population, ``popsize * m * 8`` bytes per iteration, which ``max_memory`` does not bound.
     """
 
     name = "cmaes"
@@ -237,12 +241,6 @@ class CMAES(Optimizer):
         self.state.pending_asks += 1
         return np.array(self._es.ask(), dtype=float)
 
-    def _check_tell(self, solutions, costs):
-        X, f = super()._check_tell(solutions, costs)
-        if X.shape[0] != self.popsize:
-            raise ValueError(f"CMAES.tell needs popsize={self.popsize} solutions, got {X.shape[0]}")
-        return X, f
-
     @staticmethod
     def _tell_es(es, X, f):
         if np.all(f == np.inf):
@@ -252,7 +250,7 @@ class CMAES(Optimizer):
         if not np.all(finite):
             top = float(np.max(f[finite])) if np.any(finite) else 0.0
             g[~finite & (f > 0)] = top + max(1.0, abs(top))
-            # -inf ranks first: map below every finite cost
+            # -inf ranks first: map below every finite cost (tell refuses -inf; older histories may hold it)
             if np.any(f == -np.inf):
                 low = float(np.min(f[finite])) if np.any(finite) else 0.0
                 g[f == -np.inf] = low - max(1.0, abs(low))

@@ -18,7 +18,7 @@ least ``max(covar_min_relative * lambda_max, sigma_min^2)`` (the relative
 lower bound of dmpbbo's Matlab ``UpdaterPIBB``, default 0.01, prevents the
 rank collapse of a covariance estimated from a few heavily weighted samples).
 
-Costs ``+inf`` get weight 0 (and the normalisation uses the finite costs only);
+Costs ``+inf`` (and ``NaN``) get weight 0 (and the normalisation uses the finite costs only);
 if all finite costs are equal the weights are uniform over them.  With
 repaired solutions the update uses the told ``x_i'``, so the new mean is a
 convex combination of told solutions (it stays in any convex feasible set).
@@ -122,6 +122,9 @@ class PIBB(Optimizer):
         Absolute floor on every standard deviation (default 0).
     diag_only : bool, optional
         Keep only the diagonal of the adapted covariance (default False).
+    max_memory : float, optional
+        Limit in bytes on the estimated memory (default 4 GiB); see
+        :class:`~dspolicy.optim.base.Optimizer`.
     **options
         ``max_evals``, ``ftarget``, ``tolx``, ``tolfun``, ``stagnation``.
 

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._io import atomic_write, from_json, to_json
-from ..exceptions import DSPolicyError
+from .._io import atomic_write, from_json, parse_json, to_json
+from ..exceptions import DSPolicyError, FileFormatError
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "OptimizerState", "OptimizerStateError", "OptimResult", "register",
            "optimizer_class", "validate_common", "normalize_common", "state_to_dict", "state_from_dict", "save_state", "load_state"]
@@ -293,40 +293,71 @@ def load_state(path):
     ------
     OptimizerStateError
         For a corrupt or truncated file, an unknown format version, or an
-        inconsistent state.
+        inconsistent state; the message starts with the path, and names the
+        field where one is at fault.
+    OSError
+        If the file cannot be read.
     """
     path = os.fspath(path)
     with open(path, "rb") as fh:
         raw = fh.read()
-    if raw[:4] == b"PK\x03\x04":
+    try:
+        if raw[:4] == b"PK\x03\x04":
+            return _load_npz_state(raw, path)
         try:
-            with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-                header = json.loads(str(z["__meta__"][()]))
-                _check_header(header)
-                names = header.get("arrays")
-                if not isinstance(names, list) or set(names) != set(z.files) - {"__meta__"}:
-                    raise OptimizerStateError("array list in __meta__ does not match the file")
-                arrays = {name: z[name] for name in names}
-        except OptimizerStateError:
-            raise
-        except Exception as exc:  # zipfile.BadZipFile, KeyError, ValueError, OSError, ...
-            raise OptimizerStateError(f"corrupt optimizer state file {path!r}: {exc}") from exc
-        meta = header.get("state")
-        if not isinstance(meta, dict):
-            raise OptimizerStateError("'state' must be an object")
-        fields = {k: _decode(v) for k, v in meta.items()}
-        overlap = set(fields) & set(arrays)
-        if overlap:
-            raise OptimizerStateError(f"fields stored twice: {sorted(overlap)}")
-        fields.update(arrays)
-        return _state_from_fields(header.get("class"), fields)
-    try:
-        d = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise OptimizerStateError(f"corrupt optimizer state file {path!r}: {exc}") from exc
-    try:
+            d = parse_json(raw, path, expect=dict)
+        except FileFormatError as exc:
+            raise OptimizerStateError(f"corrupt optimizer state file {exc}") from None
         return state_from_dict(d)
+    except OptimizerStateError as exc:
+        raise OptimizerStateError(_in_file(path, exc)) from None
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise OptimizerStateError(f"{path}: invalid optimizer state: {_describe(exc)}") from None
+
+
+def _in_file(path, exc):
+    """The message of ``exc``, starting with ``path`` (once)."""
+    msg = str(exc)
+    return msg if path in msg else f"{path}: {msg}"
+
+
+def _describe(exc):
+    """A one-line description of an unexpected error while rebuilding a state (KeyError: the field)."""
+    if isinstance(exc, KeyError) and exc.args:
+        return f"missing field {exc.args[0]!r}"
+    return f"{type(exc).__name__}: {exc}".splitlines()[0]
+
+
+def _load_npz_state(raw, path):
+    """The state in the bytes of an NPZ state file (see the module docstring)."""
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
+            if "__meta__" not in z.files:
+                raise OptimizerStateError(f"corrupt optimizer state file {path}: no __meta__ header "
+                                          f"(found {sorted(z.files)})")
+            meta_array = z["__meta__"]
+            if meta_array.shape != () or meta_array.dtype.kind != "U":
+                raise OptimizerStateError(f"corrupt optimizer state file {path}: __meta__ must be a 0-d string, "
+                                          f"got dtype {meta_array.dtype} and shape {meta_array.shape}")
+            try:
+                header = parse_json(str(meta_array[()]), f"{path} (__meta__)", expect=dict)
+            except FileFormatError as exc:
+                raise OptimizerStateError(f"corrupt optimizer state file {exc}") from None
+            _check_header(header)
+            names = header.get("arrays")
+            if not isinstance(names, list) or set(names) != set(z.files) - {"__meta__"}:
+                raise OptimizerStateError("array list in __meta__ does not match the file")
+            arrays = {name: z[name] for name in names}
     except OptimizerStateError:
         raise
-    except (TypeError, ValueError, KeyError, AttributeError) as exc:
-        raise OptimizerStateError(f"invalid optimizer state in {path!r}: {exc}") from exc
+    except Exception as exc:  # zipfile.BadZipFile, ValueError (object arrays), OSError, EOFError, ...
+        raise OptimizerStateError(f"corrupt optimizer state file {path}: {_describe(exc)}") from None
+    meta = header.get("state")
+    if not isinstance(meta, dict):
+        raise OptimizerStateError("'state' must be an object")
+    fields = {k: _decode(v) for k, v in meta.items()}
+    overlap = set(fields) & set(arrays)
+    if overlap:
+        raise OptimizerStateError(f"fields stored twice: {sorted(overlap)}")
+    fields.update(arrays)
+    return _state_from_fields(header.get("class"), fields)

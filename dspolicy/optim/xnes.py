@@ -176,6 +176,9 @@ class XNES(Optimizer):
         default ``sqrt(m) + 2 m / (m + 2)``; ``math.inf`` disables it.
     max_condition : float, optional
         Largest condition number of ``B B^T`` (default ``1e14``).
+    max_memory : float, optional
+        Limit in bytes on the estimated memory (default 4 GiB); see
+        :class:`~dspolicy.optim.base.Optimizer`.
     **options
         ``max_evals``, ``ftarget``, ``tolx``, ``tolfun``, ``stagnation``; see
         :class:`~dspolicy.optim.base.Optimizer`.  ``tolx`` applies to

@@ -63,10 +63,19 @@ def _run_frames(sim, result, fps, width, height, seconds=None):
 
 
 def _save_gif(frames, path, fps, speedup):
-    imgs = [Image.fromarray(f) for f in frames]
+    # identical consecutive frames (the arm at rest) become one frame shown for their summed time: Pillow
+    # would merge them itself and drop their time, shortening the animation
+    step = round(1000 / (fps * speedup))
+    kept, durations = [], []
+    for f in frames:
+        if kept and np.array_equal(f, kept[-1]):
+            durations[-1] += step
+        else:
+            kept.append(f)
+            durations.append(step)
+    imgs = [Image.fromarray(f) for f in kept]
     buf = io.BytesIO()
-    imgs[0].save(buf, format="GIF", save_all=True, append_images=imgs[1:], duration=round(1000 / (fps * speedup)),
-                 loop=0)
+    imgs[0].save(buf, format="GIF", save_all=True, append_images=imgs[1:], duration=durations, loop=0)
     atomic_write(path, buf.getvalue())
 
 

@@ -75,10 +75,20 @@ def test_demo_end_to_end_and_again(capsys, tmp_path):
     from PIL import Image
 
     with Image.open(sim["render"]) as gif:
-        assert gif.n_frames == 25  # 1 frame per simulated second: the postures at 0, 1, ..., 24 s
+        # 1 frame per simulated second (the postures at 0, 1, ..., 24 s), 5x faster: 200 ms each; identical
+        # consecutive frames (the arm at rest) are one frame shown longer, so count the time
+        durations = []
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            durations.append(gif.info["duration"])
+    # as many frames as whole recorded seconds: 25 for a run of 25 s, fewer if the arm stopped early (a joint
+    # speed limit: how far this 3-update policy gets depends on the MuJoCo and JAX versions)
+    frames = len(res["qpos_frames"][::round(1.0 / res["frame_dt"])])
+    assert sum(durations) == frames * 200 and (frames == 25 or not sim["stable"])
     assert f"robot-bucket contacts {sim['contacts']}" in stdout
 
-    # a second demo into the same folder starts afresh: what an earlier run left is removed
+    # a second demo into the same folder starts afresh, but replaces only what the demo wrote: a user's
+    # files and folders in it survive
     (out / "viapoint" / "stale").mkdir()
     (out / "viapoint" / "stale" / "x.txt").write_text("old")
     (out / "viapoint" / "old.txt").write_text("old")
@@ -86,7 +96,8 @@ def test_demo_end_to_end_and_again(capsys, tmp_path):
     assert code == 0, stderr
     assert json.loads((out / "viapoint" / "result.json").read_text())["updates"] == 2
     assert len(history_rows(out / "viapoint" / "history.csv")) == 2
-    assert not (out / "viapoint" / "stale").exists() and not (out / "viapoint" / "old.txt").exists()
+    assert (out / "viapoint" / "stale" / "x.txt").read_text() == "old"
+    assert (out / "viapoint" / "old.txt").read_text() == "old"
     # --no-robot leaves the bucket part alone
     assert json.loads((out / "bucket" / "result.json").read_text())["updates"] == 3
     assert json.loads((out / "bucket" / "panda" / "result.json").read_text()) == sim

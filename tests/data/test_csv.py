@@ -241,3 +241,39 @@ def test_csv_other_errors(tmp_path):
         load_csv(tmp_path / "nope.csv")
     with pytest.raises(DataError, match="no such file"):
         load_csv(tmp_path)  # a folder is not a file
+
+
+@pytest.mark.parametrize("cell, col", [("1e308", "x2"), ("-1e308", "x1"), ("2e12", "t"), ("1e13", "dx1")])
+def test_csv_huge_value_is_refused_naming_file_line_column_and_value(tmp_path, cell, col):
+    # 1e308 used to overflow in the finite differences and be reported as "all velocities are zero"
+    rows = [["0", "0", "1", "1", "1", "1"], ["0", "1", "0.5", "0.5", "1", "1"], ["0", "2", "0", "0", "1", "1"]]
+    names = ["demo", "t", "x1", "x2", "dx1", "dx2"]
+    rows[1][names.index(col)] = cell
+    p = _write(tmp_path, ",".join(names) + "\n" + "".join(",".join(r) + "\n" for r in rows), "huge.csv")
+    with pytest.raises(DataError) as err:
+        load_csv(p)
+    msg = str(err.value)
+    assert msg.startswith(f"{p}: line 3: {cell} in column '{col}' is too large")
+    assert "at most 1e+12 in magnitude" in msg and "\n" not in msg
+
+
+def test_csv_bound_is_inclusive_and_applies_to_computed_velocities(tmp_path):
+    # 1e12 itself is accepted; velocities from steps too small for the positions are refused
+    ok = load_csv(_write(tmp_path, "demo,t,x1\n0,0,1e12\n0,1,0\n0,2,-1e12\n", "edge.csv"))
+    assert ok.positions.max() == 1e12
+    p = _write(tmp_path, "demo,t,x1\n0,0,1e12\n0,1e-300,0\n0,2e-300,-1e12\n", "steps.csv")
+    with pytest.raises(DataError, match=r"steps.csv: demo 0: the velocities computed .* exceed 1e\+12"):
+        load_csv(p)
+
+
+def test_csv_errors_name_the_file(tmp_path):
+    p = _write(tmp_path, "demo,t,x1,x2\n0,0,1,1\n0,1,abc,0.5\n0,2,0,0\n", "named.csv")
+    with pytest.raises(DataError, match=f"^{p}: line 3: could not parse 'abc'"):
+        load_csv(p)
+    p = _write(tmp_path, "demo,t,x1\n0,0,1\n0,1,1\n0,2,1\n", "still.csv")  # a Demonstrations error
+    with pytest.raises(DataError, match=f"^{p}: all velocities are zero"):
+        load_csv(p)
+    (tmp_path / "latin1.csv").write_bytes("demo,t,x1\n0,0,1\xe9\n".encode("latin-1"))
+    with pytest.raises(DataError) as err:
+        load_csv(tmp_path / "latin1.csv")
+    assert str(err.value).count(str(tmp_path / "latin1.csv")) == 1  # named once

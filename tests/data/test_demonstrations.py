@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from scipy.signal import savgol_filter
 
 from dspolicy.data import MIN_SAMPLES, Demonstrations
+from dspolicy.data.demonstrations import MAX_ABS_VALUE
 from dspolicy.exceptions import DataError, OutlierDemoWarning
 
 
@@ -542,6 +543,39 @@ def test_nan_inf_rejected(bad):
     t[5] = bad
     with pytest.raises(DataError, match="NaN or inf"):
         Demonstrations(circle_demos()[0], times=t)
+
+
+@pytest.mark.parametrize("bad", [1e308, -1e13, 1.0000001e12])
+def test_values_above_the_bound_are_rejected(bad):
+    assert MAX_ABS_VALUE == 1e12
+    P, V, t = circle_demos()
+    P[2, 7, 1] = bad
+    with pytest.raises(DataError, match=r"demo 2 positions: value \S+ at sample 7, coordinate 2 is too large"):
+        Demonstrations(P, dt=0.01)
+    P, V, t = circle_demos()
+    V[1, 3, 0] = bad
+    with pytest.raises(DataError, match="demo 1 velocities: value .* at sample 3, coordinate 1 is too large"):
+        Demonstrations(P, V, dt=0.01)
+    tt = np.tile(t, (3, 1))
+    tt[0, -1] = abs(bad)
+    with pytest.raises(DataError, match="demo 0 times: value .* at sample 199 is too large"):
+        Demonstrations(P, V, times=tt)
+    P, V, t = circle_demos()
+    with pytest.raises(DataError, match="goal: value .* in coordinate 1 is too large"):
+        Demonstrations(P, V, dt=0.01, goal=[bad, 0.0])
+    with pytest.raises(DataError, match="dt must be"):
+        Demonstrations(P, V, dt=abs(bad))
+    with pytest.raises(DataError, match="demo 0 positions: value .* too large"):
+        Demonstrations(P, V, dt=0.01).scaled(2e12)  # |x| <= 1 before
+
+
+def test_finite_differences_of_too_small_time_steps_are_refused():
+    # bounded positions, but steps so small that the velocities overflow: refused, not "all velocities are zero"
+    P = np.linspace(1e12, -1e12, 5)[None, :, None]
+    with pytest.raises(DataError, match="demo 0: the velocities computed from its positions and times exceed"):
+        Demonstrations(P, times=np.arange(5) * 1e-300)
+    d = Demonstrations(P, times=np.arange(5.0))  # 5e11 per second: accepted
+    np.testing.assert_allclose(d.velocities[0, :, 0], -5e11)
 
 
 def test_nan_in_padding_is_ignored():

@@ -91,20 +91,58 @@ def test_npz_minimal(tmp_path):
     np.testing.assert_array_equal(d.lengths, [200] * 3)
 
 
-def test_npz_times_win_over_dt_and_lengths_are_used(tmp_path):
+def test_npz_times_and_lengths_are_used(tmp_path):
     P, V, t = circle_demos()
     tt = np.tile(2 * t, (3, 1))
     P[0, 150:] = 7.0  # past the length: ignored
-    np.savez(tmp_path / "both.npz", positions=P, velocities=V, times=tt, dt=0.5, lengths=[150, 200, 200],
+    np.savez(tmp_path / "times.npz", positions=P, velocities=V, times=tt, lengths=[150, 200, 200],
              goal=[1.0, 0.0], name=np.array("circle"))
     with pytest.warns(OutlierDemoWarning, match="demo 0"):  # it ends early, away from the others
-        d = load_npz(tmp_path / "both.npz")
+        d = load_npz(tmp_path / "times.npz")
     assert d.name == "circle"
     np.testing.assert_array_equal(d.times[0, :150], tt[0, :150])
     np.testing.assert_array_equal(d.lengths, [150, 200, 200])
     np.testing.assert_array_equal(d.positions[0, 150:], np.repeat(P[0, 149:150], 50, axis=0))
     np.testing.assert_array_equal(d.goal, [1.0, 0.0])
     assert d.dt == pytest.approx(0.02)
+
+
+def test_npz_with_both_dt_and_times_is_refused(tmp_path):
+    # which one would be meant is not clear (they may disagree), so the file is refused, naming both keys
+    P, V, t = circle_demos()
+    path = tmp_path / "both.npz"
+    np.savez(path, positions=P, velocities=V, times=np.tile(t, (3, 1)), dt=0.01)  # even when they agree
+    with pytest.raises(DataError) as err:
+        load_npz(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: ") and "both 'dt' and 'times'" in msg and "give one of them" in msg
+    assert "\n" not in msg
+    np.savez(path, positions=P, velocities=V, dt=0.01)  # one of them: fine
+    assert load_npz(path).dt == pytest.approx(0.01)
+
+
+def test_npz_values_must_be_bounded(tmp_path):
+    P, V, _ = circle_demos()
+    P[1, 5, 0] = 1e308
+    path = tmp_path / "huge.npz"
+    np.savez(path, positions=P, dt=0.01)
+    with pytest.raises(DataError) as err:
+        load_npz(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: demo 1 positions: value 1e+308 at sample 5, coordinate 1 is too large")
+    assert "at most 1e+12 in magnitude" in msg
+    np.savez(path, positions=P[[0, 2]], velocities=V[[0, 2]] * 1e13, dt=0.01)
+    with pytest.raises(DataError, match=r"huge.npz: demo 0 velocities: value .* is too large"):
+        load_npz(path)
+
+
+def test_npz_validation_errors_name_the_file(tmp_path):
+    P, _, _ = circle_demos()
+    P[2, 7, 1] = np.nan
+    path = tmp_path / "nan.npz"
+    np.savez(path, positions=P, dt=0.01)
+    with pytest.raises(DataError, match=f"^{path}: demo 2 contains NaN or inf"):
+        load_npz(path)
 
 
 def test_npz_unknown_key_is_logged_and_ignored(tmp_path, caplog):
@@ -124,7 +162,7 @@ def test_npz_errors(tmp_path):
         load_npz(tmp_path / "nopos.npz")
 
     np.savez(tmp_path / "notime.npz", positions=P)
-    with pytest.raises(DataError, match="dt"):
+    with pytest.raises(DataError, match="notime.npz: has neither 'dt' nor 'times'"):
         load_npz(tmp_path / "notime.npz")
 
     np.savez(tmp_path / "shape.npz", positions=P[0], dt=0.01)

@@ -86,9 +86,9 @@ SINE_STARTS = load_lasa("Sine").subsample(2).select([0, 1, 2, 3]).positions[:, 0
     ("optimizer", {"sigma0_stiffness": -1.0}, "optimizer.sigma0_stiffness"),
     ("optimizer", {"lr": 0.1}, "optimizer.lr"),
     # cost
-    ("cost", {"via_point": -1.0}, "'via_point'"),
-    ("cost", {"terminal": "x"}, "'terminal'"),
-    ("cost", {"jerk": 1.0}, "'jerk'"),
+    ("cost", {"via_point": -1.0}, "cost.via_point"),
+    ("cost", {"terminal": "x"}, "cost.terminal"),
+    ("cost", {"jerk": 1.0}, "cost.jerk: unknown field"),
     ("cost", {"stiffness": 1e-3}, "cost.stiffness"),  # without task.impedance
     # task numbers
     ("task", {"dt": -0.01}, "task.dt"),
@@ -134,7 +134,7 @@ SINE_STARTS = load_lasa("Sine").subsample(2).select([0, 1, 2, 3]).positions[:, 0
     ("task", {"starts": {"random": 0, "low": [0, 0], "high": [1, 1]}}, "task.starts.random"),
     ("task", {"starts": {"random": 3, "low": [0, 0], "high": [0, 1]}}, "task.starts: low and high"),
     ("task", {"starts": {"random": 3, "low": [0, 0, 0], "high": [1, 1, 1]}}, "task.starts.low[0]"),
-    ("task", {"starts": {"random": 3, "lo": [0, 0], "high": [1, 1]}}, "task.starts: unknown field"),
+    ("task", {"starts": {"random": 3, "lo": [0, 0], "high": [1, 1]}}, "task.starts.lo: unknown field"),
     ("task", {"starts": ["demos", [1.0, 2.0, 3.0]]}, "task.starts[1]"),
     ("task", {"test_starts": [[1.0]]}, "task.test_starts[0]"),
     # tool spheres
@@ -150,7 +150,7 @@ def test_bad_configs_fail_naming_the_field_without_fitting(section, change, fiel
     ({"k_bounds": [500.0, 100.0]}, "task.impedance.k_bounds"),
     ({"k_bounds": "stiff"}, "task.impedance.k_bounds"),
     ({"force": [0.0, 8.0, 1.0]}, "task.impedance.force"),
-    ({"stiff": 1}, "task.impedance: unknown field"),
+    ({"stiff": 1}, "task.impedance.stiff: unknown field"),
 ])
 def test_bad_impedance_configs_name_the_field(change, field, no_fit):
     doc = preset("stiffness")
@@ -195,7 +195,7 @@ def test_bucket_tool_spheres_are_checked_against_the_starts_and_the_goal(no_fit)
 
 def test_unknown_sections_and_non_tables_are_rejected(no_fit):
     _fails({**preset("viapoint"), "robot": {}}, "unknown config section 'robot'", no_fit)
-    _fails({**preset("viapoint"), "task": 3}, "'task' must be a table", no_fit)
+    _fails({**preset("viapoint"), "task": 3}, "task: must be a table", no_fit)
 
 
 def test_data_and_model_file_errors_come_before_the_fit(model_path, tmp_path, no_fit):
@@ -243,9 +243,11 @@ def test_task_from_a_saved_model(model_path, no_fit):
     assert task.d == 2 and task.demos is None and task.impedance is None
     assert task.weights.acceleration == 1e-3 and task.weights.terminal == 1.0
     assert task.tolerances() == (0.05, 0.05)  # the absolute tolerances
-    # relative tolerances: fractions of the diagonal of the starts and the goal
+    # relative tolerances: fractions of the diagonal of the model's Gaussians (+- 2 std) and the goal;
+    # the starts do not widen it
     rel = build_task(small_config(model_path, success={"via_point_tol": 0.02, "goal_tol": 0.1}))
-    pts = np.vstack([doc["task"]["starts"], model.attractor_[None]])
+    sd = np.array([np.sqrt(np.diag(c)) for c in model.covariances_x_])
+    pts = np.vstack([model.means_x_ - 2 * sd, model.means_x_ + 2 * sd, model.attractor_[None]])
     diag = np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))
     assert rel.workspace_diagonal == pytest.approx(diag)
     np.testing.assert_allclose(rel.tolerances(), (0.02 * diag, 0.1 * diag))
@@ -301,7 +303,7 @@ def test_load_config_toml_json_and_errors(tmp_path, no_fit):
     with pytest.raises(ConfigError, match="cannot parse"):
         load_config(tmp_path / "bad.toml")
     (tmp_path / "bad.json").write_text("{")
-    with pytest.raises(ConfigError, match="cannot parse"):
+    with pytest.raises(ConfigError, match="bad.json"):
         load_config(tmp_path / "bad.json")
 
 

@@ -332,19 +332,26 @@ def test_resume_refusals(small_task, tmp_path):
     out = tmp_path / "r"
     assert not ImprovementRun(small_task, str(out), updates=2).resume()  # nothing to resume
     ImprovementRun(small_task, str(out), updates=2).run()
-    with pytest.raises(ValueError, match="other optimizer settings"):
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(ValueError, match="another task or model"):
         ImprovementRun(small_task, str(out), seed=7, updates=4).resume()
-    with pytest.raises(ValueError, match="other optimizer settings"):
+    with pytest.raises(ValueError, match="another task or model"):
         ImprovementRun(small_task, str(out), optimizer="cmaes", updates=2).resume()
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # a refused resume writes nothing
     assert ImprovementRun(small_task, str(out), updates=4).resume()  # more updates are fine
     path = out / "checkpoint.json"
     doc = json.loads(path.read_text())
-    # a checkpoint written before sigma0_stiffness existed gets the default
-    old = {**doc, "settings": {k: v for k, v in doc["settings"].items() if k != "sigma0_stiffness"}}
-    path.write_text(json.dumps(old))
-    assert ImprovementRun(small_task, str(out), updates=4).resume()
+    path.write_text(json.dumps({**doc, "config_hash": "0" * 64}))
+    with pytest.raises(ValueError, match="another task config"):
+        ImprovementRun(small_task, str(out), updates=4).resume()
+    path.write_text(json.dumps({**doc, "policy_hash": "0" * 64}))
+    with pytest.raises(ValueError, match="another model"):
+        ImprovementRun(small_task, str(out), updates=4).resume()
+    path.write_text(json.dumps({k: v for k, v in doc.items() if k != "n_rollouts"}))
+    with pytest.raises(ValueError, match="missing field 'n_rollouts'"):
+        ImprovementRun(small_task, str(out), updates=4).resume()
     path.write_text(json.dumps({**doc, "version": CHECKPOINT_VERSION + 1}))
-    with pytest.raises(ValueError, match="unknown checkpoint version"):
+    with pytest.raises(ValueError, match="checkpoint version"):
         ImprovementRun(small_task, str(out), updates=4).resume()
     path.write_text(json.dumps({**doc, "history": doc["history"][:1]}))
     with pytest.raises(ValueError, match="disagree"):

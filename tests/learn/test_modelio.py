@@ -442,3 +442,71 @@ def test_load_wrong_class(saved):
         StableDS.load(saved["GMRDS"])
     with pytest.raises(ModelFileError, match="StableDS, not a GMRDS"):
         GMRDS.load(saved["StableDS"])
+
+
+# --------------------------------------------------------------------------
+# every error: one line, starting with the file, naming the field
+# --------------------------------------------------------------------------
+
+
+def _load_error(path):
+    with pytest.raises(ModelFileError) as err:
+        load_model(path)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"{path}: "), msg
+    return msg
+
+
+@pytest.mark.parametrize("name", ["StableDS", "GMRDS"])
+@pytest.mark.parametrize("field", ["priors", "A", "n_dims", "n_components", "state"])
+def test_missing_field_names_the_file_and_the_field(tmp_path, docs, name, field):
+    doc = copy.deepcopy(docs[name])
+    del doc[field]
+    path = _write(tmp_path, doc)
+    assert f"missing field '{field}'" in _load_error(path)
+
+
+@pytest.mark.parametrize("name", ["StableDS", "GMRDS"])
+def test_missing_state_field_names_it(tmp_path, docs, name):
+    # neither Q_k nor (an older file) the joint GMM it would be computed from: a KeyError before
+    doc = copy.deepcopy(docs[name])
+    del doc["state"]["velocity_covariances"]
+    del doc["state"]["covariances"]
+    msg = _load_error(_write(tmp_path, doc))
+    assert "missing field 'state.velocity_covariances'" in msg and "'state.covariances'" in msg
+
+
+@pytest.mark.parametrize("field, value, needle", [
+    ("n_dims", "3", "field 'n_dims' must be an integer >= 1, got '3'"),
+    ("n_components", 2.5, "field 'n_components' must be an integer >= 1, got 2.5"),
+    ("n_dims", True, "field 'n_dims' must be an integer >= 1, got True"),
+    ("n_components", 0, "field 'n_components' must be an integer >= 1, got 0"),
+    ("A", {"a": 1}, "field 'A' is not a numeric array"),
+    ("b", None, "field 'b' has shape (), expected (3, 3)"),
+    ("priors", [1e400, 0, 0], "'priors' contains NaN or inf"),
+    ("state", [1, 2], "'state' must be an object"),
+])
+def test_field_of_the_wrong_type_names_the_file_and_the_field(tmp_path, docs, field, value, needle):
+    doc = copy.deepcopy(docs["GMRDS"])
+    doc[field] = value
+    assert needle in _load_error(_write(tmp_path, doc))
+
+
+@pytest.mark.parametrize("key, value, needle", [
+    ("velocity_covariances", "abc", "field 'state.velocity_covariances' is not a numeric array"),
+    ("velocity_covariances", [[1.0]], "field 'state.velocity_covariances' has shape (1, 1), expected (3, 3, 3)"),
+])
+def test_state_field_of_the_wrong_type_names_it(tmp_path, docs, key, value, needle):
+    doc = copy.deepcopy(docs["StableDS"])
+    doc["state"][key] = value
+    assert needle in _load_error(_write(tmp_path, doc))
+
+
+def test_corrupt_files_name_the_file_in_one_line(tmp_path, saved):
+    p = tmp_path / "m.json"
+    p.write_text(saved["GMRDS"].read_text()[:500])
+    assert "corrupt model file (not valid JSON (line " in _load_error(p)
+    p.write_bytes(b'{"format": "caf\xe9"}')
+    assert _load_error(p) == f"{p}: corrupt model file (not UTF-8 text (byte 0xe9 at offset 15))"
+    p.write_text("[" * 100000 + "]" * 100000)  # a RecursionError of json before
+    assert "corrupt model file (nested too deeply" in _load_error(p)

@@ -27,6 +27,7 @@ from dspolicy.optim import (
     OptimResult,
     default_popsize,
     make_optimizer,
+    pibb_weights,
 )
 from dspolicy.optim.base import COMMON_OPTIONS, stop_reasons
 
@@ -187,12 +188,16 @@ def test_nan_counts_as_inf_and_ranks_last(cls):
     np.testing.assert_array_equal(a.ask(), b.ask())
     assert math.isfinite(a.result.fbest) and a.result.fbest == b.result.fbest
     if cls is PIBB:
-        # weight 0: the same as not telling that sample at all
+        # weight 0: the mean is the weighted mean of the other samples, and where that sample lies does not matter
         opt = cls(np.ones(4), 0.5, seed=0)
         run(opt, sphere, iterations=3)
         X = opt.ask()
         keep = np.arange(len(X)) != 2
-        opt.tell(X[keep], sphere(X[keep]))
+        np.testing.assert_allclose(b.mean, pibb_weights(sphere(X[keep])) @ X[keep], rtol=0, atol=1e-14)
+        X[2] = 10.0
+        f = sphere(X)
+        f[2] = np.inf
+        opt.tell(X, f)
         np.testing.assert_allclose(b.mean, opt.mean, rtol=0, atol=1e-14)
         np.testing.assert_allclose(b.covariance, opt.covariance, rtol=0, atol=1e-14)
     else:
@@ -241,19 +246,17 @@ def test_all_inf_keeps_the_distribution_but_counts(cls):
 
 # --- told solutions ------------------------------------------------------------------------------
 
-def test_tell_with_a_different_number_of_solutions():
-    for cls in (XNES, PIBB):
-        opt = cls(np.ones(3), 0.5, seed=0)
-        X = opt.ask()
-        opt.tell(X[:3], sphere(X[:3]))               # e.g. some rollouts failed to run
-        X2 = np.vstack([X, X])
-        opt.tell(X2, sphere(X2))
-        assert opt.evals == 3 + 2 * len(X) and opt.iterations == 2
-        assert opt.result.fbest == sphere(X).min()
-    opt = CMAES(np.ones(3), 0.5, seed=0)
+@pytest.mark.parametrize("cls", ALL)
+def test_tell_needs_one_row_per_asked_sample(cls):
+    """A failed rollout is told with the cost +inf, never left out (tests/optim/test_limits.py has the details)."""
+    opt = cls(np.ones(3), 0.5, seed=0)
     X = opt.ask()
-    with pytest.raises(ValueError, match="popsize"):
+    with pytest.raises(ValueError, match=r"solutions has shape \(3, 3\); expected \(7, 3\)"):
         opt.tell(X[:3], sphere(X[:3]))
+    X2 = np.vstack([X, X])
+    with pytest.raises(ValueError, match=r"solutions has shape \(14, 3\); expected \(7, 3\)"):
+        opt.tell(X2, sphere(X2))
+    assert opt.evals == 0 and opt.iterations == 0
 
 
 @pytest.mark.parametrize("cls", ALL)

@@ -122,11 +122,7 @@ def _told(costs_mod):
 
 
 def test_non_finite_costs_are_told_to_pycma_as_finite_ones():
-    """``+inf`` and NaN as ``top + max(1, |top|)``, ``-inf`` as ``low - max(1, |low|)``.
-
-    pycma's update uses the ranks only, so this checks that NaN ranks last and
-    ``-inf`` first, as those finite values would.
-    """
+    """``+inf`` and NaN as ``top + max(1, |top|)``: pycma's update uses the ranks only, so they rank last."""
     def with_values(values):
         def mod(f):
             f = f.copy()
@@ -136,18 +132,34 @@ def test_non_finite_costs_are_told_to_pycma_as_finite_ones():
 
     def finite_equivalent(f):
         f = f.copy()
-        rest = np.delete(f, [1, 4])
-        top, low = rest.max(), rest.min()
-        f[1] = top + max(1.0, abs(top))
-        f[4] = low - max(1.0, abs(low))
+        top = np.delete(f, [1, 4]).max()
+        f[[1, 4]] = top + max(1.0, abs(top))
         return f
 
-    a = _told(with_values([np.nan, -np.inf]))
+    a = _told(with_values([np.nan, np.inf]))
     b = _told(finite_equivalent)
     np.testing.assert_array_equal(a.mean, b.mean)
     assert a.sigma == b.sigma
     np.testing.assert_array_equal(a.covariance, b.covariance)
-    assert a.result.fbest == -np.inf                         # -inf is a cost below every finite one
+    assert a.result.fbest == np.delete(a.state.hist_f[-1], [1, 4]).min()
+
+
+def test_minus_inf_of_an_older_history_is_replayed_below_every_finite_cost():
+    """``tell`` refuses ``-inf``; a history saved before may hold it: it is replayed as ``low - max(1, |low|)``."""
+    a, b = (run(CMAES(np.ones(4), 0.5, seed=3), sphere, iterations=3) for _ in range(2))
+    X, Xb = a.ask(), b.ask()
+    np.testing.assert_array_equal(X, Xb)
+    f = sphere(X)
+    fa, fb = f.copy(), f.copy()
+    fa[4] = -np.inf
+    low = np.delete(f, 4).min()
+    fb[4] = low - max(1.0, abs(low))
+    CMAES._tell_es(a.es, X, fa)
+    CMAES._tell_es(b.es, X, fb)
+    np.testing.assert_array_equal(a.es.mean, b.es.mean)
+    assert a.es.sigma == b.es.sigma
+    with pytest.raises(ValueError, match=r"costs\[4\] is -inf"):
+        a.tell(X, fa)
 
 
 def test_an_all_inf_generation_is_not_told_to_pycma():

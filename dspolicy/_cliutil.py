@@ -1,0 +1,147 @@
+"""What the command line shares: argument checks, the progress line, output-path checks.
+
+Every check here runs before any work; its error names the flag, the bad
+value and what is valid (``--subsample: must be an integer >= 1, got 0``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+
+from ._io import write_json
+from .evaluate import fit_report
+from .exceptions import DSPolicyError
+
+__all__ = ["ArgumentError", "Progress", "check_number", "check_output_file", "vector3", "fit_line", "figure",
+           "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES"]
+
+#: the files that ``dspolicy fit`` and ``dspolicy simulate`` write in their folders
+FIT_FILES = ("model.json", "metrics.json", "figure.png")
+SIM_FILES = ("result.json",)
+
+#: the width a progress line is cut to (an 80-column terminal, less the cursor)
+LINE = 79
+
+
+class ArgumentError(DSPolicyError):
+    """A command-line value that cannot be used."""
+
+
+def check_number(flag, value, *, low=None, high=None, low_open=False, integer=False, finite=True):
+    """Refuse a flag's value outside ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+    if value is None:
+        return value
+    bad = (integer and (isinstance(value, float) and not value.is_integer())) or \
+        (finite and not math.isfinite(value)) or math.isnan(value) or \
+        (low is not None and (value <= low if low_open else value < low)) or (high is not None and value > high)
+    if bad:
+        rng = []
+        if low is not None:
+            rng.append(f"{'>' if low_open else '>='} {low:g}")
+        if high is not None:
+            rng.append(f"<= {high:g}")
+        kind = "an integer" if integer else ("a finite number" if finite else "a number")
+        raise ArgumentError(f"{flag}: must be {kind}{' ' + ' and '.join(rng) if rng else ''}, got {value:g}")
+    return value
+
+
+def check_output_file(flag, path):
+    """Refuse an output file that cannot be written, before the work that produces it."""
+    if path is None:
+        return
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ArgumentError(f"{flag}: {path} is a folder; give a file name")
+    if os.path.exists(path):
+        if not os.access(path, os.W_OK):
+            raise ArgumentError(f"{flag}: {path} is not writable")
+        return
+    folder = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(folder):
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise ArgumentError(f"{flag}: cannot create {path}: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ArgumentError(f"{flag}: cannot write {path}: {folder} is not writable")
+
+
+def vector3(text, what):
+    """Three comma-separated finite numbers."""
+    try:
+        v = np.array([float(t) for t in text.split(",")])
+    except ValueError:
+        raise ArgumentError(f"{what}: expected three comma-separated numbers, got {text!r}") from None
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ArgumentError(f"{what}: expected three comma-separated finite numbers, got {text!r}")
+    return v
+
+
+def fit_line(text, width=LINE):
+    """``text`` cut to ``width`` characters (``...`` at the end when cut)."""
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+class Progress:
+    """A one-line live progress bar on stderr, at most 79 columns (plain lines when not a terminal).
+
+    ``[########........] 12/200 cost 3.21 best 2.9 sigma 0.08 unstable 0 4s``
+    """
+
+    def __init__(self, total, label=""):
+        self.total, self.label = total, label
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self.width = min(LINE, shutil.get_terminal_size((80, 24)).columns - 1) if self.tty else LINE
+
+    def __call__(self, update, total, row):
+        bar = 16
+        done = int(bar * update / max(total, 1))
+        line = (f"{self.label}[{'#' * done}{'.' * (bar - done)}] {update}/{total} cost {row['cost_mean']:.4g} "
+                f"best {row['cost_best']:.4g} sigma {row['sigma']:.2g}"
+                f"{' unstable ' + str(row['unstable']) if row['unstable'] else ''}"
+                f"{' ok' if row.get('success') else ''} {time.perf_counter() - self.t0:.0f}s")
+        line = fit_line(line, self.width)
+        if self.tty:  # padded, so that a shorter line clears the longer one before it
+            print("\r" + line.ljust(self.width), end="" if update < total else "\n", file=sys.stderr, flush=True)
+        elif update == total or update % max(1, total // 10) == 0:
+            print(line, file=sys.stderr, flush=True)
+
+
+def figure(path, model, demos, traj, title):
+    """The figure of a fitted model: streamlines (2-D, 3-D) or time series (other dimensions)."""
+    from .plotting import save_ds_figure, save_time_series_figure
+
+    if model.n_dims_ in (2, 3):
+        save_ds_figure(path, model, demos, traj, title=title)
+    elif demos is not None:
+        save_time_series_figure(path, demos, traj, title=title)
+    else:
+        raise ValueError(f"nothing to draw for a {model.n_dims_}-D model without --data")
+
+
+def fit_to_dir(demos, model, rd, title):
+    """Fit ``model`` on ``demos`` and write ``model.json``, ``metrics.json``, ``figure.png`` in the open RunDir ``rd``."""
+    t0 = time.perf_counter()
+    model.fit(demos)
+    seconds = time.perf_counter() - t0
+    metrics_doc, traj = fit_report(model, demos)
+    metrics_doc["fit_seconds"] = seconds
+    metrics_doc["data"] = demos.name
+    model.save(rd.path("model.json"))
+    write_json(rd.path("metrics.json"), metrics_doc)
+    figure(rd.path("figure.png"), model, demos, traj, title)
+    return metrics_doc
+
+
+def summary_line(m):
+    """Two lines on a fit, from its ``metrics.json``."""
+    s = m["stability"]
+    return (f"{m['model']} K={m['n_components']} d={m['n_dims']}: rmse {m['rmse']:.3g}, edot {m['edot']:.3g}, "
+            f"converged {m['converged_fraction']:.0%},\n  max eig(A+A^T) {s['max_sym_eig']:.3g} "
+            f"({'stable' if s['stable'] else 'NOT stable'}), fit {m['fit_seconds']:.2f} s")

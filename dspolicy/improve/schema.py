@@ -1,0 +1,468 @@
+"""The typed schema of a task config, and its one validation path.
+
+A task config comes from a TOML file, a JSON file, a Python dict or a
+preset, with the command line's overrides merged in; every one of them goes
+through :func:`validate_config`, which returns the *resolved* config: a
+plain dict with every default filled in (the ``config.json`` of a run, and
+what :func:`config_hash` hashes).
+
+The schema is a set of pydantic (v2) models in strict mode with unknown keys
+refused:
+
+- a boolean is never a number (``n_steps = true`` is refused), a string is
+  never a number (``popsize = "10"`` is refused), a float is never an
+  integer (``popsize = 10.7`` and ``popsize = 10.0`` are refused), an integer
+  is a float where a float is meant (``dt = 1``);
+- floats are finite (``goal_tol = inf`` is refused);
+- points are lists of finite numbers; their dimension is checked against the
+  data after the data is loaded (:mod:`dspolicy.improve.config`), still before
+  any fit.
+
+:func:`json_schema` gives the JSON Schema (draft 2020-12) of a task config;
+``docs/config.schema.json`` is that schema, and a test checks that the file
+is current (regenerate it with ``python -m dspolicy.improve.schema``).
+Errors are :class:`ConfigError`\\ s naming the field: ``optimizer.popsize:
+input should be a valid integer, got 10.7``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import numbers
+import sys
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema, model_validator
+
+from ..exceptions import DSPolicyError
+from ..learn.stable import OBJECTIVES
+from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
+from .impedance import DAMPING, DEFAULT_MASS, FEEDFORWARD
+
+__all__ = ["ConfigError", "validate_config", "config_hash", "json_schema", "SECTIONS"]
+
+SECTIONS = ("model", "task", "cost", "optimizer", "limits")
+
+
+class ConfigError(DSPolicyError):
+    """A task configuration that cannot be run."""
+
+
+# --- value types ------------------------------------------------------------------------------
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+PositiveInt = Annotated[int, Field(ge=1)]
+NonNegInt = Annotated[int, Field(ge=0)]
+
+_NUMBER = {"type": "number"}
+_POINT = {"type": "array", "items": _NUMBER, "minItems": 1}
+_POINTS = {"type": "array", "items": _POINT}
+
+
+def _is_number(v):
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _point(value, what="a point"):
+    """A list of finite numbers (not bools, not strings)."""
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ValueError(f"expected {what}: a non-empty list of numbers, got {_show(value)}")
+    for i, v in enumerate(value):
+        if not _is_number(v):
+            raise ValueError(f"[{i}]: expected a number, got {_show(v)}")
+        if not abs(float(v)) < float("inf"):
+            raise ValueError(f"[{i}]: expected a finite number, got {v}")
+    return [float(v) for v in value]
+
+
+def _points(value):
+    """A list of points of one length; a single point ``[x, y]`` is a list of one."""
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"expected a list of points, got {_show(value)}")
+    if value and all(_is_number(v) for v in value):
+        return [_point(value)]
+    out = []
+    for i, p in enumerate(value):
+        try:
+            out.append(_point(p))
+        except ValueError as exc:
+            raise ValueError(f"[{i}]{_sep(exc)}") from None
+        if len(out[-1]) != len(out[0]):
+            raise ValueError(f"[{i}]: has {len(out[-1])} numbers, point 0 has {len(out[0])}")
+    return out
+
+
+def _sep(exc):
+    s = str(exc)
+    return s if s.startswith(("[", ".")) else f": {s}"
+
+
+def _show(v):
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid")
+
+
+class RandomStarts(_Strict):
+    """``{random = n, low = [...], high = [...], seed = s}``: ``n`` starts uniform in a box."""
+
+    random: PositiveInt
+    low: Annotated[list, PlainValidator(_point), WithJsonSchema(_POINT)]
+    high: Annotated[list, PlainValidator(_point), WithJsonSchema(_POINT)]
+    seed: NonNegInt = 0
+
+    @model_validator(mode="after")
+    def _box(self):
+        if len(self.low) != len(self.high) or any(h <= lo for lo, h in zip(self.low, self.high)):
+            raise ValueError(f"low and high must be points of one length with low < high, got low {self.low}, "
+                             f"high {self.high}")
+        return self
+
+
+def _random(value):
+    try:
+        return RandomStarts.model_validate(value).model_dump()
+    except ValidationError as exc:
+        msg = _first_error(exc)
+        raise ValueError(msg if exc.errors()[0]["loc"] == () else "." + msg) from None
+
+
+def _starts(value):
+    """``"demos"``, a random box, a list of points, or a list mixing the three."""
+    if value == "demos":
+        return value
+    if isinstance(value, dict):
+        return _random(value)
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"expected 'demos', a list of points or {{random = n, low, high}}, got {_show(value)}")
+    if value and all(_is_number(v) for v in value):
+        return [_point(value)]
+    out = []
+    for i, e in enumerate(value):
+        try:
+            out.append(e if e == "demos" else (_random(e) if isinstance(e, dict) else _point(e)))
+        except ValueError as exc:
+            raise ValueError(f"[{i}]{_sep(exc)}") from None
+    if not out:
+        raise ValueError("at least one start is needed")
+    return out
+
+
+_RANDOM_SCHEMA = {"type": "object", "required": ["random", "low", "high"], "additionalProperties": False,
+                  "properties": {"random": {"type": "integer", "minimum": 1}, "low": _POINT, "high": _POINT,
+                                 "seed": {"type": "integer", "minimum": 0}}}
+_STARTS_SCHEMA = {"anyOf": [{"const": "demos"}, _RANDOM_SCHEMA, _POINTS,
+                            {"type": "array", "items": {"anyOf": [{"const": "demos"}, _RANDOM_SCHEMA, _POINT]}}]}
+Starts = Annotated[Any, PlainValidator(_starts), WithJsonSchema(_STARTS_SCHEMA)]
+Points = Annotated[list, PlainValidator(_points), WithJsonSchema(_POINTS)]
+
+
+def _json_value(value, depth=0):
+    """A value built of tables, lists, strings, finite numbers and booleans (obstacles, forces)."""
+    if depth > 20:
+        raise ValueError("nested too deeply")
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ValueError(f"keys must be strings, got {_show(k)}")
+            try:
+                _json_value(v, depth + 1)
+            except ValueError as exc:
+                raise ValueError(f".{k}{_sep(exc)}") from None
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            try:
+                _json_value(v, depth + 1)
+            except ValueError as exc:
+                raise ValueError(f"[{i}]{_sep(exc)}") from None
+    elif isinstance(value, bool):
+        raise ValueError(f"expected a number or a string, got {value}")
+    elif _is_number(value):
+        if not abs(float(value)) < float("inf"):
+            raise ValueError(f"expected a finite number, got {value}")
+    elif not isinstance(value, str) and value is not None:
+        raise ValueError(f"unexpected value {_show(value)}")
+    return value
+
+
+def _obstacles(value):
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"expected a list of obstacle tables, got {_show(value)}")
+    for i, e in enumerate(value):
+        if not isinstance(e, dict):
+            raise ValueError(f"[{i}]: expected a table with a 'type' (sphere, box, cylinder, bucket), got {_show(e)}")
+        try:
+            _json_value(e)
+        except ValueError as exc:
+            raise ValueError(f"[{i}]{_sep(exc)}") from None
+    return list(value)
+
+
+_OBSTACLES_SCHEMA = {"type": "array", "items": {"type": "object", "required": ["type"],
+                                                "properties": {"type": {"enum": ["sphere", "box", "cylinder",
+                                                                                 "bucket"]}}}}
+Obstacles = Annotated[list, PlainValidator(_obstacles), WithJsonSchema(_OBSTACLES_SCHEMA)]
+
+
+def _n_components(value):
+    if value == "bic":
+        return value
+    if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+        return value
+    raise ValueError(f"must be a positive integer or 'bic', got {_show(value)}")
+
+
+def _demos(value):
+    if value is None:
+        return None
+    items = value if isinstance(value, (list, tuple)) else [value]
+    if not items or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in items):
+        raise ValueError(f"must be a non-negative integer or a non-empty list of them, got {_show(value)}")
+    return list(items)
+
+
+def _force(value):
+    if value is None:
+        return None
+    if isinstance(value, (list, tuple)) and value and all(_is_number(v) for v in value):
+        return _point(value, "a force")
+    if isinstance(value, dict) or (isinstance(value, (list, tuple)) and value
+                                   and all(isinstance(v, dict) for v in value)):
+        _json_value(value)
+        return value
+    raise ValueError(f"expected a force [f_1, ..., f_d] (N), a force table or a list of tables, got {_show(value)}")
+
+
+def _k0(value):
+    if value is None:
+        return None
+    if _is_number(value):
+        return float(_point([value])[0])
+    return _point(value, "stiffnesses")
+
+
+def _k_bounds(value):
+    p = _point(value, "[K_min, K_max] (N/m)")
+    if len(p) != 2 or not (0 < p[0] < p[1]):
+        raise ValueError(f"expected [K_min, K_max] with 0 < K_min < K_max (N/m), got {_show(value)}")
+    return p
+
+
+# --- the sections -----------------------------------------------------------------------------
+
+class ModelSection(_Strict):
+    """``[model]``: the DS to improve, fitted from data (``source``) or loaded (``path``)."""
+
+    source: str | None = None
+    path: str | None = None
+    n_components: Annotated[Any, PlainValidator(_n_components),
+                            WithJsonSchema({"anyOf": [{"type": "integer", "minimum": 1}, {"const": "bic"}]})] = 5
+    objective: Literal[OBJECTIVES] = "mse"
+    subsample: PositiveInt = 1
+    demos: Annotated[Any, PlainValidator(_demos),
+                     WithJsonSchema({"anyOf": [{"type": "integer", "minimum": 0},
+                                               {"type": "array", "items": {"type": "integer", "minimum": 0},
+                                                "minItems": 1}, {"type": "null"}]})] = None
+    eps: PositiveFloat = 1e-3
+    random_state: NonNegInt | None = 0
+    scale: PositiveFloat = 1.0
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.source is None) == (self.path is None):
+            raise ValueError("give exactly one of model.source (data to fit) and model.path (a saved model)")
+        return self
+
+
+class Success(_Strict):
+    """``task.success``: tolerances, relative to the workspace diagonal or absolute (``*_abs``)."""
+
+    via_point_tol: PositiveFloat = 0.01
+    goal_tol: PositiveFloat = 0.01
+    via_point_tol_abs: PositiveFloat | None = None
+    goal_tol_abs: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _one_each(self):
+        for name in ("via_point_tol", "goal_tol"):
+            if name in self.model_fields_set and f"{name}_abs" in self.model_fields_set:
+                raise ValueError(f"give one of {name} (relative) and {name}_abs (absolute), not both")
+        return self
+
+
+class Impedance(_Strict):
+    """``task.impedance``: the variable impedance (stiffness) task, (50)-(63)."""
+
+    k_bounds: Annotated[list, PlainValidator(_k_bounds),
+                        WithJsonSchema({"type": "array", "items": _NUMBER, "minItems": 2, "maxItems": 2})]
+    k0: Annotated[Any, PlainValidator(_k0),
+                  WithJsonSchema({"anyOf": [_NUMBER, _POINT, {"type": "null"}]})] = None
+    mass: PositiveFloat = DEFAULT_MASS
+    damping: Literal[DAMPING] = DAMPING[0]
+    force: Annotated[Any, PlainValidator(_force),
+                     WithJsonSchema({"anyOf": [_POINT, {"type": "object"}, {"type": "array", "items": {
+                         "type": "object"}}, {"type": "null"}]})] = None
+    feedforward: Literal[FEEDFORWARD] = FEEDFORWARD[0]
+
+
+class TaskSection(_Strict):
+    """``[task]``: where the policy starts, for how long, and what it must do."""
+
+    starts: Starts = "demos"
+    dt: PositiveFloat = 0.01
+    n_steps: PositiveInt = 1000
+    via_points: Points = []
+    obstacles: Obstacles = []
+    success: Success = Success()
+    test_starts: Annotated[Any, PlainValidator(lambda v: None if v is None else _starts(v)),
+                           WithJsonSchema({"anyOf": [_STARTS_SCHEMA, {"type": "null"}]})] = None
+    impedance: Impedance | None = None
+    tool_spheres: Points | None = None
+
+
+class CostSection(_Strict):
+    """``[cost]``: the weights of the cost components (14), (62), (63); unset ones keep their defaults."""
+
+    terminal: NonNegFloat | None = None
+    via_point: NonNegFloat | None = None
+    acceleration: NonNegFloat | None = None
+    velocity: NonNegFloat | None = None
+    control: NonNegFloat | None = None
+    collision: NonNegFloat | None = None
+    collision_penalty: PositiveFloat | None = None
+    stiffness: NonNegFloat | None = None
+
+
+class OptimizerSection(_Strict):
+    """``[optimizer]``: the updater and its exploration."""
+
+    name: Literal["xnes", "cmaes", "pibb"] = "xnes"
+    exploration: Literal["paper", "chart"] = "paper"
+    sigma0: PositiveFloat = 0.1
+    sigma0_stiffness: PositiveFloat = 0.5
+    popsize: Annotated[int, Field(ge=2)] = 10
+    updates: PositiveInt = 200
+    seed: NonNegInt = 0
+
+
+class LimitsSection(_Strict):
+    """``[limits]``: the size limits of :mod:`dspolicy.limits`, raised for a big run."""
+
+    memory_gib: PositiveFloat = MEMORY_BYTES / GIB
+    rollout_steps: PositiveFloat = float(ROLLOUT_STEPS)
+
+
+class TaskConfig(_Strict):
+    """A whole task config."""
+
+    model: ModelSection
+    task: TaskSection = TaskSection()
+    cost: CostSection = CostSection()
+    optimizer: OptimizerSection = OptimizerSection()
+    limits: LimitsSection = LimitsSection()
+
+
+# --- the validation path ----------------------------------------------------------------------
+
+def _location(loc):
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("function-plain", "function-after", "function-before"):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _first_error(exc):
+    """One line for the first error of a pydantic ``ValidationError``: ``field: problem, got value``."""
+    errors = exc.errors(include_url=False)
+    # a typo is the likely cause of a missing field: name the unknown key first
+    err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
+    where = _location(err["loc"])
+    msg = err["msg"]
+    if err["type"] == "value_error":
+        msg = msg.removeprefix("Value error, ")
+        if msg.startswith(("[", ".")):  # a path inside the field: task.via_points[1]: ...
+            return f"{where}{msg}"
+    else:
+        if err["type"] == "extra_forbidden":
+            msg = "unknown field"
+        elif err["type"] in ("model_type", "dict_type"):
+            msg = f"must be a table, got {_show(err.get('input'))}"
+        elif err["type"] == "missing":
+            msg = "required"
+        else:
+            msg = msg[0].lower() + msg[1:]
+        if err["type"] not in ("missing", "extra_forbidden", "model_type", "dict_type"):
+            msg += f", got {_show(err.get('input'))}"
+    return f"{where}: {msg}" if where else msg
+
+
+def validate_config(doc):
+    """Check a task config and fill in its defaults.
+
+    Parameters
+    ----------
+    doc : dict
+        The config, as read from TOML or JSON or built in Python.
+
+    Returns
+    -------
+    dict
+        The resolved config: every section and field, defaults filled in.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first bad field, its value and what is valid.
+    """
+    if not isinstance(doc, dict):
+        raise ConfigError(f"a task config must be a table (a JSON object) with sections {list(SECTIONS)}, "
+                          f"got a {type(doc).__name__}")
+    unknown = [k for k in doc if k not in SECTIONS]
+    if unknown:
+        raise ConfigError(f"unknown config section {unknown[0]!r}; expected some of {list(SECTIONS)}")
+    for name, section in doc.items():
+        if not isinstance(section, dict):
+            raise ConfigError(f"{name}: must be a table, got {_show(section)}")
+    if "model" not in doc:
+        raise ConfigError("model: required (model.source = data to fit, or model.path = a saved model)")
+    try:
+        cfg = TaskConfig.model_validate(doc)
+    except ValidationError as exc:
+        raise ConfigError(_first_error(exc)) from None
+    except RecursionError:
+        raise ConfigError("the config is nested too deeply") from None
+    return cfg.model_dump()
+
+
+def config_hash(cfg):
+    """SHA-256 of what decides a run's result: the resolved config without ``optimizer.updates`` and ``limits``.
+
+    A run may be resumed with more updates or other limits; anything else
+    that differs is another run.
+    """
+    fixed = {k: v for k, v in cfg.items() if k != "limits"}
+    fixed["optimizer"] = {k: v for k, v in fixed["optimizer"].items() if k != "updates"}
+    text = json.dumps(fixed, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def json_schema():
+    """The JSON Schema of a task config (a dict)."""
+    schema = TaskConfig.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "dspolicy task config"
+    return schema
+
+
+if __name__ == "__main__":  # python -m dspolicy.improve.schema > docs/config.schema.json
+    sys.stdout.write(json.dumps(json_schema(), indent=1, sort_keys=True) + "\n")
