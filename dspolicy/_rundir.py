@@ -138,15 +138,16 @@ class RunDir:
         present = [n for n in self.files if os.path.lexists(os.path.join(root, n))]
         if man is None:
             if present:
-                raise RunDirError(f"{root} holds {', '.join(present)}, which dspolicy did not write there; "
-                                  f"choose another output folder (nothing was changed)")
+                raise RunDirError(f"{root} holds {', '.join(present)}, which no dspolicy run claims (no {MANIFEST}: "
+                                  f"yours, or an older dspolicy's); choose another output folder (nothing was "
+                                  f"changed)")
             return None
         if man["kind"] != self.kind:
             raise RunDirError(f"{root} holds a '{man['kind']}' run; a '{self.kind}' run needs its own folder "
                               f"(choose another output folder)")
         foreign = [n for n in present if n not in man["files"]]
         if foreign:
-            raise RunDirError(f"{root} holds {', '.join(foreign)}, which dspolicy did not write there; "
+            raise RunDirError(f"{root} holds {', '.join(foreign)}, which the dspolicy run there did not write; "
                               f"choose another output folder (nothing was changed)")
         running = has_run is not None and os.path.exists(os.path.join(root, has_run))
         if fresh and man.get("owner") != self.owner:

@@ -52,6 +52,13 @@ COMPARE_FILES = ("compare.json", "compare.png")
 SIM_DT = 0.001
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one ``dspolicy: error:`` line (exit status 2), as every input error."""
+
+    def error(self, message):
+        self.exit(EXIT_INPUT_ERROR, f"dspolicy: error: {message} (see '{self.prog} --help')\n")
+
+
 class _CLIFormatter(logging.Formatter):
     def format(self, record):
         msg = record.getMessage()
@@ -118,7 +125,7 @@ def _add_limit_args(p):
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(prog="dspolicy", description=__doc__.split("\n")[0])
+    parser = _Parser(prog="dspolicy", description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug output")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -343,9 +350,10 @@ def cmd_benchmark_lasa(args):
     return 0
 
 
-def _task_inputs(task):
+def _task_inputs(task, args):
+    """The files a task run reads (none may be one of its outputs): the config, the model, the data."""
     m = task.config["model"]
-    return [m["path"], _data_file(m["source"])]
+    return [args.config, m["path"], _data_file(m["source"])]
 
 
 def cmd_improve(args):
@@ -357,7 +365,7 @@ def cmd_improve(args):
         raise ConfigError("optimizer: must be a table")
     doc.setdefault("optimizer", {}).update({k: v for k, v in overrides.items() if v is not None})
     task = prepare_task(doc)  # every check but the fit's
-    rd = RunDir(out, "improve", RUN_FILES, inputs=_task_inputs(task))
+    rd = RunDir(out, "improve", RUN_FILES, inputs=_task_inputs(task, args))
     with rd.open(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json"):
         task.fit(logger.info)
         run = ImprovementRun(task, rd).open(resume=args.resume)
@@ -387,7 +395,7 @@ def cmd_compare(args):
         doc.setdefault("optimizer", {})["updates"] = args.updates  # checked by the schema
     task = prepare_task(doc)
     task.check_limits(runs=len(entries) * args.seeds)
-    with RunDir(out, "compare", COMPARE_FILES, inputs=_task_inputs(task)).open() as rd:
+    with RunDir(out, "compare", COMPARE_FILES, inputs=_task_inputs(task, args)).open() as rd:
         task.fit(logger.info)
 
         def progress(label, seed, updates):
@@ -437,6 +445,30 @@ def _simulate_settings(args, model):
     return starts, vias, force, time_scale
 
 
+RENDER_FPS = 10
+
+
+def _simulate_dirs(args, time_scale):
+    """The RunDirs of ``simulate``: ``--out`` (result.json), and ``(RunDir, name)`` of ``--render`` or None.
+
+    The render folder owns the GIF and the PNG frames it may write (at most one per 1/RENDER_FPS s of the
+    run); when it is ``--out`` itself, one RunDir owns both.
+    """
+    if not args.render:
+        return RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model]), None
+    gif = args.render.endswith(".gif")
+    check_output_file("--render", args.render if gif else os.path.join(args.render, "run.gif"))
+    out_dir = (os.path.dirname(args.render) or ".") if gif else args.render
+    name = os.path.splitext(os.path.basename(args.render))[0] if gif else "run"
+    n_frames = int(args.duration / time_scale * RENDER_FPS) + 2
+    files = (f"{name}.gif",) + tuple(f"{name}_{i:04d}.png" for i in range(n_frames))
+    if os.path.realpath(out_dir) == os.path.realpath(args.out):
+        rd = RunDir(args.out, "simulate", SIM_FILES + files, inputs=[args.model])
+        return rd, (rd, name)
+    return (RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model]),
+            (RunDir(out_dir, "render", files, inputs=[args.model]), name))
+
+
 def cmd_simulate(args):
     model = load_model(args.model)
     starts, vias, force, time_scale = _simulate_settings(args, model)
@@ -452,13 +484,12 @@ def cmd_simulate(args):
                                  f"z = {model.attractor_[2]:g} in the bucket scene")
             bucket_center = (np.asarray(scenes.BUCKET["center"], float) + delta).tolist()
         model = with_goal(model, goal)
-    if args.render:
-        check_output_file("--render", args.render if args.render.endswith(".gif")
-                          else os.path.join(args.render, "run.gif"))
+    rd, render = _simulate_dirs(args, time_scale)
+    rd.check()  # writes nothing: the folders are opened (locked) once the starts and the goal are checked
+    if render is not None:
+        render[0].check()
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must be set before MuJoCo loads
-    rd = RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model])
-    rd.check()  # writes nothing: the folder is opened (locked) once the starts and the goal are checked
-    from .robot import PandaSim, run_ds, run_summary
+    from .robot import PandaSim
 
     sim = PandaSim(scene=args.scene, base=base, bucket_center=bucket_center)
     points = [(f"start {i} {np.round(x0, 3).tolist()}", x0) for i, x0 in enumerate(starts)]
@@ -468,7 +499,28 @@ def cmd_simulate(args):
             sim.ik(x)
         except ValueError as exc:
             raise ArgumentError(f"{what}: {exc}") from None
-    rd.open()
+    with rd.open():
+        result, first = _simulate_starts(args, sim, model, starts, vias, force, time_scale, bucket_center, rd)
+        if render is not None:
+            from .robot.render import render_run
+
+            render_rd, name = render
+            if render_rd is not rd:
+                render_rd.open()
+            try:
+                paths = render_run(sim, first, render_rd.root, fps=RENDER_FPS, name=name)
+            finally:
+                if render_rd is not rd:
+                    render_rd.close()
+            print(f"wrote {paths['gif']}")
+    print(f"wrote {args.out}/result.json: contacts {result['contacts']}, goal error {result['goal_error']:.4f} m")
+    return 0
+
+
+def _simulate_starts(args, sim, model, starts, vias, force, time_scale, bucket_center, rd):
+    """Run the DS on the arm from every start; writes result.json; returns ``(result, first run)``."""
+    from .robot import run_ds, run_summary
+
     runs, first = [], None
     print(f"simulating {args.model} on the Panda ({args.scene} scene): {len(starts)} start(s), "
           f"{args.duration:g} s each, K_P = {args.k_p:g} N/m")
@@ -495,17 +547,18 @@ def cmd_simulate(args):
         "stable": all(r["stable"] for r in runs),
         "runs": runs,
     }
-    with rd:
-        write_json(rd.path("result.json"), result)
-    if args.render:
-        from .robot.render import render_run
+    write_json(rd.path("result.json"), result)
+    return result, first
 
-        out_dir = args.render if not args.render.endswith(".gif") else os.path.dirname(args.render) or "."
-        name = os.path.splitext(os.path.basename(args.render))[0] if args.render.endswith(".gif") else "run"
-        paths = render_run(sim, first, out_dir, fps=10, name=name)
-        print(f"wrote {paths['gif']}")
-    print(f"wrote {args.out}/result.json: contacts {result['contacts']}, goal error {result['goal_error']:.4f} m")
-    return 0
+
+def _message(exc):
+    """One line for an input error; an OSError as ``file: reason``, without Python's ``[Errno N]``."""
+    if isinstance(exc, OSError) and exc.strerror:
+        where = os.fspath(exc.filename) if exc.filename is not None else ""
+        msg = exc.strerror if (not where or where in exc.strerror) else f"{where}: {exc.strerror}"
+    else:
+        msg = str(exc).strip()
+    return msg.splitlines()[0] if msg else type(exc).__name__
 
 
 def main(argv=None):
@@ -521,8 +574,7 @@ def main(argv=None):
     except (DSPolicyError, ValueError, OSError) as exc:
         if args.verbose:
             raise
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"dspolicy: error: {msg}", file=sys.stderr)
+        print(f"dspolicy: error: {_message(exc)}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     except KeyboardInterrupt:
         print("dspolicy: interrupted", file=sys.stderr)

@@ -36,7 +36,7 @@ def test_a_users_file_with_an_output_name_is_never_overwritten(tmp_path):
     (out / "model.json").write_text("my model")
     (out / "notes.txt").write_text("my notes")
     before = _snapshot(out)
-    with pytest.raises(RunDirError, match="model.json, which dspolicy did not write"):
+    with pytest.raises(RunDirError, match="model.json, which no dspolicy run claims"):
         RunDir(out, "fit", FILES).open()
     assert _snapshot(out) == before  # nothing written, not even a lock file
     # a folder with only unrelated files is fine: they are left alone

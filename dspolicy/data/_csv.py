@@ -111,6 +111,8 @@ def load_csv(path, name: str | None = None, goal=None) -> Demonstrations:
         validation error.  Every message starts with the path.
     """
     path = Path(path)
+    if path.is_dir():
+        raise DataError(f"no such file: {path} is a folder")
     if not path.is_file():
         raise DataError(f"no such file: {path}")
     try:

@@ -50,9 +50,15 @@ def load_npz(path) -> Demonstrations:
         included).  Every message names the path.
     """
     path = Path(path)
+    if path.is_dir():
+        raise DataError(f"no such file: {path} is a folder")
     if not path.is_file():
         raise DataError(f"no such file: {path}")
     not_ours = f"{path} is not a dspolicy demonstrations file"
+    with open(path, "rb") as fh:
+        magic = fh.read(6)
+    if magic[:4] != b"PK\x03\x04" and magic != b"\x93NUMPY":  # np.load would guess a pickle
+        raise DataError(f"{not_ours} (not an .npz archive: it does not start as a zip file)")
     try:
         archive = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:

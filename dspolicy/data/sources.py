@@ -54,7 +54,7 @@ def load_demonstrations(source) -> Demonstrations:
     p = Path(source)
     suffix = p.suffix.lower()
     if suffix in (".csv", ".npz"):
-        if not p.is_file():
+        if not p.is_file() and not p.is_dir():
             raise DataError(f"no such file: {p}")
         return load_csv(p) if suffix == ".csv" else load_npz(p)
     raise DataError(

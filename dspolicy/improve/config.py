@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._io import read_json
-from ..data import load_demonstrations
+from ..data import Demonstrations, load_demonstrations
 from ..exceptions import DSPolicyError
 from ..learn import StableDS, load_model, scaled
 from ..limits import GIB, LimitError, check_limit
@@ -88,6 +88,10 @@ EXPLORATION = ("paper", "chart")
 DEFAULT_STIFFNESS_WEIGHT = 2e-4
 
 
+class ConfigLimitError(ConfigError, LimitError):
+    """A task config whose run would exceed a limit of :mod:`dspolicy.limits` (both a ConfigError and a LimitError)."""
+
+
 def load_config(path):
     """Read a TOML or JSON task config (by extension; JSON otherwise).
 
@@ -99,6 +103,8 @@ def load_config(path):
             return read_json(path)
         except FileNotFoundError:
             raise ConfigError(f"no such config file: {path}") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{path}: is a folder, not a config file") from None
         except DSPolicyError as exc:
             raise ConfigError(str(exc)) from None
     try:
@@ -220,18 +226,18 @@ def _model_data(m):
     return demos, None
 
 
-def _geometry(t, d, goal, demos, memory_limit):
+def _geometry(t, d, goal, demos, budget):
     """Starts, test starts, via-points, obstacles and the tool model, checked against each other."""
     imp = t["impedance"]
     _check_impedance_geometry(imp, d)
-    starts = _starts(t["starts"], d, demos, "task.starts", memory_limit)
+    starts = _starts(t["starts"], d, demos, "task.starts", budget)
     via = _points(t["via_points"], d, "task.via_points")
     try:
         obstacles = obstacles_from_config(t["obstacles"], d)
     except ValueError as exc:
         raise ConfigError(f"task.obstacles: {exc}") from None
     test_starts = (np.zeros((0, d)) if t["test_starts"] is None
-                   else _starts(t["test_starts"], d, demos, "task.test_starts", memory_limit))
+                   else _starts(t["test_starts"], d, demos, "task.test_starts", budget))
     names = ([f"start {i}" for i in range(len(starts))] + [f"test start {i}" for i in range(len(test_starts))]
              + ["goal"])
     tool = None
@@ -272,8 +278,8 @@ def prepare_task(doc, *, user_costs=None):
     """
     try:
         return _prepare(doc, user_costs)
-    except LimitError as exc:  # a size above its limit is a config that cannot be run
-        raise ConfigError(str(exc)) from None
+    except LimitError as exc:  # a size above its limit is a config that cannot be run: both kinds of error
+        raise ConfigLimitError(str(exc)) from None
 
 
 def _prepare(doc, user_costs):
@@ -283,21 +289,42 @@ def _prepare(doc, user_costs):
     demos, model = _model_data(m)
     if model is None:
         # the model will be fitted on ``demos`` and then rescaled: its goal is the demos' goal, scaled
-        shown = demos if m["scale"] == 1.0 else demos.scaled(m["scale"])
+        shown = demos if m["scale"] == 1.0 else _scaled(demos, m["scale"])
         d, goal = demos.n_dims, shown.goal
     else:
         if m["scale"] != 1.0:
-            model = scaled(model, m["scale"])
+            model = _scaled(model, m["scale"])
         shown, d, goal = None, model.n_dims_, model.attractor_
-    memory = cfg["limits"]["memory_gib"] * GIB
-    starts, test_starts, via, obstacles, tool = _geometry(t, d, goal, shown, memory)
+    # the limit, and the memory of one start (its rollouts and trajectories, as in Task.estimate): a huge
+    # task.starts.random is refused before its starts are drawn
+    budget = (cfg["limits"]["memory_gib"] * GIB, 8.0 * d * (8 * cfg["optimizer"]["popsize"] + 6 * (t["n_steps"] + 1)))
+    starts, test_starts, via, obstacles, tool = _geometry(t, d, goal, shown, budget)
     task = Task(cfg, model, shown, starts, test_starts, via, obstacles, weights, user_costs,
                 cfg["cost"]["stiffness"], tool, data=demos, goal=np.asarray(goal, float))
     task.check_limits()
     return task
 
 
-def _starts(spec, d, demos, field, memory_limit):
+def _scaled(obj, s):
+    """Demonstrations or a model in the units of ``model.scale = s``; refused if they leave the float range."""
+    def spread(x):
+        return (np.var(x.stacked()[0], axis=0) if isinstance(x, Demonstrations)
+                else np.diagonal(np.asarray(x.covariances_x_, float), axis1=1, axis2=2))
+
+    try:
+        out = obj.scaled(s) if isinstance(obj, Demonstrations) else scaled(obj, s)
+        before, after = spread(obj), spread(out)
+    except OverflowError:  # s**2 of the covariances
+        before, after = 1.0, np.inf
+    except ValueError as exc:
+        raise ConfigError(f"model.scale: cannot scale by {s:g}: {exc}") from None
+    if not np.all(np.isfinite(after)) or np.any((before > 0) & (after <= 0)):
+        raise ConfigError(f"model.scale: {s:g} takes the model out of floating-point range (its variances "
+                          f"become {'inf' if not np.all(np.isfinite(after)) else '0'}); use a scale nearer 1")
+    return out
+
+
+def _starts(spec, d, demos, field, budget):
     """Start states from a (schema-checked) config entry.
 
     ``"demos"`` (the demonstrations' first samples), a list of points,
@@ -310,13 +337,14 @@ def _starts(spec, d, demos, field, memory_limit):
         return np.asarray(demos.positions[:, 0], float)
     if isinstance(spec, dict):
         n = spec["random"]
-        check_limit(f"{field}.random", 8.0 * n * d, memory_limit, how="limits.memory_gib")
+        limit, per_start = budget
+        check_limit(f"{field}.random", per_start * n, limit, how="limits.memory_gib or --max-memory")
         low = _points([spec["low"]], d, f"{field}.low")[0]
         high = _points([spec["high"]], d, f"{field}.high")[0]
         return np.random.default_rng(spec["seed"]).uniform(low, high, size=(n, d))
     if spec and all(isinstance(e, list) for e in spec):
         return _points(spec, d, field)
-    return np.vstack([_starts(e, d, demos, f"{field}[{i}]", memory_limit) if isinstance(e, (str, dict))
+    return np.vstack([_starts(e, d, demos, f"{field}[{i}]", budget) if isinstance(e, (str, dict))
                       else _points([e], d, f"{field}[{i}]") for i, e in enumerate(spec)])
 
 

@@ -69,6 +69,8 @@ def _rho_z(x, c, xp):
 
 
 def _positive(name, value, field):
+    if isinstance(value, (str, bool, np.bool_)):  # float("1") and float(True) would pass
+        raise ValueError(f"{name}: {field} must be a positive number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -80,6 +82,8 @@ def _positive(name, value, field):
 
 def _vector(name, value, field, positive=False):
     try:
+        if np.asarray(value).dtype.kind not in "iuf":  # strings and booleans are not numbers
+            raise TypeError
         v = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: {field} must be a list of numbers, got {value!r}") from None

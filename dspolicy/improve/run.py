@@ -49,6 +49,14 @@ class CheckpointError(DSPolicyError):
     """A checkpoint that cannot be resumed: corrupt, of another version, or of another task."""
 
 
+def _count(doc, name, types=int):
+    """The non-negative number ``doc[name]`` of a checkpoint (KeyError if missing, ValueError if bad)."""
+    v = doc[name]
+    if isinstance(v, bool) or not isinstance(v, types) or not 0 <= v < float("inf"):
+        raise ValueError(f"{name}: expected a non-negative {'integer' if types is int else 'number'}, got {v!r}")
+    return v
+
+
 def policy_hash(policy):
     """SHA-256 of what the rollouts of ``policy`` depend on: ``theta0`` and the fixed weights."""
     h = hashlib.sha256()
@@ -242,9 +250,15 @@ class ImprovementRun:
         path = self._paths()["checkpoint.json"]
         if not os.path.exists(path):
             return False
-        doc = read_json(path)
+        try:
+            doc = read_json(path)
+        except OSError as exc:  # a folder, or unreadable
+            raise CheckpointError(f"{path}: cannot read the checkpoint: {exc.strerror or exc}") from None
         if not isinstance(doc, dict):
             raise CheckpointError(f"{path}: not a checkpoint (expected a JSON object)")
+        missing = [k for k in ("config_hash", "policy_hash") if k not in doc]
+        if missing and doc.get("version") == CHECKPOINT_VERSION:
+            raise CheckpointError(f"{path}: missing field {missing[0]!r}; the file is damaged")
         if doc.get("version") != CHECKPOINT_VERSION:
             raise CheckpointError(f"{path}: checkpoint version {doc.get('version')!r}, this dspolicy reads version "
                                   f"{CHECKPOINT_VERSION}; start a new run with another --out")
@@ -258,8 +272,15 @@ class ImprovementRun:
         try:
             optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))
             history = from_json(doc["history"])
-            counts = int(doc["n_rollouts"]), int(doc["n_unstable"]), float(doc["seconds"])
+            counts = (_count(doc, "n_rollouts"), _count(doc, "n_unstable"),
+                      _count(doc, "seconds", (int, float)))
             first, snapshots = doc["first_success"], doc.get("snapshots", self.snapshots)
+            if first is not None:
+                _count(doc, "first_success")
+            if not isinstance(snapshots, dict) or not all(isinstance(v, list) for v in snapshots.values()):
+                raise ValueError(f"snapshots: expected an object of parameter lists, got {str(snapshots)[:40]}")
+            if not isinstance(history, list) or not all(isinstance(r, dict) and "cost_best" in r for r in history):
+                raise ValueError("history: expected a list of rows with a cost_best")
         except KeyError as exc:
             raise CheckpointError(f"{path}: missing field {exc.args[0]!r}; the file is damaged") from None
         except (TypeError, ValueError) as exc:

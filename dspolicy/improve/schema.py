@@ -282,16 +282,22 @@ class ModelSection(_Strict):
 class Success(_Strict):
     """``task.success``: tolerances, relative to the workspace diagonal or absolute (``*_abs``)."""
 
-    via_point_tol: PositiveFloat = 0.01
-    goal_tol: PositiveFloat = 0.01
+    via_point_tol: PositiveFloat | None = 0.01
+    goal_tol: PositiveFloat | None = 0.01
     via_point_tol_abs: PositiveFloat | None = None
     goal_tol_abs: PositiveFloat | None = None
 
     @model_validator(mode="after")
     def _one_each(self):
+        # the resolved config (a run's config.json) says which one is used: the other is null
         for name in ("via_point_tol", "goal_tol"):
-            if name in self.model_fields_set and f"{name}_abs" in self.model_fields_set:
-                raise ValueError(f"give one of {name} (relative) and {name}_abs (absolute), not both")
+            rel, absolute = getattr(self, name), getattr(self, f"{name}_abs")
+            if absolute is not None:
+                if rel is not None and name in self.model_fields_set:
+                    raise ValueError(f"give one of {name} (relative) and {name}_abs (absolute), not both")
+                setattr(self, name, None)
+            elif rel is None:
+                raise ValueError(f"give {name} (relative) or {name}_abs (absolute), got neither")
         return self
 
 

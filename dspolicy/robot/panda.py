@@ -310,9 +310,9 @@ class PandaSim:
         """
         x = np.asarray(x, dtype=float)
         if x.shape != (3,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"start position must be a finite 3-vector, got {x!r}")
+            raise ValueError(f"position must be a finite 3-vector, got {x!r}")
         if np.linalg.norm(x - self.base - SHOULDER) > 0.95 or x[2] < 0.02:
-            raise ValueError(f"start position {x.tolist()} is outside the Panda's reach "
+            raise ValueError(f"position {x.tolist()} is outside the Panda's reach "
                              "(too far from the shoulder or below the table)")
         m = self.model
         d = mujoco.MjData(m)
@@ -339,7 +339,7 @@ class PandaSim:
                 # pull toward the home posture in the nullspace
                 dq += 0.05 * (np.eye(7) - np.linalg.pinv(J) @ J) @ (Q_HOME - q)
                 q = np.clip(q + np.clip(dq, -0.2, 0.2), self.q_min, self.q_max)
-        raise ValueError(f"start position {x.tolist()} is outside the Panda's reach with the tool pointing down")
+        raise ValueError(f"position {x.tolist()} is outside the Panda's reach with the tool pointing down")
 
     def reachable(self, q):
         return bool(np.all(q >= self.q_min - 1e-9) and np.all(q <= self.q_max + 1e-9))

@@ -166,4 +166,14 @@ def test_simulate_render_writes_a_gif(models, tmp_path, capsys):
     with Image.open(gif) as im:
         # postures every 50 ms for 0.3 s, drawn at 10 frames per second: every 2nd one
         assert im.n_frames == 3 and im.size == (320, 240)
-    assert sorted(p.name for p in gif.parent.iterdir()) == ["reach.gif"] + [f"reach_{i:04d}.png" for i in range(3)]
+    # the render folder is owned like a run folder: its lock and manifest, the GIF and the frames
+    assert sorted(p.name for p in gif.parent.iterdir()) == [".dspolicy-lock", ".dspolicy-run.json", "reach.gif"] + [
+        f"reach_{i:04d}.png" for i in range(3)]
+    # a user's file with a frame's name is not overwritten: the command is refused before it runs
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "reach_0001.png").write_bytes(b"my picture")
+    code, _, stderr = run_cli(capsys, "simulate", "--model", models["empty"], "--scene", "empty",
+                              "--start", "0.4,0.1,0.35", "--duration", "0.3", "--render", tmp_path / "mine" / "reach.gif",
+                              "--out", tmp_path / "o2")
+    assert code == 2 and "reach_0001.png, which no dspolicy run claims" in stderr
+    assert (tmp_path / "mine" / "reach_0001.png").read_bytes() == b"my picture" and not (tmp_path / "o2").exists()

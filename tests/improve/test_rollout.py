@@ -484,8 +484,8 @@ def test_the_segment_test_never_misses_a_crossing(d, data):
         if clear[0] < -1e-9:  # started inside
             assert res.collided[0, s] and res.collision_step[0, s] == 0
             continue
-        if clear[0] < 0:  # on the surface to round-off (XLA flushes subnormal radii to 0): either answer
-            continue
+        if clear[0] < 1e-9:  # on the surface to round-off (XLA flushes subnormal radii to 0; the kernel's
+            continue         # arithmetic differs from NumPy's in the last bits): either answer
         if np.min(clear) < -1e-9:  # the step enters an obstacle: flagged
             assert res.collided[0, s] and res.collision_step[0, s] == 1
         if res.collided[0, s]:  # a flag is only raised with an end of the step within L/2 of an obstacle

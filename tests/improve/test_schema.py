@@ -18,6 +18,7 @@ import jsonschema
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from improve_support import hand_model, small_config
 
 from dspolicy.improve import config as config_module
 from dspolicy.improve import preset
@@ -25,8 +26,6 @@ from dspolicy.improve.config import ConfigError, Task, build_task
 from dspolicy.improve.presets import PRESETS
 from dspolicy.improve.schema import config_hash, json_schema, validate_config
 from dspolicy.learn import StableDS
-
-from improve_support import hand_model, small_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SCHEMA_FILE = ROOT / "docs" / "config.schema.json"
