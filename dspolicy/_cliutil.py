@@ -18,13 +18,15 @@ from ._io import write_json
 from .evaluate import fit_report
 from .exceptions import DSPolicyError
 
-__all__ = ["ArgumentError", "Progress", "check_number", "check_output_file", "vector3", "fit_line", "figure",
+__all__ = ["ArgumentError", "Progress", "error_message", "check_number", "check_output_file", "vector3", "fit_line", "figure",
            "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES"]
 
 #: the files that ``dspolicy fit`` and ``dspolicy simulate`` write in their folders
 FIT_FILES = ("model.json", "metrics.json", "figure.png")
 SIM_FILES = ("result.json",)
 
+#: the largest integer a flag may hold (int64)
+MAX_INT = 2**63 - 1
 #: the width a progress line is cut to (an 80-column terminal, less the cursor)
 LINE = 79
 
@@ -37,6 +39,8 @@ def check_number(flag, value, *, low=None, high=None, low_open=False, integer=Fa
     """Refuse a flag's value outside ``[low, high]`` (``(low, high]`` with ``low_open``)."""
     if value is None:
         return value
+    if isinstance(value, int) and abs(value) > MAX_INT:  # beyond int64: no count or size is that large
+        raise ArgumentError(f"{flag}: {str(value)[:12]}... ({len(str(abs(value)))} digits) is too large")
     bad = (integer and (isinstance(value, float) and not value.is_integer())) or \
         (finite and not math.isfinite(value)) or math.isnan(value) or \
         (low is not None and (value <= low if low_open else value < low)) or (high is not None and value > high)
@@ -80,6 +84,16 @@ def vector3(text, what):
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ArgumentError(f"{what}: expected three comma-separated finite numbers, got {text!r}")
     return v
+
+
+def error_message(exc):
+    """One line for an input error; an OSError as ``file: reason``, without Python's ``[Errno N]``."""
+    if isinstance(exc, OSError) and exc.strerror:
+        where = os.fspath(exc.filename) if exc.filename is not None else ""
+        msg = exc.strerror if (not where or where in exc.strerror) else f"{where}: {exc.strerror}"
+    else:
+        msg = str(exc).strip()
+    return msg.splitlines()[0] if msg else type(exc).__name__
 
 
 def fit_line(text, width=LINE):

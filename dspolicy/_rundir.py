@@ -82,6 +82,7 @@ class RunDir:
         self.owner = owner or kind
         self.inputs = tuple(os.fspath(p) for p in inputs if p is not None)
         self._fd = None
+        self._created = False
         self.manifest = None
 
     # -- reading ----------------------------------------------------------------
@@ -99,6 +100,9 @@ class RunDir:
         doc = read_json(p)
         if not isinstance(doc, dict) or not isinstance(doc.get("files"), list) or "kind" not in doc:
             raise RunDirError(f"{p}: not a dspolicy run manifest; choose another output folder")
+        if doc.get("version") != MANIFEST_VERSION:
+            raise RunDirError(f"{p}: manifest version {doc.get('version')!r}, this dspolicy reads version "
+                              f"{MANIFEST_VERSION}; choose another output folder")
         return doc
 
     def check(self, *, resume=False, fresh=False, identity=None, has_run=None):
@@ -176,12 +180,20 @@ class RunDir:
             raise OSError(exc.errno, f"cannot write to {self.root}: {exc.strerror}", self.root) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            # the lock file may have been removed (by a run that created the folder and failed) between our
+            # open and our flock: then we hold a lock nobody else sees, so refuse as if it were taken
+            stale = os.fstat(fd).st_ino != os.stat(os.path.join(self.root, LOCK)).st_ino
+        except FileNotFoundError:
+            stale = True
         except OSError as exc:
             os.close(fd)
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 raise RunDirError(f"{self.root}: another dspolicy process is writing this folder; wait for it "
                                   f"or choose another output folder") from None
             raise
+        if stale:
+            os.close(fd)
+            raise RunDirError(f"{self.root}: another dspolicy process was writing this folder; try again")
         self._fd = fd
         self._created = created
         try:
@@ -192,19 +204,18 @@ class RunDir:
                     p = os.path.join(self.root, name)
                     if name in self.files and os.path.isfile(p) and not os.path.islink(p):
                         os.remove(p)
+            # the files of earlier runs that are still here stay claimed; a continued run keeps its owner
+            kept = [] if man is None else [n for n in man["files"] if n not in self.files
+                                           and os.path.lexists(os.path.join(self.root, n))]
+            owner = man.get("owner", self.owner) if (man is not None and not fresh) else self.owner
             self.manifest = {"format": "dspolicy-run", "version": MANIFEST_VERSION, "kind": self.kind,
-                             "owner": self.owner, "files": list(self.files),
+                             "owner": owner, "files": list(self.files) + kept,
                              "identity": identity if identity is not None else (man or {}).get("identity")}
             write_json(os.path.join(self.root, MANIFEST), self.manifest)
         except BaseException:
             self.close(remove=created)
             raise
         return self
-
-    def set_identity(self, identity):
-        """Record the run's identity in the manifest (once it is known)."""
-        self.manifest["identity"] = identity
-        write_json(os.path.join(self.root, MANIFEST), self.manifest)
 
     def close(self, remove=False):
         """Release the lock (``remove``: and delete the folder this run created, if nothing else is in it)."""
@@ -233,6 +244,6 @@ class RunDir:
 
     def __exit__(self, exc_type, exc, tb):
         # a run that failed in a folder it created, before writing an output, leaves no folder behind
-        created = getattr(self, "_created", False) and exc_type is not None
+        created = self._created and exc_type is not None
         self.close(remove=created and not any(os.path.lexists(os.path.join(self.root, n)) for n in self.files))
         return False

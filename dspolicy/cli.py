@@ -25,6 +25,7 @@ from ._cliutil import (
     Progress,
     check_number,
     check_output_file,
+    error_message,
     figure,
     fit_line,
     fit_to_dir,
@@ -39,7 +40,7 @@ from .evaluate import lasa_benchmark, reproduction_settings
 from .exceptions import DSPolicyError
 from .improve import ConfigError, ImprovementRun, compare, load_config, parse_entries, preset
 from .improve.config import prepare_task
-from .improve.run import RUN_FILES
+from .improve.run import RUN_FILES, read_checkpoint
 from .learn import GMRDS, StableDS, load_model, stability, with_goal
 from .limits import SIM_STEPS, check_limit
 
@@ -366,6 +367,10 @@ def cmd_improve(args):
     doc.setdefault("optimizer", {}).update({k: v for k, v in overrides.items() if v is not None})
     task = prepare_task(doc)  # every check but the fit's
     rd = RunDir(out, "improve", RUN_FILES, inputs=_task_inputs(task, args))
+    rd.check(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json")
+    checkpoint = os.path.join(out, "checkpoint.json")
+    if args.resume and os.path.exists(checkpoint):
+        read_checkpoint(checkpoint, task.config_hash)  # before the fit; the policy is checked after it
     with rd.open(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json"):
         task.fit(logger.info)
         run = ImprovementRun(task, rd).open(resume=args.resume)
@@ -551,16 +556,6 @@ def _simulate_starts(args, sim, model, starts, vias, force, time_scale, bucket_c
     return result, first
 
 
-def _message(exc):
-    """One line for an input error; an OSError as ``file: reason``, without Python's ``[Errno N]``."""
-    if isinstance(exc, OSError) and exc.strerror:
-        where = os.fspath(exc.filename) if exc.filename is not None else ""
-        msg = exc.strerror if (not where or where in exc.strerror) else f"{where}: {exc.strerror}"
-    else:
-        msg = str(exc).strip()
-    return msg.splitlines()[0] if msg else type(exc).__name__
-
-
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -574,7 +569,7 @@ def main(argv=None):
     except (DSPolicyError, ValueError, OSError) as exc:
         if args.verbose:
             raise
-        print(f"dspolicy: error: {_message(exc)}", file=sys.stderr)
+        print(f"dspolicy: error: {error_message(exc)}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     except KeyboardInterrupt:
         print("dspolicy: interrupted", file=sys.stderr)

@@ -48,6 +48,14 @@ def format_bytes(n):
     return f"{n:.3g} EiB"  # pragma: no cover
 
 
+def _as_float(x):
+    """``float(x)``, with an integer too large for a float as ``inf`` (it is above every limit)."""
+    try:
+        return float(x)
+    except OverflowError:
+        return float("inf")
+
+
 def check_limit(field, estimate, limit, *, kind="memory", how=""):
     """Refuse ``estimate`` above ``limit``.
 
@@ -65,6 +73,7 @@ def check_limit(field, estimate, limit, *, kind="memory", how=""):
     ------
     LimitError
     """
+    estimate, limit = _as_float(estimate), _as_float(limit)
     if not (estimate <= limit):  # NaN and inf are refused too
         if kind == "memory":
             size, lim = format_bytes(estimate), format_bytes(limit)

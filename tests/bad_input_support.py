@@ -6,7 +6,7 @@
   100,000 levels deep, a finished improvement run and damaged copies of its checkpoint, folders of a
   user's files (where the demo and the runs must write nothing), and a read-only folder.
 - :func:`run_cli` runs ``python -m dspolicy.cli ARGS`` in a subprocess and records its exit
-  status, output, wall time and peak memory (``os.wait4``), and :func:`snapshot` the files and
+  status, output, wall time and peak memory (the child's own ``VmHWM``), and :func:`snapshot` the files and
   bytes of a folder, so that a case can show that nothing was left and nothing lost.
 """
 
@@ -323,9 +323,25 @@ class Result:
     out_exists: bool = False
 
 
+#: runs the CLI and writes the process's own peak resident memory (VmHWM, kB) to argv[1] on exit.  ru_maxrss
+#: from wait4 cannot be used: Linux carries the parent's peak into the child at fork/exec, so every child of a
+#: big pytest process would report the parent's size
+_MEASURED = ("import sys\n"
+             "from dspolicy.cli import main\n"
+             "out = sys.argv.pop(1)\n"
+             "try:\n"
+             "    code = main(sys.argv[1:])\n"
+             "finally:\n"
+             "    hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM:')]\n"
+             "    open(out, 'w').write(hwm[0] if hwm else '0')\n"
+             "sys.exit(code)\n")
+
+
 def run_cli(args, cwd, timeout=240, env=None):
     """``python -m dspolicy.cli ARGS`` in ``cwd``: a :class:`Result` with the peak memory of the process."""
-    argv = [sys.executable, "-m", "dspolicy.cli", *[str(a) for a in args]]
+    hwm = tempfile.NamedTemporaryFile(suffix=".hwm", delete=False)
+    hwm.close()
+    argv = [sys.executable, "-c", _MEASURED, hwm.name, *[str(a) for a in args]]
     with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
         t0 = time.perf_counter()
         p = subprocess.Popen(argv, cwd=cwd, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, env=env or ENV)
@@ -340,7 +356,14 @@ def run_cli(args, cwd, timeout=240, env=None):
         fo.seek(0)
         fe.seek(0)
         out, err = fo.read().decode("utf-8", "replace"), fe.read().decode("utf-8", "replace")
-    return Result(p.returncode, out, err, seconds, usage.ru_maxrss * 1024)
+    try:
+        with open(hwm.name) as fh:
+            peak = int(fh.read().strip() or 0) * 1024
+    except (OSError, ValueError):  # killed before it could write: fall back on wait4's (upper) bound
+        peak = usage.ru_maxrss * 1024
+    finally:
+        os.unlink(hwm.name)
+    return Result(p.returncode, out, err, seconds, peak)
 
 
 def start_cli(args, cwd, log):

@@ -64,6 +64,7 @@ from ..data import Demonstrations, load_demonstrations
 from ..exceptions import DSPolicyError
 from ..learn import StableDS, load_model, scaled
 from ..limits import GIB, LimitError, check_limit
+from ..optim import memory_estimate
 from ..scenes import make_bucket_demos
 from .costs import CostWeights
 from .impedance import (
@@ -77,13 +78,11 @@ from .impedance import (
 from .obstacles import as_tool_spheres, check_free, obstacles_from_config
 from .policy import DSPolicy
 from .rollout import Rollouts
-from .schema import ConfigError, config_hash, validate_config
+from .schema import EXPLORATION, OPTIMIZERS, ConfigError, config_hash, validate_config
 
 __all__ = ["ConfigError", "OPTIMIZERS", "EXPLORATION", "Task", "build_task", "load_config", "config_hash",
            "validate_config"]
 
-OPTIMIZERS = ("xnes", "cmaes", "pibb")
-EXPLORATION = ("paper", "chart")
 #: the stiffness weight alpha_2 of (63) when a task has an impedance section and cost.stiffness is not set
 DEFAULT_STIFFNESS_WEIGHT = 2e-4
 
@@ -416,7 +415,8 @@ class Task:
     def estimate(self, runs=1):
         """The memory (bytes) and the integration steps that ``runs`` improvement runs need.
 
-        Memory: the population and the optimizer's covariance, the rollout
+        Memory: the optimizer (:func:`dspolicy.optim.memory_estimate`, the
+        same estimate the optimizer checks itself), the rollout
         batch (states and one ``A`` per rollout), and the stored
         trajectories of the figures (three snapshots, from every start).
         Steps: ``updates * (popsize + 1) * S * T`` per run, plus the final
@@ -433,7 +433,7 @@ class Task:
         d, P, T = self.d, int(o["popsize"]), int(t["n_steps"])
         S, S_all = len(self.starts), len(self.starts) + len(self.test_starts)
         m = K * d * d + (n_stiffness_params(K, d) if t["impedance"] else 0)
-        memory = 8.0 * (4 * P * m + 3 * m * m + P * K * d * d + 8 * P * S * d + 3 * 2 * (T + 1) * S_all * d)
+        memory = float(memory_estimate(m, P)) + 8.0 * (P * K * d * d + 8 * P * S * d + 3 * 2 * (T + 1) * S_all * d)
         steps = float(runs) * (int(o["updates"]) * (P + 1) + 1) * S * T + S_all * T
         return {"memory_bytes": memory, "steps": steps}
 

@@ -31,10 +31,11 @@ import numpy as np
 from .._io import atomic_write, from_json, read_json, to_json, write_json
 from .._rundir import RunDir
 from ..exceptions import DSPolicyError
+from ..limits import GIB
 from ..optim import Optimizer, make_optimizer, state_from_dict, state_to_dict
 from .schema import config_hash
 
-__all__ = ["ImprovementRun", "initial_step_sizes", "CHECKPOINT_VERSION", "RUN_FILES"]
+__all__ = ["ImprovementRun", "initial_step_sizes", "read_checkpoint", "CHECKPOINT_VERSION", "RUN_FILES"]
 
 logger = logging.getLogger(__name__)
 
@@ -101,6 +102,62 @@ def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
     return sigma_abs, stds
 
 
+def read_checkpoint(path, identity):
+    """Read and check a run's ``checkpoint.json`` against the run's ``identity`` (its config hash).
+
+    Everything but the initial policy, which needs the fitted model, is
+    checked here, so that a resume is refused before the fit: the file,
+    its version, the config hash and every field.
+
+    Returns
+    -------
+    dict
+        ``optimizer`` (an Optimizer), ``history`` (list of rows), ``counts``
+        ``(n_rollouts, n_unstable, seconds)``, ``first_success``,
+        ``snapshots`` (dict or None) and ``policy_hash``.
+
+    Raises
+    ------
+    CheckpointError
+    """
+    try:
+        doc = read_json(path)
+    except OSError as exc:  # a folder, or unreadable
+        raise CheckpointError(f"{path}: cannot read the checkpoint: {exc.strerror or exc}") from None
+    if not isinstance(doc, dict):
+        raise CheckpointError(f"{path}: not a checkpoint (expected a JSON object)")
+    if doc.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {doc.get('version')!r}, this dspolicy reads version "
+                              f"{CHECKPOINT_VERSION}; start a new run with another --out")
+    missing = [k for k in ("config_hash", "policy_hash") if k not in doc]
+    if missing:
+        raise CheckpointError(f"{path}: missing field {missing[0]!r}; the file is damaged")
+    if doc["config_hash"] != identity:
+        raise CheckpointError(f"{path}: made with another task config (hash {str(doc['config_hash'])[:12]}, "
+                              f"this one {identity[:12]}); --resume needs the same config, or use another --out")
+    try:
+        optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))
+        history = from_json(doc["history"])
+        counts = (_count(doc, "n_rollouts"), _count(doc, "n_unstable"), _count(doc, "seconds", (int, float)))
+        first, snapshots = doc["first_success"], doc.get("snapshots")
+        if first is not None:
+            _count(doc, "first_success")
+        if snapshots is not None and (not isinstance(snapshots, dict)
+                                      or not all(isinstance(v, list) for v in snapshots.values())):
+            raise ValueError(f"snapshots: expected an object of parameter lists, got {str(snapshots)[:40]}")
+        if not isinstance(history, list) or not all(isinstance(r, dict) and "cost_best" in r for r in history):
+            raise ValueError("history: expected a list of rows with a cost_best")
+    except KeyError as exc:
+        raise CheckpointError(f"{path}: missing field {exc.args[0]!r}; the file is damaged") from None
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: a field has a bad value ({exc}); the file is damaged") from None
+    if len(history) != optimizer.iterations:
+        raise CheckpointError(f"{path}: history and optimizer state disagree ({len(history)} vs "
+                              f"{optimizer.iterations} updates); the file is damaged")
+    return {"optimizer": optimizer, "history": history, "counts": counts, "first_success": first,
+            "snapshots": snapshots, "policy_hash": doc["policy_hash"]}
+
+
 class ImprovementRun:
     """A policy-improvement run of a :class:`~dspolicy.improve.config.Task`.
 
@@ -123,7 +180,6 @@ class ImprovementRun:
     def __init__(self, task, out=None, *, optimizer=None, exploration=None, seed=None, updates=None):
         self.task = task
         self.rundir = out if isinstance(out, RunDir) else None
-        self._auto_close = False
         self.out = out.root if isinstance(out, RunDir) else out
         if self.rundir is not None and self.rundir.manifest is None:
             raise ValueError("ImprovementRun: pass a RunDir after RunDir.open(), or a folder")
@@ -142,8 +198,10 @@ class ImprovementRun:
         self.policy = task.make_policy(o["exploration"])
         self.rollouts = task.make_rollouts(self.policy)
         theta0 = self.policy.theta0
+        self.policy_hash = policy_hash(self.policy)
         self.sigma0, stds = initial_step_sizes(self.policy, o["sigma0"], o.get("sigma0_stiffness", 0.5))
         self.optimizer = make_optimizer(o["name"], theta0, self.sigma0, popsize=o["popsize"], seed=o["seed"],
+                                        max_memory=task.config["limits"]["memory_gib"] * GIB,
                                         stds=stds)
         self.via_tol, self.goal_tol = task.tolerances()
         self.history = []
@@ -188,7 +246,6 @@ class ImprovementRun:
         if self.out is None:
             return self
         if self.rundir is None:
-            self._auto_close = True  # opened here: released when run() ends
             self.rundir = RunDir(self.out, "improve", RUN_FILES, owner=owner,
                                  inputs=[self.task.config["model"]["path"]]).open(
                 resume=resume, fresh=fresh, identity=self.identity, has_run="checkpoint.json")
@@ -205,7 +262,6 @@ class ImprovementRun:
         """Release the run folder's lock."""
         if self.rundir is not None:
             self.rundir.close()
-        self._auto_close = False
 
     def __enter__(self):
         return self
@@ -219,7 +275,7 @@ class ImprovementRun:
             return
         p = self._paths()
         # one file, written atomically: the optimizer state and the history always agree
-        doc = {"version": CHECKPOINT_VERSION, "config_hash": self.identity, "policy_hash": policy_hash(self.policy),
+        doc = {"version": CHECKPOINT_VERSION, "config_hash": self.identity, "policy_hash": self.policy_hash,
                "settings": self.settings,
                "optimizer_state": state_to_dict(self.optimizer.get_state()),
                "history": to_json(self.history, exact=True),  # inf costs restore as inf
@@ -250,48 +306,15 @@ class ImprovementRun:
         path = self._paths()["checkpoint.json"]
         if not os.path.exists(path):
             return False
-        try:
-            doc = read_json(path)
-        except OSError as exc:  # a folder, or unreadable
-            raise CheckpointError(f"{path}: cannot read the checkpoint: {exc.strerror or exc}") from None
-        if not isinstance(doc, dict):
-            raise CheckpointError(f"{path}: not a checkpoint (expected a JSON object)")
-        missing = [k for k in ("config_hash", "policy_hash") if k not in doc]
-        if missing and doc.get("version") == CHECKPOINT_VERSION:
-            raise CheckpointError(f"{path}: missing field {missing[0]!r}; the file is damaged")
-        if doc.get("version") != CHECKPOINT_VERSION:
-            raise CheckpointError(f"{path}: checkpoint version {doc.get('version')!r}, this dspolicy reads version "
-                                  f"{CHECKPOINT_VERSION}; start a new run with another --out")
-        if doc.get("config_hash") != self.identity:
-            raise CheckpointError(f"{path}: made with another task config (hash {str(doc.get('config_hash'))[:12]}, "
-                                  f"this one {self.identity[:12]}); --resume needs the same config, or use another "
-                                  f"--out")
-        if doc.get("policy_hash") != policy_hash(self.policy):
+        ck = read_checkpoint(path, self.identity)
+        if ck["policy_hash"] != self.policy_hash:
             raise CheckpointError(f"{path}: made from another model (the data or the fit changed); --resume needs "
                                   f"the same model, or use another --out")
-        try:
-            optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))
-            history = from_json(doc["history"])
-            counts = (_count(doc, "n_rollouts"), _count(doc, "n_unstable"),
-                      _count(doc, "seconds", (int, float)))
-            first, snapshots = doc["first_success"], doc.get("snapshots", self.snapshots)
-            if first is not None:
-                _count(doc, "first_success")
-            if not isinstance(snapshots, dict) or not all(isinstance(v, list) for v in snapshots.values()):
-                raise ValueError(f"snapshots: expected an object of parameter lists, got {str(snapshots)[:40]}")
-            if not isinstance(history, list) or not all(isinstance(r, dict) and "cost_best" in r for r in history):
-                raise ValueError("history: expected a list of rows with a cost_best")
-        except KeyError as exc:
-            raise CheckpointError(f"{path}: missing field {exc.args[0]!r}; the file is damaged") from None
-        except (TypeError, ValueError) as exc:
-            raise CheckpointError(f"{path}: a field has a bad value ({exc}); the file is damaged") from None
-        if not isinstance(history, list) or len(history) != optimizer.iterations:
-            raise CheckpointError(f"{path}: history and optimizer state disagree "
-                                  f"({len(history) if isinstance(history, list) else '?'} vs "
-                                  f"{optimizer.iterations} updates); the file is damaged")
+        optimizer, history = ck["optimizer"], ck["history"]
         if optimizer.dimension != self.policy.theta0.size:
             raise CheckpointError(f"{path}: the optimizer has {optimizer.dimension} parameters, the policy "
                                   f"{self.policy.theta0.size}; the file is damaged")
+        counts, first, snapshots = ck["counts"], ck["first_success"], ck["snapshots"] or self.snapshots
         self.optimizer, self.history = optimizer, history
         self.n_rollouts, self.n_unstable, self.seconds = counts
         self.first_success, self.snapshots = first, snapshots
@@ -301,12 +324,13 @@ class ImprovementRun:
     # -- the loop -----------------------------------------------------------------
     def run(self, progress=None):
         """Run the remaining updates; returns the result dict (``result.json``)."""
-        if self.out is not None and self.rundir is None:
+        opened_here = self.out is not None and self.rundir is None
+        if opened_here:
             self.open()
         try:
             return self._run(progress)
         finally:
-            if self._auto_close:
+            if opened_here:  # run() opened the folder, so run() releases it; open() and resume() leave that to close()
                 self.close()
 
     def _run(self, progress):

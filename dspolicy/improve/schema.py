@@ -43,6 +43,9 @@ from .impedance import DAMPING, DEFAULT_MASS, FEEDFORWARD
 __all__ = ["ConfigError", "validate_config", "config_hash", "json_schema", "SECTIONS"]
 
 SECTIONS = ("model", "task", "cost", "optimizer", "limits")
+#: the names of optimizer.name (dspolicy.optim) and optimizer.exploration (dspolicy.improve.policy)
+OPTIMIZERS = ("xnes", "cmaes", "pibb")
+EXPLORATION = ("paper", "chart")
 
 
 class ConfigError(DSPolicyError):
@@ -53,8 +56,11 @@ class ConfigError(DSPolicyError):
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-PositiveInt = Annotated[int, Field(ge=1)]
-NonNegInt = Annotated[int, Field(ge=0)]
+#: the largest integer a config may hold (int64): sizes above it are refused by the schema, naming the field,
+#: and sizes below it by the limits of dspolicy.limits
+MAX_INT = 2**63 - 1
+PositiveInt = Annotated[int, Field(ge=1, le=MAX_INT)]
+NonNegInt = Annotated[int, Field(ge=0, le=MAX_INT)]
 
 _NUMBER = {"type": "number"}
 _POINT = {"type": "array", "items": _NUMBER, "minItems": 1}
@@ -212,16 +218,16 @@ Obstacles = Annotated[list, PlainValidator(_obstacles), WithJsonSchema(_OBSTACLE
 def _n_components(value):
     if value == "bic":
         return value
-    if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= MAX_INT:
         return value
-    raise ValueError(f"must be a positive integer or 'bic', got {_show(value)}")
+    raise ValueError(f"must be a positive integer (at most {MAX_INT}) or 'bic', got {_show(value)}")
 
 
 def _demos(value):
     if value is None:
         return None
     items = value if isinstance(value, (list, tuple)) else [value]
-    if not items or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in items):
+    if not items or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i <= MAX_INT for i in items):
         raise ValueError(f"must be a non-negative integer or a non-empty list of them, got {_show(value)}")
     return list(items)
 
@@ -347,11 +353,11 @@ class CostSection(_Strict):
 class OptimizerSection(_Strict):
     """``[optimizer]``: the updater and its exploration."""
 
-    name: Literal["xnes", "cmaes", "pibb"] = "xnes"
-    exploration: Literal["paper", "chart"] = "paper"
+    name: Literal[OPTIMIZERS] = "xnes"
+    exploration: Literal[EXPLORATION] = "paper"
     sigma0: PositiveFloat = 0.1
     sigma0_stiffness: PositiveFloat = 0.5
-    popsize: Annotated[int, Field(ge=2)] = 10
+    popsize: Annotated[int, Field(ge=2, le=MAX_INT)] = 10
     updates: PositiveInt = 200
     seed: NonNegInt = 0
 
