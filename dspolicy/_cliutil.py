@@ -15,10 +15,11 @@ import time
 import numpy as np
 
 from ._io import write_json
+from ._rundir import RunDir
 from .evaluate import fit_report
 from .exceptions import DSPolicyError
 
-__all__ = ["ArgumentError", "Progress", "error_message", "check_number", "check_output_file", "vector3", "fit_line", "figure",
+__all__ = ["ArgumentError", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number", "check_output_file", "vector3", "fit_line", "figure",
            "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES"]
 
 #: the files that ``dspolicy fit`` and ``dspolicy simulate`` write in their folders
@@ -159,3 +160,30 @@ def summary_line(m):
     return (f"{m['model']} K={m['n_components']} d={m['n_dims']}: rmse {m['rmse']:.3g}, edot {m['edot']:.3g}, "
             f"converged {m['converged_fraction']:.0%},\n  max eig(A+A^T) {s['max_sym_eig']:.3g} "
             f"({'stable' if s['stable'] else 'NOT stable'}), fit {m['fit_seconds']:.2f} s")
+
+
+#: frames per simulated second of simulate --render
+RENDER_FPS = 10
+
+
+def simulate_dirs(args, time_scale):
+    """The RunDirs of ``simulate``: ``--out`` (result.json), and ``(RunDir, name)`` of ``--render`` or None.
+
+    The render folder owns the GIF and the PNG frames it may write (at most one per 1/RENDER_FPS s of the
+    run); when it is ``--out`` itself, one RunDir owns both.
+    """
+    if not args.render:
+        return RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model]), None
+    gif = args.render.endswith(".gif")
+    check_output_file("--render", args.render if gif else os.path.join(args.render, "run.gif"))
+    if gif:  # a file the user named: written there (atomically), with no frames and no folder claimed
+        return RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model]), (None, args.render)
+    out_dir = (os.path.dirname(args.render) or ".") if gif else args.render
+    name = os.path.splitext(os.path.basename(args.render))[0] if gif else "run"
+    n_frames = int(args.duration / time_scale * RENDER_FPS) + 2
+    files = (f"{name}.gif",) + tuple(f"{name}_{i:04d}.png" for i in range(n_frames))
+    if os.path.realpath(out_dir) == os.path.realpath(args.out):
+        rd = RunDir(args.out, "simulate", SIM_FILES + files, inputs=[args.model])
+        return rd, (rd, name)
+    return (RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model]),
+            (RunDir(out_dir, "render", files, inputs=[args.model]), name))

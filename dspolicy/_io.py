@@ -231,6 +231,16 @@ def _json_depth_exceeds(text, limit):
     return bool(np.cumsum(step, dtype=np.int32).max(initial=0) > limit)
 
 
+def _unique_keys(pairs):
+    """An object's pairs as a dict; a key given twice is an error (``json`` would keep the last silently)."""
+    doc = dict(pairs)
+    if len(doc) != len(pairs):
+        seen = set()
+        key = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise ValueError(f"the key {key!r} appears twice in one object")
+    return doc
+
+
 def parse_json(data, where, *, expect=None):
     """Parse JSON text, with one-line errors that name ``where``.
 
@@ -271,7 +281,7 @@ def parse_json(data, where, *, expect=None):
     if _json_depth_exceeds(text, MAX_JSON_DEPTH):
         raise FileFormatError(where, too_deep)
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         reason = "empty file" if not text.strip() else f"line {exc.lineno}, column {exc.colno}: {exc.msg}"
         raise FileFormatError(where, f"not valid JSON ({reason})") from None

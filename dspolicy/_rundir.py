@@ -140,6 +140,10 @@ class RunDir:
                                       f"choose another output folder")
         man = self.read_manifest() if os.path.isdir(root) else None
         present = [n for n in self.files if os.path.lexists(os.path.join(root, n))]
+        links = [n for n in present if os.path.islink(os.path.join(root, n))]
+        if links:  # a write would go through the link, to a file outside the folder
+            raise RunDirError(f"{os.path.join(root, links[0])} is a symbolic link; dspolicy does not write through "
+                              f"links in a run folder (choose another output folder)")
         if man is None:
             if present:
                 raise RunDirError(f"{root} holds {', '.join(present)}, which no dspolicy run claims (no {MANIFEST}: "
@@ -147,8 +151,8 @@ class RunDir:
                                   f"changed)")
             return None
         if man["kind"] != self.kind:
-            raise RunDirError(f"{root} holds a '{man['kind']}' run; a '{self.kind}' run needs its own folder "
-                              f"(choose another output folder)")
+            raise RunDirError(f"{root} holds a '{man['kind']}' run, and this '{self.kind}' run needs a folder of its "
+                              f"own (choose another output folder)")
         foreign = [n for n in present if n not in man["files"]]
         if foreign:
             raise RunDirError(f"{root} holds {', '.join(foreign)}, which the dspolicy run there did not write; "
@@ -218,9 +222,18 @@ class RunDir:
         return self
 
     def close(self, remove=False):
-        """Release the lock (``remove``: and delete the folder this run created, if nothing else is in it)."""
+        """Release the lock (``remove``: and delete the folder this run created, if nothing else is in it).
+
+        The manifest then claims only the files that exist: a name the run
+        declared but did not write stays free for the user.
+        """
         if self._fd is None:
             return
+        if not remove and self.manifest is not None:
+            written = [n for n in self.manifest["files"] if os.path.lexists(os.path.join(self.root, n))]
+            if written != self.manifest["files"]:
+                self.manifest["files"] = written
+                write_json(os.path.join(self.root, MANIFEST), self.manifest)
         if remove:  # only the two files of an empty run, and then the folder if nothing else is in it
             for name in (MANIFEST, LOCK):
                 p = os.path.join(self.root, name)

@@ -10,6 +10,7 @@ figures (matplotlib) are imported by the commands that need them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import sys
@@ -20,7 +21,7 @@ import numpy as np
 from . import scenes
 from ._cliutil import (
     FIT_FILES,
-    SIM_FILES,
+    RENDER_FPS,
     ArgumentError,
     Progress,
     check_number,
@@ -29,6 +30,7 @@ from ._cliutil import (
     figure,
     fit_line,
     fit_to_dir,
+    simulate_dirs,
     summary_line,
     vector3,
 )
@@ -194,7 +196,8 @@ def build_parser():
     p.add_argument("--goal", default=None, metavar="X,Y,Z",
                    help="a new goal: the DS is translated there (Fig. 13); in the bucket scene the bucket moves "
                         "with it")
-    p.add_argument("--render", default=None, metavar="PATH", help="write a GIF (and PNG frames) of the first start")
+    p.add_argument("--render", default=None, metavar="PATH",
+                   help="a GIF file (PATH.gif) of the first start, or a folder for the GIF and its PNG frames")
     p.add_argument("--out", default="runs/simulate", help="directory for result.json (default: %(default)s)")
     p.add_argument("--max-steps", type=float, default=SIM_STEPS,
                    help="limit on the 1 kHz control steps per start (default: %(default)g)")
@@ -221,7 +224,7 @@ def _check_data_args(args):
 
 def _check_model_args(args):
     check_number("--eps", args.eps, low=0, low_open=True)
-    check_number("--min-std", args.min_std, low=0)
+    check_number("--min-std", args.min_std, low=0, low_open=True, high=1)
     check_number("--restarts", args.restarts, low=1, integer=True)
     check_number("--max-iter", args.max_iter, low=1, integer=True)
     check_number("--seed", args.seed, low=0, integer=True)
@@ -297,6 +300,11 @@ def cmd_plot(args):
     if demos is not None and demos.n_dims != model.n_dims_:
         raise ValueError(f"--data {args.data} is {demos.n_dims}-D but the model {args.model} is {model.n_dims_}-D")
     out = args.out or os.path.splitext(args.model)[0] + ".png"
+    for what, inp in (("the model", args.model), ("--data", _data_file(args.data))):
+        if inp is not None and os.path.exists(out) and os.path.samefile(out, inp):
+            raise ArgumentError(f"--out: {out} is {what}, an input; give another --out")
+    if args.out is None and os.path.lexists(out):  # a name derived from the model's: never replace a file silently
+        raise ArgumentError(f"--out: {out} exists; pass --out {out} to replace it, or another --out")
     check_output_file("--out", out)
     traj = None
     if demos is not None and not args.no_repro:
@@ -450,30 +458,6 @@ def _simulate_settings(args, model):
     return starts, vias, force, time_scale
 
 
-RENDER_FPS = 10
-
-
-def _simulate_dirs(args, time_scale):
-    """The RunDirs of ``simulate``: ``--out`` (result.json), and ``(RunDir, name)`` of ``--render`` or None.
-
-    The render folder owns the GIF and the PNG frames it may write (at most one per 1/RENDER_FPS s of the
-    run); when it is ``--out`` itself, one RunDir owns both.
-    """
-    if not args.render:
-        return RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model]), None
-    gif = args.render.endswith(".gif")
-    check_output_file("--render", args.render if gif else os.path.join(args.render, "run.gif"))
-    out_dir = (os.path.dirname(args.render) or ".") if gif else args.render
-    name = os.path.splitext(os.path.basename(args.render))[0] if gif else "run"
-    n_frames = int(args.duration / time_scale * RENDER_FPS) + 2
-    files = (f"{name}.gif",) + tuple(f"{name}_{i:04d}.png" for i in range(n_frames))
-    if os.path.realpath(out_dir) == os.path.realpath(args.out):
-        rd = RunDir(args.out, "simulate", SIM_FILES + files, inputs=[args.model])
-        return rd, (rd, name)
-    return (RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model]),
-            (RunDir(out_dir, "render", files, inputs=[args.model]), name))
-
-
 def cmd_simulate(args):
     model = load_model(args.model)
     starts, vias, force, time_scale = _simulate_settings(args, model)
@@ -489,16 +473,18 @@ def cmd_simulate(args):
                                  f"z = {model.attractor_[2]:g} in the bucket scene")
             bucket_center = (np.asarray(scenes.BUCKET["center"], float) + delta).tolist()
         model = with_goal(model, goal)
-    rd, render = _simulate_dirs(args, time_scale)
+    rd, render = simulate_dirs(args, time_scale)
     rd.check()  # writes nothing: the folders are opened (locked) once the starts and the goal are checked
     if render is not None:
-        render[0].check()
+        if render[0] is not None:
+            render[0].check()
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must be set before MuJoCo loads
     from .robot import PandaSim
 
     sim = PandaSim(scene=args.scene, base=base, bucket_center=bucket_center)
     points = [(f"start {i} {np.round(x0, 3).tolist()}", x0) for i, x0 in enumerate(starts)]
-    points.append((f"--goal {np.round(model.attractor_, 3).tolist()}", np.asarray(model.attractor_, float)))
+    goal_name = "--goal" if args.goal else f"the goal of {args.model}"
+    points.append((f"{goal_name} {np.round(model.attractor_, 3).tolist()}", np.asarray(model.attractor_, float)))
     for what, x in points:  # every start, and the goal, is checked before anything runs
         try:
             sim.ik(x)
@@ -507,17 +493,15 @@ def cmd_simulate(args):
     with rd.open():
         result, first = _simulate_starts(args, sim, model, starts, vias, force, time_scale, bucket_center, rd)
         if render is not None:
-            from .robot.render import render_run
+            from .robot.render import render_run, write_gif
 
             render_rd, name = render
-            if render_rd is not rd:
-                render_rd.open()
-            try:
-                paths = render_run(sim, first, render_rd.root, fps=RENDER_FPS, name=name)
-            finally:
-                if render_rd is not rd:
-                    render_rd.close()
-            print(f"wrote {paths['gif']}")
+            if render_rd is None:
+                path = write_gif(sim, first, name, fps=RENDER_FPS)
+            else:
+                with (contextlib.nullcontext() if render_rd is rd else render_rd.open()):
+                    path = render_run(sim, first, render_rd.root, fps=RENDER_FPS, name=name)["gif"]
+            print(f"wrote {path}")
     print(f"wrote {args.out}/result.json: contacts {result['contacts']}, goal error {result['goal_error']:.4f} m")
     return 0
 
@@ -572,7 +556,8 @@ def main(argv=None):
         print(f"dspolicy: error: {error_message(exc)}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     except KeyboardInterrupt:
-        print("dspolicy: interrupted", file=sys.stderr)
+        hint = "; continue with the same command and --resume" if args.command == "improve" else ""
+        print(f"dspolicy: interrupted{hint}", file=sys.stderr)
         return 130
     except (RecursionError, MemoryError) as exc:
         if args.verbose:

@@ -25,9 +25,29 @@ def test_a_new_folder_gets_a_lock_and_a_manifest(tmp_path):
         assert rd.path("model.json") == os.path.join(out, "model.json")
         with pytest.raises(ValueError, match="not a declared output"):
             rd.path("other.json")
+        man = json.loads((out / MANIFEST).read_text())
+        assert man["files"] == list(FILES)  # while the run writes, it claims every name it may write
+        open(rd.path("model.json"), "w").write("{}")
     man = json.loads((out / MANIFEST).read_text())
-    assert man["kind"] == "fit" and man["owner"] == "fit" and man["files"] == list(FILES)
+    # once it is done, only what it wrote: metrics.json stays free for the user
+    assert man["kind"] == "fit" and man["owner"] == "fit" and man["files"] == ["model.json"]
     assert man["identity"] == "abc" and (out / LOCK).exists()
+    (out / "metrics.json").write_text("the user's")
+    with pytest.raises(RunDirError, match="metrics.json, which the dspolicy run there did not write"):
+        RunDir(out, "fit", FILES).open()
+    assert (out / "metrics.json").read_text() == "the user's"
+
+
+def test_a_link_in_the_folder_is_not_written_through(tmp_path):
+    out = tmp_path / "linked"
+    with RunDir(out, "fit", FILES).open() as rd:
+        open(rd.path("model.json"), "w").write("{}")
+    (tmp_path / "precious.txt").write_text("keep")
+    (out / "model.json").unlink()
+    (out / "model.json").symlink_to(tmp_path / "precious.txt")
+    with pytest.raises(RunDirError, match="is a symbolic link"):
+        RunDir(out, "fit", FILES).open()
+    assert (tmp_path / "precious.txt").read_text() == "keep"
 
 
 def test_a_users_file_with_an_output_name_is_never_overwritten(tmp_path):

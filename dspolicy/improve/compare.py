@@ -29,6 +29,8 @@ def parse_entries(spec):
         if opt not in OPTIMIZERS or mode not in ("",) + EXPLORATION:
             raise ConfigError(f"optimizers: unknown entry {item!r}; use {list(OPTIMIZERS)}, "
                               f"optionally with -paper or -chart")
+        if any(e[0] == item for e in entries):
+            raise ConfigError(f"optimizers: {item!r} is listed twice")
         entries.append((item, opt, mode or None))
     if not entries:
         raise ConfigError("optimizers: give at least one optimizer")

@@ -314,6 +314,9 @@ class ImprovementRun:
         if optimizer.dimension != self.policy.theta0.size:
             raise CheckpointError(f"{path}: the optimizer has {optimizer.dimension} parameters, the policy "
                                   f"{self.policy.theta0.size}; the file is damaged")
+        if len(history) > int(self.settings["updates"]):
+            raise CheckpointError(f"{path}: the run has done {len(history)} updates, more than optimizer.updates = "
+                                  f"{self.settings['updates']}; resume with --updates {len(history)} or more")
         counts, first, snapshots = ck["counts"], ck["first_success"], ck["snapshots"] or self.snapshots
         self.optimizer, self.history = optimizer, history
         self.n_rollouts, self.n_unstable, self.seconds = counts

@@ -35,6 +35,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema, model_validator
 
+from ..data.demonstrations import MAX_ABS_VALUE
 from ..exceptions import DSPolicyError
 from ..learn.stable import OBJECTIVES
 from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
@@ -59,6 +60,8 @@ NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 #: the largest integer a config may hold (int64): sizes above it are refused by the schema, naming the field,
 #: and sizes below it by the limits of dspolicy.limits
 MAX_INT = 2**63 - 1
+#: the largest coordinate of a point (a start, a via-point, a box's corner): the data files' bound
+MAX_COORDINATE = MAX_ABS_VALUE
 PositiveInt = Annotated[int, Field(ge=1, le=MAX_INT)]
 NonNegInt = Annotated[int, Field(ge=0, le=MAX_INT)]
 
@@ -80,6 +83,9 @@ def _point(value, what="a point"):
             raise ValueError(f"[{i}]: expected a number, got {_show(v)}")
         if not abs(float(v)) < float("inf"):
             raise ValueError(f"[{i}]: expected a finite number, got {v}")
+        if abs(float(v)) > MAX_COORDINATE:
+            raise ValueError(f"[{i}]: {v:g} is too large; coordinates must be at most {MAX_COORDINATE:g} in "
+                             f"magnitude, as in the data files")
     return [float(v) for v in value]
 
 
@@ -229,6 +235,8 @@ def _demos(value):
     items = value if isinstance(value, (list, tuple)) else [value]
     if not items or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i <= MAX_INT for i in items):
         raise ValueError(f"must be a non-negative integer or a non-empty list of them, got {_show(value)}")
+    if len(set(items)) != len(items):
+        raise ValueError(f"lists demonstration {next(i for i in items if items.count(i) > 1)} twice, got {_show(value)}")
     return list(items)
 
 

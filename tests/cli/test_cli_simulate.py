@@ -166,14 +166,20 @@ def test_simulate_render_writes_a_gif(models, tmp_path, capsys):
     with Image.open(gif) as im:
         # postures every 50 ms for 0.3 s, drawn at 10 frames per second: every 2nd one
         assert im.n_frames == 3 and im.size == (320, 240)
-    # the render folder is owned like a run folder: its lock and manifest, the GIF and the frames
-    assert sorted(p.name for p in gif.parent.iterdir()) == [".dspolicy-lock", ".dspolicy-run.json", "reach.gif"] + [
-        f"reach_{i:04d}.png" for i in range(3)]
-    # a user's file with a frame's name is not overwritten: the command is refused before it runs
-    (tmp_path / "mine").mkdir()
-    (tmp_path / "mine" / "reach_0001.png").write_bytes(b"my picture")
+    # a GIF the user named is written there, alone: no frames, and the folder around it is not claimed
+    assert sorted(p.name for p in gif.parent.iterdir()) == ["reach.gif"]
+    # a render folder is owned like a run folder: its lock and manifest, the GIF and the frames; a user's
+    # file with a frame's name is not overwritten (the command is refused before it runs)
+    frames = tmp_path / "frames"
     code, _, stderr = run_cli(capsys, "simulate", "--model", models["empty"], "--scene", "empty",
-                              "--start", "0.4,0.1,0.35", "--duration", "0.3", "--render", tmp_path / "mine" / "reach.gif",
+                              "--start", "0.4,0.1,0.35", "--duration", "0.3", "--render", frames, "--out", tmp_path)
+    assert code == 0, stderr
+    assert sorted(p.name for p in frames.iterdir()) == [".dspolicy-lock", ".dspolicy-run.json", "run.gif"] + [
+        f"run_{i:04d}.png" for i in range(3)]
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "run_0001.png").write_bytes(b"my picture")
+    code, _, stderr = run_cli(capsys, "simulate", "--model", models["empty"], "--scene", "empty",
+                              "--start", "0.4,0.1,0.35", "--duration", "0.3", "--render", tmp_path / "mine",
                               "--out", tmp_path / "o2")
-    assert code == 2 and "reach_0001.png, which no dspolicy run claims" in stderr
-    assert (tmp_path / "mine" / "reach_0001.png").read_bytes() == b"my picture" and not (tmp_path / "o2").exists()
+    assert code == 2 and "run_0001.png, which no dspolicy run claims" in stderr
+    assert (tmp_path / "mine" / "run_0001.png").read_bytes() == b"my picture" and not (tmp_path / "o2").exists()
