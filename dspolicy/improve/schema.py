@@ -67,7 +67,7 @@ NonNegInt = Annotated[int, Field(ge=0, le=MAX_INT)]
 
 _NUMBER = {"type": "number"}
 _POINT = {"type": "array", "items": _NUMBER, "minItems": 1}
-_POINTS = {"type": "array", "items": _POINT}
+_POINTS = {"anyOf": [{"type": "array", "items": _POINT}, _POINT]}  # a list of points, or a single point
 
 
 def _is_number(v):
@@ -168,7 +168,7 @@ def _starts(value):
 _RANDOM_SCHEMA = {"type": "object", "required": ["random", "low", "high"], "additionalProperties": False,
                   "properties": {"random": {"type": "integer", "minimum": 1}, "low": _POINT, "high": _POINT,
                                  "seed": {"type": "integer", "minimum": 0}}}
-_STARTS_SCHEMA = {"anyOf": [{"const": "demos"}, _RANDOM_SCHEMA, _POINTS,
+_STARTS_SCHEMA = {"anyOf": [{"const": "demos"}, _RANDOM_SCHEMA, _POINT,
                             {"type": "array", "items": {"anyOf": [{"const": "demos"}, _RANDOM_SCHEMA, _POINT]}}]}
 Starts = Annotated[Any, PlainValidator(_starts), WithJsonSchema(_STARTS_SCHEMA)]
 Points = Annotated[list, PlainValidator(_points), WithJsonSchema(_POINTS)]
