@@ -196,6 +196,18 @@ def test_plot_writes_png(fitted, synth3_csv, capsys, tmp_path):
     code, stdout, _ = run_cli(capsys, "plot", model, "--data", synth3_csv, "--no-repro")
     assert code == 0 and stdout.strip() == f"wrote {tmp_path / 'm.png'}"
     assert imread(tmp_path / "m.png").shape[:2] == (720, 780)
+    # the derived name is not used to replace a file (not even its own earlier figure); naming it is
+    before = (tmp_path / "m.png").read_bytes()
+    code, _, stderr = run_cli(capsys, "plot", model, "--no-repro")
+    assert code == 2 and f"{tmp_path / 'm.png'} exists; pass --out" in stderr
+    assert (tmp_path / "m.png").read_bytes() == before
+    code, _, _ = run_cli(capsys, "plot", model, "--out", tmp_path / "m.png")
+    assert code == 0
+    # an input is never an output
+    for inp, what in ((model, "the model"), (synth3_csv, "--data")):
+        keep = open(inp, "rb").read()
+        code, _, stderr = run_cli(capsys, "plot", model, "--data", synth3_csv, "--out", inp)
+        assert code == 2 and f"is {what}, an input" in stderr and open(inp, "rb").read() == keep
 
 
 def test_plot_bad_input_exits_2_with_one_line(capsys, tmp_path):
