@@ -95,14 +95,21 @@ def _points(value):
         raise ValueError(f"expected a list of points, got {_show(value)}")
     if value and all(_is_number(v) for v in value):
         return [_point(value)]
+    out = _each(value, _point)
+    for i, p in enumerate(out):
+        if len(p) != len(out[0]):
+            raise ValueError(f"[{i}]: has {len(p)} numbers, point 0 has {len(out[0])}")
+    return out
+
+
+def _each(items, check):
+    """``[check(e) for e in items]``, with the index of the failing entry in front of its error: ``[3]: ...``."""
     out = []
-    for i, p in enumerate(value):
+    for i, e in enumerate(items):
         try:
-            out.append(_point(p))
+            out.append(check(e))
         except ValueError as exc:
             raise ValueError(f"[{i}]{_sep(exc)}") from None
-        if len(out[-1]) != len(out[0]):
-            raise ValueError(f"[{i}]: has {len(out[-1])} numbers, point 0 has {len(out[0])}")
     return out
 
 
@@ -154,12 +161,7 @@ def _starts(value):
         raise ValueError(f"expected 'demos', a list of points or {{random = n, low, high}}, got {_show(value)}")
     if value and all(_is_number(v) for v in value):
         return [_point(value)]
-    out = []
-    for i, e in enumerate(value):
-        try:
-            out.append(e if e == "demos" else (_random(e) if isinstance(e, dict) else _point(e)))
-        except ValueError as exc:
-            raise ValueError(f"[{i}]{_sep(exc)}") from None
+    out = _each(value, lambda e: e if e == "demos" else (_random(e) if isinstance(e, dict) else _point(e)))
     if not out:
         raise ValueError("at least one start is needed")
     return out
@@ -187,11 +189,7 @@ def _json_value(value, depth=0):
             except ValueError as exc:
                 raise ValueError(f".{k}{_sep(exc)}") from None
     elif isinstance(value, (list, tuple)):
-        for i, v in enumerate(value):
-            try:
-                _json_value(v, depth + 1)
-            except ValueError as exc:
-                raise ValueError(f"[{i}]{_sep(exc)}") from None
+        _each(value, lambda v: _json_value(v, depth + 1))
     elif isinstance(value, bool):
         raise ValueError(f"expected a number or a string, got {value}")
     elif _is_number(value):
@@ -205,14 +203,12 @@ def _json_value(value, depth=0):
 def _obstacles(value):
     if not isinstance(value, (list, tuple)):
         raise ValueError(f"expected a list of obstacle tables, got {_show(value)}")
-    for i, e in enumerate(value):
+    def table(e):
         if not isinstance(e, dict):
-            raise ValueError(f"[{i}]: expected a table with a 'type' (sphere, box, cylinder, bucket), got {_show(e)}")
-        try:
-            _json_value(e)
-        except ValueError as exc:
-            raise ValueError(f"[{i}]{_sep(exc)}") from None
-    return list(value)
+            raise ValueError(f"expected a table with a 'type' (sphere, box, cylinder, bucket), got {_show(e)}")
+        return _json_value(e)
+
+    return _each(value, table)
 
 
 _OBSTACLES_SCHEMA = {"type": "array", "items": {"type": "object", "required": ["type"],

@@ -201,3 +201,14 @@ def point_pairs(draw, ob):
     x = draw(points_near(ob))
     y = x + 10.0 ** draw(st.floats(-9.0, 0.5)) * direction(draw(unit), ob.dim)
     return x, y
+
+
+class FitReached(Exception):
+    """Raised by a patched ``StableDS.fit``: the config passed every check and the fit would start."""
+
+
+def saved_hand_model(folder):
+    """``hand_model(d=2, K=3)`` saved as ``folder/hand.json``; returns the path (a task's ``model.path``)."""
+    path = folder / "hand.json"
+    hand_model(d=2, K=3).save(path)
+    return path

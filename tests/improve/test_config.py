@@ -14,7 +14,7 @@ import json
 
 import numpy as np
 import pytest
-from improve_support import hand_model, small_config
+from improve_support import FitReached, hand_model, saved_hand_model, small_config
 
 from dspolicy.data import load_lasa
 from dspolicy.exceptions import DSPolicyError
@@ -25,10 +25,6 @@ from dspolicy.improve.obstacles import Bucket, Sphere
 from dspolicy.improve.rollout import Rollouts
 from dspolicy.learn.stable import StableDS
 from dspolicy.scenes import BUCKET
-
-
-class FitReached(Exception):
-    """Raised by the patched StableDS.fit: validation passed and the fit would start."""
 
 
 @pytest.fixture(autouse=True)
@@ -47,9 +43,7 @@ def no_fit(monkeypatch):
 
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory):
-    path = tmp_path_factory.mktemp("model") / "hand.json"
-    hand_model(d=2, K=3).save(path)
-    return path
+    return saved_hand_model(tmp_path_factory.mktemp("model"))
 
 
 def _with(doc, section, **kw):

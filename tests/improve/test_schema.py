@@ -18,7 +18,7 @@ import jsonschema
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from improve_support import hand_model, small_config
+from improve_support import FitReached, saved_hand_model, small_config
 
 from dspolicy.improve import config as config_module
 from dspolicy.improve import preset
@@ -31,19 +31,13 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 SCHEMA_FILE = ROOT / "docs" / "config.schema.json"
 
 
-class FitReached(Exception):
-    """The patched StableDS.fit: the config passed every check and the fit would start."""
-
-
 def _no_fit(self, *args, **kwargs):
     raise FitReached
 
 
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory):
-    path = tmp_path_factory.mktemp("model") / "hand.json"
-    hand_model(d=2, K=3).save(path)
-    return path
+    return saved_hand_model(tmp_path_factory.mktemp("model"))
 
 
 def test_the_schema_in_docs_is_current():
