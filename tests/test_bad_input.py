@@ -607,18 +607,24 @@ def test_raised_limits_let_a_big_task_through_the_checks(ws):
 @pytest.mark.parametrize("far", [[-5000.0, 3000.0], [1e6, -1e6]])
 def test_a_far_start_does_not_widen_the_success_tolerance(far, ws):
     near = prepare_task(base_config(ws / "m2.json")).tolerances()
-    doc = variant(base_config(ws / "m2.json"), task__starts=[STARTS2[0], far], task__via_points=[far])
+    doc = variant(base_config(ws / "m2.json"), task__starts=[STARTS2[0], far])
     assert prepare_task(doc).tolerances() == near
     src = prepare_task(source_config()).tolerances()
-    assert prepare_task(_src(task__starts=[far], task__via_points=[far])).tolerances() == src
+    assert prepare_task(_src(task__starts=[far])).tolerances() == src
+    # and a via-point that far is refused before any rollout, naming it
+    with pytest.raises(ConfigError, match=r"task.via_points\[0\]: .* outside the region the demonstrations cover"):
+        prepare_task(variant(base_config(ws / "m2.json"), task__via_points=[far]))
 
 
 def test_a_run_from_a_far_start_does_not_report_success(ws):
-    doc = variant(base_config(ws / "m2.json"), task__starts=[[255.0, 255.0]], task__via_points=[[255.0, 0.0]],
+    task = prepare_task(base_config(ws / "m2.json"))
+    low, high = task.workspace_box()
+    via = [float(high[0] + 0.9 * task.workspace_diagonal), float(low[1])]  # just inside the allowed reach
+    doc = variant(base_config(ws / "m2.json"), task__starts=[[255.0, 255.0]], task__via_points=[via],
                   optimizer__updates=1)
     run = ImprovementRun(build_task(doc))
     result = run.run()
-    assert max(result["via_point_errors"]) > 100 * run.via_tol
+    assert max(result["via_point_errors"]) > 10 * run.via_tol
     assert result["success"] is False and result["rollouts_to_success"] is None
 
 

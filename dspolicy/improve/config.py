@@ -44,8 +44,9 @@ The types, defaults and unknown keys are checked by the schema of
 :mod:`dspolicy.improve.schema` (the one validation path for TOML, JSON,
 Python dicts and command-line overrides).  This module adds what needs the
 data: it loads the data (it does not fit it yet), checks every point
-against the data's dimension, the obstacles against the starts and the
-goal, the step against the stiffness, and the run's memory and work
+against the data's dimension, the obstacles against the starts, the goal
+and the via-points, each via-point against the demonstrated region (at
+most one workspace diagonal outside it), the step against the stiffness, and the run's memory and work
 against :mod:`dspolicy.limits`.  Only then is the model fitted.  Errors are
 :class:`ConfigError`\ s naming the field (``task.via_points[1]: expected 2
 numbers ...``).  The built-in tasks are in :mod:`dspolicy.improve.presets`.
@@ -238,7 +239,7 @@ def _geometry(t, d, goal, demos, budget):
     test_starts = (np.zeros((0, d)) if t["test_starts"] is None
                    else _starts(t["test_starts"], d, demos, "task.test_starts", budget))
     names = ([f"start {i}" for i in range(len(starts))] + [f"test start {i}" for i in range(len(test_starts))]
-             + ["goal"])
+             + ["goal"] + [f"via-point {i}" for i in range(len(via))])
     tool = None
     if t["tool_spheres"] is not None:
         try:
@@ -246,7 +247,7 @@ def _geometry(t, d, goal, demos, budget):
         except ValueError as exc:
             raise ConfigError(f"task.tool_spheres: {exc}") from None
     try:
-        check_free(obstacles, np.vstack([starts, test_starts, np.asarray(goal, float)[None]]), names,
+        check_free(obstacles, np.vstack([starts, test_starts, np.asarray(goal, float)[None], via]), names,
                    tool_spheres=tool)
     except ValueError as exc:
         raise ConfigError(f"task.obstacles: {exc}" + (" (with the tool spheres)" if tool is not None else "")) from None
@@ -300,6 +301,7 @@ def _prepare(doc, user_costs):
     starts, test_starts, via, obstacles, tool = _geometry(t, d, goal, shown, budget)
     task = Task(cfg, model, shown, starts, test_starts, via, obstacles, weights, user_costs,
                 cfg["cost"]["stiffness"], tool, data=demos, goal=np.asarray(goal, float))
+    task.check_via_points_reach()
     task.check_limits()
     return task
 
@@ -447,9 +449,8 @@ class Task:
                     lim["rollout_steps"], kind="steps", how="limits.rollout_steps or --max-steps")
         return est
 
-    @property
-    def workspace_diagonal(self):
-        """Diagonal of the bounding box of the skill: the demonstrations and the goal.
+    def workspace_box(self):
+        """The bounding box ``(low, high)`` of the skill: the demonstrations and the goal, each (d,).
 
         Without demonstrations (``model.path``), of the model's Gaussians
         (means +- 2 standard deviations) and the goal.  Starts and
@@ -463,7 +464,29 @@ class Task:
             mu = np.asarray(self.model.means_x_, float)
             sd = np.sqrt(np.maximum(np.diagonal(np.asarray(self.model.covariances_x_, float), axis1=1, axis2=2), 0))
             P = np.vstack([mu - 2 * sd, mu + 2 * sd, goal])
-        return float(np.linalg.norm(P.max(axis=0) - P.min(axis=0))) or 1.0
+        return P.min(axis=0), P.max(axis=0)
+
+    @property
+    def workspace_diagonal(self):
+        """Diagonal of :meth:`workspace_box` (1 if it is a point)."""
+        low, high = self.workspace_box()
+        return float(np.linalg.norm(high - low)) or 1.0
+
+    def check_via_points_reach(self):
+        """Refuse a via-point farther from :meth:`workspace_box` than its diagonal: a task, not a typo, is needed.
+
+        Such a via-point asks the policy to leave the demonstrated region by
+        more than its own size; it is refused before any rollout rather than
+        reported as a failure after the whole budget.
+        """
+        low, high = self.workspace_box()
+        diag = self.workspace_diagonal
+        for i, v in enumerate(self.via_points):
+            gap = float(np.linalg.norm(np.maximum(np.maximum(low - v, v - high), 0.0)))
+            if gap > diag:
+                raise ConfigError(f"task.via_points[{i}]: {np.round(v, 6).tolist()} lies {gap:.3g} outside the "
+                                  f"region the demonstrations cover (a box with a diagonal of {diag:.3g}); a via-point "
+                                  f"must be within one diagonal of it")
 
     def tolerances(self):
         """Absolute ``(via_point_tol, goal_tol)`` of the success criterion."""

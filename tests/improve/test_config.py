@@ -313,3 +313,25 @@ def test_a_step_too_large_for_the_stiffest_gain_names_task_dt(no_fit):
     with pytest.raises(FitReached):
         build_task(doc)
     assert len(no_fit) == 1
+
+
+def test_a_via_point_inside_an_obstacle_or_far_from_the_data_is_refused_before_the_fit(no_fit):
+    doc = _with(preset("viapoint"), "task", obstacles=[{"type": "sphere", "center": [-17.2, 6.4], "radius": 2.0}])
+    _fails(doc, ("task.obstacles", "contains the via-point 1"), no_fit)
+    # LASA Sine spans a box of diagonal 56.7 (mm): 500 is 456 beyond its right edge, 16.7 + 56.7 is just beyond
+    far = _with(preset("viapoint"), "task", via_points=[[-26.7, 11.2], [500.0, 6.4]])
+    _fails(far, ("task.via_points[1]", "[500.0, 6.4]", "diagonal of 56.7"), no_fit)
+    demos = build_task_data_box()
+    edge = demos[1][0] + 56.68 + 0.5
+    _fails(_with(preset("viapoint"), "task", via_points=[[edge, 0.0]]), "task.via_points[0]", no_fit)
+    with pytest.raises(FitReached):  # just inside one diagonal: accepted, and the fit is reached
+        build_task(_with(preset("viapoint"), "task", via_points=[[demos[1][0] + 56.0, 0.0]]))
+
+
+def build_task_data_box():
+    """(low, high) of the viapoint preset's data (an independent computation from the loaded demonstrations)."""
+    from dspolicy.data import load_demonstrations
+
+    d = load_demonstrations("lasa:Sine").subsample(2).select([0, 1, 2, 3])
+    X = np.concatenate([d.trajectory(i)[0] for i in range(d.n_demos)])
+    return X.min(axis=0), X.max(axis=0)
