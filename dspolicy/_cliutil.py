@@ -19,7 +19,8 @@ from ._rundir import RunDir
 from .evaluate import fit_report
 from .exceptions import DSPolicyError
 
-__all__ = ["ArgumentError", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number", "check_output_file", "vector3", "fit_line", "figure",
+__all__ = ["ArgumentError", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
+           "check_output_file", "vector3", "fit_line", "figure",
            "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES"]
 
 #: the files that ``dspolicy fit`` and ``dspolicy simulate`` write in their folders
@@ -141,7 +142,7 @@ def figure(path, model, demos, traj, title):
 
 
 def fit_to_dir(demos, model, rd, title):
-    """Fit ``model`` on ``demos`` and write ``model.json``, ``metrics.json``, ``figure.png`` in the open RunDir ``rd``."""
+    """Fit ``model`` on ``demos``; write ``model.json``, ``metrics.json``, ``figure.png`` in the open RunDir ``rd``."""
     t0 = time.perf_counter()
     model.fit(demos)
     seconds = time.perf_counter() - t0

@@ -271,12 +271,18 @@ def _task_doc(args):
     if not isinstance(doc, dict):
         raise ConfigError(f"{args.config}: a task config must be a table (a JSON object), got a "
                           f"{type(doc).__name__}")
-    limits = {"memory_gib": args.max_memory, "rollout_steps": args.max_steps}
-    if any(v is not None for v in limits.values()):
-        if not isinstance(doc.get("limits", {}), dict):
-            raise ConfigError("limits: must be a table")
-        doc.setdefault("limits", {}).update({k: v for k, v in limits.items() if v is not None})
+    _override(doc, "limits", {"memory_gib": args.max_memory, "rollout_steps": args.max_steps})
     return doc, name
+
+
+def _override(doc, section, values):
+    """Merge the command line's ``values`` (None: not given) into ``doc[section]``, to be checked with it.
+
+    A section that is not a table is left as it is: the schema refuses it, naming it.
+    """
+    given = {k: v for k, v in values.items() if v is not None}
+    if given and isinstance(doc.get(section, {}), dict):
+        doc[section] = {**doc.get(section, {}), **given}
 
 
 # --- commands ------------------------------------------------------------------
@@ -370,9 +376,7 @@ def cmd_improve(args):
     out = args.out or os.path.join("runs", name)
     # the overrides go into the config, so that they are checked with it, before the model is fitted
     overrides = {"name": args.optimizer, "exploration": args.exploration, "seed": args.seed, "updates": args.updates}
-    if not isinstance(doc.get("optimizer", {}), dict):
-        raise ConfigError("optimizer: must be a table")
-    doc.setdefault("optimizer", {}).update({k: v for k, v in overrides.items() if v is not None})
+    _override(doc, "optimizer", overrides)
     task = prepare_task(doc)  # every check but the fit's
     rd = RunDir(out, "improve", RUN_FILES, inputs=_task_inputs(task, args))
     rd.check(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json")
@@ -404,8 +408,7 @@ def cmd_compare(args):
     out = args.out or os.path.join("runs", f"compare-{name}")
     entries = parse_entries(args.optimizers)
     check_number("--seeds", args.seeds, low=1, integer=True)
-    if args.updates is not None:
-        doc.setdefault("optimizer", {})["updates"] = args.updates  # checked by the schema
+    _override(doc, "optimizer", {"updates": args.updates})
     task = prepare_task(doc)
     task.check_limits(runs=len(entries) * args.seeds)
     with RunDir(out, "compare", COMPARE_FILES, inputs=_task_inputs(task, args)).open() as rd:

@@ -297,13 +297,19 @@ def _prepare(doc, user_costs):
         shown, d, goal = None, model.n_dims_, model.attractor_
     # the limit, and the memory of one start (its rollouts and trajectories, as in Task.estimate): a huge
     # task.starts.random is refused before its starts are drawn
-    budget = (cfg["limits"]["memory_gib"] * GIB, 8.0 * d * (8 * cfg["optimizer"]["popsize"] + 6 * (t["n_steps"] + 1)))
+    budget = (cfg["limits"]["memory_gib"] * GIB, sum(_start_bytes(d, cfg["optimizer"]["popsize"], t["n_steps"])))
     starts, test_starts, via, obstacles, tool = _geometry(t, d, goal, shown, budget)
     task = Task(cfg, model, shown, starts, test_starts, via, obstacles, weights, user_costs,
                 cfg["cost"]["stiffness"], tool, data=demos, goal=np.asarray(goal, float))
     task.check_via_points_reach()
     task.check_limits()
     return task
+
+
+def _start_bytes(d, P, T):
+    """Bytes of one start: ``(rollout, trajectory)``, its states in the batch of ``P`` rollouts (training starts)
+    and its stored trajectories for the figures (three snapshots of positions and velocities, every start)."""
+    return 8.0 * 8 * P * d, 8.0 * 3 * 2 * (T + 1) * d
 
 
 def _scaled(obj, s):
@@ -435,7 +441,8 @@ class Task:
         d, P, T = self.d, int(o["popsize"]), int(t["n_steps"])
         S, S_all = len(self.starts), len(self.starts) + len(self.test_starts)
         m = K * d * d + (n_stiffness_params(K, d) if t["impedance"] else 0)
-        memory = float(memory_estimate(m, P)) + 8.0 * (P * K * d * d + 8 * P * S * d + 3 * 2 * (T + 1) * S_all * d)
+        rollout, trajectory = _start_bytes(d, P, T)
+        memory = float(memory_estimate(m, P)) + 8.0 * P * K * d * d + S * rollout + S_all * trajectory
         steps = float(runs) * (int(o["updates"]) * (P + 1) + 1) * S * T + S_all * T
         return {"memory_bytes": memory, "steps": steps}
 

@@ -232,7 +232,8 @@ def _demos(value):
     if not items or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i <= MAX_INT for i in items):
         raise ValueError(f"must be a non-negative integer or a non-empty list of them, got {_show(value)}")
     if len(set(items)) != len(items):
-        raise ValueError(f"lists demonstration {next(i for i in items if items.count(i) > 1)} twice, got {_show(value)}")
+        twice = next(i for i in items if items.count(i) > 1)
+        raise ValueError(f"lists demonstration {twice} twice, got {_show(value)}")
     return list(items)
 
 
