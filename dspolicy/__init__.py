@@ -34,6 +34,7 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
 ``dspolicy.plotting``           figures; imports matplotlib
 ``dspolicy._cliutil``           the command line's checks and progress line
 ``dspolicy._demo``              ``dspolicy demo``
+``dspolicy._suite``             ``dspolicy suite``
 ``dspolicy.cli``                the ``dspolicy`` command line
 ==============================  ==============================================
 

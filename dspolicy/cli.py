@@ -1,7 +1,7 @@
 """The ``dspolicy`` command line: arguments and printing only.
 
 Subcommands: ``fit``, ``plot``, ``benchmark lasa``, ``improve``, ``compare``,
-``simulate`` and ``demo``; the work is done by the library.  Input errors
+``suite``, ``simulate`` and ``demo``; the work is done by the library.  Input errors
 exit with status 2 and a one-line message on stderr, without a traceback.
 Only this module configures logging output.  The robot (MuJoCo) and the
 figures (matplotlib) are imported by the commands that need them.
@@ -37,6 +37,7 @@ from ._cliutil import (
 from ._demo import cmd_demo
 from ._io import atomic_write, write_json
 from ._rundir import RunDir
+from ._suite import add_suite_parser, cmd_suite
 from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
 from .evaluate import lasa_benchmark, reproduction_settings
 from .exceptions import DSPolicyError
@@ -177,6 +178,8 @@ def build_parser():
     p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
     p.add_argument("--out", default=None, help="output directory (default: runs/compare-<name>)")
     _add_limit_args(p)
+
+    add_suite_parser(sub)
 
     p = sub.add_parser("simulate", help="execute a 3-D DS on the simulated Panda (MuJoCo)")
     p.add_argument("--robot", choices=["panda"], default="panda")
@@ -397,7 +400,11 @@ def cmd_improve(args):
     print(f"{'success' if result['success'] else 'no success'}: final cost {result['final_cost']:.4g}, "
           f"goal error {result['goal_error']:.3g}, collisions {result['collisions']}")
     print(f"  via-point errors {[round(e, 4) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g})")
-    print(f"  {result['rollouts']} rollouts, {result['seconds']:.1f} s, unstable policies {result['unstable']}")
+    print(f"  {result['rollouts']} rollouts ({result['restarts']} restarts), {result['seconds']:.1f} s, unstable "
+          f"policies {result['unstable']}")
+    if result["imitation_error"] is not None:
+        print(fit_line(f"  imitation error {result['imitation_error']:.3g} (imitated DS "
+                       f"{result['imitation_error_initial']:.3g}, ratio {result['imitation_ratio']:.2f})"))
     print(f"wrote {out}/config.json, history.csv, result.json, model.json"
           f"{'' if args.no_figures else ', costs.png, rollouts.png'}")
     return 0
@@ -419,8 +426,9 @@ def cmd_compare(args):
 
         def on_entry(label, s):
             med = "none" if s["median"] is None else f"{s['median']:g} (IQR {s['q1']:g}-{s['q3']:g})"
+            ratio = "" if s["imitation_ratio_median"] is None else f", imitation x{s['imitation_ratio_median']:.2f}"
             print(fit_line(f"{label}: success {s['success_rate']:.0%}, rollouts to success {med}, "
-                           f"final cost median {s['final_cost_median']:.4g}"))
+                           f"final cost {s['final_cost_median']:.4g}{ratio}"))
 
         result = {"task": name, **compare(task, entries, args.seeds, updates=args.updates, progress=progress,
                                           on_entry=on_entry)}
@@ -548,7 +556,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     _configure_logging(args.verbose, args.quiet)
     handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo, "improve": cmd_improve,
-                "compare": cmd_compare, "simulate": cmd_simulate}
+                "compare": cmd_compare, "simulate": cmd_simulate, "suite": cmd_suite}
     try:
         if args.command == "benchmark":
             return cmd_benchmark_lasa(args)

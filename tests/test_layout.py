@@ -31,7 +31,7 @@ LAYERS = [
     {"improve", "robot"},
     {"plotting"},
     {"_cliutil"},
-    {"_demo"},
+    {"_demo", "_suite"},
     {"cli"},
 ]
 LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}
@@ -43,6 +43,7 @@ DEFERRED = {
     "dspolicy.optim.cmaes": {"cma": "pycma imports matplotlib"},
     "dspolicy.data.demonstrations": {"scipy.signal": "1 s to import, for smooth() only"},
     "dspolicy._cliutil": {"dspolicy.plotting": "matplotlib"},
+    "dspolicy._suite": {"dspolicy.plotting": "matplotlib"},
     "dspolicy._demo": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",
                        "dspolicy.robot.render": "MuJoCo"},
 }

@@ -1,6 +1,7 @@
 """Evaluating fitted dynamical systems.
 
 ==========================  ================================================
+``imitation``               the imitation error of a policy (DTW per point)
 ``metrics``                 rmse, edot (velocities); DTW distance, swept
                             error area (trajectories); arrival checks
 ``report``                  the report of ``dspolicy fit`` (``metrics.json``)
@@ -9,7 +10,7 @@
 ==========================  ================================================
 """
 
-from . import lasa_benchmark, metrics
+from . import imitation, lasa_benchmark, metrics
 from .report import fit_report, reproduction_settings
 
-__all__ = ["fit_report", "lasa_benchmark", "metrics", "reproduction_settings"]
+__all__ = ["fit_report", "imitation", "lasa_benchmark", "metrics", "reproduction_settings"]

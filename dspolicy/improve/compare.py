@@ -69,19 +69,21 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
     dict
         The ``compare.json`` document: ``seeds``, ``optimizers`` (label ->
         rollouts to success per seed, success rate, median and quartiles,
-        final costs), ``unstable_total`` and ``curves`` (label -> per seed
+        final costs, imitation ratios per seed and their median),
+        ``unstable_total`` and ``curves`` (label -> per seed
         ``{"rollouts": [...], "cost": [...]}``).
     """
     if not (isinstance(seeds, int) and seeds >= 1):
         raise ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
     summary, curves, unstable_total = {}, {}, 0
     for label, opt, mode in entries:
-        per_seed, finals, curve = [], [], []
+        per_seed, finals, curve, ratios = [], [], [], []
         for seed in range(seeds):
             run = ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed, updates=updates)
             res = run.run(None if progress is None else progress(label, seed, run.settings["updates"]))
             per_seed.append(res["rollouts_to_success"])
             finals.append(res["final_cost"])
+            ratios.append(res["imitation_ratio"])
             unstable_total += res["unstable"]
             curve.append({"rollouts": [r["rollouts"] for r in run.history],
                           "cost": [r["cost_mean"] for r in run.history]})
@@ -90,6 +92,9 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
                           "success_rate": float(np.mean([v is not None for v in per_seed])),
                           "median": med, "q1": q1, "q3": q3,
                           "final_cost_median": float(np.median(finals)), "final_costs": finals,
+                          "imitation_ratios": ratios,
+                          "imitation_ratio_median": (float(np.median([r for r in ratios if r is not None]))
+                                                     if any(r is not None for r in ratios) else None),
                           "exploration": run.settings["exploration"], "optimizer": opt}
         curves[label] = curve
         if on_entry is not None:

@@ -14,7 +14,7 @@ A task config (TOML or JSON) has four tables::
     [task]
     starts = "demos"            # the demos' first samples, or a list of points
     dt = 0.01
-    n_steps = 1000
+    # n_steps = 1000            # default: 1.5 x the imitated DS's arrival time
     via_points = [[-20.0, 5.0]]
     obstacles = [{type = "sphere", center = [0.4, 0.0, 0.1], radius = 0.05}]
     success = {via_point_tol = 0.01, goal_tol = 0.01}   # fractions of the
@@ -23,18 +23,20 @@ A task config (TOML or JSON) has four tables::
                                            # around the tool point (collision model)
 
     [cost]                      # weights, see dspolicy.improve.costs.CostWeights
-    terminal = 1.0
-    via_point = 1.0
+    normalize = true            # components in the task's own scales (the default)
+    terminal = 1e5              # unset weights: CostWeights.normalized() (or CostWeights()
+    imitation = 100.0           # with normalize = false: the paper's raw cost)
 
     [optimizer]
     name = "xnes"               # xnes, cmaes, pibb
-    exploration = "paper"       # paper, chart
+    exploration = "chart"       # chart (default), paper (the paper's method)
     sigma0 = 0.1                # relative to the RMS of the initial motion parameters (the A_k)
     sigma0_stiffness = 0.5      # with task.impedance: the stiffness parameters' initial
                                 # step size, in logit units of the sigmoid (60)
     popsize = 10
-    updates = 200
+    updates = 200               # the budget is updates x popsize rollouts
     seed = 0
+    restarts = 4                # at most this many restarts (doubled popsize) on a stall
 
     [limits]                    # optional: raise the size limits of dspolicy.limits
     memory_gib = 4
@@ -54,9 +56,9 @@ numbers ...``).  The built-in tasks are in :mod:`dspolicy.improve.presets`.
 
 from __future__ import annotations
 
+import logging
 import os
 import tomllib
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -65,24 +67,21 @@ from ..data import Demonstrations, load_demonstrations
 from ..exceptions import DSPolicyError
 from ..learn import StableDS, load_model, scaled
 from ..limits import GIB, LimitError, check_limit
-from ..optim import memory_estimate
 from ..scenes import make_bucket_demos
-from .costs import CostWeights
+from .costs import COMPONENTS, CostWeights
 from .impedance import (
-    ImpedanceRollouts,
     check_step,
     constant_stiffness_extra,
-    n_stiffness_params,
     parse_forces,
-    stiffness_policy,
 )
 from .obstacles import as_tool_spheres, check_free, obstacles_from_config
-from .policy import DSPolicy
-from .rollout import Rollouts
 from .schema import EXPLORATION, OPTIMIZERS, ConfigError, config_hash, validate_config
+from .task import Task, _start_bytes
 
 __all__ = ["ConfigError", "OPTIMIZERS", "EXPLORATION", "Task", "build_task", "load_config", "config_hash",
            "validate_config"]
+
+logger = logging.getLogger(__name__)
 
 #: the stiffness weight alpha_2 of (63) when a task has an impedance section and cost.stiffness is not set
 DEFAULT_STIFFNESS_WEIGHT = 2e-4
@@ -132,6 +131,11 @@ def resolve_config(doc):
     """
     cfg = validate_config(doc)
     t, cost = cfg["task"], cfg["cost"]
+    # the weights left unset get the defaults of their units, and the resolved config shows them
+    defaults = CostWeights.normalized() if cost["normalize"] else CostWeights()
+    for name in COMPONENTS:
+        if cost[name] is None:
+            cost[name] = getattr(defaults, name)
     if cost["stiffness"] is None:
         cost["stiffness"] = DEFAULT_STIFFNESS_WEIGHT if t["impedance"] else 0.0
     elif cost["stiffness"] and not t["impedance"]:
@@ -152,7 +156,8 @@ def resolve_config(doc):
 
 def _weights(cost):
     try:
-        return CostWeights.from_dict({k: v for k, v in cost.items() if k != "stiffness" and v is not None})
+        return CostWeights.from_dict({k: v for k, v in cost.items()
+                                      if k not in ("stiffness", "normalize") and v is not None})
     except ValueError as exc:
         raise ConfigError(f"cost: {exc}") from None
 
@@ -297,19 +302,30 @@ def _prepare(doc, user_costs):
         shown, d, goal = None, model.n_dims_, model.attractor_
     # the limit, and the memory of one start (its rollouts and trajectories, as in Task.estimate): a huge
     # task.starts.random is refused before its starts are drawn
-    budget = (cfg["limits"]["memory_gib"] * GIB, sum(_start_bytes(d, cfg["optimizer"]["popsize"], t["n_steps"])))
+    bound = _n_steps_bound(t, shown)
+    budget = (cfg["limits"]["memory_gib"] * GIB, sum(_start_bytes(d, cfg["optimizer"]["popsize"], bound)))
     starts, test_starts, via, obstacles, tool = _geometry(t, d, goal, shown, budget)
     task = Task(cfg, model, shown, starts, test_starts, via, obstacles, weights, user_costs,
-                cfg["cost"]["stiffness"], tool, data=demos, goal=np.asarray(goal, float))
+                cfg["cost"]["stiffness"], tool, data=demos, goal=np.asarray(goal, float), n_steps_bound=bound)
     task.check_via_points_reach()
     task.check_limits()
     return task
 
 
-def _start_bytes(d, P, T):
-    """Bytes of one start: ``(rollout, trajectory)``, its states in the batch of ``P`` rollouts (training starts)
-    and its stored trajectories for the figures (three snapshots of positions and velocities, every start)."""
-    return 8.0 * 8 * P * d, 8.0 * 3 * 2 * (T + 1) * d
+#: the derived horizon is at most this many times the longest demonstration (or HORIZON_CAP_SECONDS without demonstrations)
+HORIZON_CAP_FACTOR = 4.0
+HORIZON_CAP_SECONDS = 20.0
+
+
+def _n_steps_bound(t, demos):
+    """``task.n_steps``, or the most steps the derived horizon may take (:meth:`Task.fit`): known before the fit."""
+    if t["n_steps"] is not None:
+        return int(t["n_steps"])
+    if demos is None:
+        seconds = HORIZON_CAP_SECONDS
+    else:
+        seconds = HORIZON_CAP_FACTOR * max(float(tt[n - 1] - tt[0]) for tt, n in zip(demos.times, demos.lengths))
+    return max(10, int(np.ceil(seconds / t["dt"])))
 
 
 def _scaled(obj, s):
@@ -353,180 +369,3 @@ def _starts(spec, d, demos, field, budget):
         return _points(spec, d, field)
     return np.vstack([_starts(e, d, demos, f"{field}[{i}]", budget) if isinstance(e, (str, dict))
                       else _points([e], d, f"{field}[{i}]") for i, e in enumerate(spec)])
-
-
-@dataclass
-class Task:
-    """A resolved, validated task: everything a run needs.
-
-    Attributes
-    ----------
-    config : dict
-        The resolved config (written as ``config.json``).
-    model : StableDS
-        The DS to improve.
-    demos : Demonstrations or None
-        The data it was fitted on (for plots).
-    starts : array (S, d)
-        The starts the policy is improved from.
-    test_starts : array (S', d)
-        Further starts the final policy is evaluated from (may be empty).
-    via_points : array (n_via, d)
-    obstacles : list of Obstacle
-    weights : CostWeights
-    tool_spheres : array (J, d + 1) or None
-        The tool model of ``task.tool_spheres``
-        (:func:`dspolicy.improve.obstacles.as_tool_spheres`); None: a point.
-    user_costs : callable, dict of callables, or None
-        Python-defined cost terms (see :mod:`dspolicy.improve.costs`); only from the
-        Python API, since a config file cannot hold code.
-    data : Demonstrations or None
-        The data to fit, in its own units (before ``model.scale``); None with ``model.path``.
-    goal : array (d,)
-        The attractor, known before the fit.
-    """
-
-    config: dict
-    model: object
-    demos: object
-    starts: np.ndarray
-    test_starts: np.ndarray
-    via_points: np.ndarray
-    obstacles: list
-    weights: object
-    user_costs: object = None
-    stiffness_weight: float = 0.0
-    tool_spheres: object = None
-    data: object = None
-    goal: object = None
-
-    @property
-    def d(self):
-        return self.starts.shape[1]
-
-    @property
-    def config_hash(self):
-        """:func:`dspolicy.improve.schema.config_hash` of :attr:`config` (a run's identity)."""
-        return config_hash(self.config)
-
-    def fit(self, progress=None):
-        """Fit the model on :attr:`data` if it is not fitted yet (``model.source``); returns ``self``."""
-        if self.model is None:
-            m = self.config["model"]
-            if progress:
-                progress(f"fitting StableDS (K={m['n_components']}, {m['objective']}) on {self.data.name}")
-            model = StableDS(m["n_components"], objective=m["objective"], eps=m["eps"],
-                             random_state=m["random_state"]).fit(self.data)
-            self.model = model if m["scale"] == 1.0 else scaled(model, m["scale"])
-        return self
-
-    def estimate(self, runs=1):
-        """The memory (bytes) and the integration steps that ``runs`` improvement runs need.
-
-        Memory: the optimizer (:func:`dspolicy.optim.memory_estimate`, the
-        same estimate the optimizer checks itself), the rollout
-        batch (states and one ``A`` per rollout), and the stored
-        trajectories of the figures (three snapshots, from every start).
-        Steps: ``updates * (popsize + 1) * S * T`` per run, plus the final
-        evaluation.  Estimates, not measurements: within a small factor.
-
-        Returns
-        -------
-        dict
-            ``{"memory_bytes": float, "steps": float}``.
-        """
-        o, t = self.config["optimizer"], self.config["task"]
-        K = self.model.n_components_ if self.model is not None else self.config["model"]["n_components"]
-        K = 10 if K == "bic" else int(K)  # StableDS's max_components for "bic"
-        d, P, T = self.d, int(o["popsize"]), int(t["n_steps"])
-        S, S_all = len(self.starts), len(self.starts) + len(self.test_starts)
-        m = K * d * d + (n_stiffness_params(K, d) if t["impedance"] else 0)
-        rollout, trajectory = _start_bytes(d, P, T)
-        memory = float(memory_estimate(m, P)) + 8.0 * P * K * d * d + S * rollout + S_all * trajectory
-        steps = float(runs) * (int(o["updates"]) * (P + 1) + 1) * S * T + S_all * T
-        return {"memory_bytes": memory, "steps": steps}
-
-    def check_limits(self, runs=1):
-        """Refuse a run above the limits of ``[limits]`` (:mod:`dspolicy.limits`); returns :meth:`estimate`."""
-        est, lim = self.estimate(runs), self.config["limits"]
-        what = "the task" if runs == 1 else f"{runs} runs of the task"
-        check_limit(f"{what} (optimizer.popsize, task.starts, task.n_steps)", est["memory_bytes"],
-                    lim["memory_gib"] * GIB, how="limits.memory_gib or --max-memory")
-        check_limit(f"{what} (optimizer.updates x popsize x starts x task.n_steps)", est["steps"],
-                    lim["rollout_steps"], kind="steps", how="limits.rollout_steps or --max-steps")
-        return est
-
-    def workspace_box(self):
-        """The bounding box ``(low, high)`` of the skill: the demonstrations and the goal, each (d,).
-
-        Without demonstrations (``model.path``), of the model's Gaussians
-        (means +- 2 standard deviations) and the goal.  Starts and
-        via-points are not part of it: a start far from the data must not
-        widen the success tolerances.
-        """
-        goal = np.asarray(self.goal if self.model is None else self.model.attractor_, float)[None]
-        if self.demos is not None:
-            P = np.vstack([self.demos.stacked()[0], goal])
-        else:
-            mu = np.asarray(self.model.means_x_, float)
-            sd = np.sqrt(np.maximum(np.diagonal(np.asarray(self.model.covariances_x_, float), axis1=1, axis2=2), 0))
-            P = np.vstack([mu - 2 * sd, mu + 2 * sd, goal])
-        return P.min(axis=0), P.max(axis=0)
-
-    @property
-    def workspace_diagonal(self):
-        """Diagonal of :meth:`workspace_box` (1 if it is a point)."""
-        low, high = self.workspace_box()
-        return float(np.linalg.norm(high - low)) or 1.0
-
-    def check_via_points_reach(self):
-        """Refuse a via-point farther from :meth:`workspace_box` than its diagonal: a task, not a typo, is needed.
-
-        Such a via-point asks the policy to leave the demonstrated region by
-        more than its own size; it is refused before any rollout rather than
-        reported as a failure after the whole budget.
-        """
-        low, high = self.workspace_box()
-        diag = self.workspace_diagonal
-        for i, v in enumerate(self.via_points):
-            gap = float(np.linalg.norm(np.maximum(np.maximum(low - v, v - high), 0.0)))
-            if gap > diag:
-                raise ConfigError(f"task.via_points[{i}]: {np.round(v, 6).tolist()} lies {gap:.3g} outside the "
-                                  f"region the demonstrations cover (a box with a diagonal of {diag:.3g}); a via-point "
-                                  f"must be within one diagonal of it")
-
-    def tolerances(self):
-        """Absolute ``(via_point_tol, goal_tol)`` of the success criterion."""
-        s = self.config["task"]["success"]
-        diag = self.workspace_diagonal
-        via = s["via_point_tol_abs"] if s["via_point_tol_abs"] is not None else s["via_point_tol"] * diag
-        goal = s["goal_tol_abs"] if s["goal_tol_abs"] is not None else s["goal_tol"] * diag
-        return float(via), float(goal)
-
-    def optimizer_settings(self):
-        return dict(self.config["optimizer"])
-
-    @property
-    def impedance(self):
-        return self.config["task"]["impedance"]
-
-    def make_policy(self, exploration):
-        """The improvable policy: motion only, or motion and stiffness (60) with ``task.impedance``."""
-        imp = self.impedance
-        if imp is None:
-            return DSPolicy.from_model(self.model, mode=exploration)
-        return stiffness_policy(self.model, imp["k_bounds"], imp["k0"], exploration=exploration)
-
-    def make_rollouts(self, policy, starts=None):
-        """The rollouts of ``policy`` from ``starts`` (default: the training starts)."""
-        t = self.config["task"]
-        starts = self.starts if starts is None else starts
-        imp = self.impedance
-        if imp is not None:
-            given = {k: imp[k] for k in ("force", "mass", "damping", "feedforward")}
-            return ImpedanceRollouts(policy, starts, dt=t["dt"], n_steps=t["n_steps"], k_bounds=imp["k_bounds"],
-                                     via_points=self.via_points, weights=self.weights,
-                                     stiffness_weight=self.stiffness_weight, **given)
-        return Rollouts(policy, starts, dt=t["dt"], n_steps=t["n_steps"],
-                        obstacles=self.obstacles, via_points=self.via_points, weights=self.weights,
-                        user_costs=self.user_costs, tool_spheres=self.tool_spheres)

@@ -19,12 +19,26 @@ components, *unweighted* ("raw"), are
                    ``t_c`` is the number of steps it took (``1..T``: the
                    step ``t_c - 1 -> t_c`` was flagged; ``0`` if it started
                    inside)
+``imitation``      ``sum_{t=0}^{T-1} dist(x_t, R)^2 dt``: how far the rollout
+                   strays from the path ``R`` that the imitated DS (the
+                   policy of ``theta0``) draws from the same start without
+                   obstacles (a polyline of 64 points equally spaced in arc
+                   length; docs/method.md, section 3.9)
 =================  ============================================================
 
-The total is ``sum_c weight_c * raw_c`` with :class:`CostWeights`; the
-weights of ``acceleration``, ``velocity`` and ``control`` are the paper's
-``alpha_1, alpha_2, alpha_3``.  The defaults are those of the obstacle task,
-(62): ``alpha = (1e-5, 0.1, 1e-3)``.
+The total is ``sum_c weight_c * raw_c / scale_c`` with :class:`CostWeights`;
+the weights of ``acceleration``, ``velocity`` and ``control`` are the paper's
+``alpha_1, alpha_2, alpha_3``.  Two sets of units (docs/method.md, section
+3.9):
+
+- *raw* (``scale_c = 1``, the paper's cost): :class:`CostWeights`' defaults
+  are those of the obstacle task, (62): ``alpha = (1e-5, 0.1, 1e-3)``, and
+  no imitation term;
+- *normalised* (:func:`cost_scales`): every component is divided by the
+  task's own scale of it, built from the workspace diagonal ``L``, the
+  imitated DS's speed ``V`` and arrival time ``T_a``, so that one set of
+  weights, :meth:`CostWeights.normalized`, serves a task in millimetres and
+  one in metres.  This is the default of a task config.
 
 Collision (Section VI-A; the penalty is our choice, documented here): when
 the Euler step ``x_t -> x_{t+1}`` may touch an obstacle, the rollout stops at
@@ -65,11 +79,17 @@ import numpy as np
 
 from .._jax import jnp
 
-__all__ = ["CostWeights", "COMPONENTS", "collision_penalty_default", "reference_costs", "normalize_user_costs",
+__all__ = ["CostWeights", "COMPONENTS", "NORMALIZED_WEIGHTS", "cost_scales", "collision_penalty_default", "reference_costs", "normalize_user_costs",
            "evaluate_user_costs", "nonfinite_to_inf"]
 
 #: the built-in components, in this order everywhere
-COMPONENTS = ("terminal", "via_point", "acceleration", "velocity", "control", "collision")
+COMPONENTS = ("terminal", "via_point", "acceleration", "velocity", "control", "collision", "imitation")
+
+#: the default weights of normalised costs (:meth:`CostWeights.normalized`): a task error of 1 % of the
+#: workspace diagonal (the default tolerance) costs 10, and so does a rollout that strays 30 % of the diagonal
+#: from the imitated DS's path for its whole duration; chosen on the task suite (docs/improvement.md)
+NORMALIZED_WEIGHTS = {"terminal": 1e5, "via_point": 1e5, "acceleration": 1e-2, "velocity": 1e-2, "control": 0.0,
+                      "collision": 1e5, "imitation": 1e2}
 
 
 @dataclass(frozen=True)
@@ -84,6 +104,8 @@ class CostWeights:
         The paper's ``alpha_1, alpha_2, alpha_3`` (defaults: (62)).
     collision : float
         Weight of the collision component.
+    imitation : float
+        Weight of the imitation component (0: the paper's cost).
     collision_penalty : float or None
         ``C`` in the collision component; None: ``1e3 * scale^2`` (see the
         module docstring).
@@ -100,6 +122,7 @@ class CostWeights:
     velocity: float = 0.1
     control: float = 1e-3
     collision: float = 1.0
+    imitation: float = 0.0
     collision_penalty: float | None = None
 
     def __post_init__(self):
@@ -130,6 +153,11 @@ class CostWeights:
         return cls(**{"acceleration": 1e-3, "velocity": 0.0, "control": 1e-6, **kw})
 
     @classmethod
+    def normalized(cls, **kw):
+        """The default weights of normalised costs (:data:`NORMALIZED_WEIGHTS`), updated by ``kw``."""
+        return cls(**{**NORMALIZED_WEIGHTS, **kw})
+
+    @classmethod
     def from_dict(cls, doc):
         """From a mapping; unknown keys raise ValueError naming them."""
         doc = dict(doc or {})
@@ -143,8 +171,39 @@ class CostWeights:
         return asdict(self)
 
     def vector(self):
-        """The weights of :data:`COMPONENTS`, in order, (6,)."""
+        """The weights of :data:`COMPONENTS`, in order, (7,)."""
         return np.array([getattr(self, c) for c in COMPONENTS], float)
+
+
+def cost_scales(length, speed, duration, dt):
+    """The scale of each component of :data:`COMPONENTS` in a task, (7,): what normalised costs divide by.
+
+    Parameters
+    ----------
+    length : float
+        ``L``, the workspace diagonal.
+    speed : float
+        ``V``, the imitated DS's mean speed along its rollouts.
+    duration : float
+        ``T_a``, the imitated DS's arrival time.
+    dt : float
+        The step.
+
+    Returns
+    -------
+    array (7,)
+        ``L^2`` (terminal, via_point, collision), ``V dt`` (acceleration: the
+        normalised term is the total variation of the velocity over ``V``),
+        ``L`` (velocity: the path length), ``V^2 T_a`` (control and
+        imitation: the imitated DS's own ``int |xdot|^2 dt``, within a
+        factor of about 1).
+    """
+    L, V, T, dt = (float(v) for v in (length, speed, duration, dt))
+    if not all(np.isfinite(v) and v > 0 for v in (L, V, T, dt)):
+        raise ValueError(f"cost scales must be positive and finite, got L={L:g}, V={V:g}, T_a={T:g}, dt={dt:g}")
+    by_name = {"terminal": L * L, "via_point": L * L, "acceleration": V * dt, "velocity": L, "control": V * V * T,
+               "collision": L * L, "imitation": V * V * T}
+    return np.array([by_name[c] for c in COMPONENTS], float)
 
 
 def collision_penalty_default(starts, goal):
@@ -156,6 +215,23 @@ def collision_penalty_default(starts, goal):
 
 # --- JAX pieces used by the rollout scan ------------------------------------------
 
+def path_sq_dist(x, ref, xp=jnp):
+    """The squared distance of each point to a polyline: x (N, d), ref (N, M, d) -> (N,); zeros if ``M < 2``.
+
+    ``min_j |x - p_j(x)|^2`` over the segments ``r_j -> r_{j+1}``, with
+    ``p_j(x)`` the point of segment ``j`` nearest to ``x`` (the projection,
+    clipped to the segment).  ``xp`` is numpy or jax.numpy.
+    """
+    if ref.shape[1] < 2:
+        return xp.zeros(x.shape[0])
+    a, ab = ref[:, :-1], ref[:, 1:] - ref[:, :-1]  # (N, M-1, d)
+    ax = x[:, None, :] - a
+    L2 = xp.sum(ab * ab, axis=-1)
+    t = xp.clip(xp.sum(ax * ab, axis=-1) / xp.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    diff = ax - t[..., None] * ab
+    return xp.min(xp.sum(diff * diff, axis=-1), axis=1)
+
+
 def via_sq_dists(x, via):
     """``|x - x_n^via|^2``: x (N, d), via (n_via, d) -> (N, n_via) (jnp)."""
     diff = x[:, None, :] - via[None, :, :]
@@ -163,7 +239,7 @@ def via_sq_dists(x, via):
 
 
 def stack_components(goal, x_final, vmin, running, dt, collision):
-    """The raw components of :data:`COMPONENTS`, in order, for a batch of rollouts (jnp), (6, N).
+    """The raw components of :data:`COMPONENTS`, in order, for a batch of rollouts (jnp), (7, N).
 
     Parameters
     ----------
@@ -172,9 +248,10 @@ def stack_components(goal, x_final, vmin, running, dt, collision):
         ``x_T``, or where the rollouts stopped.
     vmin : (N, n_via)
         ``min_t |x_t - x_n^via|^2``.
-    running : (3, N)
-        The sums over the steps of ``|xdot_t - xdot_{t-1}|``, ``|xdot_t|`` and
-        the control term, each multiplied by ``dt`` here.
+    running : (4, N)
+        The sums over the steps of ``|xdot_t - xdot_{t-1}|``, ``|xdot_t|``,
+        the control term and ``dist(x_t, R)^2``, each multiplied by ``dt``
+        here.
     dt : float
     collision : (N,)
         The collision component.
@@ -186,6 +263,7 @@ def stack_components(goal, x_final, vmin, running, dt, collision):
         running[1] * dt,
         running[2] * dt,
         collision,
+        running[3] * dt,
     ])
 
 
@@ -206,7 +284,8 @@ def nonfinite_to_inf(total, *flags):
 
 # --- numpy reference ----------------------------------------------------------------
 
-def reference_costs(traj, xdot, goal, dt, via_points=None, collided=False, collision_step=-1, penalty=0.0):
+def reference_costs(traj, xdot, goal, dt, via_points=None, collided=False, collision_step=-1, penalty=0.0,
+                    reference=None):
     """The raw components of one rollout in plain numpy (the definitions above).
 
     Parameters
@@ -222,6 +301,8 @@ def reference_costs(traj, xdot, goal, dt, via_points=None, collided=False, colli
         ``t_c`` when ``collided``.
     penalty : float
         ``C``.
+    reference : array (M, d) or None
+        The imitated DS's path, a polyline (None: the imitation component is 0).
 
     Returns
     -------
@@ -238,6 +319,8 @@ def reference_costs(traj, xdot, goal, dt, via_points=None, collided=False, colli
         "velocity": float(np.sum(np.linalg.norm(v, axis=1)) * dt),
         "control": float(0.5 * np.sum(v * v) * dt),
         "collision": float(penalty * (1.0 + (T - collision_step) / max(T, 1))) if collided else 0.0,
+        "imitation": 0.0 if reference is None else float(np.sum(path_sq_dist(
+            traj[:n_run], np.broadcast_to(np.asarray(reference, float), (n_run,) + np.shape(reference)), np)) * dt),
     }
     if via_points is not None and len(via_points):
         dist2 = np.sum((traj[None, :, :] - np.asarray(via_points, float)[:, None, :]) ** 2, axis=-1)

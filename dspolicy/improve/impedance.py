@@ -104,7 +104,7 @@ from ..learn import field
 from . import costs as _costs
 from .costs import COMPONENTS, CostWeights
 from .policy import DSPolicy
-from .rollout import RolloutBase, flatten_batch, make_field, pack_outcomes
+from .rollout import RolloutBase, batch_reference, flatten_batch, make_field, pack_outcomes
 
 __all__ = ["ImpedanceRollouts", "stiffness_policy", "stiffness_map", "check_k_bounds", "n_stiffness_params",
            "constant_stiffness_extra", "check_step", "IMPEDANCE_COMPONENTS", "DAMPING", "FORCE_TYPES"]
@@ -329,7 +329,7 @@ def _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping):
     return x, policy, f
 
 
-def _step_fn(policy, F, dt, mass, ff, via):
+def _step_fn(policy, F, dt, mass, ff, via, refn):
     n_via = via.shape[0]
 
     def step(carry, t):
@@ -345,6 +345,7 @@ def _step_fn(policy, F, dt, mass, ff, via):
             jnp.sqrt(jnp.sum(dv * dv, axis=1)),
             jnp.sqrt(jnp.sum(vn * vn, axis=1)),
             0.5 * jnp.sum(u * u, axis=1),
+            _costs.path_sq_dist(x, refn),
             jnp.sqrt(jnp.sum(k * k, axis=1)),
         ])
         out = (xn, vn, xd + dt * vd, vd, sums + inc)
@@ -356,18 +357,18 @@ def _step_fn(policy, F, dt, mass, ff, via):
 
 
 @partial(jax.jit, static_argnames=("n_steps", "force_kinds", "unit_damping", "ff"))
-def _impedance_costs(A, TH, wp, goal, x0, via, cw, force_params, dt, kmin, kmax, mass, *,
+def _impedance_costs(A, TH, wp, goal, x0, via, cw, ref, force_params, dt, kmin, kmax, mass, *,
                      n_steps, force_kinds, unit_damping, ff):
-    """Raw components (7) and outcomes, packed by :func:`~dspolicy.improve.rollout.pack_outcomes`."""
+    """Raw components (8) and outcomes, packed by :func:`~dspolicy.improve.rollout.pack_outcomes`."""
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
     x, policy, f = _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping)
     N = x.shape[0]
     F = _make_force(force_kinds, force_params, d)
-    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((4, N)))  # f(x_0) as "previous": no feed-forward kick
+    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((5, N)))  # f(x_0) as "previous": no feed-forward kick
     n_via = via.shape[0]
     if n_via:
         carry0 = carry0 + (_costs.via_sq_dists(x, via),)
-    step = _step_fn(policy, F, dt, mass, ff, via)
+    step = _step_fn(policy, F, dt, mass, ff, via, batch_reference(ref, P))
 
     def scan_step(carry, t):
         return step(carry, t)[0], None
@@ -375,8 +376,8 @@ def _impedance_costs(A, TH, wp, goal, x0, via, cw, force_params, dt, kmin, kmax,
     carry, _ = jax.lax.scan(scan_step, carry0, jnp.arange(n_steps, dtype=float))
     xT, sums = carry[0], carry[4]
     vmin = carry[5] if n_via else jnp.zeros((N, 0))
-    raw = jnp.concatenate([_costs.stack_components(goal, xT, vmin, sums[:3], dt, jnp.zeros(N)),
-                           (sums[3] * dt)[None]])  # (7, N): the six of COMPONENTS and "stiffness"
+    raw = jnp.concatenate([_costs.stack_components(goal, xT, vmin, sums[:4], dt, jnp.zeros(N)),
+                           (sums[4] * dt)[None]])  # (8, N): the seven of COMPONENTS and "stiffness"
     never = jnp.zeros(N, dtype=bool)
     return pack_outcomes(raw, cw, xT, vmin, never, jnp.full(N, -1), P, S)
 
@@ -388,8 +389,8 @@ def _impedance_paths(A, TH, wp, goal, x0, force_params, dt, kmin, kmax, mass, *,
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
     x, policy, f = _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping)
     F = _make_force(force_kinds, force_params, d)
-    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((4, x.shape[0])))
-    step = _step_fn(policy, F, dt, mass, ff, jnp.zeros((0, d)))
+    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((5, x.shape[0])))
+    step = _step_fn(policy, F, dt, mass, ff, jnp.zeros((0, d)), jnp.zeros((x.shape[0], 0, d)))
     carry, (xs, vs, xds, ks) = jax.lax.scan(step, carry0, jnp.arange(n_steps, dtype=float))
     xs = jnp.concatenate([x[None], xs], axis=0)
     vs = jnp.concatenate([jnp.zeros_like(x)[None], vs], axis=0)
@@ -447,7 +448,8 @@ class ImpedanceRollouts(RolloutBase):
     components = IMPEDANCE_COMPONENTS
 
     def __init__(self, policy, starts, dt=1e-3, n_steps=5000, force=None, k_bounds=None, mass=DEFAULT_MASS,
-                 damping="unit", via_points=None, weights=None, stiffness_weight=2e-4, feedforward="none"):
+                 damping="unit", via_points=None, weights=None, stiffness_weight=2e-4, feedforward="none",
+                 scales=None):
         d, K = policy.d, policy.K
         if d not in (2, 3):
             raise ValueError(f"the point mass is 2-D or 3-D, the policy has d = {d}")
@@ -469,10 +471,6 @@ class ImpedanceRollouts(RolloutBase):
         if feedforward not in FEEDFORWARD:
             raise ValueError(f"feedforward must be one of {FEEDFORWARD}, got {feedforward!r}")
         self.feedforward = feedforward
-        super().__init__(policy, starts, dt, n_steps, via_points)
-        check_step(self.dt, self.k_bounds[1], mass)
-        self.force = force
-        self._force_kinds, force_params = parse_forces(force, d)
         if weights is None:
             weights = CostWeights.via_point_task()
         elif isinstance(weights, dict):
@@ -481,6 +479,12 @@ class ImpedanceRollouts(RolloutBase):
                 stiffness_weight = weights.pop("stiffness")
             weights = CostWeights.from_dict(weights)
         self.weights = weights
+        super().__init__(policy, starts, dt, n_steps, via_points,
+                         None if scales is None else np.append(np.asarray(scales, float), 1.0),
+                         imitate=weights.imitation > 0)
+        check_step(self.dt, self.k_bounds[1], mass)
+        self.force = force
+        self._force_kinds, force_params = parse_forces(force, d)
         sw = float(stiffness_weight)
         if not (np.isfinite(sw) and sw >= 0):
             raise ValueError(f"cost weight 'stiffness' must be a finite number >= 0, got {stiffness_weight!r}")
@@ -488,7 +492,7 @@ class ImpedanceRollouts(RolloutBase):
         self._consts = self._device_constants(tuple(force_params))
 
     def weight_vector(self):
-        """Weights of :data:`IMPEDANCE_COMPONENTS`, in order, (7,)."""
+        """Weights of :data:`IMPEDANCE_COMPONENTS`, in order, (8,)."""
         return np.concatenate([self.weights.vector(), [self.stiffness_weight]])
 
     def _stiffness(self, theta):
@@ -500,14 +504,14 @@ class ImpedanceRollouts(RolloutBase):
                     ff=self.feedforward == "acceleration")
 
     def _kernel(self, theta, A):
-        wp, goal, x0, via, cw, forces = self._consts
+        wp, goal, x0, via, cw, ref, forces = self._consts
         kmin, kmax = self.k_bounds
-        return _impedance_costs(A, self._stiffness(theta), wp, goal, x0, via, cw, forces, self.dt, kmin, kmax,
+        return _impedance_costs(A, self._stiffness(theta), wp, goal, x0, via, cw, ref, forces, self.dt, kmin, kmax,
                                 self.mass, **self._static())
 
     def _paths(self, theta_batch):
         theta, A = self._thetas(theta_batch)
-        wp, goal, x0, _, _, forces = self._consts
+        wp, goal, x0, _, _, _, forces = self._consts
         kmin, kmax = self.k_bounds
         return [np.asarray(a) for a in _impedance_paths(A, self._stiffness(theta), wp, goal, x0, forces, self.dt,
                                                         kmin, kmax, self.mass, **self._static())]

@@ -1,7 +1,10 @@
 """The built-in tasks (``dspolicy improve --preset NAME``), the experiments of the paper's Section VI.
 
 ``examples/*.toml`` hold the same configs as files; a test checks that they
-agree.  docs/method.md, section 7, says which experiment each one
+agree.  The presets reproduce the paper's experiments, so they use the
+paper's method: raw costs with its weights (``cost.normalize = false``, no
+imitation term), ``paper`` exploration and no restarts.  A task of one's own
+starts from the defaults instead (docs/improvement.md).  docs/method.md, section 7, says which experiment each one
 reproduces.
 """
 
@@ -22,9 +25,10 @@ PRESETS = {
         "task": {"starts": "demos", "dt": 0.01, "n_steps": 600,
                  "via_points": [[-26.7, 11.2], [-17.2, 6.4]],
                  "success": {"via_point_tol": 0.01, "goal_tol": 0.01}},
-        "cost": {"terminal": 1.0, "via_point": 1.0, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6},
+        "cost": {"terminal": 1.0, "via_point": 1.0, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6,
+                 "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
-                      "seed": 0},
+                      "seed": 0, "restarts": 0},
     },
     # Section VI-A: 3-D obstacle avoidance, reach into a bucket
     "bucket": {
@@ -38,9 +42,9 @@ PRESETS = {
                  "test_starts": {"random": 10, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35], "seed": 0}},
         # (62) with alpha = (1e-5, 0.1, 1e-3); the terminal weight is large because distances are
         # in metres: with weight 1 a policy that stalls 12 cm short of the goal costs only 0.014
-        "cost": {"terminal": 1000.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3},
+        "cost": {"terminal": 1000.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3, "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.3, "popsize": 10, "updates": 200,
-                      "seed": 0},
+                      "seed": 0, "restarts": 0},
     },
 }
 
@@ -59,9 +63,9 @@ PRESETS["stiffness"] = {
              "success": {"via_point_tol": 0.01, "goal_tol": 0.01},
              "impedance": {"k_bounds": [100.0, 3000.0], "mass": 1.0, "damping": "unit", "force": [0.0, 8.0]}},
     "cost": {"terminal": 1e6, "via_point": 1e6, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6,
-             "stiffness": 2e-4},
+             "stiffness": 2e-4, "normalize": False},
     "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.005, "sigma0_stiffness": 0.5,
-                  "popsize": 10, "updates": 100, "seed": 0},
+                  "popsize": 10, "updates": 100, "seed": 0, "restarts": 0},
 }
 
 

@@ -57,6 +57,7 @@ from functools import partial
 import numpy as np
 
 from .._jax import jax, jnp
+from ..evaluate.imitation import arc_length_resample
 from ..learn import field
 from . import costs as _costs
 from .costs import COMPONENTS, CostWeights
@@ -66,6 +67,8 @@ __all__ = ["Rollouts", "RolloutResult", "RolloutBase"]
 
 #: ``jax.lax.scan`` unroll factor used by default (measured in benchmarks/bench_rollouts.py)
 DEFAULT_UNROLL = 4
+#: points of each start's reference path (the imitation term)
+REFERENCE_POINTS = 64
 
 
 @dataclass
@@ -137,6 +140,31 @@ def make_field(An, goal, wp):
     return f
 
 
+def reference_paths(policy, starts, dt, n_steps, n_points=REFERENCE_POINTS):
+    """The imitated DS's path from each start, for the imitation term of :mod:`dspolicy.improve.costs`.
+
+    The policy of ``theta0`` is rolled out from ``starts`` (S, d) for
+    ``n_steps`` steps without obstacles, and each path is resampled to
+    ``n_points`` points equally spaced in arc length
+    (:func:`dspolicy.evaluate.imitation.arc_length_resample`).
+
+    Returns
+    -------
+    array (S, n_points, d)
+    """
+    starts = np.atleast_2d(np.asarray(starts, float))
+    A0 = policy.to_A(policy.theta0[None])
+    wp = field.WeightParams(*(np.asarray(a, float) for a in policy.weight_params()))
+    xs, _ = _rollout_paths(A0, wp, np.asarray(policy.attractor, float), starts, (), float(dt), n_steps=int(n_steps),
+                           obs_kinds=())
+    return np.stack([arc_length_resample(x, n_points) for x in np.asarray(xs)[0]])
+
+
+def batch_reference(ref, P):
+    """The reference paths (S, M, d) per rollout of the flat batch, (P S, M, d)."""
+    return jnp.tile(ref, (P, 1, 1))
+
+
 def pack_outcomes(raw, cw, x_final, vmin, collided, cstep, P, S):
     """The kernels' one output array (one device-to-host copy), (P, S, n + 4 + d + n_via).
 
@@ -191,6 +219,14 @@ class RolloutBase:
     n_steps : int
         ``T``.
     via_points : array (n_via, d) or None
+    scales : array (n,) or None
+        What each raw component is divided by before it is weighted
+        (:func:`dspolicy.improve.costs.cost_scales`, normalised costs); None:
+        ones (raw costs, the paper's).
+    imitate : bool
+        Compute the imitation component (the reference paths of
+        :func:`reference_paths`); False: it is 0 (a weight of 0 needs no
+        reference).
 
     Subclasses set :attr:`components` (the names of the raw cost components
     in kernel order), :meth:`weight_vector` and :meth:`_kernel`, which
@@ -199,7 +235,7 @@ class RolloutBase:
 
     components = COMPONENTS
 
-    def __init__(self, policy, starts, dt, n_steps, via_points=None):
+    def __init__(self, policy, starts, dt, n_steps, via_points=None, scales=None, imitate=False):
         self.policy = policy
         d = policy.d
         starts = np.atleast_2d(np.asarray(starts, float))
@@ -217,16 +253,30 @@ class RolloutBase:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
         self.via_points = as_points(via_points, d, "via_points")
         self.goal = np.asarray(policy.attractor, float)
+        n = len(self.components)
+        scales = np.ones(n) if scales is None else np.asarray(scales, float).reshape(-1)
+        if scales.shape != (n,) or not np.all(np.isfinite(scales) & (scales > 0)):
+            raise ValueError(f"scales must be {n} positive finite numbers (one per component), got {scales}")
+        self.scales = scales
+        d = policy.d
+        self.reference = (reference_paths(policy, self.starts, self.dt, self.n_steps) if imitate
+                          else np.zeros((self.n_starts, 0, d)))
 
     @property
     def n_starts(self):
         return int(self.starts.shape[0])
 
     def _device_constants(self, *extra):
-        """The constant kernel arguments, on the device once (``device_put`` runs no JAX op)."""
+        """The constant kernel arguments, on the device once (``device_put`` runs no JAX op).
+
+        ``(wp, goal, x0, via, cw, ref, *extra)``: ``cw`` the weights divided by
+        the scales, ``ref`` the reference paths (S, M, d), ``M = 0`` without
+        the imitation term.
+        """
         wp = self.policy.weight_params()
         return jax.device_put((field.WeightParams(*(np.asarray(a, float) for a in wp)), self.goal.copy(),
-                               self.starts.copy(), self.via_points.copy(), self.weight_vector()) + extra)
+                               self.starts.copy(), self.via_points.copy(), self.weight_vector() / self.scales,
+                               self.reference.copy()) + extra)
 
     def _thetas(self, theta_batch):
         theta = np.asarray(theta_batch, float)
@@ -263,7 +313,7 @@ class RolloutBase:
 
     def _result(self, out, theta, A):
         raw = out["raw"]  # (n, P, S)
-        cw = self.weight_vector()
+        cw = self.weight_vector() / self.scales
         with np.errstate(invalid="ignore", over="ignore"):
             weighted = cw[:, None, None] * raw
             w_mean, r_mean = weighted.mean(axis=2), raw.mean(axis=2)
@@ -337,16 +387,16 @@ def _make_collide_segment(obs_kinds, obs_params):
 
 
 @partial(jax.jit, static_argnames=("n_steps", "obs_kinds", "unroll"))
-def _rollout_costs(A, wp, goal, x0, via, cw, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
+def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
     """Batched rollouts and their raw cost components, packed by :func:`pack_outcomes`.
 
     Shapes: A (P, K, d, d), x0 (S, d), goal (d,), wp the fixed weights,
-    obs_params tuple of 1-D arrays, via (n_via, d), cw (6,).
+    obs_params tuple of 1-D arrays, via (n_via, d), cw (7,), ref (S, M, d).
 
     The carry holds the state, the previous command, the ``alive`` flag
     (not yet stopped by a collision), the running sums
-    ``(sum |dxdot|, sum |xdot|, sum |xdot|^2 / 2, number of steps taken)``
-    stacked as one (4, N) array, and the via-point minima.  The step of the
+    ``(sum |dxdot|, sum |xdot|, sum |xdot|^2 / 2, sum of the squared distance
+    to the reference path, number of steps taken)`` stacked as one (5, N) array, and the via-point minima.  The step of the
     collision is the number of steps taken by a rollout that stopped.
     """
     P, S = A.shape[0], x0.shape[0]
@@ -354,9 +404,10 @@ def _rollout_costs(A, wp, goal, x0, via, cw, obs_params, dt, penalty, *, n_steps
     An, x = flatten_batch(A, x0)
     N = x.shape[0]
     f = make_field(An, goal, wp)
+    refn = batch_reference(ref, P)
     hit = _make_collide(obs_kinds, obs_params)
     hit_step = _make_collide_segment(obs_kinds, obs_params)
-    carry0 = (x, f(x), ~hit(x), jnp.zeros((4, N)))  # f(x_0) as "previous": no jump at t = 0
+    carry0 = (x, f(x), ~hit(x), jnp.zeros((5, N)))  # f(x_0) as "previous": no jump at t = 0
     if n_via:
         carry0 = carry0 + (_costs.via_sq_dists(x, via),)
 
@@ -365,7 +416,8 @@ def _rollout_costs(A, wp, goal, x0, via, cw, obs_params, dt, penalty, *, n_steps
         v = f(x)
         dv = v - vprev
         speed2 = jnp.sum(v * v, axis=1)
-        inc = jnp.stack([jnp.sqrt(jnp.sum(dv * dv, axis=1)), jnp.sqrt(speed2), 0.5 * speed2, jnp.ones(N)])
+        inc = jnp.stack([jnp.sqrt(jnp.sum(dv * dv, axis=1)), jnp.sqrt(speed2), 0.5 * speed2,
+                         _costs.path_sq_dist(x, refn), jnp.ones(N)])
         sums = sums + jnp.where(alive, inc, 0.0)
         x_new = jnp.where(alive[:, None], x + dt * v, x)
         alive = alive & ~hit_step(x, x_new)
@@ -379,9 +431,9 @@ def _rollout_costs(A, wp, goal, x0, via, cw, obs_params, dt, penalty, *, n_steps
     x, _, alive, sums = carry[:4]
     vmin = carry[4] if n_via else jnp.zeros((N, 0))
     collided = ~alive
-    cstep = jnp.where(collided, sums[3].astype(jnp.int64), -1)
-    raw = _costs.stack_components(goal, x, vmin, sums[:3], dt,
-                                  _costs.collision_component(collided, cstep, n_steps, penalty))  # (6, N)
+    cstep = jnp.where(collided, sums[4].astype(jnp.int64), -1)
+    raw = _costs.stack_components(goal, x, vmin, sums[:4], dt,
+                                  _costs.collision_component(collided, cstep, n_steps, penalty))  # (7, N)
     return pack_outcomes(raw, cw, x, vmin, collided, cstep, P, S)
 
 
@@ -428,6 +480,9 @@ class Rollouts(RolloutBase):
         point.
     weights : CostWeights, dict or None
         None: ``CostWeights()`` (the paper's (62) alphas).
+    scales : array (7,) or None
+        Normalised costs: :func:`dspolicy.improve.costs.cost_scales`; None:
+        raw costs.
     user_costs : callable, sequence or dict of callables, or None
         See :mod:`dspolicy.improve.costs`; evaluated in numpy on the
         trajectories.
@@ -442,16 +497,16 @@ class Rollouts(RolloutBase):
     """
 
     def __init__(self, policy, starts, dt=0.01, n_steps=1000, obstacles=(), via_points=None, weights=None,
-                 user_costs=None, unroll=DEFAULT_UNROLL, tool_spheres=None):
-        super().__init__(policy, starts, dt, n_steps, via_points)
-        d = policy.d
-        self.obstacles = obstacles_from_config(obstacles, d)
-        self.tool_spheres = as_tool_spheres(tool_spheres, d)
+                 user_costs=None, unroll=DEFAULT_UNROLL, tool_spheres=None, scales=None):
         if weights is None:
             weights = CostWeights()
         elif isinstance(weights, dict):
             weights = CostWeights.from_dict(weights)
         self.weights = weights
+        super().__init__(policy, starts, dt, n_steps, via_points, scales, imitate=weights.imitation > 0)
+        d = policy.d
+        self.obstacles = obstacles_from_config(obstacles, d)
+        self.tool_spheres = as_tool_spheres(tool_spheres, d)
         self.collision_penalty = (float(weights.collision_penalty) if weights.collision_penalty is not None
                                   else _costs.collision_penalty_default(self.starts, self.goal))
         self.user_costs = _costs.normalize_user_costs(user_costs)
@@ -463,12 +518,12 @@ class Rollouts(RolloutBase):
         self._consts = self._device_constants(obs_params)
 
     def weight_vector(self):
-        """The weights of the six built-in components, in order (6,)."""
+        """The weights of the seven built-in components, in order (7,)."""
         return self.weights.vector()
 
     def _kernel(self, theta, A):
-        wp, goal, x0, via, cw, obs = self._consts
-        return _rollout_costs(A, wp, goal, x0, via, cw, obs, self.dt, self.collision_penalty,
+        wp, goal, x0, via, cw, ref, obs = self._consts
+        return _rollout_costs(A, wp, goal, x0, via, cw, ref, obs, self.dt, self.collision_penalty,
                               n_steps=self.n_steps, obs_kinds=self._obs_kinds, unroll=self.unroll)
 
     def _extra_costs(self, theta):
@@ -494,7 +549,7 @@ class Rollouts(RolloutBase):
             Applied commands (0 once stopped, and at ``T``).
         """
         _, A = self._thetas(theta_batch)
-        wp, goal, x0, _, _, obs = self._consts
+        wp, goal, x0, _, _, _, obs = self._consts
         xs, vs = _rollout_paths(A, wp, goal, x0, obs, self.dt, n_steps=self.n_steps, obs_kinds=self._obs_kinds)
         if return_velocities:
             return np.asarray(xs), np.asarray(vs)

@@ -10,7 +10,19 @@ the task solver, the optimizer is the updater)::
     optimizer.mean = policy.project_mean(optimizer.mean)
 
 After each update the mean policy is rolled out once more for the history
-(not counted in ``rollouts``).  A run directory holds ``config.json``,
+(not counted in ``rollouts``).  The budget is ``optimizer.updates x
+optimizer.popsize`` rollouts.  When the run stalls without success (the
+mean's cost improved by less than :data:`STALL_TOL` over the last
+:data:`STALL_UPDATES` updates, or the optimizer's own stop criteria), it
+restarts from the initial policy with twice the population, at most
+``optimizer.restarts`` times (IPOP, docs/method.md, section 3.8); the
+rollouts of every restart count in the budget.  The result is the final mean
+policy, as in Algorithm 1; after restarts, the best of the restarts' final
+means (a success first, then the lower cost).
+
+Every result reports how well the improved policy keeps the skill:
+``imitation_error``, ``imitation_error_initial`` (of the imitated DS) and
+their ratio (:func:`dspolicy.evaluate.imitation.imitation_error`).  A run directory holds ``config.json``,
 ``history.csv``, ``checkpoint.json`` (written atomically after every
 update, so ``resume`` works after any interruption, kill -9 included),
 ``result.json``, ``model.json`` (the improved DS) and figures (written by
@@ -30,17 +42,23 @@ import numpy as np
 
 from .._io import atomic_write, from_json, read_json, to_json, write_json
 from .._rundir import RunDir
+from ..evaluate.imitation import imitation_error
 from ..exceptions import DSPolicyError
 from ..limits import GIB
 from ..optim import Optimizer, make_optimizer, state_from_dict, state_to_dict
 from .schema import config_hash
 
-__all__ = ["ImprovementRun", "initial_step_sizes", "read_checkpoint", "CHECKPOINT_VERSION", "RUN_FILES"]
+__all__ = ["ImprovementRun", "initial_step_sizes", "read_checkpoint", "imitation_report", "stalled",
+           "CHECKPOINT_VERSION", "RUN_FILES"]
 
 logger = logging.getLogger(__name__)
 
-#: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only)
-CHECKPOINT_VERSION = 2
+#: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only);
+#: 3: and the final means of the restarts so far
+CHECKPOINT_VERSION = 3
+#: a run stalls when the mean's cost improved by less than this fraction over the last STALL_UPDATES updates
+STALL_TOL = 1e-3
+STALL_UPDATES = 30
 #: the files an improvement run writes in its folder (dspolicy._rundir.RunDir owns them)
 RUN_FILES = ("config.json", "history.csv", "checkpoint.json", "result.json", "model.json", "costs.png",
              "rollouts.png")
@@ -140,6 +158,10 @@ def read_checkpoint(path, identity):
         history = from_json(doc["history"])
         counts = (_count(doc, "n_rollouts"), _count(doc, "n_unstable"), _count(doc, "seconds", (int, float)))
         first, snapshots = doc["first_success"], doc.get("snapshots")
+        finals = doc["restart_finals"]
+        if not isinstance(finals, list) or not all(isinstance(c, list) for c in finals):
+            raise ValueError(f"restart_finals: expected a list of parameter lists, got {str(finals)[:40]}")
+        restarts = len(finals)
         if first is not None:
             _count(doc, "first_success")
         if snapshots is not None and (not isinstance(snapshots, dict)
@@ -151,11 +173,48 @@ def read_checkpoint(path, identity):
         raise CheckpointError(f"{path}: missing field {exc.args[0]!r}; the file is damaged") from None
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: a field has a bad value ({exc}); the file is damaged") from None
-    if len(history) != optimizer.iterations:
-        raise CheckpointError(f"{path}: history and optimizer state disagree ({len(history)} vs "
+    current = sum(1 for r in history if r.get("restart", 0) == restarts)  # the updates of this restart
+    if current != optimizer.iterations:
+        raise CheckpointError(f"{path}: history and optimizer state disagree ({current} vs "
                               f"{optimizer.iterations} updates); the file is damaged")
     return {"optimizer": optimizer, "history": history, "counts": counts, "first_success": first,
-            "snapshots": snapshots, "policy_hash": doc["policy_hash"]}
+            "snapshots": snapshots, "policy_hash": doc["policy_hash"], "restart_finals": finals}
+
+
+def imitation_report(task, policy, theta, goal_tol):
+    """``imitation_error`` of ``theta`` and of ``theta0``, and their ratio, from the demonstrations' starts.
+
+    The rollouts have the task's horizon but not its obstacles: the error
+    measures the path the policy draws, also where the imitated DS would run
+    into an obstacle (a collision is a failure of the task, reported apart).
+    All None without demonstrations (``model.path``).
+    """
+    demos = task.demos
+    if demos is None:
+        return {"imitation_error": None, "imitation_error_initial": None, "imitation_ratio": None}
+    ro = task.make_rollouts(policy, np.asarray(demos.positions[:, 0], float), obstacles=False)
+    X = ro.trajectories(np.array([policy.theta0, theta]))
+    ref = [demos.trajectory(i)[0] for i in range(demos.n_demos)]
+    goal = np.asarray(policy.attractor, float)
+    before, after = (imitation_error(X[j], ref, goal, goal_tol) for j in (0, 1))
+    return {"imitation_error": after, "imitation_error_initial": before,
+            "imitation_ratio": after / before if before > 0 else None}
+
+
+def stalled(history, restart):
+    """Whether the mean's cost in ``history`` (the rows of restart ``restart``) stopped improving.
+
+    Stalled: at least ``2 STALL_UPDATES`` updates, and the best of the last
+    ``STALL_UPDATES`` is not better than the best before them by
+    ``STALL_TOL`` (relative).
+    """
+    costs = np.array([row["cost_mean"] for row in history if row.get("restart", 0) == restart], float)
+    if costs.size < 2 * STALL_UPDATES:
+        return False
+    before, last = np.min(costs[:-STALL_UPDATES]), np.min(costs[-STALL_UPDATES:])
+    if not np.isfinite(before):
+        return not np.isfinite(last)
+    return last > before - STALL_TOL * abs(before)
 
 
 class ImprovementRun:
@@ -199,10 +258,10 @@ class ImprovementRun:
         self.rollouts = task.make_rollouts(self.policy)
         theta0 = self.policy.theta0
         self.policy_hash = policy_hash(self.policy)
-        self.sigma0, stds = initial_step_sizes(self.policy, o["sigma0"], o.get("sigma0_stiffness", 0.5))
-        self.optimizer = make_optimizer(o["name"], theta0, self.sigma0, popsize=o["popsize"], seed=o["seed"],
-                                        max_memory=task.config["limits"]["memory_gib"] * GIB,
-                                        stds=stds)
+        self.sigma0, self._stds = initial_step_sizes(self.policy, o["sigma0"], o.get("sigma0_stiffness", 0.5))
+        self.optimizer = self._new_optimizer(0)
+        #: the final means of the restarts before the current one
+        self.restart_finals = []
         self.via_tol, self.goal_tol = task.tolerances()
         self.history = []
         self.n_rollouts = 0
@@ -211,6 +270,22 @@ class ImprovementRun:
         self.seconds = 0.0
         #: mean parameters at update 0 and halfway, for the figures
         self.snapshots = {"0": theta0.tolist()}
+
+    def _new_optimizer(self, restart):
+        """The optimizer of restart ``restart``: from ``theta0``, popsize ``2^restart`` times the configured one."""
+        o = self.settings
+        return make_optimizer(o["name"], self.policy.theta0, self.sigma0, popsize=int(o["popsize"]) * 2**restart,
+                              seed=int(o["seed"]) + 1000 * restart,
+                              max_memory=self.task.config["limits"]["memory_gib"] * GIB, stds=self._stds)
+
+    @property
+    def budget(self):
+        """The run's rollouts: ``optimizer.updates x optimizer.popsize``."""
+        return int(self.settings["updates"]) * int(self.settings["popsize"])
+
+    def _stalled(self):
+        """Whether the current restart stalls: the optimizer's stop criteria, or a mean that stopped improving."""
+        return bool(self.optimizer.stop()) or stalled(self.history, self.restarts)
 
     # -- bookkeeping --------------------------------------------------------------
     def _success(self, res, i=0):
@@ -280,7 +355,8 @@ class ImprovementRun:
                "optimizer_state": state_to_dict(self.optimizer.get_state()),
                "history": to_json(self.history, exact=True),  # inf costs restore as inf
                "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
-               "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots}
+               "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots,
+               "restart_finals": [c.tolist() for c in self.restart_finals]}
         write_json(p["checkpoint.json"], doc, indent=None)
         self._write_history()
 
@@ -318,6 +394,9 @@ class ImprovementRun:
             raise CheckpointError(f"{path}: the run has done {len(history)} updates, more than optimizer.updates = "
                                   f"{self.settings['updates']}; resume with --updates {len(history)} or more")
         counts, first, snapshots = ck["counts"], ck["first_success"], ck["snapshots"] or self.snapshots
+        self.restart_finals = [np.asarray(c, float) for c in ck["restart_finals"]]
+        if any(c.shape != self.policy.theta0.shape for c in self.restart_finals):
+            raise CheckpointError(f"{path}: a restart's final policy has the wrong size; the file is damaged")
         self.optimizer, self.history = optimizer, history
         self.n_rollouts, self.n_unstable, self.seconds = counts
         self.first_success, self.snapshots = first, snapshots
@@ -339,9 +418,11 @@ class ImprovementRun:
     def _run(self, progress):
         if self.out is not None:
             write_json(self._paths()["config.json"], {**self.task.config, "optimizer": self.settings})
-        updates = int(self.settings["updates"])
+        updates, budget = int(self.settings["updates"]), self.budget
         best = min([np.inf if r["cost_best"] is None else r["cost_best"] for r in self.history], default=np.inf)
         for update in range(len(self.history) + 1, updates + 1):
+            if self.n_rollouts + self.optimizer.popsize > budget:
+                break
             t0 = time.perf_counter()
             X = self.optimizer.ask()
             X, _ = self.policy.repair(self.optimizer.mean, X)
@@ -354,6 +435,7 @@ class ImprovementRun:
             mean_res = self.rollouts.evaluate(self.optimizer.mean[None])
             self.n_unstable += mean_res.n_unstable
             row = self._row(update, mean_res, best)
+            row["restart"], row["popsize"] = self.restarts, int(self.optimizer.popsize)
             if update == max(1, updates // 2):
                 self.snapshots[str(update)] = self.optimizer.mean.tolist()
             if row["success"] and self.first_success is None:
@@ -363,14 +445,41 @@ class ImprovementRun:
             self._checkpoint()
             if progress is not None:
                 progress(update, updates, row)
-            if self.optimizer.stop():
+            if self.first_success is None and self._stalled():
+                if self.restarts >= int(self.settings.get("restarts", 0)):
+                    logger.info("optimizer stopped without success: %s", self.optimizer.stop() or "stalled")
+                    break
+                self._restart()
+            elif self.optimizer.stop():
                 logger.info("optimizer stopped: %s", self.optimizer.stop())
                 break
         return self.finish()
 
+    @property
+    def restarts(self):
+        """The restarts so far."""
+        return len(self.restart_finals)
+
+    def _restart(self):
+        """IPOP: keep the final mean, start again from ``theta0`` with twice the population."""
+        self.restart_finals.append(np.array(self.optimizer.mean, float))
+        self.optimizer = self._new_optimizer(self.restarts)
+        logger.info("restart %d after %d rollouts: popsize %d", self.restarts, self.n_rollouts,
+                    self.optimizer.popsize)
+        self._checkpoint()
+
+    def best_theta(self):
+        """The result's policy: the final mean, or after restarts the best of the restarts' final means."""
+        thetas = [*self.restart_finals, np.asarray(self.optimizer.mean, float)]
+        if len(thetas) == 1:
+            return thetas[0]
+        res = self.rollouts.evaluate(np.array(thetas))
+        keys = [(not self._success(res, i), float(res.total[i])) for i in range(len(thetas))]
+        return thetas[min(range(len(thetas)), key=keys.__getitem__)]
+
     def finish(self):
         """Evaluate the final mean policy and write result.json and model.json."""
-        mean = self.optimizer.mean
+        mean = self.best_theta()
         res = self.rollouts.evaluate(mean[None])
         result = {
             "success": self._success(res),
@@ -388,6 +497,10 @@ class ImprovementRun:
             "exploration": self.settings["exploration"],
             "seed": self.settings["seed"],
             "tolerances": {"via_point": self.via_tol, "goal": self.goal_tol},
+            "restarts": self.restarts,
+            "n_steps": int(self.rollouts.n_steps),
+            "reference": self.task.reference,
+            **imitation_report(self.task, self.policy, mean, self.goal_tol),
         }
         if len(self.task.test_starts):
             test = self.task.make_rollouts(self.policy, self.task.test_starts).evaluate(mean[None])
@@ -402,13 +515,14 @@ class ImprovementRun:
             write_json(p["result.json"], result)
             model = self.policy.with_theta(mean)
             model.save(p["model.json"])
+        self.final_theta = mean
         return result
 
     def mean_model(self):
-        return self.policy.with_theta(self.optimizer.mean)
+        return self.policy.with_theta(getattr(self, "final_theta", self.optimizer.mean))
 
     def snapshot_list(self):
         """``[(label, theta), ...]`` at the start, middle and end of learning."""
         out = [(f"update {k}", np.asarray(v)) for k, v in sorted(self.snapshots.items(), key=lambda kv: int(kv[0]))]
-        out.append((f"update {len(self.history)} (final)", self.optimizer.mean))
+        out.append((f"update {len(self.history)} (final)", getattr(self, "final_theta", self.optimizer.mean)))
         return out

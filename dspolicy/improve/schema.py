@@ -332,7 +332,8 @@ class TaskSection(_Strict):
 
     starts: Starts = "demos"
     dt: PositiveFloat = 0.01
-    n_steps: PositiveInt = 1000
+    #: None: derived from the imitated DS's arrival time after the fit (dspolicy.improve.config.Task.fit)
+    n_steps: PositiveInt | None = None
     via_points: Points = []
     obstacles: Obstacles = []
     success: Success = Success()
@@ -351,20 +352,25 @@ class CostSection(_Strict):
     velocity: NonNegFloat | None = None
     control: NonNegFloat | None = None
     collision: NonNegFloat | None = None
+    imitation: NonNegFloat | None = None
     collision_penalty: PositiveFloat | None = None
     stiffness: NonNegFloat | None = None
+    #: true: every component divided by the task's own scale of it (dspolicy.improve.costs.cost_scales)
+    normalize: bool = True
 
 
 class OptimizerSection(_Strict):
     """``[optimizer]``: the updater and its exploration."""
 
     name: Literal[OPTIMIZERS] = "xnes"
-    exploration: Literal[EXPLORATION] = "paper"
+    exploration: Literal[EXPLORATION] = "chart"
     sigma0: PositiveFloat = 0.1
     sigma0_stiffness: PositiveFloat = 0.5
     popsize: Annotated[int, Field(ge=2, le=MAX_INT)] = 10
     updates: PositiveInt = 200
     seed: NonNegInt = 0
+    #: restarts with a doubled population when the run stalls without success, within updates x popsize rollouts
+    restarts: NonNegInt = 4
 
 
 class LimitsSection(_Strict):

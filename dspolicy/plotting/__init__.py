@@ -31,10 +31,11 @@ from .runs import (
     plot_rollout_snapshots,
     plot_sigma,
     plot_speed_profiles,
+    plot_suite,
     run_figures,
 )
 
 __all__ = ["StreamlineArtists", "default_bounds", "ds_figure", "plot_compare", "plot_components",
            "plot_cost_curves", "plot_demonstrations", "plot_lasa_grid", "plot_obstacles", "plot_reproductions",
-           "plot_rollout_snapshots", "plot_sigma", "plot_speed_profiles", "plot_streamlines",
+           "plot_rollout_snapshots", "plot_sigma", "plot_speed_profiles", "plot_suite", "plot_streamlines",
            "plot_trajectories_3d", "run_figures", "save_ds_figure", "save_png", "save_time_series_figure"]

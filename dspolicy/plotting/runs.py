@@ -9,6 +9,7 @@ docs/method.md, section 3; the figures correspond to the paper's Fig. 5-7.
 - :func:`plot_rollout_snapshots` -- rollouts at the start, middle and end of
   learning (Fig. 5);
 - :func:`plot_speed_profiles` -- speed over time of the final rollouts (Fig. 7, right);
+- :func:`plot_suite` -- a task suite, before and after improvement;
 - :func:`plot_compare` -- cost curves of several optimizers, median and
   interquartile band over seeds.
 
@@ -175,4 +176,43 @@ def plot_compare(path, curves):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     save_png(fig, path, 120)
+    return path
+
+
+def plot_suite(path, figures, *, ncols=4, panel_size=3.0):
+    """One panel per task of a suite: demonstrations, the imitated DS and the improved policy (before / after).
+
+    ``figures`` maps a task name to the dict of
+    :func:`dspolicy.improve.suite.run_suite` (``d``, ``demos``, ``before``,
+    ``after``, ``via_points``, ``obstacles``, ``label``), or None (skipped).
+    2-D tasks are drawn in the plane, 3-D tasks on 3-D axes.
+    """
+    items = [(name, f) for name, f in figures.items() if f is not None]
+    n = max(len(items), 1)
+    ncols = min(ncols, n)
+    nrows = -(-n // ncols)
+    fig = Figure(figsize=(panel_size * ncols, panel_size * nrows + 0.4))
+    for i, (name, f) in enumerate(items):
+        is3d = f["d"] == 3
+        ax = fig.add_subplot(nrows, ncols, i + 1, **({"projection": "3d"} if is3d else {}))
+        for j, demo in enumerate(f["demos"] or []):
+            ax.plot(*demo[:, :3].T, color="0.7", lw=2.5, label="demonstrations" if j == 0 else None)
+        for key, style, label in (("before", dict(color="tab:blue", ls="--", lw=1.0), "imitated DS"),
+                                  ("after", dict(color="tab:red", lw=1.3), f"improved ({f['label']}, seed 0)")):
+            for j, x in enumerate(f[key]):
+                ax.plot(*x[:, :3].T, label=label if j == 0 else None, **style)
+        plot_obstacles(ax, f["obstacles"])
+        via = np.asarray(f["via_points"])
+        if via.size:
+            ax.plot(*via[:, :3].T, "o", mfc="none", mec="tab:orange", ms=8, mew=2, ls="none", label="via-points")
+        if not is3d:
+            ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(name, fontsize=9)
+        ax.tick_params(labelsize=6)
+        if i == 0:
+            handles, labels = ax.get_legend_handles_labels()
+    if items:
+        fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    save_png(fig, path, 110)
     return path

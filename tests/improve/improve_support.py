@@ -102,12 +102,13 @@ def hand_model(d=2, K=3, eps=1e-2, seed=0, goal=None):
 
 
 def small_config(model_path, **task):
-    """A cheap improvement task on a saved 2-D model: 2 starts, 1 via-point, 80 steps, popsize 6."""
+    """A cheap improvement task on a saved 2-D model: 2 starts, 1 via-point, 80 steps, popsize 6, raw costs."""
     doc = {
         "model": {"path": str(model_path)},
         "task": {"starts": [[1.0, 0.9], [0.9, -0.5]], "dt": 0.02, "n_steps": 80, "via_points": [[0.7, 0.6]],
                  "success": {"via_point_tol_abs": 0.05, "goal_tol_abs": 0.05}},
-        "cost": {"terminal": 1.0, "via_point": 1.0, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6},
+        "cost": {"terminal": 1.0, "via_point": 1.0, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6,
+                 "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.2, "popsize": 6, "updates": 8,
                       "seed": 0},
     }

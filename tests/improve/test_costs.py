@@ -32,12 +32,14 @@ def test_weights_defaults_are_the_obstacle_task_alphas():
     assert CostWeights.obstacle_task(velocity=0.5).velocity == 0.5
     v = CostWeights.via_point_task()
     assert (v.acceleration, v.velocity, v.control) == (1e-3, 0.0, 1e-6)
-    assert CostWeights(terminal=2.0).vector().tolist() == [2.0, 1.0, 1e-5, 0.1, 1e-3, 1.0]
-    assert list(COMPONENTS) == ["terminal", "via_point", "acceleration", "velocity", "control", "collision"]
+    assert CostWeights(terminal=2.0).vector().tolist() == [2.0, 1.0, 1e-5, 0.1, 1e-3, 1.0, 0.0]
+    assert list(COMPONENTS) == ["terminal", "via_point", "acceleration", "velocity", "control", "collision",
+                                "imitation"]
+    assert w.imitation == 0.0  # raw costs are the paper's: no imitation term
 
 
 @pytest.mark.parametrize("field", ["terminal", "via_point", "acceleration", "velocity", "control", "collision",
-                                   "collision_penalty"])
+                                   "imitation", "collision_penalty"])
 def test_negative_weight_names_the_field(field):
     with pytest.raises(ValueError, match=f"'{field}'"):
         CostWeights(**{field: -1.0})
@@ -132,18 +134,20 @@ def test_stack_components_rows_are_the_components_in_order():
     goal = jnp.array([1.0, 2.0])
     x_final = jnp.array([[1.0, 2.0], [4.0, 6.0]])  # terminal 0 and 25
     vmin = jnp.array([[0.5, 0.25], [0.0, 0.0]])
-    running = jnp.array([[1.0, 2.0], [10.0, 20.0], [100.0, 200.0]])
+    running = jnp.array([[1.0, 2.0], [10.0, 20.0], [100.0, 200.0], [1000.0, 2000.0]])
     collision = jnp.array([0.0, 3.0])
     out = np.asarray(stack_components(goal, x_final, vmin, running, 0.1, collision))
     expect = {"terminal": [0.0, 25.0], "via_point": [0.75, 0.0], "acceleration": [0.1, 0.2],
-              "velocity": [1.0, 2.0], "control": [10.0, 20.0], "collision": [0.0, 3.0]}
+              "velocity": [1.0, 2.0], "control": [10.0, 20.0], "collision": [0.0, 3.0],
+              "imitation": [100.0, 200.0]}
     assert out.shape == (len(COMPONENTS), 2)
     for i, name in enumerate(COMPONENTS):
         np.testing.assert_allclose(out[i], expect[name], rtol=1e-14, err_msg=name)
-    w = CostWeights(terminal=2.0, via_point=3.0, acceleration=5.0, velocity=7.0, control=11.0, collision=13.0)
+    w = CostWeights(terminal=2.0, via_point=3.0, acceleration=5.0, velocity=7.0, control=11.0, collision=13.0,
+                    imitation=17.0)
     total = w.vector() @ out
-    hand = [3.0 * 0.75 + 5.0 * 0.1 + 7.0 * 1.0 + 11.0 * 10.0,
-            2.0 * 25.0 + 5.0 * 0.2 + 7.0 * 2.0 + 11.0 * 20.0 + 13.0 * 3.0]
+    hand = [3.0 * 0.75 + 5.0 * 0.1 + 7.0 * 1.0 + 11.0 * 10.0 + 17.0 * 100.0,
+            2.0 * 25.0 + 5.0 * 0.2 + 7.0 * 2.0 + 11.0 * 20.0 + 13.0 * 3.0 + 17.0 * 200.0]
     np.testing.assert_allclose(total, hand, rtol=1e-14)
 
 
@@ -155,15 +159,21 @@ def test_stack_components_agrees_with_reference_costs():
     xdot[-1] = 0.0
     traj = np.cumsum(np.vstack([rng.standard_normal((1, d)), dt * xdot[:-1]]), axis=0)
     goal, via = rng.standard_normal(d), rng.standard_normal((2, d))
-    ref = reference_costs(traj, xdot, goal, dt, via, collided=True, collision_step=T, penalty=4.0)
+    path = rng.standard_normal((7, d))
+    ref = reference_costs(traj, xdot, goal, dt, via, collided=True, collision_step=T, penalty=4.0, reference=path)
     v = xdot[:T]
+    # the polyline's nearest points by brute force: 2001 points on each segment
+    u = np.linspace(0.0, 1.0, 2001)[:, None, None]
+    dense = (path[:-1] + u * (path[1:] - path[:-1])).reshape(-1, d)
+    nearest = [float(np.min(np.sum((dense - x) ** 2, axis=1))) for x in traj[:T]]
     running = np.array([[np.sum(np.linalg.norm(np.diff(v, axis=0), axis=1))], [np.sum(np.linalg.norm(v, axis=1))],
-                        [0.5 * np.sum(v * v)]])
+                        [0.5 * np.sum(v * v)], [np.sum(nearest)]])
     vmin = np.min(np.sum((traj[:, None] - via[None]) ** 2, axis=-1), axis=0)[None]
     coll = collision_component(jnp.array([True]), jnp.array([T]), T, 4.0)
     out = np.asarray(stack_components(jnp.asarray(goal), jnp.asarray(traj[-1:]), jnp.asarray(vmin),
                                       jnp.asarray(running), dt, coll))[:, 0]
-    np.testing.assert_allclose(out, [ref[c] for c in COMPONENTS], rtol=1e-12)
+    np.testing.assert_allclose(out[:-1], [ref[c] for c in COMPONENTS[:-1]], rtol=1e-12)
+    assert out[-1] == pytest.approx(ref["imitation"], rel=1e-5)  # the dense sampling's error
 
 
 # --------------------------------------------------------------------------

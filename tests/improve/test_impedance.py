@@ -287,7 +287,7 @@ def test_dt_limit_is_half_over_omega():
 def test_weights_default_and_the_stiffness_key():
     pol = stiffness_policy(MODEL2, KB)
     ro = ImpedanceRollouts(pol, pol.attractor)
-    np.testing.assert_array_equal(ro.weight_vector(), [1.0, 1.0, 1e-3, 0.0, 1e-6, 1.0, 2e-4])  # (63)
+    np.testing.assert_array_equal(ro.weight_vector(), [1.0, 1.0, 1e-3, 0.0, 1e-6, 1.0, 0.0, 2e-4])  # (63)
     ro = ImpedanceRollouts(pol, pol.attractor, weights={"terminal": 5.0, "stiffness": 1e-3}, stiffness_weight=7.0)
     assert ro.stiffness_weight == 1e-3 and ro.weights.terminal == 5.0
     assert list(ro.components) == list(IMPEDANCE_COMPONENTS)

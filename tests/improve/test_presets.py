@@ -96,9 +96,9 @@ def test_stiffness_preset_passes_its_via_points_under_the_force():
     assert np.max(r0.via_point_errors) > run.via_tol  # the imitated DS with mid stiffness misses one
     res = run.run()
     assert res["unstable"] == 0
-    assert oracle_stable(run.policy.to_A(run.optimizer.mean), run.policy.eps)[0]
+    assert oracle_stable(run.policy.to_A(run.final_theta), run.policy.eps)[0]
     assert run.first_success is not None
-    k = run.rollouts.stiffness_profiles(run.optimizer.mean[None])  # (1, S, T, d)
+    k = run.rollouts.stiffness_profiles(run.final_theta[None])  # (1, S, T, d)
     assert np.all(k > 100.0) and np.all(k < 3000.0)
     # the stiffness term of (63): alpha_2 sum_t |K_P(t)| dt, mean over starts
     expect = 2e-4 * np.mean(np.sum(np.linalg.norm(k[0], axis=-1), axis=-1)) * task.config["task"]["dt"]

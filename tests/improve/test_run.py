@@ -134,7 +134,9 @@ def test_history_rows(small_task):
         assert row["goal_error"] == float(np.max(mean_res.goal_error[0]))
         assert row["success"] == int(row["via_error_0"] <= via_tol and row["goal_error"] <= goal_tol)
         assert row["unstable"] == 0 and row["collisions"] == 0
-    assert run.history[-1]["cost_mean"] == result["final_cost"]
+    # without restarts, the result is the final mean's (Algorithm 1)
+    assert result["restarts"] == 0 and run.history[-1]["cost_mean"] == result["final_cost"]
+    np.testing.assert_array_equal(run.final_theta, run.optimizer.mean)
     assert run.history[-1]["sigma"] == run.optimizer.sigma
     first = next((r["rollouts"] for r in run.history if r["success"]), None)
     assert result["rollouts_to_success"] == first == run.first_success
@@ -171,7 +173,7 @@ def test_user_defined_cost_is_reported_by_name(model_path):
     task = build_task(small_config(model_path), user_costs={"path_length": path_length})
     run = ImprovementRun(task, None, updates=2)
     res = run.run()
-    traj = run.rollouts.trajectories(run.optimizer.mean[None])[0]
+    traj = run.rollouts.trajectories(run.final_theta[None])[0]
     expect = np.mean([path_length(t, None) for t in traj])
     assert res["components"]["path_length"] == pytest.approx(expect, rel=1e-12)
     assert expect > 0.5  # the starts are 0.9 and 1.1 from the goal
@@ -207,7 +209,7 @@ def test_test_starts_are_evaluated_at_the_end(model_path):
     task = build_task(small_config(model_path, test_starts=[[0.8, 0.8], [1.1, -0.2], [0.5, 1.0]]))
     run = ImprovementRun(task, None, updates=2)
     res = run.run()
-    test = task.make_rollouts(run.policy, task.test_starts).evaluate(run.optimizer.mean[None])
+    test = task.make_rollouts(run.policy, task.test_starts).evaluate(run.final_theta[None])
     goal_tol = task.tolerances()[1]
     assert res["test_starts"] == {"n": 3, "collisions": 0, "goal_error": float(np.max(test.goal_error[0])),
                                   "success": bool(np.all(test.goal_error[0] <= goal_tol))}

@@ -72,12 +72,13 @@ def test_published_schema_and_validator_both_refuse(section, change):
 def test_resolved_config_has_every_field_and_a_stable_hash():
     cfg = validate_config({"model": {"source": "lasa:Sine"}})
     assert set(cfg) == {"model", "task", "cost", "optimizer", "limits"}
-    assert cfg["optimizer"] == {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "sigma0_stiffness": 0.5,
-                                "popsize": 10, "updates": 200, "seed": 0}
+    assert cfg["optimizer"] == {"name": "xnes", "exploration": "chart", "sigma0": 0.1, "sigma0_stiffness": 0.5,
+                                "popsize": 10, "updates": 200, "seed": 0, "restarts": 4}
+    assert cfg["task"]["n_steps"] is None and cfg["cost"]["normalize"] is True  # derived after the fit
     assert cfg["task"]["success"] == {"via_point_tol": 0.01, "goal_tol": 0.01, "via_point_tol_abs": None,
                                       "goal_tol_abs": None}
     # defaults written out or left implicit are the same config; updates and limits are not part of the identity
-    explicit = validate_config({"model": {"source": "lasa:Sine", "n_components": 5}, "task": {"n_steps": 1000}})
+    explicit = validate_config({"model": {"source": "lasa:Sine", "n_components": 5}, "task": {"dt": 0.01}})
     assert config_hash(cfg) == config_hash(explicit)
     more = validate_config({"model": {"source": "lasa:Sine"}, "optimizer": {"updates": 500},
                             "limits": {"memory_gib": 16}})

@@ -1,0 +1,267 @@
+"""A task suite: every task of a folder, improved by several optimizers over seeds, on default settings.
+
+``dspolicy suite benchmarks/tasks`` runs it (docs/improvement.md).  Each
+``*.toml`` / ``*.json`` file of the folder is one task config; each is
+fitted once, then improved by every optimizer entry (``xnes-chart``,
+``cmaes``, ...; :func:`dspolicy.improve.compare.parse_entries`) with seeds
+``0..seeds-1``.  The document it returns (``suite.json``) holds one record
+per run and a summary
+
+- per task and entry: the success rate, the median and IQR of the rollouts
+  to success, the median imitation ratio (all runs and successful runs), and
+  the unstable policies evaluated;
+- per entry over the suite: the success rate over (task, seed) pairs, the
+  median rollouts to success, the median imitation ratio over the runs and
+  the largest per-task median over the successful runs;
+- the paper's claim, re-tested: per task, the median rollouts to success of
+  each xNES entry over that of CMA-ES (where both succeed at least once).
+
+A run's record carries its identity (the hash of its resolved config), so a
+suite that was interrupted continues with the runs it has not done
+(``resume``), and a changed task is run again.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import multiprocessing
+import os
+
+import numpy as np
+
+from .compare import quartiles
+from .config import ConfigError, load_config, prepare_task
+from .run import ImprovementRun
+
+__all__ = ["load_suite", "run_suite", "summarize", "suite_markdown", "SUITE_VERSION"]
+
+logger = logging.getLogger(__name__)
+
+SUITE_VERSION = 1
+#: what a run's record keeps of its result.json
+RECORD_KEYS = ("success", "rollouts_to_success", "rollouts", "final_cost", "imitation_error",
+               "imitation_error_initial", "imitation_ratio", "unstable", "restarts", "collisions", "goal_error",
+               "via_point_errors", "seconds", "n_steps")
+
+
+def load_suite(folder, names=None):
+    """The task configs of ``folder``: ``[(name, path, doc), ...]`` sorted by name.
+
+    ``names`` (a list) keeps only those tasks; an unknown name is a ConfigError.
+    """
+    if not os.path.isdir(folder):
+        raise ConfigError(f"suite: {folder} is not a folder of task configs")
+    found = {os.path.splitext(f)[0]: os.path.join(folder, f) for f in sorted(os.listdir(folder))
+             if f.endswith((".toml", ".json")) and not f.startswith(".")}
+    if not found:
+        raise ConfigError(f"suite: {folder} holds no task configs (*.toml, *.json)")
+    if names is not None:
+        unknown = [n for n in names if n not in found]
+        if unknown:
+            raise ConfigError(f"--tasks: no task {unknown[0]!r} in {folder}; it has {', '.join(sorted(found))}")
+        found = {n: found[n] for n in names}
+    out = []
+    for name, path in sorted(found.items()):
+        doc = load_config(path)
+        if not isinstance(doc, dict):
+            raise ConfigError(f"{path}: a task config must be a table, got a {type(doc).__name__}")
+        out.append((name, path, doc))
+    return out
+
+
+def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on_run=None, keep_theta=True, jobs=1):
+    """Run every entry with every seed on every task.
+
+    Parameters
+    ----------
+    tasks : list of (name, path, doc)
+        From :func:`load_suite`.
+    entries : list of (label, optimizer, exploration or None)
+    seeds : int
+    updates : int or None
+        Overrides ``optimizer.updates``.
+    done : sequence of dict
+        Records of an earlier suite run; a run with the same task, entry,
+        seed and identity is not run again.
+    progress : callable or None
+        ``progress(task, label, seed, updates)`` returns the per-update callback.
+    on_run : callable or None
+        ``on_run(record, records)`` after each run (and each reused record);
+        with ``jobs > 1``, when the task's runs are done.
+    jobs : int
+        Tasks run in this many worker processes at once (``spawn``ed: JAX is
+        not fork-safe).  The records are the same as a serial run's, in the
+        same order; ``progress`` is not called in the workers.
+
+    Returns
+    -------
+    records : list of dict
+    figures : dict name -> dict
+        Per task, what the suite figure draws: ``d``, ``demos``, ``before``
+        and ``after`` (rollouts of the imitated DS and of the first entry's
+        seed-0 policy from the training starts), ``via_points``, ``obstacles``.
+    """
+    if not (isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1):
+        raise ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
+    previous = {(r["task"], r["optimizer"], r["seed"], r["identity"]): r for r in done}
+    prepared = []
+    for name, path, doc in tasks:  # every task is checked before the first fit
+        if updates is not None:
+            doc = {**doc, "optimizer": {**doc.get("optimizer", {}), "updates": int(updates)}}
+        try:
+            task = prepare_task(doc)
+            task.check_limits(runs=len(entries) * seeds)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+        prepared.append((name, task, doc))
+    jobs = max(1, min(int(jobs), len(prepared)))
+    records, figures = [], {}
+    work = [(name, doc, entries, seeds, {k: v for k, v in previous.items() if k[0] == name}, keep_theta)
+            for name, _, doc in prepared]
+    if jobs == 1:
+        for (name, task, _), item in zip(prepared, work):
+            recs, figures[name] = _run_task(task, *item[2:], progress=progress, name=name)
+            for rec in recs:
+                records.append(rec)
+                if on_run is not None:
+                    on_run(rec, records)
+        return records, figures
+    ctx = multiprocessing.get_context("spawn")  # JAX is not fork-safe
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = {pool.submit(_run_task_doc, *item): item[0] for item in work}
+        for fut in concurrent.futures.as_completed(futures):
+            recs, figures[futures[fut]] = fut.result()
+            for rec in recs:
+                records.append(rec)
+                if on_run is not None:
+                    on_run(rec, records)
+    order = {name: i for i, (name, _, _) in enumerate(prepared)}
+    records.sort(key=lambda r: order[r["task"]])  # the order of a serial run: by task, entry, seed
+    return records, {name: figures[name] for name, _, _ in prepared}
+
+
+def _run_task_doc(name, doc, entries, seeds, previous, keep_theta):
+    """:func:`_run_task` of a config document (in a worker process)."""
+    return _run_task(prepare_task(doc), entries, seeds, previous, keep_theta, name=name)
+
+
+def _run_task(task, entries, seeds, previous, keep_theta, *, progress=None, name):
+    """Fit ``task`` and run every entry and seed on it: ``(records, figure data)``."""
+    task.fit(logger.info)
+    records, first = [], None
+    for label, opt, mode in entries:
+        for seed in range(seeds):
+            run = ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed)
+            key = (name, label, seed, run.identity)
+            if key in previous:
+                rec = previous[key]
+            else:
+                cb = None if progress is None else progress(name, label, seed, run.settings["updates"])
+                res = run.run(cb)
+                rec = {"task": name, "optimizer": label, "seed": seed, "identity": run.identity,
+                       "exploration": run.settings["exploration"], **{k: res[k] for k in RECORD_KEYS}}
+                if keep_theta:
+                    rec["theta"] = run.final_theta.tolist()
+            records.append(rec)
+            if first is None and "theta" in rec:
+                first = (run, np.asarray(rec["theta"], float))
+    return records, (_figure_data(task, *first) if first is not None else None)
+
+
+def _figure_data(task, run, theta):
+    ro = task.make_rollouts(run.policy)
+    X = ro.trajectories(np.array([run.policy.theta0, theta]))
+    demos = task.demos
+    return {"d": task.d, "before": X[0], "after": X[1], "via_points": task.via_points, "obstacles": task.obstacles,
+            "demos": None if demos is None else [demos.trajectory(i)[0] for i in range(demos.n_demos)],
+            "label": run.settings["name"] + "-" + run.settings["exploration"]}
+
+
+def _median(values):
+    vals = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.median(vals)) if vals else None
+
+
+def summarize(records, entries):
+    """The summary of :mod:`dspolicy.improve.suite`'s docstring from the run records."""
+    labels = [e[0] for e in entries]
+    tasks = list(dict.fromkeys(r["task"] for r in records))
+    per_task = {}
+    for t in tasks:
+        per_task[t] = {}
+        for label in labels:
+            rs = [r for r in records if r["task"] == t and r["optimizer"] == label]
+            if not rs:
+                continue
+            med, q1, q3 = quartiles([r["rollouts_to_success"] if r["success"] else None for r in rs])
+            per_task[t][label] = {
+                "runs": len(rs), "success_rate": float(np.mean([r["success"] for r in rs])),
+                "rollouts_median": med, "rollouts_q1": q1, "rollouts_q3": q3,
+                "imitation_ratio_median": _median([r["imitation_ratio"] for r in rs]),
+                "imitation_ratio_median_success": _median([r["imitation_ratio"] for r in rs if r["success"]]),
+                "unstable": int(sum(r["unstable"] for r in rs)),
+            }
+    overall = {}
+    for label in labels:
+        rs = [r for r in records if r["optimizer"] == label]
+        if not rs:
+            continue
+        succ_medians = [per_task[t][label]["imitation_ratio_median_success"] for t in tasks if label in per_task[t]]
+        succ_medians = [v for v in succ_medians if v is not None]
+        med, q1, q3 = quartiles([r["rollouts_to_success"] if r["success"] else None for r in rs])
+        overall[label] = {
+            "runs": len(rs), "success_rate": float(np.mean([r["success"] for r in rs])),
+            "rollouts_median": med, "rollouts_q1": q1, "rollouts_q3": q3,
+            "imitation_ratio_median": _median([r["imitation_ratio"] for r in rs]),
+            "imitation_ratio_worst_task": max(succ_medians) if succ_medians else None,
+            "unstable": int(sum(r["unstable"] for r in rs)),
+        }
+    claim = {}
+    base = [lb for lb in labels if lb.split("-")[0] == "cmaes"]
+    for label in [lb for lb in labels if lb.split("-")[0] == "xnes"]:
+        for b in base:
+            ratios = {}
+            for t in tasks:
+                x, c = per_task[t].get(label, {}), per_task[t].get(b, {})
+                if x.get("rollouts_median") and c.get("rollouts_median"):
+                    ratios[t] = x["rollouts_median"] / c["rollouts_median"]
+            claim[f"{label}/{b}"] = {"per_task": ratios, "median": _median(list(ratios.values())),
+                                     "tasks_compared": len(ratios)}
+    return {"per_task": per_task, "overall": overall, "xnes_vs_cmaes": claim}
+
+
+def _fmt(v, spec):
+    return "-" if v is None else format(v, spec)
+
+
+def suite_markdown(doc):
+    """The tables of a ``suite.json`` document as Markdown (``suite.md``)."""
+    s, labels = doc["summary"], doc["optimizers"]
+    lines = [f"{len({r['task'] for r in doc['records']})} tasks, {doc['seeds']} seeds per task and optimizer.", "",
+             "| optimizer | success | median rollouts to success (IQR) | median imitation ratio | worst task "
+             "(median over its successes) | unstable |", "|---|---|---|---|---|---|"]
+    for label in labels:
+        o = s["overall"].get(label)
+        if o is None:
+            continue
+        iqr = "" if o["rollouts_median"] is None else f" ({o['rollouts_q1']:g}-{o['rollouts_q3']:g})"
+        lines.append(f"| {label} | {o['success_rate']:.0%} of {o['runs']} | {_fmt(o['rollouts_median'], 'g')}{iqr} | "
+                     f"{_fmt(o['imitation_ratio_median'], '.2f')} | {_fmt(o['imitation_ratio_worst_task'], '.2f')} | "
+                     f"{o['unstable']} |")
+    lines += ["", "Per task: success rate, median rollouts to success, median imitation ratio of the successful "
+              "runs.", "", "| task | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    for task, per in s["per_task"].items():
+        cells = []
+        for label in labels:
+            c = per.get(label)
+            cells.append("" if c is None else f"{c['success_rate']:.0%}, {_fmt(c['rollouts_median'], 'g')}, "
+                                              f"x{_fmt(c['imitation_ratio_median_success'], '.2f')}")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    if s["xnes_vs_cmaes"]:
+        lines += ["", "xNES against CMA-ES: median over the tasks where both succeeded at least once of "
+                  "(xNES's median rollouts to success / CMA-ES's); below 1, xNES is faster.", "",
+                  "| comparison | tasks compared | median ratio |", "|---|---|---|"]
+        for key, c in s["xnes_vs_cmaes"].items():
+            lines.append(f"| {key} | {c['tasks_compared']} | {_fmt(c['median'], '.2f')} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,107 @@
+"""``dspolicy suite``: a folder of tasks, several optimizers, seeds; suite.json, suite.png and --resume."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from cli_helpers import assert_input_error, run_cli
+
+from dspolicy.data import Demonstrations, save_csv
+from dspolicy.improve.suite import summarize
+
+pytestmark = pytest.mark.slow  # fits two small models and runs 2 x 2 x 2 short improvement runs
+
+
+def _demos():
+    """Three arcs to the origin, in millimetres."""
+    t = np.linspace(0.0, 1.0, 60)
+    paths = []
+    for k, r in enumerate((40.0, 44.0, 48.0)):
+        a = np.pi * (1.0 - t) ** 1.5
+        paths.append(np.stack([r * np.cos(a) - r, r * np.sin(a) + 0.5 * k], axis=1) * (1.0 - t[:, None] ** 4))
+    return Demonstrations(np.array(paths), dt=0.05, name="arcs")
+
+
+@pytest.fixture(scope="module")
+def suite_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("suite")
+    save_csv(_demos(), root / "arcs.csv")
+    tasks = root / "tasks"
+    tasks.mkdir()
+    src = str(root / "arcs.csv")
+    (tasks / "via.toml").write_text(f'[model]\nsource = "{src}"\nn_components = 2\n\n'
+                                    f'[task]\nvia_points = [[-40.0, 38.0]]\n')
+    (tasks / "disc.toml").write_text(f'[model]\nsource = "{src}"\nn_components = 2\n\n'
+                                     f'[task]\nobstacles = [{{type = "sphere", center = [-44.0, 44.0], '
+                                     f'radius = 3.0}}]\n')
+    (tasks / "notes.txt").write_text("not a task")
+    return root
+
+
+def test_suite_writes_records_summary_and_figure_and_resumes(capsys, suite_folder, tmp_path):
+    out = tmp_path / "out"
+    args = ["suite", suite_folder / "tasks", "--optimizers", "xnes-chart,cmaes", "--seeds", "2", "--updates", "6",
+            "--out", out]
+    code, stdout, _ = run_cli(capsys, *args)
+    assert code == 0, stdout
+    assert "2 tasks x 2 optimizers x 2 seeds = 8 runs" in stdout
+    assert all(len(line) <= 79 for line in stdout.splitlines() if not line.startswith("wrote"))
+    doc = json.loads((out / "suite.json").read_text())
+    assert (out / "suite.png").stat().st_size > 10_000
+    md = (out / "suite.md").read_text()
+    assert "| xnes-chart | " in md and "| via | " in md and "xnes-chart/cmaes" in md
+    recs = doc["records"]
+    assert [(r["task"], r["optimizer"], r["seed"]) for r in recs] == [
+        (t, o, s) for t in ("disc", "via") for o in ("xnes-chart", "cmaes") for s in (0, 1)]
+    for r in recs:
+        assert r["rollouts"] == 60 and r["unstable"] == 0
+        assert r["imitation_ratio"] == pytest.approx(r["imitation_error"] / r["imitation_error_initial"])
+    # the summary, recomputed here from the records
+    for t in ("disc", "via"):
+        for o in ("xnes-chart", "cmaes"):
+            rs = [r for r in recs if r["task"] == t and r["optimizer"] == o]
+            s = doc["summary"]["per_task"][t][o]
+            assert s["success_rate"] == sum(r["success"] for r in rs) / 2
+            assert s["imitation_ratio_median"] == pytest.approx(np.median([r["imitation_ratio"] for r in rs]))
+    ov = doc["summary"]["overall"]["xnes-chart"]
+    assert ov["runs"] == 4 and ov["success_rate"] == np.mean([r["success"] for r in recs
+                                                               if r["optimizer"] == "xnes-chart"])
+    assert doc["summary"] == summarize(recs, [("xnes-chart",), ("cmaes",)])
+    # --resume: nothing is run again
+    code, stdout, _ = run_cli(capsys, *args, "--resume")
+    assert code == 0 and "(8 done before)" in stdout
+    assert json.loads((out / "suite.json").read_text())["records"] == recs
+    # a changed task is run again, the other is kept
+    via = suite_folder / "tasks" / "via.toml"
+    saved = via.read_text()
+    try:
+        via.write_text(saved.replace("[-40.0, 38.0]", "[-41.0, 38.0]"))
+        code, stdout, _ = run_cli(capsys, *args, "--resume")
+    finally:
+        via.write_text(saved)
+    assert code == 0
+    again = json.loads((out / "suite.json").read_text())["records"]
+    assert again[:4] == recs[:4] and all(a["identity"] != b["identity"] for a, b in zip(again[4:], recs[4:]))
+    # without --resume the folder is refused
+    assert_input_error(capsys, args, "--resume")
+
+
+def test_suite_input_errors(capsys, suite_folder, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert_input_error(capsys, ["suite", empty, "--out", tmp_path / "o1"], "no task configs")
+    assert_input_error(capsys, ["suite", tmp_path / "missing", "--out", tmp_path / "o2"], "not a folder")
+    assert_input_error(capsys, ["suite", suite_folder / "tasks", "--tasks", "via,nope", "--out", tmp_path / "o3"],
+                       "'nope'")
+    assert_input_error(capsys, ["suite", suite_folder / "tasks", "--optimizers", "adam", "--out", tmp_path / "o4"],
+                       "adam")
+    assert_input_error(capsys, ["suite", suite_folder / "tasks", "--seeds", "0", "--out", tmp_path / "o5"],
+                       "--seeds")
+    bad = tmp_path / "bad"
+    shutil.copytree(suite_folder / "tasks", bad)
+    (bad / "via.toml").write_text((bad / "via.toml").read_text().replace("[[-40.0, 38.0]]", "[[-40.0, 38.0, 1.0]]"))
+    assert_input_error(capsys, ["suite", bad, "--out", tmp_path / "o6"], "via.toml")
+    assert not (tmp_path / "o6" / "suite.json").exists()
