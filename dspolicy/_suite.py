@@ -16,7 +16,7 @@ from ._io import atomic_write, read_json, write_json
 from ._rundir import RunDir
 from .exceptions import DSPolicyError
 from .improve.compare import parse_entries
-from .improve.suite import SUITE_VERSION, load_suite, run_suite, suite_markdown, summarize
+from .improve.suite import SUITE_VERSION, load_suite, plural, run_suite, suite_markdown, summarize
 
 __all__ = ["add_suite_parser", "cmd_suite", "SUITE_FILES"]
 
@@ -32,7 +32,9 @@ def add_suite_parser(sub):
     p.add_argument("--optimizers", default=DEFAULT_ENTRIES,
                    help="comma-separated; xnes-paper / xnes-chart pick the exploration (default: %(default)s)")
     p.add_argument("--seeds", type=int, default=5, help="seeds per optimizer and task (default: %(default)s)")
-    p.add_argument("--updates", type=int, default=None, help="override optimizer.updates of every task")
+    p.add_argument("--updates", type=int, default=None,
+                   help="override optimizer.updates of every task (a run with other updates is another run for "
+                        "--resume)")
     p.add_argument("--tasks", default=None, help="comma-separated subset of the folder's tasks")
     p.add_argument("--out", default="runs/suite", help="output directory (default: %(default)s)")
     p.add_argument("--resume", action="store_true", help="keep the runs already in --out/suite.json")
@@ -48,6 +50,9 @@ def _earlier_records(rd):
     doc = read_json(path, expect=dict)
     if doc.get("version") != SUITE_VERSION or not isinstance(doc.get("records"), list):
         raise DSPolicyError(f"{path}: not a suite.json of version {SUITE_VERSION}; use another --out")
+    for rec in doc["records"]:  # records written before they held their --updates: the suite's
+        if isinstance(rec, dict):
+            rec.setdefault("updates_override", doc.get("updates"))
     return doc["records"]
 
 
@@ -62,7 +67,8 @@ def cmd_suite(args):
     with rd.open(resume=args.resume, has_run="suite.json"):
         done = _earlier_records(rd) if args.resume else []
         n_runs = len(tasks) * len(entries) * args.seeds
-        print(fit_line(f"suite: {len(tasks)} tasks x {len(entries)} optimizers x {args.seeds} seeds = {n_runs} runs"
+        print(fit_line(f"suite: {plural(len(tasks), 'task')} x {plural(len(entries), 'optimizer')} x "
+                       f"{plural(args.seeds, 'seed')} = {plural(n_runs, 'run')}"
                        + (f" ({len(done)} done before)" if done else "")))
 
         def doc_of(records):

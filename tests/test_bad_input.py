@@ -842,7 +842,7 @@ RESUMES = [("via-points", dict(task__via_points=[[0.0, 0.0]]), {}), ("cost", dic
            ("n-components", dict(model__n_components=4), {}), ("starts", dict(task__starts=STARTS2[:2]), {}),
            ("popsize", dict(optimizer__popsize=6), {}), ("sigma0", dict(optimizer__sigma0=0.2), {}),
            ("seed", {}, {"seed": 3}), ("optimizer", {}, {"optimizer": "pibb"}),
-           ("exploration", {}, {"exploration": "chart"})]
+           ("exploration", {}, {"exploration": "paper"})]
 
 
 @pytest.mark.parametrize("name, changes, overrides", RESUMES, ids=[r[0] for r in RESUMES])

@@ -34,7 +34,7 @@ A task config (TOML or JSON) has four tables::
     sigma0_stiffness = 0.5      # with task.impedance: the stiffness parameters' initial
                                 # step size, in logit units of the sigmoid (60)
     popsize = 10
-    updates = 200               # the budget is updates x popsize rollouts
+    updates = 200               # the budget is updates x popsize rollouts (defaults: 200, 10)
     seed = 0
     restarts = 4                # at most this many restarts (doubled popsize) on a stall
 

@@ -83,7 +83,7 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
         Overrides ``optimizer.updates``.
     done : sequence of dict
         Records of an earlier suite run; a run with the same task, entry,
-        seed and identity is not run again.
+        seed, identity and ``updates`` is not run again.
     progress : callable or None
         ``progress(task, label, seed, updates)`` returns the per-update callback.
     on_run : callable or None
@@ -104,7 +104,8 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
     """
     if not (isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1):
         raise ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
-    previous = {(r["task"], r["optimizer"], r["seed"], r["identity"]): r for r in done}
+    # the identity (config hash) leaves out optimizer.updates, so --updates is part of the key
+    previous = {(r["task"], r["optimizer"], r["seed"], r["identity"], r.get("updates_override")): r for r in done}
     prepared = []
     for name, path, doc in tasks:  # every task is checked before the first fit
         if updates is not None:
@@ -117,8 +118,8 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
         prepared.append((name, task, doc))
     jobs = max(1, min(int(jobs), len(prepared)))
     records, figures = [], {}
-    work = [(name, doc, entries, seeds, {k: v for k, v in previous.items() if k[0] == name}, keep_theta)
-            for name, _, doc in prepared]
+    work = [(name, doc, entries, seeds, {k[:4]: v for k, v in previous.items() if k[0] == name and k[4] == updates},
+             keep_theta, updates) for name, _, doc in prepared]
     if jobs == 1:
         for (name, task, _), item in zip(prepared, work):
             recs, figures[name] = _run_task(task, *item[2:], progress=progress, name=name)
@@ -141,12 +142,12 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
     return records, {name: figures[name] for name, _, _ in prepared}
 
 
-def _run_task_doc(name, doc, entries, seeds, previous, keep_theta):
+def _run_task_doc(name, doc, entries, seeds, previous, keep_theta, updates):
     """:func:`_run_task` of a config document (in a worker process)."""
-    return _run_task(prepare_task(doc), entries, seeds, previous, keep_theta, name=name)
+    return _run_task(prepare_task(doc), entries, seeds, previous, keep_theta, updates, name=name)
 
 
-def _run_task(task, entries, seeds, previous, keep_theta, *, progress=None, name):
+def _run_task(task, entries, seeds, previous, keep_theta, updates, *, progress=None, name):
     """Fit ``task`` and run every entry and seed on it: ``(records, figure data)``."""
     task.fit(logger.info)
     records, first = [], None
@@ -160,7 +161,8 @@ def _run_task(task, entries, seeds, previous, keep_theta, *, progress=None, name
                 cb = None if progress is None else progress(name, label, seed, run.settings["updates"])
                 res = run.run(cb)
                 rec = {"task": name, "optimizer": label, "seed": seed, "identity": run.identity,
-                       "exploration": run.settings["exploration"], **{k: res[k] for k in RECORD_KEYS}}
+                       "updates_override": updates, "exploration": run.settings["exploration"],
+                       **{k: res[k] for k in RECORD_KEYS}}
                 if keep_theta:
                     rec["theta"] = run.final_theta.tolist()
             records.append(rec)
@@ -231,6 +233,11 @@ def summarize(records, entries):
     return {"per_task": per_task, "overall": overall, "xnes_vs_cmaes": claim}
 
 
+def plural(n, word):
+    """``"1 task"``, ``"2 tasks"``."""
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 def _fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
@@ -238,9 +245,10 @@ def _fmt(v, spec):
 def suite_markdown(doc):
     """The tables of a ``suite.json`` document as Markdown (``suite.md``)."""
     s, labels = doc["summary"], doc["optimizers"]
-    lines = [f"{len({r['task'] for r in doc['records']})} tasks, {doc['seeds']} seeds per task and optimizer.", "",
-             "| optimizer | success | median rollouts to success (IQR) | median imitation ratio | worst task "
-             "(median over its successes) | unstable |", "|---|---|---|---|---|---|"]
+    n_tasks = len({r["task"] for r in doc["records"]})
+    lines = [f"{plural(n_tasks, 'task')}, {plural(doc['seeds'], 'seed')} per task and optimizer.", "",
+             "| optimizer | success | median rollouts to success (IQR) | median imitation ratio (all runs) | "
+             "worst task (its median over its successful runs) | unstable |", "|---|---|---|---|---|---|"]
     for label in labels:
         o = s["overall"].get(label)
         if o is None:

@@ -59,7 +59,7 @@ def test_improve_writes_a_run_and_resumes_it(capsys, tmp_path, tiny_config):
     assert json.loads((out / "config.json").read_text())["optimizer"]["popsize"] == POPSIZE
     assert_stable_model_file(out / "model.json", eps=1e-2)  # improving keeps the DS stable
     assert f"final cost {result['final_cost']:.4g}" in stdout
-    assert stdout.splitlines()[0] == f"improving tiny: xnes (paper exploration), 3 updates x {POPSIZE} rollouts, seed 0"
+    assert stdout.splitlines()[0] == f"improving tiny: xnes (chart exploration), 3 updates x {POPSIZE} rollouts, seed 0"
     # a second run into the same directory needs --resume
     assert_input_error(capsys, ["improve", tiny_config, "--out", out], "--resume")
     # resumed to 5 updates: the same as 5 updates in one go

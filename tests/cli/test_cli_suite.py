@@ -85,6 +85,11 @@ def test_suite_writes_records_summary_and_figure_and_resumes(capsys, suite_folde
     assert code == 0
     again = json.loads((out / "suite.json").read_text())["records"]
     assert again[:4] == recs[:4] and all(a["identity"] != b["identity"] for a, b in zip(again[4:], recs[4:]))
+    # other --updates: another run of every task (the config hash leaves optimizer.updates out)
+    more = [a if a != "6" else "7" for a in args]
+    code, stdout, _ = run_cli(capsys, *more, "--resume")
+    assert code == 0 and "(8 done before)" in stdout
+    assert all(r["rollouts"] == 70 for r in json.loads((out / "suite.json").read_text())["records"])
     # without --resume the folder is refused
     assert_input_error(capsys, args, "--resume")
 
