@@ -115,7 +115,8 @@ def _check_outcome(doc):
     except (ConfigError, FitReached):
         return
     assert isinstance(task, Task)
-    assert math.isfinite(task.config["task"]["dt"]) and task.config["task"]["n_steps"] >= 1
+    assert math.isfinite(task.config["task"]["dt"]) and task.n_steps >= 1  # given, or derived after the fit
+    assert task.config["task"]["n_steps"] in (None, task.n_steps)
     # what the validator accepts, the published schema accepts
     jsonschema.validate(json.loads(json.dumps(doc, allow_nan=True)), json_schema())
 
