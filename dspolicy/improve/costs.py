@@ -86,8 +86,8 @@ __all__ = ["CostWeights", "COMPONENTS", "NORMALIZED_WEIGHTS", "cost_scales", "co
 COMPONENTS = ("terminal", "via_point", "acceleration", "velocity", "control", "collision", "imitation")
 
 #: the default weights of normalised costs (:meth:`CostWeights.normalized`): a task error of 1 % of the
-#: workspace diagonal (the default tolerance) costs 10, and so does a rollout that strays 30 % of the diagonal
-#: from the imitated DS's path for its whole duration; chosen on the task suite (docs/improvement.md)
+#: workspace diagonal (the default tolerance) costs 10, a rollout 10 % of the diagonal off the imitated DS's
+#: path all along costs (L/V)^2 (docs/method.md, section 3.9); chosen on the task suite (docs/improvement.md)
 NORMALIZED_WEIGHTS = {"terminal": 1e5, "via_point": 1e5, "acceleration": 1e-2, "velocity": 1e-2, "control": 0.0,
                       "collision": 1e5, "imitation": 1e2}
 
@@ -196,7 +196,8 @@ def cost_scales(length, speed, duration, dt):
         normalised term is the total variation of the velocity over ``V``),
         ``L`` (velocity: the path length), ``V^2 T_a`` (control and
         imitation: the imitated DS's own ``int |xdot|^2 dt``, within a
-        factor of about 1).
+        factor of about 1).  All but the imitation term are then unit-free;
+        it keeps a unit of s^2 (docs/method.md, section 3.9).
     """
     L, V, T, dt = (float(v) for v in (length, speed, duration, dt))
     if not all(np.isfinite(v) and v > 0 for v in (L, V, T, dt)):
