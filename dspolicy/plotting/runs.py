@@ -201,7 +201,7 @@ def plot_suite(path, figures, *, ncols=4, panel_size=3.0):
                                   ("after", dict(color="tab:red", lw=1.3), f"improved ({f['label']}, seed 0)")):
             for j, x in enumerate(f[key]):
                 ax.plot(*x[:, :3].T, label=label if j == 0 else None, **style)
-        plot_obstacles(ax, f["obstacles"])
+        plot_obstacles(ax, f["obstacles"], color="tab:purple", alpha=0.4)  # apart from the grey demonstrations
         via = np.asarray(f["via_points"])
         if via.size:
             ax.plot(*via[:, :3].T, "o", mfc="none", mec="tab:orange", ms=8, mew=2, ls="none", label="via-points")
