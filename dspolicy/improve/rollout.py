@@ -258,7 +258,6 @@ class RolloutBase:
         if scales.shape != (n,) or not np.all(np.isfinite(scales) & (scales > 0)):
             raise ValueError(f"scales must be {n} positive finite numbers (one per component), got {scales}")
         self.scales = scales
-        d = policy.d
         self.reference = (reference_paths(policy, self.starts, self.dt, self.n_steps) if imitate
                           else np.zeros((self.n_starts, 0, d)))
 
@@ -396,8 +395,9 @@ def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_
     The carry holds the state, the previous command, the ``alive`` flag
     (not yet stopped by a collision), the running sums
     ``(sum |dxdot|, sum |xdot|, sum |xdot|^2 / 2, sum of the squared distance
-    to the reference path, number of steps taken)`` stacked as one (5, N) array, and the via-point minima.  The step of the
-    collision is the number of steps taken by a rollout that stopped.
+    to the reference path, number of steps taken)`` stacked as one (5, N)
+    array, and the via-point minima.  The step of the collision is the
+    number of steps taken by a rollout that stopped.
     """
     P, S = A.shape[0], x0.shape[0]
     n_via = via.shape[0]

@@ -15,17 +15,18 @@ optimizer.popsize`` rollouts.  When the run stalls without success (the
 mean's cost improved by less than :data:`STALL_TOL` over the last
 :data:`STALL_UPDATES` updates, or the optimizer's own stop criteria), it
 restarts from the initial policy with twice the population, at most
-``optimizer.restarts`` times (IPOP, docs/method.md, section 3.8); the
+``optimizer.restarts`` times (IPOP, docs/method.md, section 3.9); the
 rollouts of every restart count in the budget.  The result is the final mean
 policy, as in Algorithm 1; after restarts, the best of the restarts' final
 means (a success first, then the lower cost).
 
 Every result reports how well the improved policy keeps the skill:
 ``imitation_error``, ``imitation_error_initial`` (of the imitated DS) and
-their ratio (:func:`dspolicy.evaluate.imitation.imitation_error`).  A run directory holds ``config.json``,
-``history.csv``, ``checkpoint.json`` (written atomically after every
-update, so ``resume`` works after any interruption, kill -9 included),
-``result.json``, ``model.json`` (the improved DS) and figures (written by
+their ratio (:func:`dspolicy.evaluate.imitation.imitation_error`).
+
+A run directory holds ``config.json``, ``history.csv``, ``checkpoint.json``
+(written atomically after every update, so ``resume`` works after any
+interruption, kill -9 included), ``result.json``, ``model.json`` (the improved DS) and figures (written by
 :mod:`dspolicy.plotting.runs`).  docs/method.md, section 3.8.
 """
 
@@ -262,6 +263,8 @@ class ImprovementRun:
         self.optimizer = self._new_optimizer(0)
         #: the final means of the restarts before the current one
         self.restart_finals = []
+        #: the result's policy, set by finish() (best_theta)
+        self.final_theta = None
         self.via_tol, self.goal_tol = task.tolerances()
         self.history = []
         self.n_rollouts = 0
@@ -478,7 +481,7 @@ class ImprovementRun:
         return thetas[min(range(len(thetas)), key=keys.__getitem__)]
 
     def finish(self):
-        """Evaluate the final mean policy and write result.json and model.json."""
+        """Evaluate the result's policy (:meth:`best_theta`) and write result.json and model.json."""
         mean = self.best_theta()
         res = self.rollouts.evaluate(mean[None])
         result = {
@@ -518,11 +521,15 @@ class ImprovementRun:
         self.final_theta = mean
         return result
 
+    def _result_theta(self):
+        """The result's policy once :meth:`finish` ran, else the current mean."""
+        return self.optimizer.mean if self.final_theta is None else self.final_theta
+
     def mean_model(self):
-        return self.policy.with_theta(getattr(self, "final_theta", self.optimizer.mean))
+        return self.policy.with_theta(self._result_theta())
 
     def snapshot_list(self):
         """``[(label, theta), ...]`` at the start, middle and end of learning."""
         out = [(f"update {k}", np.asarray(v)) for k, v in sorted(self.snapshots.items(), key=lambda kv: int(kv[0]))]
-        out.append((f"update {len(self.history)} (final)", getattr(self, "final_theta", self.optimizer.mean)))
+        out.append((f"update {len(self.history)} (final)", self._result_theta()))
         return out
