@@ -1,8 +1,8 @@
-"""Default cost weights compared on the task suite: success and imitation ratio per weight set.
+"""Default cost weights and search settings compared on the task suite: success and imitation ratio.
 
-How the normalised defaults of ``dspolicy.improve.costs.NORMALIZED_WEIGHTS`` were chosen
-(docs/improvement.md).  Each task of ``benchmarks/tasks`` is fitted once; every weight set is then
-run with xNES (the default exploration) over the seeds.
+How the normalised defaults of ``dspolicy.improve.costs.NORMALIZED_WEIGHTS`` and the default
+``optimizer.obstacle_growth`` were chosen (docs/improvement.md).  Each task of ``benchmarks/tasks`` is
+fitted once; every variant is then run with xNES (the default exploration) over the seeds.
 
     python benchmarks/suite_weights.py --seeds 2 --tasks via --json runs/weights.json
 
@@ -25,13 +25,25 @@ from dspolicy.improve.run import ImprovementRun
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-#: the weight sets compared, as changes of CostWeights.normalized()
+#: the variants compared, as changes of CostWeights.normalized() and (key "optimizer") of the
+#: optimizer settings
 VARIANTS = {
     "default": {},
     "task x0.1": {"terminal": 1e4, "via_point": 1e4, "collision": 1e4},
-    "imitation x10": {"imitation": 1e3},
+    "imitation x0.1": {"imitation": 1e2},
+    "imitation x10": {"imitation": 1e4},
     "no imitation": {"imitation": 0.0},
+    "no growth": {"optimizer": {"obstacle_growth": 0.0}},
+    "growth 0.2": {"optimizer": {"obstacle_growth": 0.2}},
 }
+
+
+def variant(task, changes):
+    """``task`` with the weights and optimizer settings of one variant."""
+    changes = dict(changes)
+    optimizer = changes.pop("optimizer", {})
+    config = {**task.config, "optimizer": {**task.config["optimizer"], **optimizer}}
+    return dataclasses.replace(task, weights=CostWeights.normalized(**changes), config=config)
 
 
 def main(argv=None):
@@ -46,9 +58,9 @@ def main(argv=None):
     os.chdir(ROOT)  # the 3-D tasks name their data relative to the repository root
     records = []
     for fname in sorted(f for f in os.listdir(folder) if f.endswith(".toml") and f.startswith(args.tasks)):
-        task = build_task(load_config(os.path.join(folder, fname)))
+        task = build_task(load_config(os.path.join(folder, fname))).fit()
         for v in names:
-            t2 = dataclasses.replace(task, weights=CostWeights.normalized(**VARIANTS[v]))
+            t2 = variant(task, VARIANTS[v])
             rs = [ImprovementRun(t2, None, seed=s).run() for s in range(args.seeds)]
             for s, r in enumerate(rs):
                 records.append({"task": fname[:-5], "variant": v, "seed": s, "success": r["success"],

@@ -103,6 +103,14 @@ def fit_line(text, width=LINE):
     return text if len(text) <= width else text[: width - 3] + "..."
 
 
+
+def _best(row):
+    """``best COST``, or ``growing`` while the obstacles grow (no sample has seen the task's obstacles yet)."""
+    if row.get("growth", 1.0) < 1.0 and not np.isfinite(row["cost_best"]):
+        return f"growing {row['growth']:.0%}"
+    return f"best {row['cost_best']:.4g}"
+
+
 class Progress:
     """A one-line live progress bar on stderr, at most 79 columns (plain lines when not a terminal).
 
@@ -119,7 +127,7 @@ class Progress:
         bar = 16
         done = int(bar * update / max(total, 1))
         line = (f"{self.label}[{'#' * done}{'.' * (bar - done)}] {update}/{total} cost {row['cost_mean']:.4g} "
-                f"best {row['cost_best']:.4g} sigma {row['sigma']:.2g}"
+                f"{_best(row)} sigma {row['sigma']:.2g}"
                 f"{' unstable ' + str(row['unstable']) if row['unstable'] else ''}"
                 f"{' ok' if row.get('success') else ''} {time.perf_counter() - self.t0:.0f}s")
         line = fit_line(line, self.width)

@@ -399,7 +399,8 @@ def cmd_improve(args):
             run_figures(out, run, run.snapshot_list())
     print(f"{'success' if result['success'] else 'no success'}: final cost {result['final_cost']:.4g}, "
           f"goal error {result['goal_error']:.3g}, collisions {result['collisions']}")
-    print(f"  via-point errors {[round(e, 4) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g})")
+    if result["via_point_errors"]:
+        print(f"  via-point errors {[round(e, 4) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g})")
     print(f"  {result['rollouts']} rollouts ({result['restarts']} restarts), {result['seconds']:.1f} s, unstable "
           f"policies {result['unstable']}")
     if result["imitation_error"] is not None:

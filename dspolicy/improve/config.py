@@ -25,7 +25,7 @@ A task config (TOML or JSON) has four tables::
     [cost]                      # weights, see dspolicy.improve.costs.CostWeights
     normalize = true            # components in the task's own scales (the default)
     terminal = 1e5              # unset weights: CostWeights.normalized() (or CostWeights()
-    imitation = 100.0           # with normalize = false: the paper's raw cost)
+    imitation = 1000.0          # with normalize = false: the paper's raw cost)
 
     [optimizer]
     name = "xnes"               # xnes, cmaes, pibb
@@ -37,6 +37,7 @@ A task config (TOML or JSON) has four tables::
     updates = 200               # the budget is updates x popsize rollouts (defaults: 200, 10)
     seed = 0
     restarts = 4                # at most this many restarts (doubled popsize) on a stall
+    obstacle_growth = 0.1       # obstacles grow to full size over this fraction of the updates
 
     [limits]                    # optional: raise the size limits of dspolicy.limits
     memory_gib = 4

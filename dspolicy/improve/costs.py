@@ -19,11 +19,14 @@ components, *unweighted* ("raw"), are
                    ``t_c`` is the number of steps it took (``1..T``: the
                    step ``t_c - 1 -> t_c`` was flagged; ``0`` if it started
                    inside)
-``imitation``      ``sum_{t=0}^{T-1} dist(x_t, R)^2 dt``: how far the rollout
-                   strays from the path ``R`` that the imitated DS (the
-                   policy of ``theta0``) draws from the same start without
-                   obstacles (a polyline of 64 points equally spaced in arc
-                   length; docs/method.md, section 3.9)
+``imitation``      ``1/T sum_{t=0}^{T-1} dist(x_t, R)^2 + 1/M sum_j dist(r_j, X)^2``,
+                   ``X`` the rollout's polyline ``x_0 .. x_T``: how far the rollout strays from the path
+                   ``R`` that the imitated DS (the policy of ``theta0``)
+                   draws from the same start without obstacles, a polyline
+                   of ``M = 64`` points ``r_j`` equally spaced in arc length,
+                   plus how far the path's points are from the rollout (a
+                   rollout that skips part of the path pays for it; both
+                   ways, docs/method.md, section 3.9)
 =================  ============================================================
 
 The total is ``sum_c weight_c * raw_c / scale_c`` with :class:`CostWeights`;
@@ -86,10 +89,11 @@ __all__ = ["CostWeights", "COMPONENTS", "NORMALIZED_WEIGHTS", "cost_scales", "co
 COMPONENTS = ("terminal", "via_point", "acceleration", "velocity", "control", "collision", "imitation")
 
 #: the default weights of normalised costs (:meth:`CostWeights.normalized`): a task error of 1 % of the
-#: workspace diagonal (the default tolerance) costs 10, a rollout 10 % of the diagonal off the imitated DS's
-#: path all along costs (L/V)^2 (docs/method.md, section 3.9); chosen on the task suite (docs/improvement.md)
+#: workspace diagonal (the default tolerance) costs 10, a rollout that keeps 1 % of the diagonal off the
+#: imitated DS's path all along costs 0.2 (10 %: 20; docs/method.md, section 3.9); chosen on the task suite
+#: (docs/improvement.md)
 NORMALIZED_WEIGHTS = {"terminal": 1e5, "via_point": 1e5, "acceleration": 1e-2, "velocity": 1e-2, "control": 0.0,
-                      "collision": 1e5, "imitation": 1e2}
+                      "collision": 1e5, "imitation": 1e3}
 
 
 @dataclass(frozen=True)
@@ -194,16 +198,16 @@ def cost_scales(length, speed, duration, dt):
     array (7,)
         ``L^2`` (terminal, via_point, collision), ``V dt`` (acceleration: the
         normalised term is the total variation of the velocity over ``V``),
-        ``L`` (velocity: the path length), ``V^2 T_a`` (control and
-        imitation: the imitated DS's own ``int |xdot|^2 dt``, within a
-        factor of about 1).  All but the imitation term are then unit-free;
-        it keeps a unit of s^2 (docs/method.md, section 3.9).
+        ``L`` (velocity: the path length), ``V^2 T_a`` (control: the
+        imitated DS's own ``int |xdot|^2 dt``, within a factor of about 1),
+        ``L^2`` (imitation, a mean squared distance).  Every normalised
+        component is then unit-free (docs/method.md, section 3.9).
     """
     L, V, T, dt = (float(v) for v in (length, speed, duration, dt))
     if not all(np.isfinite(v) and v > 0 for v in (L, V, T, dt)):
         raise ValueError(f"cost scales must be positive and finite, got L={L:g}, V={V:g}, T_a={T:g}, dt={dt:g}")
     by_name = {"terminal": L * L, "via_point": L * L, "acceleration": V * dt, "velocity": L, "control": V * V * T,
-               "collision": L * L, "imitation": V * V * T}
+               "collision": L * L, "imitation": L * L}
     return np.array([by_name[c] for c in COMPONENTS], float)
 
 
@@ -233,13 +237,41 @@ def path_sq_dist(x, ref, xp=jnp):
     return xp.min(xp.sum(diff * diff, axis=-1), axis=1)
 
 
+def ref_sq_dists(a, b, ref, xp=jnp):
+    """The squared distance of each reference point to the segment ``a -> b``: a, b (N, d), ref (N, M, d) -> (N, M).
+
+    The segment is one Euler step of the rollout (``a == b``: a point), so
+    the running minimum over the steps is the distance to the rollout's
+    polyline, and the imitated DS's own rollout, whose resampled path the
+    reference is, pays nothing.  ``xp`` is numpy or jax.numpy.
+    """
+    ab = (b - a)[:, None, :]
+    ar = ref - a[:, None, :]
+    L2 = xp.sum(ab * ab, axis=-1)
+    t = xp.clip(xp.sum(ar * ab, axis=-1) / xp.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    diff = ar - t[..., None] * ab
+    return xp.sum(diff * diff, axis=-1)
+
+
+def imitation_component(forward, ref_min, n_steps):
+    """``forward / T + mean_j ref_min_j`` (jnp), (N,); 0 without a reference path (``M = 0``).
+
+    ``forward`` (N,) is ``sum_t dist(x_t, R)^2`` over the steps taken,
+    ``ref_min`` (N, M) is ``dist(r_j, X)^2``, the squared distance of each
+    reference point to the rollout's polyline.
+    """
+    if ref_min.shape[1] == 0:
+        return jnp.zeros(ref_min.shape[0])
+    return forward / max(int(n_steps), 1) + jnp.mean(ref_min, axis=1)
+
+
 def via_sq_dists(x, via):
     """``|x - x_n^via|^2``: x (N, d), via (n_via, d) -> (N, n_via) (jnp)."""
     diff = x[:, None, :] - via[None, :, :]
     return jnp.sum(diff * diff, axis=-1)
 
 
-def stack_components(goal, x_final, vmin, running, dt, collision):
+def stack_components(goal, x_final, vmin, running, dt, collision, ref_min, n_steps):
     """The raw components of :data:`COMPONENTS`, in order, for a batch of rollouts (jnp), (7, N).
 
     Parameters
@@ -251,11 +283,15 @@ def stack_components(goal, x_final, vmin, running, dt, collision):
         ``min_t |x_t - x_n^via|^2``.
     running : (4, N)
         The sums over the steps of ``|xdot_t - xdot_{t-1}|``, ``|xdot_t|``,
-        the control term and ``dist(x_t, R)^2``, each multiplied by ``dt``
-        here.
+        the control term (each multiplied by ``dt`` here) and
+        ``dist(x_t, R)^2``.
     dt : float
     collision : (N,)
         The collision component.
+    ref_min : (N, M)
+        ``dist(r_j, X)^2`` (M = 0 without the imitation term).
+    n_steps : int
+        ``T``.
     """
     return jnp.stack([
         jnp.sum((goal - x_final) ** 2, axis=1),
@@ -264,7 +300,7 @@ def stack_components(goal, x_final, vmin, running, dt, collision):
         running[1] * dt,
         running[2] * dt,
         collision,
-        running[3] * dt,
+        imitation_component(running[3], ref_min, n_steps),
     ])
 
 
@@ -320,9 +356,14 @@ def reference_costs(traj, xdot, goal, dt, via_points=None, collided=False, colli
         "velocity": float(np.sum(np.linalg.norm(v, axis=1)) * dt),
         "control": float(0.5 * np.sum(v * v) * dt),
         "collision": float(penalty * (1.0 + (T - collision_step) / max(T, 1))) if collided else 0.0,
-        "imitation": 0.0 if reference is None else float(np.sum(path_sq_dist(
-            traj[:n_run], np.broadcast_to(np.asarray(reference, float), (n_run,) + np.shape(reference)), np)) * dt),
+        "imitation": 0.0,
     }
+    if reference is not None:
+        ref = np.asarray(reference, float)
+        forward = np.sum(path_sq_dist(traj[:n_run], np.broadcast_to(ref, (n_run,) + ref.shape), np)) / max(T, 1)
+        seg = [ref_sq_dists(traj[t:t + 1], traj[t + 1:t + 2], ref[None], np)[0] for t in range(max(T, 1))]
+        backward = np.min(seg, axis=0).mean()
+        out["imitation"] = float(forward + backward)
     if via_points is not None and len(via_points):
         dist2 = np.sum((traj[None, :, :] - np.asarray(via_points, float)[:, None, :]) ** 2, axis=-1)
         out["via_point"] = float(np.sum(dist2.min(axis=1)))

@@ -333,7 +333,7 @@ def _step_fn(policy, F, dt, mass, ff, via, refn):
     n_via = via.shape[0]
 
     def step(carry, t):
-        x, v, xd, vdprev, sums = carry[:5]
+        x, v, xd, vdprev, sums, rmin = carry[:6]
         vd, k, kd = policy(xd)
         u = -k * (x - xd) - kd * (v - vd)
         if ff:
@@ -348,9 +348,9 @@ def _step_fn(policy, F, dt, mass, ff, via, refn):
             _costs.path_sq_dist(x, refn),
             jnp.sqrt(jnp.sum(k * k, axis=1)),
         ])
-        out = (xn, vn, xd + dt * vd, vd, sums + inc)
+        out = (xn, vn, xd + dt * vd, vd, sums + inc, jnp.minimum(rmin, _costs.ref_sq_dists(x, xn, refn)))
         if n_via:
-            out = out + (jnp.minimum(carry[5], _costs.via_sq_dists(xn, via)),)
+            out = out + (jnp.minimum(carry[6], _costs.via_sq_dists(xn, via)),)
         return out, (xn, vn, xd, k)
 
     return step
@@ -364,19 +364,21 @@ def _impedance_costs(A, TH, wp, goal, x0, via, cw, ref, force_params, dt, kmin, 
     x, policy, f = _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping)
     N = x.shape[0]
     F = _make_force(force_kinds, force_params, d)
-    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((5, N)))  # f(x_0) as "previous": no feed-forward kick
+    refn = batch_reference(ref, P)
+    # f(x_0) as "previous": no feed-forward kick
+    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((5, N)), _costs.ref_sq_dists(x, x, refn))
     n_via = via.shape[0]
     if n_via:
         carry0 = carry0 + (_costs.via_sq_dists(x, via),)
-    step = _step_fn(policy, F, dt, mass, ff, via, batch_reference(ref, P))
+    step = _step_fn(policy, F, dt, mass, ff, via, refn)
 
     def scan_step(carry, t):
         return step(carry, t)[0], None
 
     carry, _ = jax.lax.scan(scan_step, carry0, jnp.arange(n_steps, dtype=float))
-    xT, sums = carry[0], carry[4]
-    vmin = carry[5] if n_via else jnp.zeros((N, 0))
-    raw = jnp.concatenate([_costs.stack_components(goal, xT, vmin, sums[:4], dt, jnp.zeros(N)),
+    xT, sums, rmin = carry[0], carry[4], carry[5]
+    vmin = carry[6] if n_via else jnp.zeros((N, 0))
+    raw = jnp.concatenate([_costs.stack_components(goal, xT, vmin, sums[:4], dt, jnp.zeros(N), rmin, n_steps),
                            (sums[4] * dt)[None]])  # (8, N): the seven of COMPONENTS and "stiffness"
     never = jnp.zeros(N, dtype=bool)
     return pack_outcomes(raw, cw, xT, vmin, never, jnp.full(N, -1), P, S)
@@ -389,7 +391,7 @@ def _impedance_paths(A, TH, wp, goal, x0, force_params, dt, kmin, kmax, mass, *,
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
     x, policy, f = _setup(A, TH, x0, goal, wp, kmin, kmax, mass, unit_damping)
     F = _make_force(force_kinds, force_params, d)
-    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((5, x.shape[0])))
+    carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((5, x.shape[0])), jnp.zeros((x.shape[0], 0)))
     step = _step_fn(policy, F, dt, mass, ff, jnp.zeros((0, d)), jnp.zeros((x.shape[0], 0, d)))
     carry, (xs, vs, xds, ks) = jax.lax.scan(step, carry0, jnp.arange(n_steps, dtype=float))
     xs = jnp.concatenate([x[None], xs], axis=0)
@@ -503,7 +505,7 @@ class ImpedanceRollouts(RolloutBase):
         return dict(n_steps=self.n_steps, force_kinds=self._force_kinds, unit_damping=self.damping == "unit",
                     ff=self.feedforward == "acceleration")
 
-    def _kernel(self, theta, A):
+    def _kernel(self, theta, A, growth):  # no obstacles: growth has no effect
         wp, goal, x0, via, cw, ref, forces = self._consts
         kmin, kmax = self.k_bounds
         return _impedance_costs(A, self._stiffness(theta), wp, goal, x0, via, cw, ref, forces, self.dt, kmin, kmax,

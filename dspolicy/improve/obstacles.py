@@ -33,7 +33,9 @@ Each type stores a flat parameter vector (:meth:`Obstacle.params`), and
 rollouts take obstacle parameters as arguments and do not recompile when an
 obstacle moves.  ``to_dict`` / :func:`obstacle_from_dict` read and write
 configuration entries such as ``{"type": "sphere", "center": [0, 0, 0.3],
-"radius": 0.05}``.
+"radius": 0.05}``.  :func:`make_collide` and :func:`make_collide_segment`
+are the rollout kernels' collision tests, on the packed (obstacle, tool
+sphere) pairs of :func:`pair_clearance`.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import numpy as np
 from .._jax import jnp
 
 __all__ = ["Obstacle", "Sphere", "Box", "Cylinder", "Bucket", "obstacle_from_dict", "obstacles_from_config",
-           "check_free", "OBSTACLE_TYPES"]
+           "check_free", "OBSTACLE_TYPES", "pair_clearance", "make_collide", "make_collide_segment"]
 
 
 def _box_sdf(q, xp):
@@ -382,7 +384,7 @@ def as_tool_spheres(spheres, d):
     when every sphere is outside every obstacle: ``sdf(x + o_j) - r_j >= 0``
     (:func:`tool_sdf`).  That is the distance to the obstacle inflated by
     ``r_j`` and shifted by ``-o_j``, still 1-Lipschitz in ``x``, so the
-    conservative segment test of :mod:`dspolicy.improve.rollout` stays valid (docs/method.md, section 3.4).
+    conservative segment test (:func:`make_collide_segment`) stays valid (docs/method.md, section 3.4).
 
     Parameters
     ----------
@@ -476,3 +478,50 @@ def check_free(obstacles, points, names=None, tool_spheres=None):
         inside = ob.contains(points) if tool_spheres is None else tool_sdf([ob], tool_spheres, points) < 0.0
         for j in np.flatnonzero(inside):
             raise ValueError(f"obstacle {i} ({ob.kind}) contains the {names[j]}")
+
+
+# --- the collision tests of the rollout kernels -------------------------------------------
+
+def pair_clearance(kind, params, x, xp=jnp):
+    """Clearance of one (obstacle, tool sphere) pair, (..., d) -> (...): ``params = [obstacle params, o (d), r]``.
+
+    ``sdf(x + o) - r``; ``xp`` is jnp (the rollout kernels) or numpy.
+    """
+    d = x.shape[-1]
+    return OBSTACLE_TYPES[kind].sdf_from_params(params[: -(d + 1)], x + params[-(d + 1):-1], xp) - params[-1]
+
+
+def make_collide(obs_kinds, obs_params):
+    """``hit(x)`` (N, d) -> bool (N,): a tool sphere inside an obstacle."""
+
+    def hit(x):
+        out = jnp.zeros(x.shape[0], dtype=bool)
+        for kind, params in zip(obs_kinds, obs_params):
+            out = out | (pair_clearance(kind, params, x) < 0.0)
+        return out
+
+    return hit
+
+
+def make_collide_segment(obs_kinds, obs_params):
+    """``hit(x0, x1)`` (N, d) x 2 -> bool (N,): the Euler step x0 -> x1 may touch an obstacle.
+
+    Checking only the sampled states lets a fast rollout jump over a thin
+    wall (a 1 cm bucket wall at 1.4 m/s and dt = 0.01 s).  The test here is
+    conservative and never misses a crossing: with the (exact, outside)
+    distances ``r0 = sdf(x0)``, ``r1 = sdf(x1)``, the segment lies in the
+    union of the two free balls when ``|x1 - x0| <= r0 + r1``; otherwise,
+    or when ``x1`` is inside, the step counts as a collision.  That needs
+    every signed distance to be 1-Lipschitz; so are the tool spheres'
+    clearances ``sdf(x + o_j) - r_j`` (docs/method.md, section 3.4).
+    """
+
+    def hit(x0, x1):
+        L = jnp.sqrt(jnp.sum((x1 - x0) ** 2, axis=1))
+        out = jnp.zeros(x0.shape[0], dtype=bool)
+        for kind, params in zip(obs_kinds, obs_params):
+            r0, r1 = pair_clearance(kind, params, x0), pair_clearance(kind, params, x1)
+            out = out | (r1 < 0.0) | (r0 + r1 < L)
+        return out
+
+    return hit

@@ -61,7 +61,7 @@ from ..evaluate.imitation import arc_length_resample
 from ..learn import field
 from . import costs as _costs
 from .costs import COMPONENTS, CostWeights
-from .obstacles import OBSTACLE_TYPES, as_tool_spheres, obstacles_from_config
+from .obstacles import as_tool_spheres, make_collide, make_collide_segment, obstacles_from_config, pair_clearance
 
 __all__ = ["Rollouts", "RolloutResult", "RolloutBase"]
 
@@ -288,23 +288,33 @@ class RolloutBase:
         """The weights of :attr:`components`, in order."""
         raise NotImplementedError
 
-    def _kernel(self, theta, A):
+    def _kernel(self, theta, A, growth):
         raise NotImplementedError
 
-    def evaluate(self, theta_batch):
+    #: whether ``evaluate(..., growth=g < 1)`` differs from ``growth=1`` (no obstacles here)
+    can_grow = False
+
+    def evaluate(self, theta_batch, growth=1.0):
         """Roll out every policy from every start and compute the costs.
 
         Parameters
         ----------
         theta_batch : array (P, m) or (m,)
+        growth : float in [0, 1]
+            The obstacles' size along the continuation of
+            :meth:`Rollouts.obstacle_params` (1: the task's obstacles; kinds
+            without obstacles ignore it).
 
         Returns
         -------
         RolloutResult
         """
+        growth = float(growth)
+        if not 0.0 <= growth <= 1.0:
+            raise ValueError(f"growth must lie in [0, 1], got {growth}")
         theta, A = self._thetas(theta_batch)
-        return self._result(unpack_outcomes(np.asarray(self._kernel(theta, A)), len(self.components), self.policy.d),
-                            theta, A)
+        packed = self._kernel(theta, A, growth)
+        return self._result(unpack_outcomes(np.asarray(packed), len(self.components), self.policy.d), theta, A)
 
     def _extra_costs(self, theta):
         """Costs added per start (P, S) after the kernel, by name (user costs)."""
@@ -343,48 +353,6 @@ class RolloutBase:
 
 # --- the kinematic kernels ----------------------------------------------------------------------
 
-def _pair_sdf(kind, params, x):
-    """Clearance of one (obstacle, tool sphere) pair: ``params = [obstacle params, o (d), r]``."""
-    d = x.shape[-1]
-    return OBSTACLE_TYPES[kind].sdf_from_params(params[: -(d + 1)], x + params[-(d + 1):-1], jnp) - params[-1]
-
-
-def _make_collide(obs_kinds, obs_params):
-    """``hit(x)`` (N, d) -> bool (N,): a tool sphere inside an obstacle."""
-
-    def hit(x):
-        out = jnp.zeros(x.shape[0], dtype=bool)
-        for kind, params in zip(obs_kinds, obs_params):
-            out = out | (_pair_sdf(kind, params, x) < 0.0)
-        return out
-
-    return hit
-
-
-def _make_collide_segment(obs_kinds, obs_params):
-    """``hit(x0, x1)`` (N, d) x 2 -> bool (N,): the Euler step x0 -> x1 may touch an obstacle.
-
-    Checking only the sampled states lets a fast rollout jump over a thin
-    wall (a 1 cm bucket wall at 1.4 m/s and dt = 0.01 s).  The test here is
-    conservative and never misses a crossing: with the (exact, outside)
-    distances ``r0 = sdf(x0)``, ``r1 = sdf(x1)``, the segment lies in the
-    union of the two free balls when ``|x1 - x0| <= r0 + r1``; otherwise,
-    or when ``x1`` is inside, the step counts as a collision.  That needs
-    every signed distance to be 1-Lipschitz; so are the tool spheres'
-    clearances ``sdf(x + o_j) - r_j`` (docs/method.md, section 3.4).
-    """
-
-    def hit(x0, x1):
-        L = jnp.sqrt(jnp.sum((x1 - x0) ** 2, axis=1))
-        out = jnp.zeros(x0.shape[0], dtype=bool)
-        for kind, params in zip(obs_kinds, obs_params):
-            r0, r1 = _pair_sdf(kind, params, x0), _pair_sdf(kind, params, x1)
-            out = out | (r1 < 0.0) | (r0 + r1 < L)
-        return out
-
-    return hit
-
-
 @partial(jax.jit, static_argnames=("n_steps", "obs_kinds", "unroll"))
 def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
     """Batched rollouts and their raw cost components, packed by :func:`pack_outcomes`.
@@ -396,7 +364,8 @@ def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_
     (not yet stopped by a collision), the running sums
     ``(sum |dxdot|, sum |xdot|, sum |xdot|^2 / 2, sum of the squared distance
     to the reference path, number of steps taken)`` stacked as one (5, N)
-    array, and the via-point minima.  The step of the collision is the
+    array, the reference points' squared distances to the path so far (N, M)
+    and the via-point minima.  The step of the collision is the
     number of steps taken by a rollout that stopped.
     """
     P, S = A.shape[0], x0.shape[0]
@@ -405,14 +374,14 @@ def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_
     N = x.shape[0]
     f = make_field(An, goal, wp)
     refn = batch_reference(ref, P)
-    hit = _make_collide(obs_kinds, obs_params)
-    hit_step = _make_collide_segment(obs_kinds, obs_params)
-    carry0 = (x, f(x), ~hit(x), jnp.zeros((5, N)))  # f(x_0) as "previous": no jump at t = 0
+    hit = make_collide(obs_kinds, obs_params)
+    hit_step = make_collide_segment(obs_kinds, obs_params)
+    carry0 = (x, f(x), ~hit(x), jnp.zeros((5, N)), _costs.ref_sq_dists(x, x, refn))  # f(x_0) as "previous"
     if n_via:
         carry0 = carry0 + (_costs.via_sq_dists(x, via),)
 
     def step(carry, _):
-        x, vprev, alive, sums = carry[:4]
+        x, vprev, alive, sums, rmin = carry[:5]
         v = f(x)
         dv = v - vprev
         speed2 = jnp.sum(v * v, axis=1)
@@ -421,19 +390,21 @@ def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_
         sums = sums + jnp.where(alive, inc, 0.0)
         x_new = jnp.where(alive[:, None], x + dt * v, x)
         alive = alive & ~hit_step(x, x_new)
+        rmin = jnp.minimum(rmin, _costs.ref_sq_dists(x, x_new, refn))
         x = x_new
-        out = (x, v, alive, sums)
+        out = (x, v, alive, sums, rmin)
         if n_via:
-            out = out + (jnp.minimum(carry[4], _costs.via_sq_dists(x, via)),)
+            out = out + (jnp.minimum(carry[5], _costs.via_sq_dists(x, via)),)
         return out, None
 
     carry, _ = jax.lax.scan(step, carry0, None, length=n_steps, unroll=unroll)
-    x, _, alive, sums = carry[:4]
-    vmin = carry[4] if n_via else jnp.zeros((N, 0))
+    x, _, alive, sums, rmin = carry[:5]
+    vmin = carry[5] if n_via else jnp.zeros((N, 0))
     collided = ~alive
     cstep = jnp.where(collided, sums[4].astype(jnp.int64), -1)
     raw = _costs.stack_components(goal, x, vmin, sums[:4], dt,
-                                  _costs.collision_component(collided, cstep, n_steps, penalty))  # (7, N)
+                                  _costs.collision_component(collided, cstep, n_steps, penalty),
+                                  rmin, n_steps)  # (7, N)
     return pack_outcomes(raw, cw, x, vmin, collided, cstep, P, S)
 
 
@@ -443,8 +414,8 @@ def _rollout_paths(A, wp, goal, x0, obs_params, dt, *, n_steps, obs_kinds):
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
     An, x = flatten_batch(A, x0)
     f = make_field(An, goal, wp)
-    hit = _make_collide(obs_kinds, obs_params)
-    hit_step = _make_collide_segment(obs_kinds, obs_params)
+    hit = make_collide(obs_kinds, obs_params)
+    hit_step = make_collide_segment(obs_kinds, obs_params)
 
     def step(carry, t):
         x, alive = carry
@@ -513,18 +484,65 @@ class Rollouts(RolloutBase):
         self.unroll = max(1, int(unroll))
         # one (kind, params) pair per obstacle and tool sphere: params = [obstacle params, o_j, r_j]
         self._obs_kinds = tuple(o.kind for o in self.obstacles for _ in self.tool_spheres)
-        obs_params = tuple(np.concatenate([np.asarray(o.params(), float), sph]) for o in self.obstacles
-                           for sph in self.tool_spheres)
-        self._consts = self._device_constants(obs_params)
+        self._obs_params = tuple(np.concatenate([np.asarray(o.params(), float), sph]) for o in self.obstacles
+                                 for sph in self.tool_spheres)
+        self._path_depths = None
+        self._consts = self._device_constants(self._obs_params)
 
     def weight_vector(self):
         """The weights of the seven built-in components, in order (7,)."""
         return self.weights.vector()
 
-    def _kernel(self, theta, A):
+    def _kernel(self, theta, A, growth):
         wp, goal, x0, via, cw, ref, obs = self._consts
+        if growth < 1.0:
+            obs = self.obstacle_params(growth)
         return _rollout_costs(A, wp, goal, x0, via, cw, ref, obs, self.dt, self.collision_penalty,
                               n_steps=self.n_steps, obs_kinds=self._obs_kinds, unroll=self.unroll)
+
+    @property
+    def can_grow(self):
+        """Whether the initial policy's path enters an obstacle (else growing them changes nothing)."""
+        return bool(np.any(self.path_depths > 0))
+
+    @property
+    def path_depths(self):
+        """How deep the initial policy's path enters each (obstacle, tool sphere) pair, array (n_pairs,).
+
+        ``-min_t c(x_t) + h`` over the rollouts of ``theta0`` from every
+        start without obstacles, ``c`` the pair's clearance and ``h`` the
+        longest Euler step of those rollouts (the swept collision test flags
+        a step that passes closer than about half its length); 0 for a pair
+        the path clears.  Computed once, on first use.
+        """
+        if self._path_depths is None:
+            depths = np.zeros(len(self._obs_kinds))
+            if len(depths):
+                _, A = self._thetas(self.policy.theta0)
+                wp, goal, x0 = self._consts[:3]
+                X = np.asarray(_rollout_paths(A, wp, goal, x0, (), self.dt, n_steps=self.n_steps,
+                                              obs_kinds=())[0][0])  # (S, T+1, d)
+                h = float(np.max(np.linalg.norm(np.diff(X, axis=1), axis=-1), initial=0.0))
+                for i, (kind, params) in enumerate(zip(self._obs_kinds, self._obs_params)):
+                    depth = -float(np.min(pair_clearance(kind, params, X, np)))
+                    depths[i] = depth + h if depth > 0 else 0.0
+            self._path_depths = depths
+        return self._path_depths
+
+    def obstacle_params(self, growth):
+        """The pairs' kernel parameters with the obstacles grown to ``growth`` (docs/method.md, section 3.9).
+
+        Each pair's clearance is raised by ``(1 - growth) * depth``, its
+        :attr:`path_depths` entry: the obstacle is eroded by that distance
+        (exactly so for an exact signed distance), so at ``growth = 0`` the
+        initial policy's path just clears every obstacle, and at
+        ``growth = 1`` the obstacles are the task's.  The offset keeps every
+        clearance 1-Lipschitz, so the swept collision test stays
+        conservative.
+        """
+        shrink = (1.0 - float(growth)) * self.path_depths
+        return jax.device_put(tuple(np.concatenate([p[:-1], [p[-1] - e]])
+                                    for p, e in zip(self._obs_params, shrink)))
 
     def _extra_costs(self, theta):
         if not self.user_costs:

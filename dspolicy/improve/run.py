@@ -5,12 +5,15 @@ the task solver, the optimizer is the updater)::
 
     X  = optimizer.ask()                    # (popsize, m)
     X' = policy.repair(optimizer.mean, X)   # "paper": shaped noise, (45)-(49)
-    r  = rollouts.evaluate(X')              # costs, collisions, (41) check
+    r  = rollouts.evaluate(X', growth=g)    # costs, collisions, (41) check
     optimizer.tell(X', r.total)             # the noise actually applied
     optimizer.mean = policy.project_mean(optimizer.mean)
 
-After each update the mean policy is rolled out once more for the history
-(not counted in ``rollouts``).  The budget is ``optimizer.updates x
+``g`` (:func:`growth`) grows the obstacles from the imitated DS's depth in
+them to full size over the first ``optimizer.obstacle_growth`` of the
+updates of each restart.  After each update the mean policy is rolled out
+once more, with the task's obstacles, for the history (not counted in
+``rollouts``).  The budget is ``optimizer.updates x
 optimizer.popsize`` rollouts.  When the run stalls without success (the
 mean's cost improved by less than :data:`STALL_TOL` over the last
 :data:`STALL_UPDATES` updates, or the optimizer's own stop criteria), it
@@ -49,7 +52,7 @@ from ..limits import GIB
 from ..optim import Optimizer, make_optimizer, state_from_dict, state_to_dict
 from .schema import config_hash
 
-__all__ = ["ImprovementRun", "initial_step_sizes", "read_checkpoint", "imitation_report", "stalled",
+__all__ = ["ImprovementRun", "initial_step_sizes", "read_checkpoint", "imitation_report", "stalled", "growth",
            "CHECKPOINT_VERSION", "RUN_FILES"]
 
 logger = logging.getLogger(__name__)
@@ -216,6 +219,20 @@ def stalled(history, restart):
     if not np.isfinite(before):
         return not np.isfinite(last)
     return last > before - STALL_TOL * abs(before)
+
+
+def growth(history, restart, settings):
+    """The obstacles' size for the next update's samples (:meth:`Rollouts.obstacle_params`).
+
+    It rises linearly from 0 at the first update of restart ``restart`` to 1
+    after ``ceil(optimizer.obstacle_growth x optimizer.updates)`` updates
+    (docs/method.md, section 3.9); a function of the history, so a resume is
+    exact.  The mean, its success and the result always see the task's
+    obstacles.  (The run uses 1 when the initial path enters no obstacle.)
+    """
+    n = int(np.ceil(float(settings.get("obstacle_growth", 0.0)) * int(settings["updates"])))
+    done = sum(1 for r in history if r.get("restart", 0) == restart)
+    return 1.0 if n == 0 else min(1.0, done / n)
 
 
 class ImprovementRun:
@@ -429,16 +446,18 @@ class ImprovementRun:
             t0 = time.perf_counter()
             X = self.optimizer.ask()
             X, _ = self.policy.repair(self.optimizer.mean, X)
-            res = self.rollouts.evaluate(X)
+            g = growth(self.history, self.restarts, self.settings) if self.rollouts.can_grow else 1.0
+            res = self.rollouts.evaluate(X, growth=g)
             self.n_rollouts += X.shape[0]
             self.n_unstable += res.n_unstable
             self.optimizer.tell(X, res.total)
             self.optimizer.mean = self.policy.project_mean(self.optimizer.mean)
-            best = min(best, float(np.min(res.total)))
+            if g == 1.0:  # costs under growing obstacles are not the task's
+                best = min(best, float(np.min(res.total)))
             mean_res = self.rollouts.evaluate(self.optimizer.mean[None])
             self.n_unstable += mean_res.n_unstable
             row = self._row(update, mean_res, best)
-            row["restart"], row["popsize"] = self.restarts, int(self.optimizer.popsize)
+            row["restart"], row["popsize"], row["growth"] = self.restarts, int(self.optimizer.popsize), g
             if update == max(1, updates // 2):
                 self.snapshots[str(update)] = self.optimizer.mean.tolist()
             if row["success"] and self.first_success is None:

@@ -371,6 +371,9 @@ class OptimizerSection(_Strict):
     seed: NonNegInt = 0
     #: restarts with a doubled population when the run stalls without success, within updates x popsize rollouts
     restarts: NonNegInt = 4
+    #: the obstacles grow from the initial path's depth in them to full size over this fraction of the updates
+    #: of each restart (0: full size from the start, the paper's method)
+    obstacle_growth: Annotated[float, Field(ge=0.0, le=1.0)] = 0.1
 
 
 class LimitsSection(_Strict):

@@ -69,3 +69,15 @@ def test_progress_lines_fit_80_columns(monkeypatch):
     assert lines and all(len(line) <= 79 for line in lines), [len(line) for line in lines]
     assert lines[-1].startswith("xnes-paper seed 19 [################] 100000/100000 cost -1.235e+300")
     assert fit_line("x" * 100).endswith("...") and len(fit_line("x" * 100)) == 79
+
+
+def test_progress_says_growing_while_no_sample_saw_the_full_obstacles(monkeypatch):
+    err = io.StringIO()
+    monkeypatch.setattr("sys.stderr", err)
+    p = Progress(10)
+    base = {"cost_mean": 1.5, "sigma": 0.1, "unstable": 0}
+    p(1, 1, {**base, "cost_best": float("inf"), "growth": 0.25})
+    p(1, 1, {**base, "cost_best": 0.75, "growth": 1.0})
+    first, second = err.getvalue().splitlines()
+    assert "growing 25%" in first and "best" not in first
+    assert "best 0.75" in second and "growing" not in second

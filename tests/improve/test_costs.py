@@ -136,18 +136,19 @@ def test_stack_components_rows_are_the_components_in_order():
     vmin = jnp.array([[0.5, 0.25], [0.0, 0.0]])
     running = jnp.array([[1.0, 2.0], [10.0, 20.0], [100.0, 200.0], [1000.0, 2000.0]])
     collision = jnp.array([0.0, 3.0])
-    out = np.asarray(stack_components(goal, x_final, vmin, running, 0.1, collision))
+    ref_min = jnp.array([[1.0, 3.0], [0.0, 0.5]])  # mean over the reference points: 2 and 0.25
+    out = np.asarray(stack_components(goal, x_final, vmin, running, 0.1, collision, ref_min, 50))
     expect = {"terminal": [0.0, 25.0], "via_point": [0.75, 0.0], "acceleration": [0.1, 0.2],
               "velocity": [1.0, 2.0], "control": [10.0, 20.0], "collision": [0.0, 3.0],
-              "imitation": [100.0, 200.0]}
+              "imitation": [1000.0 / 50 + 2.0, 2000.0 / 50 + 0.25]}
     assert out.shape == (len(COMPONENTS), 2)
     for i, name in enumerate(COMPONENTS):
         np.testing.assert_allclose(out[i], expect[name], rtol=1e-14, err_msg=name)
     w = CostWeights(terminal=2.0, via_point=3.0, acceleration=5.0, velocity=7.0, control=11.0, collision=13.0,
                     imitation=17.0)
     total = w.vector() @ out
-    hand = [3.0 * 0.75 + 5.0 * 0.1 + 7.0 * 1.0 + 11.0 * 10.0 + 17.0 * 100.0,
-            2.0 * 25.0 + 5.0 * 0.2 + 7.0 * 2.0 + 11.0 * 20.0 + 13.0 * 3.0 + 17.0 * 200.0]
+    hand = [3.0 * 0.75 + 5.0 * 0.1 + 7.0 * 1.0 + 11.0 * 10.0 + 17.0 * 22.0,
+            2.0 * 25.0 + 5.0 * 0.2 + 7.0 * 2.0 + 11.0 * 20.0 + 13.0 * 3.0 + 17.0 * 40.25]
     np.testing.assert_allclose(total, hand, rtol=1e-14)
 
 
@@ -169,9 +170,12 @@ def test_stack_components_agrees_with_reference_costs():
     running = np.array([[np.sum(np.linalg.norm(np.diff(v, axis=0), axis=1))], [np.sum(np.linalg.norm(v, axis=1))],
                         [0.5 * np.sum(v * v)], [np.sum(nearest)]])
     vmin = np.min(np.sum((traj[:, None] - via[None]) ** 2, axis=-1), axis=0)[None]
+    # each reference point's squared distance to the rollout's polyline, densely sampled like the path's
+    dense_traj = (traj[:-1] + u * (traj[1:] - traj[:-1])).reshape(-1, d)
+    ref_min = np.array([[float(np.min(np.sum((dense_traj - r) ** 2, axis=1))) for r in path]])
     coll = collision_component(jnp.array([True]), jnp.array([T]), T, 4.0)
     out = np.asarray(stack_components(jnp.asarray(goal), jnp.asarray(traj[-1:]), jnp.asarray(vmin),
-                                      jnp.asarray(running), dt, coll))[:, 0]
+                                      jnp.asarray(running), dt, coll, jnp.asarray(ref_min), T))[:, 0]
     np.testing.assert_allclose(out[:-1], [ref[c] for c in COMPONENTS[:-1]], rtol=1e-12)
     assert out[-1] == pytest.approx(ref["imitation"], rel=1e-5)  # the dense sampling's error
 

@@ -15,7 +15,7 @@ from improve_support import hand_model, saved_hand_model, small_config
 
 from dspolicy.evaluate.imitation import N_POINTS, arc_length_resample, imitation_error, path_error
 from dspolicy.improve import CostWeights, Rollouts, build_task
-from dspolicy.improve.costs import COMPONENTS, cost_scales
+from dspolicy.improve.costs import COMPONENTS, cost_scales, reference_costs
 from dspolicy.improve.impedance import ImpedanceRollouts, stiffness_policy
 from dspolicy.improve.policy import DSPolicy
 from dspolicy.improve.rollout import REFERENCE_POINTS
@@ -84,10 +84,13 @@ def _segment_sq_dist(x, a, b):
     return min(float(np.sum((x - c) ** 2)) for c in cands)
 
 
-def _oracle_imitation(traj, ref, dt, n_run):
-    """``sum_t dist(x_t, polyline)^2 dt`` over the steps taken, with loops."""
-    return sum(min(_segment_sq_dist(traj[t], ref[j], ref[j + 1]) for j in range(len(ref) - 1))
-               for t in range(n_run)) * dt
+def _oracle_imitation(traj, ref, n_steps, n_run):
+    """``1/T sum_t dist(x_t, polyline)^2`` over the steps taken plus the mean over the polyline's points of
+    their squared distance to the rollout's polyline, with loops."""
+    forward = sum(min(_segment_sq_dist(traj[t], ref[j], ref[j + 1]) for j in range(len(ref) - 1))
+                  for t in range(n_run)) / n_steps
+    backward = np.mean([min(_segment_sq_dist(r, traj[t], traj[t + 1]) for t in range(len(traj) - 1)) for r in ref])
+    return forward + backward
 
 
 @pytest.mark.parametrize("kind", ["kinematic", "impedance"])
@@ -106,7 +109,7 @@ def test_the_imitation_component_is_the_squared_distance_to_the_reference_path(k
     traj = ro.trajectories(X)
     for p in range(3):
         for s in range(2):
-            expect = _oracle_imitation(traj[p, s], ro.reference[s], ro.dt, ro.n_steps)
+            expect = _oracle_imitation(traj[p, s], ro.reference[s], ro.n_steps, ro.n_steps)
             got = res.components_per_start["imitation"][p, s]
             assert got == pytest.approx(2.0 * expect, rel=1e-9), (p, s)
     own = ro.evaluate(pol.theta0).raw_components["imitation"][0]
@@ -139,7 +142,7 @@ def test_without_an_imitation_weight_no_reference_is_built():
 def test_cost_scales_by_name():
     s = dict(zip(COMPONENTS, cost_scales(2.0, 3.0, 5.0, 0.01)))
     assert s == {"terminal": 4.0, "via_point": 4.0, "acceleration": 3.0 * 0.01, "velocity": 2.0,
-                 "control": 45.0, "collision": 4.0, "imitation": 45.0}
+                 "control": 45.0, "collision": 4.0, "imitation": 4.0}
     with pytest.raises(ValueError, match="positive"):
         cost_scales(0.0, 1.0, 1.0, 0.01)
 
@@ -235,3 +238,15 @@ def test_resume_across_a_restart_is_exact(stalling_task, tmp_path):
         assert res[k] == full_res[k], k
     doc = json.loads((tmp_path / "r" / "result.json").read_text())
     assert doc["imitation_error"] is None  # a saved model without its demonstrations
+
+
+def test_a_rollout_that_skips_part_of_the_path_pays_for_it():
+    """Closed form: the reference runs along the x axis from 0 to 1; a rollout that stays on its first half
+    is never off the path (forward term 0), but the points beyond 1/2 are far from it (backward term)."""
+    M = 11
+    ref = np.stack([np.linspace(0.0, 1.0, M), np.zeros(M)], axis=1)
+    traj = np.stack([np.linspace(0.0, 0.5, 21), np.zeros(21)], axis=1)
+    c = reference_costs(traj, np.zeros_like(traj), np.zeros(2), 0.1, reference=ref)
+    assert c["imitation"] == pytest.approx(np.mean(np.maximum(ref[:, 0] - 0.5, 0.0) ** 2), rel=1e-12)
+    whole = np.stack([np.linspace(0.0, 1.0, 21), np.zeros(21)], axis=1)
+    assert reference_costs(whole, np.zeros_like(whole), np.zeros(2), 0.1, reference=ref)["imitation"] < 1e-30

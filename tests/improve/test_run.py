@@ -45,9 +45,9 @@ def record(run):
     seen = []
     evaluate = run.rollouts.evaluate
 
-    def recording(theta):
+    def recording(theta, **kw):
         seen.append(np.atleast_2d(np.array(theta, float)))
-        return evaluate(theta)
+        return evaluate(theta, **kw)
 
     run.rollouts.evaluate = recording
     return seen
@@ -64,8 +64,8 @@ def inf_while_no_history(run):
     """Make every cost of the first update (samples and mean) +inf."""
     evaluate = run.rollouts.evaluate
 
-    def patched(theta):
-        res = evaluate(theta)
+    def patched(theta, **kw):
+        res = evaluate(theta, **kw)
         if not run.history:
             res.total = np.full_like(res.total, np.inf)
         return res
@@ -112,8 +112,8 @@ def test_history_rows(small_task):
     results = []
     evaluate = run.rollouts.evaluate
 
-    def keep(theta):
-        results.append(evaluate(theta))
+    def keep(theta, **kw):
+        results.append(evaluate(theta, **kw))
         return results[-1]
 
     run.rollouts.evaluate = keep
