@@ -220,6 +220,16 @@ def collision_penalty_default(starts, goal):
 
 # --- JAX pieces used by the rollout scan ------------------------------------------
 
+def segment_sq_dist(p, a, ab, xp=jnp):
+    """``|p - (a + t ab)|^2`` with ``t`` the projection of ``p`` clipped to [0, 1]: the squared distance of
+    points to segments ``a -> a + ab``, broadcast over (..., d) -> (...); a zero ``ab`` is the point ``a``."""
+    ap = p - a
+    L2 = xp.sum(ab * ab, axis=-1)
+    t = xp.clip(xp.sum(ap * ab, axis=-1) / xp.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    diff = ap - t[..., None] * ab
+    return xp.sum(diff * diff, axis=-1)
+
+
 def path_sq_dist(x, ref, xp=jnp):
     """The squared distance of each point to a polyline: x (N, d), ref (N, M, d) -> (N,); zeros if ``M < 2``.
 
@@ -229,12 +239,7 @@ def path_sq_dist(x, ref, xp=jnp):
     """
     if ref.shape[1] < 2:
         return xp.zeros(x.shape[0])
-    a, ab = ref[:, :-1], ref[:, 1:] - ref[:, :-1]  # (N, M-1, d)
-    ax = x[:, None, :] - a
-    L2 = xp.sum(ab * ab, axis=-1)
-    t = xp.clip(xp.sum(ax * ab, axis=-1) / xp.where(L2 > 0, L2, 1.0), 0.0, 1.0)
-    diff = ax - t[..., None] * ab
-    return xp.min(xp.sum(diff * diff, axis=-1), axis=1)
+    return xp.min(segment_sq_dist(x[:, None, :], ref[:, :-1], ref[:, 1:] - ref[:, :-1], xp), axis=1)
 
 
 def ref_sq_dists(a, b, ref, xp=jnp):
@@ -245,12 +250,7 @@ def ref_sq_dists(a, b, ref, xp=jnp):
     polyline, and the imitated DS's own rollout, whose resampled path the
     reference is, pays nothing.  ``xp`` is numpy or jax.numpy.
     """
-    ab = (b - a)[:, None, :]
-    ar = ref - a[:, None, :]
-    L2 = xp.sum(ab * ab, axis=-1)
-    t = xp.clip(xp.sum(ar * ab, axis=-1) / xp.where(L2 > 0, L2, 1.0), 0.0, 1.0)
-    diff = ar - t[..., None] * ab
-    return xp.sum(diff * diff, axis=-1)
+    return segment_sq_dist(ref, a[:, None, :], (b - a)[:, None, :], xp)
 
 
 def imitation_component(forward, ref_min, n_steps):
