@@ -27,6 +27,7 @@ input should be a valid integer, got 10.7``.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import numbers
@@ -407,6 +408,19 @@ def _location(loc):
     return out
 
 
+def _did_you_mean(loc):
+    """``"; did you mean 'via_points'?"`` for an unknown key close to a field of its own table, else ``""``."""
+    cls = TaskConfig
+    for part in loc[:-1]:  # the table that holds the key: sections and sub-tables only
+        field = cls.model_fields.get(part) if isinstance(part, str) else None
+        sub = getattr(field, "annotation", None) if field is not None else None
+        if not (isinstance(sub, type) and issubclass(sub, _Strict)):
+            return ""
+        cls = sub
+    close = difflib.get_close_matches(str(loc[-1]), list(cls.model_fields), n=1, cutoff=0.75) if loc else []
+    return f"; did you mean '{close[0]}'?" if close else ""
+
+
 def _first_error(exc):
     """One line for the first error of a pydantic ``ValidationError``: ``field: problem, got value``."""
     errors = exc.errors(include_url=False)
@@ -420,7 +434,7 @@ def _first_error(exc):
             return f"{where}{msg}"
     else:
         if err["type"] == "extra_forbidden":
-            msg = "unknown field"
+            msg = "unknown field" + _did_you_mean(err["loc"])
         elif err["type"] in ("model_type", "dict_type"):
             msg = f"must be a table, got {_show(err.get('input'))}"
         elif err["type"] == "missing":

@@ -143,3 +143,20 @@ def test_fuzz_one_field_at_a_time(mutations, base, monkeypatch, model_path):
         names = _FIELDS[section]
         doc.setdefault(section, {})[names[i % len(names)]] = value
     _check_outcome(doc)
+
+
+@pytest.mark.parametrize("section, key, hint", [
+    ("task", "via_point", "via_points"),   # a field of [cost] too: the hint comes from the key's own table
+    ("cost", "imitaton", "imitation"),
+    ("model", "n_component", "n_components"),
+])
+def test_an_unknown_key_close_to_a_field_of_its_table_gets_a_hint(section, key, hint):
+    doc = {"model": {"source": "lasa:Sine"}, "task": {"starts": "demos"}}
+    doc.setdefault(section, {})[key] = 1
+    with pytest.raises(ConfigError, match=rf"^{section}\.{key}: unknown field; did you mean '{hint}'\?$"):
+        validate_config(doc)
+
+
+def test_an_unknown_key_far_from_every_field_gets_no_hint():
+    with pytest.raises(ConfigError, match=r"^task\.zzz: unknown field$"):
+        validate_config({"model": {"source": "lasa:Sine"}, "task": {"starts": "demos", "zzz": 1}})
