@@ -397,6 +397,8 @@ OUT_OF_RANGE = [("task__n_steps", 0), ("task__dt", -0.01), ("optimizer__popsize"
                 ("model__subsample", 0), ("optimizer__sigma0_stiffness", 0.0)]
 UNKNOWN_KEYS = [("model__sorce", "lasa:Sine"), ("task__via_point", [[1.0, 2.0]]), ("cost__jerk", 1.0),
                 ("optimizer__lr", 0.1), ("limits__cpu", 2), ("task__success__tol", 0.1)]
+#: the hint for a typo: the closest field of the key's own table
+TYPO_HINTS = {"model__sorce": "source", "task__via_point": "via_points"}
 WRONG_TYPES = [("task", "long"), ("cost", [1.0]), ("model", 5), ("task__success", "tight"),
                ("task__via_points", "a"), ("task__starts", 5), ("task__obstacles", {"type": "sphere"}),
                ("optimizer__name", 5), ("task__starts", {"random": 3}), ("model__demos", [0.5])]
@@ -447,7 +449,8 @@ def test_schema_refuses_zero_and_negative_sizes(key, value):
 def test_schema_refuses_unknown_keys(key, value):
     with pytest.raises(ConfigError) as info:
         validate_config(_schema_doc(**{key: value}))
-    assert str(info.value) == f"{_field(key)}: unknown field"
+    hint = f"; did you mean '{TYPO_HINTS[key]}'?" if key in TYPO_HINTS else ""
+    assert str(info.value) == f"{_field(key)}: unknown field{hint}"
 
 
 @pytest.mark.parametrize("key, value", WRONG_TYPES)
