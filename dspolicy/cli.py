@@ -42,8 +42,9 @@ from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
 from .evaluate import lasa_benchmark, reproduction_settings
 from .exceptions import DSPolicyError
 from .improve import ConfigError, ImprovementRun, compare, load_config, parse_entries, preset
+from .improve.checkpoint import read_checkpoint
 from .improve.config import prepare_task
-from .improve.run import RUN_FILES, read_checkpoint
+from .improve.run import RUN_FILES
 from .learn import GMRDS, StableDS, load_model, stability, with_goal
 from .limits import SIM_STEPS, check_limit
 

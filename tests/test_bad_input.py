@@ -54,8 +54,9 @@ from dspolicy._rundir import RunDir, RunDirError
 from dspolicy.data import load_demonstrations
 from dspolicy.exceptions import DataError, DSPolicyError, FileFormatError, ModelFileError
 from dspolicy.improve import ImprovementRun
+from dspolicy.improve.checkpoint import CheckpointError
 from dspolicy.improve.config import build_task, prepare_task
-from dspolicy.improve.run import RUN_FILES, CheckpointError
+from dspolicy.improve.run import RUN_FILES
 from dspolicy.improve.schema import ConfigError, validate_config
 from dspolicy.learn import load_model
 from dspolicy.limits import LimitError

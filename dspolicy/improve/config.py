@@ -38,6 +38,8 @@ A task config (TOML or JSON) has four tables::
     seed = 0
     restarts = 4                # at most this many restarts (doubled popsize) on a stall
     obstacle_growth = 0.1       # obstacles grow to full size over this fraction of the updates
+    result = "best"             # best: the best mean seen (a success first, then the lower
+                                # cost); final: the final mean (the paper's Algorithm 1)
 
     [limits]                    # optional: raise the size limits of dspolicy.limits
     memory_gib = 4

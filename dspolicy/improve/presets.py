@@ -28,7 +28,8 @@ PRESETS = {
         "cost": {"terminal": 1.0, "via_point": 1.0, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6,
                  "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
-                      "seed": 0, "restarts": 0, "obstacle_growth": 0.0},
+                      "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
+                      "result": "final"},
     },
     # Section VI-A: 3-D obstacle avoidance, reach into a bucket
     "bucket": {
@@ -44,7 +45,8 @@ PRESETS = {
         # in metres: with weight 1 a policy that stalls 12 cm short of the goal costs only 0.014
         "cost": {"terminal": 1000.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3, "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.3, "popsize": 10, "updates": 200,
-                      "seed": 0, "restarts": 0, "obstacle_growth": 0.0},
+                      "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
+                      "result": "final"},
     },
 }
 
@@ -65,7 +67,8 @@ PRESETS["stiffness"] = {
     "cost": {"terminal": 1e6, "via_point": 1e6, "acceleration": 1e-3, "velocity": 0.0, "control": 1e-6,
              "stiffness": 2e-4, "normalize": False},
     "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.005, "sigma0_stiffness": 0.5,
-                  "popsize": 10, "updates": 100, "seed": 0, "restarts": 0, "obstacle_growth": 0.0},
+                  "popsize": 10, "updates": 100, "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
+                  "result": "final"},
 }
 
 

@@ -19,9 +19,12 @@ mean's cost improved by less than :data:`STALL_TOL` over the last
 :data:`STALL_UPDATES` updates, or the optimizer's own stop criteria), it
 restarts from the initial policy with twice the population, at most
 ``optimizer.restarts`` times (IPOP, docs/method.md, section 3.9); the
-rollouts of every restart count in the budget.  The result is the final mean
-policy, as in Algorithm 1; after restarts, the best of the restarts' final
-means (a success first, then the lower cost).
+rollouts of every restart count in the budget.  The result
+(``optimizer.result``) is by default the best mean seen at any update (a
+success first, then the lower cost; the rollouts are deterministic, so its
+cost is exact): the last mean can have drifted out of a success that an
+earlier one held.  ``"final"`` is Algorithm 1's final mean; after restarts,
+the best of the restarts' final means.
 
 Every result reports how well the improved policy keeps the skill:
 ``imitation_error``, ``imitation_error_initial`` (of the imitated DS) and
@@ -35,49 +38,31 @@ interruption, kill -9 included), ``result.json``, ``model.json`` (the improved D
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import logging
 import os
 import time
 
 import numpy as np
 
-from .._io import atomic_write, from_json, read_json, to_json, write_json
+from .._io import to_json, write_json
 from .._rundir import RunDir
 from ..evaluate.imitation import imitation_error
-from ..exceptions import DSPolicyError
 from ..limits import GIB
-from ..optim import Optimizer, make_optimizer, state_from_dict, state_to_dict
+from ..optim import make_optimizer, state_to_dict
+from .checkpoint import CHECKPOINT_VERSION, CheckpointError, read_checkpoint, write_history_csv
 from .schema import config_hash
 
-__all__ = ["ImprovementRun", "initial_step_sizes", "read_checkpoint", "imitation_report", "stalled", "growth",
-           "CHECKPOINT_VERSION", "RUN_FILES"]
+__all__ = ["ImprovementRun", "initial_step_sizes", "imitation_report", "stalled", "growth", "RUN_FILES"]
 
 logger = logging.getLogger(__name__)
 
-#: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only);
-#: 3: and the final means of the restarts so far
-CHECKPOINT_VERSION = 3
 #: a run stalls when the mean's cost improved by less than this fraction over the last STALL_UPDATES updates
 STALL_TOL = 1e-3
 STALL_UPDATES = 30
 #: the files an improvement run writes in its folder (dspolicy._rundir.RunDir owns them)
 RUN_FILES = ("config.json", "history.csv", "checkpoint.json", "result.json", "model.json", "costs.png",
              "rollouts.png")
-
-
-class CheckpointError(DSPolicyError):
-    """A checkpoint that cannot be resumed: corrupt, of another version, or of another task."""
-
-
-def _count(doc, name, types=int):
-    """The non-negative number ``doc[name]`` of a checkpoint (KeyError if missing, ValueError if bad)."""
-    v = doc[name]
-    if isinstance(v, bool) or not isinstance(v, types) or not 0 <= v < float("inf"):
-        raise ValueError(f"{name}: expected a non-negative {'integer' if types is int else 'number'}, got {v!r}")
-    return v
 
 
 def policy_hash(policy):
@@ -122,67 +107,6 @@ def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
     stds = np.ones(theta0.size)
     stds[policy.n_motion:] = float(sigma0_stiffness) / sigma_abs
     return sigma_abs, stds
-
-
-def read_checkpoint(path, identity):
-    """Read and check a run's ``checkpoint.json`` against the run's ``identity`` (its config hash).
-
-    Everything but the initial policy, which needs the fitted model, is
-    checked here, so that a resume is refused before the fit: the file,
-    its version, the config hash and every field.
-
-    Returns
-    -------
-    dict
-        ``optimizer`` (an Optimizer), ``history`` (list of rows), ``counts``
-        ``(n_rollouts, n_unstable, seconds)``, ``first_success``,
-        ``snapshots`` (dict or None) and ``policy_hash``.
-
-    Raises
-    ------
-    CheckpointError
-    """
-    try:
-        doc = read_json(path)
-    except OSError as exc:  # a folder, or unreadable
-        raise CheckpointError(f"{path}: cannot read the checkpoint: {exc.strerror or exc}") from None
-    if not isinstance(doc, dict):
-        raise CheckpointError(f"{path}: not a checkpoint (expected a JSON object)")
-    if doc.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {doc.get('version')!r}, this dspolicy reads version "
-                              f"{CHECKPOINT_VERSION}; start a new run with another --out")
-    missing = [k for k in ("config_hash", "policy_hash") if k not in doc]
-    if missing:
-        raise CheckpointError(f"{path}: missing field {missing[0]!r}; the file is damaged")
-    if doc["config_hash"] != identity:
-        raise CheckpointError(f"{path}: made with another task config (hash {str(doc['config_hash'])[:12]}, "
-                              f"this one {identity[:12]}); --resume needs the same config, or use another --out")
-    try:
-        optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))
-        history = from_json(doc["history"])
-        counts = (_count(doc, "n_rollouts"), _count(doc, "n_unstable"), _count(doc, "seconds", (int, float)))
-        first, snapshots = doc["first_success"], doc.get("snapshots")
-        finals = doc["restart_finals"]
-        if not isinstance(finals, list) or not all(isinstance(c, list) for c in finals):
-            raise ValueError(f"restart_finals: expected a list of parameter lists, got {str(finals)[:40]}")
-        restarts = len(finals)
-        if first is not None:
-            _count(doc, "first_success")
-        if snapshots is not None and (not isinstance(snapshots, dict)
-                                      or not all(isinstance(v, list) for v in snapshots.values())):
-            raise ValueError(f"snapshots: expected an object of parameter lists, got {str(snapshots)[:40]}")
-        if not isinstance(history, list) or not all(isinstance(r, dict) and "cost_best" in r for r in history):
-            raise ValueError("history: expected a list of rows with a cost_best")
-    except KeyError as exc:
-        raise CheckpointError(f"{path}: missing field {exc.args[0]!r}; the file is damaged") from None
-    except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"{path}: a field has a bad value ({exc}); the file is damaged") from None
-    current = sum(1 for r in history if r.get("restart", 0) == restarts)  # the updates of this restart
-    if current != optimizer.iterations:
-        raise CheckpointError(f"{path}: history and optimizer state disagree ({current} vs "
-                              f"{optimizer.iterations} updates); the file is damaged")
-    return {"optimizer": optimizer, "history": history, "counts": counts, "first_success": first,
-            "snapshots": snapshots, "policy_hash": doc["policy_hash"], "restart_finals": finals}
 
 
 def imitation_report(task, policy, theta, goal_tol):
@@ -235,6 +159,29 @@ def growth(history, restart, settings):
     return 1.0 if n == 0 else min(1.0, done / n)
 
 
+def better_mean(best, update, row, theta):
+    """The best mean so far (``optimizer.result = "best"``), after the mean ``theta`` of ``update``.
+
+    ``best`` is None or ``{"theta", "success", "cost", "update"}``; ``row`` is
+    the update's history row.  A success beats a failure, then the lower
+    cost wins (a non-finite cost counts as inf); a tie keeps the earlier.
+    """
+    cost = float(row["cost_mean"]) if np.isfinite(row["cost_mean"]) else np.inf
+    if best is not None and (not row["success"], cost) >= (not best["success"], float(best["cost"])):
+        return best
+    return {"theta": np.asarray(theta, float).tolist(), "success": bool(row["success"]), "cost": cost,
+            "update": int(update)}
+
+
+def result_update(theta, best_mean, history, finals):
+    """The update whose mean is ``theta``: the best mean's, or the last update of the restart whose
+    final mean (``finals``, one per restart) it is; 0 for the initial policy (no update ran)."""
+    if best_mean is not None and np.array_equal(theta, best_mean["theta"]):
+        return int(best_mean["update"])
+    ends = {int(row.get("restart", 0)): int(row["update"]) for row in history}  # a restart's last update
+    return next((ends[r] for r, c in enumerate(finals) if r in ends and np.array_equal(theta, c)), 0)
+
+
 class ImprovementRun:
     """A policy-improvement run of a :class:`~dspolicy.improve.config.Task`.
 
@@ -280,6 +227,8 @@ class ImprovementRun:
         self.optimizer = self._new_optimizer(0)
         #: the final means of the restarts before the current one
         self.restart_finals = []
+        #: the best mean so far: {"theta", "success", "cost", "update"} (see _keep_best), or None
+        self.best_mean = None
         #: the result's policy, set by finish() (best_theta)
         self.final_theta = None
         self.via_tol, self.goal_tol = task.tolerances()
@@ -376,22 +325,10 @@ class ImprovementRun:
                "history": to_json(self.history, exact=True),  # inf costs restore as inf
                "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
                "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots,
-               "restart_finals": [c.tolist() for c in self.restart_finals]}
+               "restart_finals": [c.tolist() for c in self.restart_finals],
+               "best_mean": to_json(self.best_mean, exact=True)}
         write_json(p["checkpoint.json"], doc, indent=None)
-        self._write_history()
-
-    def _write_history(self):
-        if not self.history:
-            return
-        keys = list(self.history[0])
-        for row in self.history:
-            keys += [k for k in row if k not in keys]
-        buf = io.StringIO(newline="")
-        w = csv.DictWriter(buf, fieldnames=keys)
-        w.writeheader()
-        for row in self.history:
-            w.writerow(row)
-        atomic_write(self._paths()["history.csv"], buf.getvalue())
+        write_history_csv(p["history.csv"], self.history)
 
     def resume(self):
         """Open the run folder and load its checkpoint; returns False if there is none (see :meth:`open`)."""
@@ -417,6 +354,10 @@ class ImprovementRun:
         self.restart_finals = [np.asarray(c, float) for c in ck["restart_finals"]]
         if any(c.shape != self.policy.theta0.shape for c in self.restart_finals):
             raise CheckpointError(f"{path}: a restart's final policy has the wrong size; the file is damaged")
+        self.best_mean = best = ck["best_mean"]
+        if best is not None and len(best["theta"]) != self.policy.theta0.size:
+            raise CheckpointError(f"{path}: best_mean.theta has {len(best['theta'])} parameters, the policy "
+                                  f"{self.policy.theta0.size}; the file is damaged")
         self.optimizer, self.history = optimizer, history
         self.n_rollouts, self.n_unstable, self.seconds = counts
         self.first_success, self.snapshots = first, snapshots
@@ -458,6 +399,7 @@ class ImprovementRun:
             self.n_unstable += mean_res.n_unstable
             row = self._row(update, mean_res, best)
             row["restart"], row["popsize"], row["growth"] = self.restarts, int(self.optimizer.popsize), g
+            self.best_mean = better_mean(self.best_mean, update, row, self.optimizer.mean)
             if update == max(1, updates // 2):
                 self.snapshots[str(update)] = self.optimizer.mean.tolist()
             if row["success"] and self.first_success is None:
@@ -491,7 +433,10 @@ class ImprovementRun:
         self._checkpoint()
 
     def best_theta(self):
-        """The result's policy: the final mean, or after restarts the best of the restarts' final means."""
+        """The result's policy (``optimizer.result``): the best mean seen, or (``"final"``) the final
+        mean, after restarts the best of the restarts' final means."""
+        if self.settings.get("result", "final") == "best" and self.best_mean is not None:
+            return np.asarray(self.best_mean["theta"], float)
         thetas = [*self.restart_finals, np.asarray(self.optimizer.mean, float)]
         if len(thetas) == 1:
             return thetas[0]
@@ -520,6 +465,9 @@ class ImprovementRun:
             "seed": self.settings["seed"],
             "tolerances": {"via_point": self.via_tol, "goal": self.goal_tol},
             "restarts": self.restarts,
+            "result": self.settings.get("result", "final"),
+            "result_update": result_update(mean, self.best_mean, self.history,
+                                           [*self.restart_finals, self.optimizer.mean]),
             "n_steps": int(self.rollouts.n_steps),
             "reference": self.task.reference,
             **imitation_report(self.task, self.policy, mean, self.goal_tol),
@@ -550,5 +498,6 @@ class ImprovementRun:
     def snapshot_list(self):
         """``[(label, theta), ...]`` at the start, middle and end of learning."""
         out = [(f"update {k}", np.asarray(v)) for k, v in sorted(self.snapshots.items(), key=lambda kv: int(kv[0]))]
-        out.append((f"update {len(self.history)} (final)", self._result_theta()))
-        return out
+        done = self.final_theta is not None  # else the current mean
+        k, how = (self.result["result_update"], self.result["result"]) if done else (len(self.history), "final")
+        return [*out, (f"update {k} ({how})", self._result_theta())]

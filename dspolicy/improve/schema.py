@@ -375,6 +375,9 @@ class OptimizerSection(_Strict):
     #: the obstacles grow from the initial path's depth in them to full size over this fraction of the updates
     #: of each restart (0: full size from the start, the paper's method)
     obstacle_growth: Annotated[float, Field(ge=0.0, le=1.0)] = 0.1
+    #: the result's policy: the best mean seen (a success first, then the lower cost), or the final mean
+    #: (Algorithm 1; after restarts the best of the restarts' final means)
+    result: Literal["best", "final"] = "best"
 
 
 class LimitsSection(_Strict):

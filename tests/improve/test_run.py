@@ -18,8 +18,8 @@ import pytest
 from improve_support import hand_model, oracle_stable, preset_task, small_config
 
 from dspolicy.improve import ImprovementRun, build_task, initial_step_sizes, stiffness_policy
+from dspolicy.improve.checkpoint import CHECKPOINT_VERSION
 from dspolicy.improve.policy import DSPolicy
-from dspolicy.improve.run import CHECKPOINT_VERSION
 from dspolicy.learn.modelio import load_model
 
 
@@ -189,7 +189,7 @@ def test_files_of_a_run(small_task, tmp_path):
     assert config["optimizer"] == {**small_task.optimizer_settings(), "updates": 4}
     assert config["task"]["n_steps"] == 80
     model = load_model(out / "model.json")
-    np.testing.assert_array_equal(model.A_, run.policy.to_A(run.optimizer.mean)[0])
+    np.testing.assert_array_equal(model.A_, run.policy.to_A(run.final_theta)[0])
     assert oracle_stable(model.A_[None], model.eps_)[0]
     np.testing.assert_allclose(model.b_, -model.A_ @ model.attractor_, atol=1e-12)
     with open(out / "history.csv", newline="") as fh:
@@ -197,11 +197,11 @@ def test_files_of_a_run(small_task, tmp_path):
     assert [float(r["cost_mean"]) for r in rows] == [r["cost_mean"] for r in run.history]
     ckpt = json.loads((out / "checkpoint.json").read_text())
     assert ckpt["version"] == CHECKPOINT_VERSION and ckpt["n_rollouts"] == 24
-    # snapshots: the start and half way, then the final mean
+    # snapshots: the start and half way, then the result (the best mean, optimizer.result's default)
     labels = [label for label, _ in run.snapshot_list()]
-    assert labels == ["update 0", "update 2", "update 4 (final)"]
+    assert labels == ["update 0", "update 2", f"update {result['result_update']} (best)"]
     np.testing.assert_array_equal(run.snapshot_list()[0][1], run.policy.theta0)
-    np.testing.assert_array_equal(run.snapshot_list()[-1][1], run.optimizer.mean)
+    np.testing.assert_array_equal(run.snapshot_list()[-1][1], run.final_theta)
     np.testing.assert_array_equal(run.mean_model().A_, model.A_)
 
 

@@ -1,0 +1,148 @@
+"""The checkpoint of an improvement run: its format, its reader and the history table.
+
+``checkpoint.json`` is one JSON object, written atomically after every update
+(docs/method.md, section 3.8):
+
+=====================  ========================================================
+``version``            :data:`CHECKPOINT_VERSION`
+``config_hash``        the run's identity (the resolved config's hash)
+``policy_hash``        the initial policy (the fitted model's hash)
+``settings``           the resolved ``[optimizer]`` table
+``optimizer_state``    the optimizer's dynamic state (:mod:`dspolicy.optim.state`)
+``history``            the rows of ``history.csv`` (lossless: inf stays inf)
+``n_rollouts``,        counts, the first success's rollouts, the run's time,
+``n_unstable``,        and the means kept for the figures
+``first_success``,
+``seconds``,
+``snapshots``
+``restart_finals``     the final means of the restarts so far
+``best_mean``          the best mean so far, ``{theta, success, cost, update}``,
+                       or null
+=====================  ========================================================
+
+:func:`read_checkpoint` checks everything that does not need the fitted
+model, so that a resume is refused before the fit, with the file and the
+field named.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+
+from .._io import atomic_write, from_json, read_json
+from ..exceptions import DSPolicyError
+from ..optim import Optimizer, state_from_dict
+
+__all__ = ["CHECKPOINT_VERSION", "CheckpointError", "read_checkpoint", "write_history_csv"]
+
+#: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only);
+#: 3: and the final means of the restarts so far; 4: and the best mean so far
+CHECKPOINT_VERSION = 4
+class CheckpointError(DSPolicyError):
+    """A checkpoint that cannot be resumed: corrupt, of another version, or of another task."""
+
+
+def _count(doc, name, types=int):
+    """The non-negative number ``doc[name]`` of a checkpoint (KeyError if missing, ValueError if bad)."""
+    v = doc[name]
+    if isinstance(v, bool) or not isinstance(v, types) or not 0 <= v < float("inf"):
+        raise ValueError(f"{name}: expected a non-negative {'integer' if types is int else 'number'}, got {v!r}")
+    return v
+
+
+def read_checkpoint(path, identity):
+    """Read and check a run's ``checkpoint.json`` against the run's ``identity`` (its config hash).
+
+    Everything but the initial policy, which needs the fitted model, is
+    checked here, so that a resume is refused before the fit: the file,
+    its version, the config hash and every field.
+
+    Returns
+    -------
+    dict
+        ``optimizer`` (an Optimizer), ``history`` (list of rows), ``counts``
+        ``(n_rollouts, n_unstable, seconds)``, ``first_success``,
+        ``snapshots`` (dict or None) and ``policy_hash``.
+
+    Raises
+    ------
+    CheckpointError
+    """
+    try:
+        doc = read_json(path)
+    except OSError as exc:  # a folder, or unreadable
+        raise CheckpointError(f"{path}: cannot read the checkpoint: {exc.strerror or exc}") from None
+    if not isinstance(doc, dict):
+        raise CheckpointError(f"{path}: not a checkpoint (expected a JSON object)")
+    if doc.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {doc.get('version')!r}, this dspolicy reads version "
+                              f"{CHECKPOINT_VERSION}; start a new run with another --out")
+    missing = [k for k in ("config_hash", "policy_hash") if k not in doc]
+    if missing:
+        raise CheckpointError(f"{path}: missing field {missing[0]!r}; the file is damaged")
+    if doc["config_hash"] != identity:
+        raise CheckpointError(f"{path}: made with another task config (hash {str(doc['config_hash'])[:12]}, "
+                              f"this one {identity[:12]}); --resume needs the same config, or use another --out")
+    try:
+        optimizer = Optimizer.from_state(state_from_dict(doc["optimizer_state"]))
+        history = from_json(doc["history"])
+        counts = (_count(doc, "n_rollouts"), _count(doc, "n_unstable"), _count(doc, "seconds", (int, float)))
+        first, snapshots = doc["first_success"], doc.get("snapshots")
+        finals = doc["restart_finals"]
+        if not isinstance(finals, list) or not all(isinstance(c, list) for c in finals):
+            raise ValueError(f"restart_finals: expected a list of parameter lists, got {str(finals)[:40]}")
+        restarts = len(finals)
+        best = from_json(doc["best_mean"])
+        if best is not None:
+            _check_best_mean(best)
+        if first is not None:
+            _count(doc, "first_success")
+        if snapshots is not None and (not isinstance(snapshots, dict)
+                                      or not all(isinstance(v, list) for v in snapshots.values())):
+            raise ValueError(f"snapshots: expected an object of parameter lists, got {str(snapshots)[:40]}")
+        if not isinstance(history, list) or not all(isinstance(r, dict) and "cost_best" in r for r in history):
+            raise ValueError("history: expected a list of rows with a cost_best")
+    except KeyError as exc:
+        raise CheckpointError(f"{path}: missing field {exc.args[0]!r}; the file is damaged") from None
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: a field has a bad value ({exc}); the file is damaged") from None
+    current = sum(1 for r in history if r.get("restart", 0) == restarts)  # the updates of this restart
+    if current != optimizer.iterations:
+        raise CheckpointError(f"{path}: history and optimizer state disagree ({current} vs "
+                              f"{optimizer.iterations} updates); the file is damaged")
+    return {"optimizer": optimizer, "history": history, "counts": counts, "first_success": first,
+            "snapshots": snapshots, "policy_hash": doc["policy_hash"], "restart_finals": finals,
+            "best_mean": best}
+
+
+def _check_best_mean(best):
+    """Raise ValueError unless ``best`` is a checkpoint's ``best_mean`` object."""
+    if not isinstance(best, dict) or set(best) != {"theta", "success", "cost", "update"}:
+        raise ValueError(f"best_mean: expected an object with theta, success, cost and update, got "
+                         f"{str(best)[:40]}")
+    theta = best["theta"]
+    if not isinstance(theta, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                              for v in theta):
+        raise ValueError("best_mean.theta: expected a list of numbers")
+    if not isinstance(best["success"], bool):
+        raise ValueError(f"best_mean.success: expected true or false, got {best['success']!r}")
+    if isinstance(best["cost"], bool) or not isinstance(best["cost"], (int, float)):
+        raise ValueError(f"best_mean.cost: expected a number, got {best['cost']!r}")
+    if isinstance(best["update"], bool) or not isinstance(best["update"], int) or best["update"] < 1:
+        raise ValueError(f"best_mean.update: expected an update number >= 1, got {best['update']!r}")
+
+
+def write_history_csv(path, history):
+    """Write ``history`` (rows of dicts; a key first seen in a later row becomes a later column) to ``path``."""
+    if not history:
+        return
+    keys = list(history[0])
+    for row in history:
+        keys += [k for k in row if k not in keys]
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    for row in history:
+        w.writerow(row)
+    atomic_write(path, buf.getvalue())
