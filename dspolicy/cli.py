@@ -398,8 +398,9 @@ def cmd_improve(args):
             from .plotting import run_figures
 
             run_figures(out, run, run.snapshot_list())
-    print(f"{'success' if result['success'] else 'no success'}: final cost {result['final_cost']:.4g}, "
-          f"goal error {result['goal_error']:.3g}, collisions {result['collisions']}")
+    print(f"{'success' if result['success'] else 'no success'}: the {result['result']} mean (update "
+          f"{result['result_update']}), cost {result['final_cost']:.4g}")
+    print(f"  goal error {result['goal_error']:.3g}, collisions {result['collisions']}")
     if result["via_point_errors"]:
         print(f"  via-point errors {[round(e, 4) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g})")
     print(f"  {result['rollouts']} rollouts ({result['restarts']} restarts), {result['seconds']:.1f} s, unstable "

@@ -223,7 +223,9 @@ def _n_components(value):
         return value
     if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= MAX_INT:
         return value
-    raise ValueError(f"must be a positive integer (at most {MAX_INT}) or 'bic', got {_show(value)}")
+    too_large = isinstance(value, int) and not isinstance(value, bool) and value > MAX_INT
+    raise ValueError(f"must be a positive integer{' (at most 2**63 - 1)' if too_large else ''} or 'bic', "
+                     f"got {_show(value)}")
 
 
 def _demos(value):

@@ -23,10 +23,13 @@ import os
 import matplotlib.patches as mpatches
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from ..improve.costs import COMPONENTS
-from .ds import plot_streamlines, plot_trajectories_3d, save_png
+from .ds import plot_demonstrations, plot_streamlines, plot_trajectories_3d, save_png
 
+#: the demonstrations on the rollout figures: thin red lines under the rollouts
+DEMO_LINES = {"linestyle": "-", "marker": "", "linewidth": 0.8, "alpha": 0.7, "zorder": 2}
 COLORS = {"xnes": "tab:blue", "xnes-paper": "tab:blue", "xnes-chart": "tab:cyan", "cmaes": "tab:red",
           "pibb": "tab:green"}
 
@@ -102,31 +105,51 @@ def _snapshot_axes(fig, n, d):
 
 
 def plot_rollout_snapshots(path, policy, rollouts, snapshots, *, via_points=None, obstacles=(), demos=None):
-    """Rollouts of the mean policy at several updates (the paper's Fig. 5).
+    """Rollouts of the mean policy at several updates (the paper's Fig. 5), with a legend below.
 
-    ``snapshots`` is a list of ``(label, theta)``.
+    ``snapshots`` is a list of ``(label, theta)``; ``demos`` (drawn in red),
+    ``via_points`` (orange) and ``obstacles`` (grey) are drawn on every panel.
     """
     d = policy.d
-    fig = Figure(figsize=(4.2 * len(snapshots), 4.0))
+    # constrained layout clips the titles of 3-D axes: those get fixed margins
+    fig = Figure(figsize=(4.2 * len(snapshots), 4.4), layout="constrained" if d == 2 else None)
+    if d == 3:
+        fig.subplots_adjust(left=0.02, right=0.98, bottom=0.1, top=0.92, wspace=0.1)
     axes = _snapshot_axes(fig, len(snapshots), d)
+    has_via = via_points is not None and len(via_points) > 0
     for ax, (label, theta) in zip(axes, snapshots):
         traj = rollouts.trajectories(np.asarray(theta)[None])[0]  # (S, T+1, d)
         model = policy.with_theta(theta)
         if d == 2:
             plot_streamlines(ax, model, demos=demos, resolution=60, density=1.0)
+            if demos is not None:
+                plot_demonstrations(ax, demos, **DEMO_LINES)
             for t in traj:
                 ax.plot(t[:, 0], t[:, 1], "k-", lw=1.2)
             plot_obstacles(ax, obstacles)
-            if via_points is not None and len(via_points):
+            if has_via:
                 ax.plot(via_points[:, 0], via_points[:, 1], "o", mfc="none", mec="tab:orange", ms=9, mew=2,
-                        label="via-points")
+                        zorder=6, label="via-points")
             ax.set_aspect("equal")
         elif d == 3:
-            plot_trajectories_3d(ax, demos=None, reproductions=traj, attractor=model.attractor_)
+            plot_trajectories_3d(ax, demos=demos, reproductions=traj, attractor=model.attractor_,
+                                 demo_style=DEMO_LINES)
             plot_obstacles(ax, obstacles)
-            if via_points is not None and len(via_points):
-                ax.scatter(*via_points.T, color="tab:orange", s=30)
+            if has_via:
+                ax.scatter(*via_points.T, color="tab:orange", s=30, zorder=6)
+            ax.locator_params(nbins=4)  # 3-D tick labels overlap otherwise
         ax.set_title(label)
+    handles = [Line2D([], [], color="k", lw=1.2, label="rollouts of the mean policy")]
+    if demos is not None:
+        handles.append(Line2D([], [], color="tab:red", lw=DEMO_LINES["linewidth"], label="demonstrations"))
+    if has_via:
+        handles.append(Line2D([], [], ls="none", marker="o", mfc="none", mec="tab:orange", mew=2,
+                              label="via-points"))
+    if len(obstacles):
+        handles.append(mpatches.Patch(color="0.4", alpha=0.35, label="obstacles"))
+    handles.append(Line2D([], [], ls="none", marker="*", color="k", ms=10, label="goal"))
+    fig.legend(handles=handles, loc="outside lower center" if d == 2 else "lower center", ncol=len(handles),
+               fontsize=8, frameon=False)
     save_png(fig, path, 120)
     return path
 
@@ -145,10 +168,10 @@ def plot_speed_profiles(ax, rollouts, theta):
 
 def run_figures(out, run, snapshots):
     """The figures of one run: ``costs.png``, ``rollouts.png`` (and nothing else needs matplotlib)."""
-    fig = Figure(figsize=(12, 3.8))
+    fig = Figure(figsize=(12, 3.8), layout="constrained")
     plot_cost_curves(fig.add_subplot(1, 3, 1), run.history)
     plot_sigma(fig.add_subplot(1, 3, 2), run.history)
-    plot_speed_profiles(fig.add_subplot(1, 3, 3), run.rollouts, run.optimizer.mean)
+    plot_speed_profiles(fig.add_subplot(1, 3, 3), run.rollouts, snapshots[-1][1])  # the result's policy
     save_png(fig, os.path.join(out, "costs.png"), 120)
     plot_rollout_snapshots(os.path.join(out, "rollouts.png"), run.policy, run.rollouts, snapshots,
                            via_points=run.task.via_points, obstacles=run.task.obstacles, demos=run.task.demos)

@@ -54,11 +54,15 @@ def test_improve_writes_a_run_and_resumes_it(capsys, tmp_path, tiny_config):
     assert [int(r["update"]) for r in history] == [1, 2, 3]
     assert [int(r["rollouts"]) for r in history] == [POPSIZE, 2 * POPSIZE, 3 * POPSIZE]
     assert (result["updates"], result["rollouts"], result["optimizer"], result["seed"]) == (3, 12, "xnes", 0)
-    assert result["final_cost"] == pytest.approx(float(history[-1]["cost_mean"]), rel=1e-12)
+    assert result["result"] == "best" and 1 <= result["result_update"] <= 3
+    chosen = history[result["result_update"] - 1]
+    assert result["final_cost"] == pytest.approx(float(chosen["cost_mean"]), rel=1e-12)
+    assert result["final_cost"] == pytest.approx(
+        min(float(r["cost_mean"]) for r in history if r["success"] == chosen["success"]), rel=1e-12)
     assert result["final_cost"] == pytest.approx(sum(result["components"].values()), rel=1e-9)
     assert json.loads((out / "config.json").read_text())["optimizer"]["popsize"] == POPSIZE
     assert_stable_model_file(out / "model.json", eps=1e-2)  # improving keeps the DS stable
-    assert f"final cost {result['final_cost']:.4g}" in stdout
+    assert f"the best mean (update {result['result_update']}), cost {result['final_cost']:.4g}" in stdout
     assert stdout.splitlines()[0] == f"improving tiny: xnes (chart exploration), 3 updates x {POPSIZE} rollouts, seed 0"
     # a second run into the same directory needs --resume
     assert_input_error(capsys, ["improve", tiny_config, "--out", out], "--resume")

@@ -160,3 +160,15 @@ def test_an_unknown_key_close_to_a_field_of_its_table_gets_a_hint(section, key, 
 def test_an_unknown_key_far_from_every_field_gets_no_hint():
     with pytest.raises(ConfigError, match=r"^task\.zzz: unknown field$"):
         validate_config({"model": {"source": "lasa:Sine"}, "task": {"starts": "demos", "zzz": 1}})
+
+
+@pytest.mark.parametrize("value, message", [
+    (0, "model.n_components: must be a positive integer or 'bic', got 0"),
+    (-3, "model.n_components: must be a positive integer or 'bic', got -3"),
+    (2**63, f"model.n_components: must be a positive integer (at most 2**63 - 1) or 'bic', got {2**63}"),
+    ("BIC", "model.n_components: must be a positive integer or 'bic', got 'BIC'"),
+])
+def test_n_components_errors_say_what_is_allowed(value, message):
+    with pytest.raises(ConfigError) as info:
+        validate_config({"model": {"source": "lasa:Sine", "n_components": value}})
+    assert str(info.value) == message

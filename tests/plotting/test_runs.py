@@ -197,8 +197,11 @@ def test_rollout_snapshots_2d(tmp_path, captured):
     path = tmp_path / "r.png"
     assert plot_rollout_snapshots(path, FakePolicy(LinearModel(2)), rollouts, snaps, via_points=vias,
                                   obstacles=[Sphere([0.0, 0.0], 0.2)]) == path
-    assert_png_with_content(path, shape=(480, round(2 * 4.2 * 120)))
+    assert_png_with_content(path, shape=(round(4.4 * 120), round(2 * 4.2 * 120)))
     fig = captured["r.png"]
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == ["rollouts of the mean policy", "via-points", "obstacles",
+                                                          "goal"]
     assert [ax.get_title() for ax in fig.axes] == ["update 0", "update 5"]
     for ax, (_, theta) in zip(fig.axes, snaps):
         drawn = [ln.get_xydata() for ln in ax.lines if ln.get_linestyle() == "-"]
@@ -214,7 +217,7 @@ def test_rollout_snapshots_3d(tmp_path, captured):
     snaps = [("start", np.array([1.0, 2.0, 3.0]))]
     plot_rollout_snapshots(tmp_path / "r3.png", FakePolicy(LinearModel(3)), rollouts, snaps,
                            via_points=np.array([[0.1, 0.2, 0.3]]))
-    assert_png_with_content(tmp_path / "r3.png", shape=(480, round(4.2 * 120)))
+    assert_png_with_content(tmp_path / "r3.png", shape=(round(4.4 * 120), round(4.2 * 120)))
     (ax,) = captured["r3.png"].axes
     assert ax.name == "3d" and ax.get_title() == "start"
     drawn = [np.array(ln.get_data_3d()).T for ln in ax.lines if ln.get_label() in ("reproductions", "_nolegend_")]
@@ -267,3 +270,20 @@ def test_compare_draws_median_and_interquartile_band(tmp_path, captured):
     q = np.nanpercentile([[4.0, 2.0, 1.0], [8.0, 1.0, 0.5], [6.0, 3.0, np.nan]], [25, 75], axis=0)
     np.testing.assert_allclose([ys.min(), ys.max()], [q[0].min(), q[1].max()])
     assert ax.get_yscale() == "log" and ax.get_xlabel() == "rollouts"
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_rollout_snapshots_draw_the_demonstrations(tmp_path, captured, d):
+    rollouts = FakeRollouts(d=d)
+    demos = [np.linspace(np.full(d, 1.0), np.zeros(d), 30), np.linspace(np.full(d, -1.0), np.zeros(d), 20)]
+    plot_rollout_snapshots(tmp_path / "r.png", FakePolicy(LinearModel(d)), rollouts,
+                           [("start", np.arange(1.0, d + 1.0))], demos=demos)
+    fig = captured["r.png"]
+    (ax,) = fig.axes
+    lines = [ln for ln in ax.lines if ln.get_color() == "tab:red" and ln.get_linestyle() == "-"]
+    data = [np.array(ln.get_data_3d()).T if d == 3 else ln.get_xydata() for ln in lines]
+    assert len(data) == 2
+    for got, want in zip(data, demos, strict=True):
+        np.testing.assert_allclose(got, want)
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == ["rollouts of the mean policy", "demonstrations", "goal"]
