@@ -105,16 +105,20 @@ def fit_line(text, width=LINE):
 
 
 def _best(row):
-    """``best COST``, or ``growing`` while the obstacles grow (no sample has seen the task's obstacles yet)."""
-    if row.get("growth", 1.0) < 1.0 and not np.isfinite(row["cost_best"]):
-        return f"growing {row['growth']:.0%}"
-    return f"best {row['cost_best']:.4g}"
+    """``best COST``: the best mean policy's cost so far (``cost_best_mean``, what ``optimizer.result =
+    "best"`` returns; a success beats a lower failing cost), then ``growing NN%`` while the obstacles grow."""
+    text = f"best {row['cost_best_mean']:.4g}"
+    if row.get("growth", 1.0) < 1.0:
+        text += f" growing {row['growth']:.0%}"
+    return text
 
 
 class Progress:
     """A one-line live progress bar on stderr, at most 79 columns (plain lines when not a terminal).
 
-    ``[########........] 12/200 cost 3.21 best 2.9 sigma 0.08 unstable 0 4s``
+    ``[########........] 12/200 cost 3.21 best 2.9 sigma 0.08 unstable 0 4s``: the mean policy's cost,
+    the best mean's so far (the result's), the step size, the unstable samples, ``ok`` when the mean
+    succeeds, and the time.
     """
 
     def __init__(self, total, label=""):

@@ -385,11 +385,13 @@ def cmd_improve(args):
     rd = RunDir(out, "improve", RUN_FILES, inputs=_task_inputs(task, args))
     rd.check(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json")
     checkpoint = os.path.join(out, "checkpoint.json")
+    updates = None  # a resume without --updates keeps the run's own budget, not the config's
     if args.resume and os.path.exists(checkpoint):
-        read_checkpoint(checkpoint, task.config_hash)  # before the fit; the policy is checked after it
+        ck = read_checkpoint(checkpoint, task.config_hash)  # before the fit; the policy is checked after it
+        updates = ck["updates"] if args.updates is None else None
     with rd.open(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json"):
         task.fit(logger.info)
-        run = ImprovementRun(task, rd).open(resume=args.resume)
+        run = ImprovementRun(task, rd, updates=updates).open(resume=args.resume)
         s = run.settings
         print(f"improving {name}: {s['name']} ({s['exploration']} exploration), {s['updates']} updates x "
               f"{s['popsize']} rollouts, seed {s['seed']}")

@@ -63,7 +63,8 @@ def read_checkpoint(path, identity):
     dict
         ``optimizer`` (an Optimizer), ``history`` (list of rows), ``counts``
         ``(n_rollouts, n_unstable, seconds)``, ``first_success``,
-        ``snapshots`` (dict or None) and ``policy_hash``.
+        ``snapshots`` (dict or None), ``policy_hash``, ``restart_finals``,
+        ``best_mean`` and ``updates`` (the run's ``optimizer.updates``).
 
     Raises
     ------
@@ -111,7 +112,11 @@ def read_checkpoint(path, identity):
     if current != optimizer.iterations:
         raise CheckpointError(f"{path}: history and optimizer state disagree ({current} vs "
                               f"{optimizer.iterations} updates); the file is damaged")
-    return {"optimizer": optimizer, "history": history, "counts": counts, "first_success": first,
+    updates = doc["settings"].get("updates") if isinstance(doc.get("settings"), dict) else None
+    if isinstance(updates, bool) or not isinstance(updates, int) or updates < 1:
+        raise CheckpointError(f"{path}: settings.updates: expected a positive integer, got {updates!r}; the file "
+                              f"is damaged")
+    return {"optimizer": optimizer, "history": history, "counts": counts, "first_success": first, "updates": updates,
             "snapshots": snapshots, "policy_hash": doc["policy_hash"], "restart_finals": finals,
             "best_mean": best}
 

@@ -400,6 +400,7 @@ class ImprovementRun:
             row = self._row(update, mean_res, best)
             row["restart"], row["popsize"], row["growth"] = self.restarts, int(self.optimizer.popsize), g
             self.best_mean = better_mean(self.best_mean, update, row, self.optimizer.mean)
+            row["cost_best_mean"] = float(self.best_mean["cost"])
             if update == max(1, updates // 2):
                 self.snapshots[str(update)] = self.optimizer.mean.tolist()
             if row["success"] and self.first_success is None:
@@ -496,8 +497,12 @@ class ImprovementRun:
         return self.policy.with_theta(self._result_theta())
 
     def snapshot_list(self):
-        """``[(label, theta), ...]`` at the start, middle and end of learning."""
-        out = [(f"update {k}", np.asarray(v)) for k, v in sorted(self.snapshots.items(), key=lambda kv: int(kv[0]))]
-        done = self.final_theta is not None  # else the current mean
-        k, how = (self.result["result_update"], self.result["result"]) if done else (len(self.history), "final")
-        return [*out, (f"update {k} ({how})", self._result_theta())]
+        """``[(label, theta), ...]`` in update order: the start, the middle, the result and, when the
+        result is an earlier mean, the final one (``"update 9 (best)"``, ``"update 20 (final)"``)."""
+        snaps = {int(k): (f"update {k}", np.asarray(v)) for k, v in self.snapshots.items()}
+        n = len(self.history)
+        if self.final_theta is not None and self.result["result_update"] != n:
+            k = self.result["result_update"]
+            snaps[k] = (f"update {k} ({self.result['result']})", self.final_theta)
+        snaps[n] = (f"update {n} (final)", np.asarray(self.optimizer.mean, float))
+        return [snaps[k] for k in sorted(snaps)]

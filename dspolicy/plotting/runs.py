@@ -28,6 +28,8 @@ from matplotlib.lines import Line2D
 from ..improve.costs import COMPONENTS
 from .ds import plot_demonstrations, plot_streamlines, plot_trajectories_3d, save_png
 
+#: decades of the cost axis below the largest total (plot_cost_curves)
+COST_DECADES = 8
 #: the demonstrations on the rollout figures: thin red lines under the rollouts
 DEMO_LINES = {"linestyle": "-", "marker": "", "linewidth": 0.8, "alpha": 0.7, "zorder": 2}
 COLORS = {"xnes": "tab:blue", "xnes-paper": "tab:blue", "xnes-chart": "tab:cyan", "cmaes": "tab:red",
@@ -35,14 +37,22 @@ COLORS = {"xnes": "tab:blue", "xnes-paper": "tab:blue", "xnes-chart": "tab:cyan"
 
 
 def plot_cost_curves(ax, history, components=None):
-    """Mean-policy cost and its non-zero components (log scale) over updates."""
+    """Mean-policy cost and its non-zero components (log scale) over updates.
+
+    The axis shows at most :data:`COST_DECADES` decades below the largest finite total, so that a
+    component that falls to round-off (a terminal error of 1e-40) does not squash the others.
+    """
     x = [r["update"] for r in history]
-    ax.semilogy(x, [max(r["cost_mean"], 1e-300) for r in history], "k-", lw=2, label="total")
+    total = np.array([r["cost_mean"] for r in history], float)
+    ax.semilogy(x, np.maximum(total, 1e-300), "k-", lw=2, label="total", zorder=3)
     names = components or [c for c in COMPONENTS if c in history[0]]
     for c in names:
         y = np.array([r[c] for r in history], float)
         if np.any(y > 0):
             ax.semilogy(x, np.where(y > 0, y, np.nan), lw=1.2, label=c)
+    finite = total[np.isfinite(total) & (total > 0)]
+    if finite.size:
+        ax.set_ylim(bottom=max(ax.get_ylim()[0], float(finite.max()) * 10.0 ** -COST_DECADES))
     ax.set_xlabel("update")
     ax.set_ylabel("cost of the mean policy")
     ax.legend(fontsize=7)
@@ -114,7 +124,7 @@ def plot_rollout_snapshots(path, policy, rollouts, snapshots, *, via_points=None
     # constrained layout clips the titles of 3-D axes: those get fixed margins
     fig = Figure(figsize=(4.2 * len(snapshots), 4.4), layout="constrained" if d == 2 else None)
     if d == 3:
-        fig.subplots_adjust(left=0.02, right=0.98, bottom=0.1, top=0.92, wspace=0.1)
+        fig.subplots_adjust(left=0.02, right=0.95, bottom=0.1, top=0.92, wspace=0.15)
     axes = _snapshot_axes(fig, len(snapshots), d)
     has_via = via_points is not None and len(via_points) > 0
     for ax, (label, theta) in zip(axes, snapshots):
@@ -161,7 +171,7 @@ def plot_speed_profiles(ax, rollouts, theta):
     for x in traj:
         ax.plot(t, np.linalg.norm(np.diff(x, axis=0), axis=1) / rollouts.dt, lw=1)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("speed")
+    ax.set_ylabel("speed (data units / s)")
     ax.grid(True, alpha=0.3)
     return ax
 
@@ -171,7 +181,9 @@ def run_figures(out, run, snapshots):
     fig = Figure(figsize=(12, 3.8), layout="constrained")
     plot_cost_curves(fig.add_subplot(1, 3, 1), run.history)
     plot_sigma(fig.add_subplot(1, 3, 2), run.history)
-    plot_speed_profiles(fig.add_subplot(1, 3, 3), run.rollouts, snapshots[-1][1])  # the result's policy
+    result = next((theta for label, theta in snapshots if label.endswith("(best)")), snapshots[-1][1])
+    plot_speed_profiles(fig.add_subplot(1, 3, 3), run.rollouts, result).set_title("the result's rollouts",
+                                                                                   fontsize=9)
     save_png(fig, os.path.join(out, "costs.png"), 120)
     plot_rollout_snapshots(os.path.join(out, "rollouts.png"), run.policy, run.rollouts, snapshots,
                            via_points=run.task.via_points, obstacles=run.task.obstacles, demos=run.task.demos)

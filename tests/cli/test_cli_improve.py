@@ -80,6 +80,11 @@ def test_improve_writes_a_run_and_resumes_it(capsys, tmp_path, tiny_config):
     drop = ("seconds",)
     assert [{k: v for k, v in r.items() if k not in drop} for r in read_history(out / "history.csv")] == \
         [{k: v for k, v in r.items() if k not in drop} for r in read_history(tmp_path / "clean" / "history.csv")]
+    # a resume without --updates keeps the run's own budget (5), not the config's (3), and runs nothing more
+    code, stdout, stderr = run_cli(capsys, "-q", "improve", tiny_config, "--out", out, "--resume", "--no-figures")
+    assert code == 0, stderr
+    assert stdout.splitlines()[0].endswith(f"5 updates x {POPSIZE} rollouts, seed 0")
+    assert json.loads((out / "result.json").read_text())["updates"] == 5 and len(read_history(out / "history.csv")) == 5
 
 
 def test_improve_bad_input_exits_2_with_one_line(capsys, tmp_path):

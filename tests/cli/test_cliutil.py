@@ -61,8 +61,8 @@ def test_progress_lines_fit_80_columns(monkeypatch):
     err = io.StringIO()
     monkeypatch.setattr("sys.stderr", err)
     p = Progress(100000, label="xnes-paper seed 19 ")
-    row = {"cost_mean": -1.234567e+300, "cost_best": 9.87654e-300, "sigma": 1.2345e-12, "unstable": 123456,
-           "success": 1}
+    row = {"cost_mean": -1.234567e+300, "cost_best": 9.87654e-300, "cost_best_mean": 9.87654e-300,
+           "sigma": 1.2345e-12, "unstable": 123456, "success": 1, "growth": 0.5}
     for update in (1, 10000, 100000):
         p(update, 100000, row)
     lines = err.getvalue().splitlines()
@@ -71,13 +71,13 @@ def test_progress_lines_fit_80_columns(monkeypatch):
     assert fit_line("x" * 100).endswith("...") and len(fit_line("x" * 100)) == 79
 
 
-def test_progress_says_growing_while_no_sample_saw_the_full_obstacles(monkeypatch):
+def test_progress_shows_the_best_mean_and_the_growth(monkeypatch):
     err = io.StringIO()
     monkeypatch.setattr("sys.stderr", err)
     p = Progress(10)
-    base = {"cost_mean": 1.5, "sigma": 0.1, "unstable": 0}
-    p(1, 1, {**base, "cost_best": float("inf"), "growth": 0.25})
-    p(1, 1, {**base, "cost_best": 0.75, "growth": 1.0})
+    base = {"cost_mean": 1.5, "sigma": 0.1, "unstable": 0, "cost_best": float("inf")}
+    p(1, 1, {**base, "cost_best_mean": 2.5, "growth": 0.25})
+    p(1, 1, {**base, "cost_best_mean": 0.75, "growth": 1.0})
     first, second = err.getvalue().splitlines()
-    assert "growing 25%" in first and "best" not in first
-    assert "best 0.75" in second and "growing" not in second
+    assert "cost 1.5 best 2.5 growing 25% sigma" in first
+    assert "cost 1.5 best 0.75 sigma" in second and "growing" not in second

@@ -61,8 +61,13 @@ def test_best_is_the_best_mean_of_the_run(model_path):
     assert run.result["final_cost"] == pytest.approx(float(res.total[i]), rel=1e-12)
     # the task is one where the choice matters: the last mean is worse than the best one
     assert i != len(means) - 1 and float(res.total[-1]) > float(res.total[i])
-    labels = [label for label, _ in run.snapshot_list()]
-    assert labels[-1] == f"update {i + 1} (best)"
+    snaps = run.snapshot_list()  # in update order, the result and the final mean both shown
+    labels = [label for label, _ in snaps]
+    numbers = [int(label.split()[1]) for label in labels]
+    assert numbers == sorted(numbers) and labels[-1] == f"update {len(means)} (final)"
+    (chosen,) = [theta for label, theta in snaps if label == f"update {i + 1} (best)"]
+    np.testing.assert_array_equal(chosen, means[i])
+    np.testing.assert_array_equal(snaps[-1][1], means[-1])
 
 
 def test_final_is_the_last_mean(model_path):

@@ -197,11 +197,14 @@ def test_files_of_a_run(small_task, tmp_path):
     assert [float(r["cost_mean"]) for r in rows] == [r["cost_mean"] for r in run.history]
     ckpt = json.loads((out / "checkpoint.json").read_text())
     assert ckpt["version"] == CHECKPOINT_VERSION and ckpt["n_rollouts"] == 24
-    # snapshots: the start and half way, then the result (the best mean, optimizer.result's default)
+    # snapshots: the start, half way, the result (the best mean, optimizer.result's default) if it is not the
+    # final mean, and the final mean
     labels = [label for label, _ in run.snapshot_list()]
-    assert labels == ["update 0", "update 2", f"update {result['result_update']} (best)"]
+    k = result["result_update"]
+    expect = {0: "update 0", 2: "update 2", k: f"update {k} (best)", 4: "update 4 (final)"}
+    assert labels == [expect[u] for u in sorted(expect)]
     np.testing.assert_array_equal(run.snapshot_list()[0][1], run.policy.theta0)
-    np.testing.assert_array_equal(run.snapshot_list()[-1][1], run.final_theta)
+    np.testing.assert_array_equal(run.snapshot_list()[-1][1], run.optimizer.mean)
     np.testing.assert_array_equal(run.mean_model().A_, model.A_)
 
 

@@ -114,6 +114,15 @@ def test_cost_curves_show_the_total_and_the_non_zero_components():
     assert [ln.get_label() for ln in only.lines] == ["total", "terminal"]
 
 
+def test_cost_axis_stops_eight_decades_below_the_largest_total():
+    hist = [{"update": u, "cost_mean": c, "terminal": t} for u, c, t in ((1, 100.0, 1e-40), (2, 50.0, 1e-60))]
+    ax = plot_cost_curves(ax2(), hist)
+    assert ax.get_ylim()[0] == pytest.approx(100.0 * 1e-8)
+    wide = plot_cost_curves(ax2(), [{"update": 1, "cost_mean": 10.0, "terminal": 1.0},
+                                    {"update": 2, "cost_mean": 5.0, "terminal": 0.5}])
+    assert wide.get_ylim()[0] < 0.5  # no clipping where the components fit
+
+
 def test_sigma_is_the_step_size_over_updates():
     (line,) = plot_sigma(ax2(), HISTORY).lines
     np.testing.assert_array_equal(line.get_xydata(), [[1, 0.5], [2, 0.4], [3, 0.3]])
