@@ -17,6 +17,7 @@ runs the loop and keeps the books.
 ``config``                  task configs: schema, validation, ``Task``
 ``presets``                 the built-in tasks (Section VI)
 ``run``                     ``ImprovementRun``: the loop, checkpoints, resume
+``checkpoint``              the checkpoint's format and reader, history.csv
 ``compare``                 optimizers compared over seeds
 ==========================  ================================================
 """

@@ -34,11 +34,13 @@ from .._io import atomic_write, from_json, read_json
 from ..exceptions import DSPolicyError
 from ..optim import Optimizer, state_from_dict
 
-__all__ = ["CHECKPOINT_VERSION", "CheckpointError", "read_checkpoint", "write_history_csv"]
+__all__ = ["CHECKPOINT_VERSION", "CheckpointError", "read_checkpoint", "check_sizes", "write_history_csv"]
 
 #: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only);
 #: 3: and the final means of the restarts so far; 4: and the best mean so far
 CHECKPOINT_VERSION = 4
+
+
 class CheckpointError(DSPolicyError):
     """A checkpoint that cannot be resumed: corrupt, of another version, or of another task."""
 
@@ -136,6 +138,20 @@ def _check_best_mean(best):
         raise ValueError(f"best_mean.cost: expected a number, got {best['cost']!r}")
     if isinstance(best["update"], bool) or not isinstance(best["update"], int) or best["update"] < 1:
         raise ValueError(f"best_mean.update: expected an update number >= 1, got {best['update']!r}")
+
+
+def check_sizes(path, ck, n_params):
+    """Raise CheckpointError unless every parameter vector of ``ck`` (:func:`read_checkpoint`'s
+    dict) has the policy's ``n_params`` entries: the optimizer, the restarts' final means, the best mean."""
+    if ck["optimizer"].dimension != n_params:
+        raise CheckpointError(f"{path}: the optimizer has {ck['optimizer'].dimension} parameters, the policy "
+                              f"{n_params}; the file is damaged")
+    if any(len(c) != n_params for c in ck["restart_finals"]):
+        raise CheckpointError(f"{path}: a restart's final policy has the wrong size; the file is damaged")
+    best = ck["best_mean"]
+    if best is not None and len(best["theta"]) != n_params:
+        raise CheckpointError(f"{path}: best_mean.theta has {len(best['theta'])} parameters, the policy "
+                              f"{n_params}; the file is damaged")
 
 
 def write_history_csv(path, history):

@@ -50,7 +50,7 @@ from .._rundir import RunDir
 from ..evaluate.imitation import imitation_error
 from ..limits import GIB
 from ..optim import make_optimizer, state_to_dict
-from .checkpoint import CHECKPOINT_VERSION, CheckpointError, read_checkpoint, write_history_csv
+from .checkpoint import CHECKPOINT_VERSION, CheckpointError, check_sizes, read_checkpoint, write_history_csv
 from .schema import config_hash
 
 __all__ = ["ImprovementRun", "initial_step_sizes", "imitation_report", "stalled", "growth", "RUN_FILES"]
@@ -173,15 +173,6 @@ def better_mean(best, update, row, theta):
             "update": int(update)}
 
 
-def result_update(theta, best_mean, history, finals):
-    """The update whose mean is ``theta``: the best mean's, or the last update of the restart whose
-    final mean (``finals``, one per restart) it is; 0 for the initial policy (no update ran)."""
-    if best_mean is not None and np.array_equal(theta, best_mean["theta"]):
-        return int(best_mean["update"])
-    ends = {int(row.get("restart", 0)): int(row["update"]) for row in history}  # a restart's last update
-    return next((ends[r] for r, c in enumerate(finals) if r in ends and np.array_equal(theta, c)), 0)
-
-
 class ImprovementRun:
     """A policy-improvement run of a :class:`~dspolicy.improve.config.Task`.
 
@@ -227,9 +218,9 @@ class ImprovementRun:
         self.optimizer = self._new_optimizer(0)
         #: the final means of the restarts before the current one
         self.restart_finals = []
-        #: the best mean so far: {"theta", "success", "cost", "update"} (see _keep_best), or None
+        #: the best mean so far: {"theta", "success", "cost", "update"} (see better_mean), or None
         self.best_mean = None
-        #: the result's policy, set by finish() (best_theta)
+        #: the result's policy, set by finish() (choose_result)
         self.final_theta = None
         self.via_tol, self.goal_tol = task.tolerances()
         self.history = []
@@ -343,21 +334,14 @@ class ImprovementRun:
         if ck["policy_hash"] != self.policy_hash:
             raise CheckpointError(f"{path}: made from another model (the data or the fit changed); --resume needs "
                                   f"the same model, or use another --out")
+        check_sizes(path, ck, self.policy.theta0.size)
         optimizer, history = ck["optimizer"], ck["history"]
-        if optimizer.dimension != self.policy.theta0.size:
-            raise CheckpointError(f"{path}: the optimizer has {optimizer.dimension} parameters, the policy "
-                                  f"{self.policy.theta0.size}; the file is damaged")
         if len(history) > int(self.settings["updates"]):
             raise CheckpointError(f"{path}: the run has done {len(history)} updates, more than optimizer.updates = "
                                   f"{self.settings['updates']}; resume with --updates {len(history)} or more")
         counts, first, snapshots = ck["counts"], ck["first_success"], ck["snapshots"] or self.snapshots
         self.restart_finals = [np.asarray(c, float) for c in ck["restart_finals"]]
-        if any(c.shape != self.policy.theta0.shape for c in self.restart_finals):
-            raise CheckpointError(f"{path}: a restart's final policy has the wrong size; the file is damaged")
-        self.best_mean = best = ck["best_mean"]
-        if best is not None and len(best["theta"]) != self.policy.theta0.size:
-            raise CheckpointError(f"{path}: best_mean.theta has {len(best['theta'])} parameters, the policy "
-                                  f"{self.policy.theta0.size}; the file is damaged")
+        self.best_mean = ck["best_mean"]
         self.optimizer, self.history = optimizer, history
         self.n_rollouts, self.n_unstable, self.seconds = counts
         self.first_success, self.snapshots = first, snapshots
@@ -433,21 +417,24 @@ class ImprovementRun:
                     self.optimizer.popsize)
         self._checkpoint()
 
-    def best_theta(self):
-        """The result's policy (``optimizer.result``): the best mean seen, or (``"final"``) the final
-        mean, after restarts the best of the restarts' final means."""
-        if self.settings.get("result", "final") == "best" and self.best_mean is not None:
-            return np.asarray(self.best_mean["theta"], float)
+    def choose_result(self):
+        """The result's policy and its update (``optimizer.result``): the best mean seen, or
+        (``"final"``) the final mean, after restarts the best of the restarts' final means; update 0
+        is the initial policy (no update ran)."""
+        if self.settings["result"] == "best" and self.best_mean is not None:
+            return np.asarray(self.best_mean["theta"], float), int(self.best_mean["update"])
+        ends = {int(row.get("restart", 0)): int(row["update"]) for row in self.history}  # each restart's last
         thetas = [*self.restart_finals, np.asarray(self.optimizer.mean, float)]
-        if len(thetas) == 1:
-            return thetas[0]
-        res = self.rollouts.evaluate(np.array(thetas))
-        keys = [(not self._success(res, i), float(res.total[i])) for i in range(len(thetas))]
-        return thetas[min(range(len(thetas)), key=keys.__getitem__)]
+        i = 0
+        if len(thetas) > 1:
+            res = self.rollouts.evaluate(np.array(thetas))
+            keys = [(not self._success(res, j), float(res.total[j])) for j in range(len(thetas))]
+            i = min(range(len(thetas)), key=keys.__getitem__)
+        return thetas[i], ends.get(i, 0)
 
     def finish(self):
-        """Evaluate the result's policy (:meth:`best_theta`) and write result.json and model.json."""
-        mean = self.best_theta()
+        """Evaluate the result's policy (:meth:`choose_result`) and write result.json and model.json."""
+        mean, update = self.choose_result()
         res = self.rollouts.evaluate(mean[None])
         result = {
             "success": self._success(res),
@@ -466,9 +453,8 @@ class ImprovementRun:
             "seed": self.settings["seed"],
             "tolerances": {"via_point": self.via_tol, "goal": self.goal_tol},
             "restarts": self.restarts,
-            "result": self.settings.get("result", "final"),
-            "result_update": result_update(mean, self.best_mean, self.history,
-                                           [*self.restart_finals, self.optimizer.mean]),
+            "result": self.settings["result"],
+            "result_update": update,
             "n_steps": int(self.rollouts.n_steps),
             "reference": self.task.reference,
             **imitation_report(self.task, self.policy, mean, self.goal_tol),

@@ -243,12 +243,19 @@ def test_run_figures_write_costs_and_rollouts(tmp_path, captured):
     snaps = [("update 0", np.array([1.0, 1.0])), ("update 3 (final)", run.optimizer.mean)]
     run_figures(str(tmp_path), run, snaps)
     assert_png_with_content(tmp_path / "costs.png", shape=(456, 1440))  # 12 x 3.8 inches at 120 dpi
-    assert_png_with_content(tmp_path / "rollouts.png", shape=(480, 1008))
+    assert_png_with_content(tmp_path / "rollouts.png", shape=(528, 1008))  # 4.4 inches: the legend below
     costs, sigma, speed = captured["costs.png"].axes
     np.testing.assert_array_equal(costs.lines[0].get_ydata(), [4.0, 2.0, 1e-300])
     np.testing.assert_array_equal(sigma.lines[0].get_ydata(), [0.5, 0.4, 0.3])
     np.testing.assert_allclose(speed.lines[1].get_ydata(), 5.0)  # the speeds of the final mean
     assert [ax.get_title() for ax in captured["rollouts.png"].axes] == ["update 0", "update 3 (final)"]
+    # with an earlier best mean, the speed panel shows the best mean's rollouts
+    best = np.array([0.6, 0.8])
+    run_figures(str(tmp_path), run, [("update 0", np.array([1.0, 1.0])), ("update 2 (best)", best),
+                                     ("update 3 (final)", run.optimizer.mean)])
+    speed = captured["costs.png"].axes[2]
+    np.testing.assert_allclose(speed.lines[1].get_ydata(), 1.0)  # |(0.6, 0.8)| = 1
+    assert speed.get_title() == "the result's rollouts"
 
 
 # --------------------------------------------------------------------------
