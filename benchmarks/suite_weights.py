@@ -6,7 +6,8 @@ fitted once; every variant is then run with xNES (the default exploration) over 
 
     python benchmarks/suite_weights.py --seeds 2 --tasks via --json runs/weights.json
 
-prints one line per task and weight set, and a summary per weight set.  Slow: some 10 s per run.
+prints one line per task and weight set (success, median imitation ratio, and the median ratio of
+the result's peak speed to the imitated DS's, :mod:`suite_speed`), and a summary per weight set.  Slow: some 10 s per run.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ from dspolicy.improve.config import build_task, load_config
 from dspolicy.improve.costs import CostWeights
 from dspolicy.improve.run import ImprovementRun
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from suite_speed import peak_speeds  # noqa: E402  (a sibling script, not a package)
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 #: the variants compared, as changes of CostWeights.normalized() and (key "optimizer") of the
@@ -35,6 +39,9 @@ VARIANTS = {
     "no imitation": {"imitation": 0.0},
     "no growth": {"optimizer": {"obstacle_growth": 0.0}},
     "growth 0.2": {"optimizer": {"obstacle_growth": 0.2}},
+    # a kinetic-energy penalty against the speed-up of the improved policies (docs/improvement.md)
+    "control 10": {"control": 10.0},
+    "control 100": {"control": 100.0},
 }
 
 
@@ -61,13 +68,19 @@ def main(argv=None):
         task = build_task(load_config(os.path.join(folder, fname))).fit()
         for v in names:
             t2 = variant(task, VARIANTS[v])
-            rs = [ImprovementRun(t2, None, seed=s).run() for s in range(args.seeds)]
-            for s, r in enumerate(rs):
+            rs, speeds = [], []
+            for s in range(args.seeds):
+                run = ImprovementRun(t2, None, seed=s)
+                rs.append(run.run())
+                v0, v1 = peak_speeds(run, [run.policy.theta0, run.final_theta])
+                speeds.append(float(v1 / v0))
+            for s, (r, speed) in enumerate(zip(rs, speeds)):
                 records.append({"task": fname[:-5], "variant": v, "seed": s, "success": r["success"],
-                                "imitation_ratio": r["imitation_ratio"], "restarts": r["restarts"]})
+                                "imitation_ratio": r["imitation_ratio"], "restarts": r["restarts"],
+                                "peak_speed_ratio": speed})
             ratio = np.median([r["imitation_ratio"] for r in rs if r["imitation_ratio"] is not None] or [np.nan])
             print(f"{fname[:-5]:22s} {v:14s} success {sum(r['success'] for r in rs)}/{len(rs)}  "
-                  f"imitation x{ratio:.2f}", flush=True)
+                  f"imitation x{ratio:.2f}  peak speed x{np.median(speeds):.2f}", flush=True)
     for v in names:
         rs = [r for r in records if r["variant"] == v]
         ratios = [r["imitation_ratio"] for r in rs if r["imitation_ratio"] is not None]
