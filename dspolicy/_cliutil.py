@@ -103,7 +103,6 @@ def fit_line(text, width=LINE):
     return text if len(text) <= width else text[: width - 3] + "..."
 
 
-
 def _best(row):
     """``best COST``: the best mean policy's cost so far (``cost_best_mean``, what ``optimizer.result =
     "best"`` returns; a success beats a lower failing cost), then ``growing NN%`` while the obstacles grow."""

@@ -140,24 +140,21 @@ def make_field(An, goal, wp):
     return f
 
 
-def reference_paths(policy, starts, dt, n_steps, n_points=REFERENCE_POINTS):
-    """The imitated DS's path from each start, for the imitation term of :mod:`dspolicy.improve.costs`.
-
-    The policy of ``theta0`` is rolled out from ``starts`` (S, d) for
-    ``n_steps`` steps without obstacles, and each path is resampled to
-    ``n_points`` points equally spaced in arc length
-    (:func:`dspolicy.evaluate.imitation.arc_length_resample`).
-
-    Returns
-    -------
-    array (S, n_points, d)
-    """
+def initial_paths(policy, starts, dt, n_steps):
+    """The imitated DS's (``theta0``'s) kinematic paths from ``starts`` (S, d), without obstacles, (S, T+1, d)."""
     starts = np.atleast_2d(np.asarray(starts, float))
     A0 = policy.to_A(policy.theta0[None])
     wp = field.WeightParams(*(np.asarray(a, float) for a in policy.weight_params()))
     xs, _ = _rollout_paths(A0, wp, np.asarray(policy.attractor, float), starts, (), float(dt), n_steps=int(n_steps),
                            obs_kinds=())
-    return np.stack([arc_length_resample(x, n_points) for x in np.asarray(xs)[0]])
+    return np.asarray(xs)[0]
+
+
+def reference_paths(paths, n_points=REFERENCE_POINTS):
+    """The reference paths of the imitation term (:mod:`dspolicy.improve.costs`): each of the imitated
+    DS's paths (:func:`initial_paths`, (S, T+1, d)) resampled to ``n_points`` points equally spaced in
+    arc length (:func:`dspolicy.evaluate.imitation.arc_length_resample`), (S, n_points, d)."""
+    return np.stack([arc_length_resample(x, n_points) for x in paths])
 
 
 def batch_reference(ref, P):
@@ -225,7 +222,7 @@ class RolloutBase:
         ones (raw costs, the paper's).
     imitate : bool
         Compute the imitation component (the reference paths of
-        :func:`reference_paths`); False: it is 0 (a weight of 0 needs no
+        :func:`reference_paths` of :attr:`initial_paths`); False: it is 0 (a weight of 0 needs no
         reference).
 
     Subclasses set :attr:`components` (the names of the raw cost components
@@ -258,8 +255,16 @@ class RolloutBase:
         if scales.shape != (n,) or not np.all(np.isfinite(scales) & (scales > 0)):
             raise ValueError(f"scales must be {n} positive finite numbers (one per component), got {scales}")
         self.scales = scales
-        self.reference = (reference_paths(policy, self.starts, self.dt, self.n_steps) if imitate
-                          else np.zeros((self.n_starts, 0, d)))
+        self._initial_paths = None
+        self.reference = reference_paths(self.initial_paths) if imitate else np.zeros((self.n_starts, 0, d))
+
+    @property
+    def initial_paths(self):
+        """:func:`initial_paths` from the training starts, (S, T+1, d), rolled out once, on first use
+        (the imitation term's reference and the obstacles' growth both start from it)."""
+        if self._initial_paths is None:
+            self._initial_paths = initial_paths(self.policy, self.starts, self.dt, self.n_steps)
+        return self._initial_paths
 
     @property
     def n_starts(self):
@@ -518,10 +523,7 @@ class Rollouts(RolloutBase):
         if self._path_depths is None:
             depths = np.zeros(len(self._obs_kinds))
             if len(depths):
-                _, A = self._thetas(self.policy.theta0)
-                wp, goal, x0 = self._consts[:3]
-                X = np.asarray(_rollout_paths(A, wp, goal, x0, (), self.dt, n_steps=self.n_steps,
-                                              obs_kinds=())[0][0])  # (S, T+1, d)
+                X = self.initial_paths  # (S, T+1, d)
                 h = float(np.max(np.linalg.norm(np.diff(X, axis=1), axis=-1), initial=0.0))
                 for i, (kind, params) in enumerate(zip(self._obs_kinds, self._obs_params)):
                     depth = -float(np.min(pair_clearance(kind, params, X, np)))

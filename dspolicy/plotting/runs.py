@@ -177,13 +177,13 @@ def plot_speed_profiles(ax, rollouts, theta):
 
 
 def run_figures(out, run, snapshots):
-    """The figures of one run: ``costs.png``, ``rollouts.png`` (and nothing else needs matplotlib)."""
+    """The figures of one finished run (its result is ``run.final_theta``): ``costs.png``, ``rollouts.png``
+    (and nothing else needs matplotlib)."""
     fig = Figure(figsize=(12, 3.8), layout="constrained")
     plot_cost_curves(fig.add_subplot(1, 3, 1), run.history)
     plot_sigma(fig.add_subplot(1, 3, 2), run.history)
-    result = next((theta for label, theta in snapshots if label.endswith("(best)")), snapshots[-1][1])
-    plot_speed_profiles(fig.add_subplot(1, 3, 3), run.rollouts, result).set_title("the result's rollouts",
-                                                                                   fontsize=9)
+    plot_speed_profiles(fig.add_subplot(1, 3, 3), run.rollouts, run.final_theta).set_title(
+        "the result's rollouts", fontsize=9)
     save_png(fig, os.path.join(out, "costs.png"), 120)
     plot_rollout_snapshots(os.path.join(out, "rollouts.png"), run.policy, run.rollouts, snapshots,
                            via_points=run.task.via_points, obstacles=run.task.obstacles, demos=run.task.demos)

@@ -238,7 +238,7 @@ def test_rollout_snapshots_3d(tmp_path, captured):
 def test_run_figures_write_costs_and_rollouts(tmp_path, captured):
     run = SimpleNamespace(
         history=HISTORY, rollouts=FakeRollouts(), optimizer=SimpleNamespace(mean=np.array([3.0, 4.0])),
-        policy=FakePolicy(LinearModel(2)),
+        final_theta=np.array([3.0, 4.0]), policy=FakePolicy(LinearModel(2)),
         task=SimpleNamespace(via_points=np.array([[0.5, 0.5]]), obstacles=[], demos=None))
     snaps = [("update 0", np.array([1.0, 1.0])), ("update 3 (final)", run.optimizer.mean)]
     run_figures(str(tmp_path), run, snaps)
@@ -249,8 +249,9 @@ def test_run_figures_write_costs_and_rollouts(tmp_path, captured):
     np.testing.assert_array_equal(sigma.lines[0].get_ydata(), [0.5, 0.4, 0.3])
     np.testing.assert_allclose(speed.lines[1].get_ydata(), 5.0)  # the speeds of the final mean
     assert [ax.get_title() for ax in captured["rollouts.png"].axes] == ["update 0", "update 3 (final)"]
-    # with an earlier best mean, the speed panel shows the best mean's rollouts
+    # with an earlier best mean as the result, the speed panel shows the best mean's rollouts
     best = np.array([0.6, 0.8])
+    run.final_theta = best
     run_figures(str(tmp_path), run, [("update 0", np.array([1.0, 1.0])), ("update 2 (best)", best),
                                      ("update 3 (final)", run.optimizer.mean)])
     speed = captured["costs.png"].axes[2]
