@@ -20,6 +20,7 @@ import sys
 
 import numpy as np
 
+from dspolicy.evaluate.imitation import peak_speed
 from dspolicy.improve.config import build_task, load_config
 from dspolicy.improve.run import ImprovementRun
 
@@ -28,9 +29,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def peak_speeds(run, thetas):
     """Mean over the training starts of each policy's peak speed, (len(thetas),)."""
-    X = run.rollouts.trajectories(np.asarray(thetas, float))  # (N, S, T+1, d)
-    v = np.linalg.norm(np.diff(X, axis=2), axis=3) / run.rollouts.dt
-    return v.max(axis=2).mean(axis=1)
+    return peak_speed(run.rollouts.trajectories(np.asarray(thetas, float)), run.rollouts.dt)
 
 
 def main(argv=None):

@@ -42,6 +42,8 @@ VARIANTS = {
     # a kinetic-energy penalty against the speed-up of the improved policies (docs/improvement.md)
     "control 10": {"control": 10.0},
     "control 100": {"control": 100.0},
+    # the field's own speed (the paper's policy) against the imitated DS's speed, the default
+    "speed free": {"optimizer": {"speed": "free"}},
 }
 
 

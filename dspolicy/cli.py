@@ -410,6 +410,8 @@ def cmd_improve(args):
     if result["imitation_error"] is not None:
         print(fit_line(f"  imitation error {result['imitation_error']:.3g} (imitated DS "
                        f"{result['imitation_error_initial']:.3g}, ratio {result['imitation_ratio']:.2f})"))
+    if result["speed_ratio"] is not None:
+        print(f"  peak speed x{result['speed_ratio']:.2f} the imitated DS's ({run.settings['speed']} speed)")
     print(f"wrote {out}/:\n  config.json, history.csv, result.json, model.json"
           f"{'' if args.no_figures else ', costs.png, rollouts.png'}")
     return 0

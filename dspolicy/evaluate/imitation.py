@@ -14,6 +14,11 @@ divided by :data:`N_POINTS`: a mean distance per point, in the data's
 units.  :func:`imitation_error` is its mean over the demonstrations.  A
 rollout that stopped at an obstacle is compared as it is: the part of the
 demonstration it never drew is matched to its last point.
+
+The imitation error cannot see speed.  :func:`peak_speed` can: the mean
+over the rollouts of their largest speed, ``max_t |x_{t+1} - x_t| / dt``;
+the runs report its ratio, improved policy over imitated DS (docs/method.md,
+section 3.10).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import numpy as np
 
 from .metrics import dtw_distance
 
-__all__ = ["N_POINTS", "arc_length_resample", "path_error", "imitation_error"]
+__all__ = ["N_POINTS", "arc_length_resample", "path_error", "imitation_error", "peak_speed"]
 
 #: points of the arc-length resampling
 N_POINTS = 100
@@ -81,3 +86,22 @@ def imitation_error(rollouts, demos, goal, tol, n_points=N_POINTS):
         r = np.asarray(r, float)
         errors.append(path_error(r, d, goal, tol, n_points) if np.all(np.isfinite(r)) else np.inf)
     return float(np.mean(errors))
+
+
+def peak_speed(rollouts, dt):
+    """The mean over rollouts of their peak speed ``max_t |x_{t+1} - x_t| / dt``.
+
+    Parameters
+    ----------
+    rollouts : array (..., S, T+1, d)
+    dt : float
+
+    Returns
+    -------
+    float or array (...)
+        In the data's units per second; NaN where a rollout is not finite.
+    """
+    X = np.asarray(rollouts, float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        v = np.linalg.norm(np.diff(X, axis=-2), axis=-1) / float(dt)  # (..., S, T)
+    return np.mean(np.max(v, axis=-1), axis=-1)

@@ -40,6 +40,8 @@ A task config (TOML or JSON) has four tables::
     obstacle_growth = 0.1       # obstacles grow to full size over this fraction of the updates
     result = "best"             # best: the best mean seen (a success first, then the lower
                                 # cost); final: the final mean (the paper's Algorithm 1)
+    speed = "imitated"          # imitated: the policy keeps the imitated DS's speed, the search
+                                # sets the direction; free: the field's own (the paper's)
 
     [limits]                    # optional: raise the size limits of dspolicy.limits
     memory_gib = 4

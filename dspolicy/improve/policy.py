@@ -24,6 +24,16 @@ A policy is a flat parameter vector ``theta`` of length ``m``
     construction, ``m = K d^2`` as well.  Repair and projection are the
     identity.
 
+The policy's speed (``speed``, docs/method.md, section 3.10):
+
+``"free"``
+    the field above, as in the paper;
+``"imitated"``
+    ``|f_0(x)| f(x) / |f(x)|`` with ``f_0`` the field of ``theta0`` (the
+    imitated DS): the search sets the direction of motion, and every policy
+    moves at the imitated DS's speed.  It draws the same paths as ``f`` and
+    is stable whenever ``f`` is (a positive multiple of it away from the goal).
+
 ``n_extra`` trailing entries of ``theta`` are passed through untouched by
 every method here (a hook for parameters that are not part of the motion,
 e.g. stiffness); :meth:`DSPolicy.split` separates them.
@@ -69,9 +79,11 @@ import numpy as np
 from ..learn import field, stability
 from ..learn.stable import StableDS
 
-__all__ = ["DSPolicy", "MODES", "shape_noise"]
+__all__ = ["DSPolicy", "MODES", "SPEEDS", "repair_samples", "shape_noise"]
 
 MODES = ("paper", "chart")
+#: the policy's speed: the field's own (the paper), or the imitated DS's (docs/method.md, section 3.10)
+SPEEDS = ("free", "imitated")
 
 #: eta is this fraction of the exact boundary value eta*, so that a shaped
 #: sample lies strictly inside the stable set
@@ -146,7 +158,13 @@ class DSPolicy:
     mode : {"paper", "chart"}
     eps : float
         Stability margin: ``lambda_max(A_k + A_k^T) <= -eps``.
-    n_extra : int
+    speed : {"free", "imitated"}
+        ``"imitated"``: every policy moves at the speed of ``theta0``'s field
+        (see the module docstring).
+    speed_A : array (K, d, d) or None
+        With ``speed = "imitated"``: the matrices of the field whose speed is
+        kept (default ``A0``; a model that already keeps a speed passes its
+        ``speed_A_``).  They must satisfy (41).
         Number of trailing entries of ``theta`` passed through untouched.
     extra0 : array (n_extra,) or None
         Initial values of the extra entries (zeros by default).
@@ -168,12 +186,17 @@ class DSPolicy:
     theta0 : array (m,)
         The parameters of the initial model.
     A0 : array (K, d, d)
+    speed_A : array (K, d, d) or None
+        The matrices whose field sets the speed (``A0`` with
+        ``speed = "imitated"``, else None).
     """
 
-    def __init__(self, priors, means_x, covariances_x, A, attractor, *, mode="paper", eps=1e-3,
-                 n_extra=0, extra0=None, mean_slack=None, source=None):
+    def __init__(self, priors, means_x, covariances_x, A, attractor, *, mode="paper", eps=1e-3, speed="free",
+                 speed_A=None, n_extra=0, extra0=None, mean_slack=None, source=None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if speed not in SPEEDS:
+            raise ValueError(f"speed must be one of {SPEEDS}, got {speed!r}")
         eps = float(eps)
         if not (np.isfinite(eps) and eps > 0):
             raise ValueError(f"eps must be a positive number, got {eps}")
@@ -208,10 +231,18 @@ class DSPolicy:
             motion0 = self.from_A(A)[0, : self.n_motion]
         self.theta0 = np.concatenate([motion0, extra0])
         self.A0 = self.to_A(self.theta0)[0]
+        self.speed = speed
+        self.speed_A = None
+        if speed == "imitated":
+            self.speed_A = self.A0.copy() if speed_A is None else np.array(speed_A, float)
+            if self.speed_A.shape != (K, d, d) or not np.all(stability.component_holds(self.speed_A, eps)):
+                raise ValueError(f"speed_A must be {K} matrices ({d}, {d}) that satisfy (41) with eps {eps:g}")
+        elif speed_A is not None:
+            raise ValueError("speed_A is given, but speed is 'free'; use speed='imitated'")
 
     # -- construction ---------------------------------------------------------
     @classmethod
-    def from_model(cls, model, mode="paper", eps=None, **kwargs):
+    def from_model(cls, model, mode="paper", eps=None, speed=None, **kwargs):
         """The policy of a fitted :class:`~dspolicy.learn.mixture.MixtureDS`.
 
         Parameters
@@ -222,14 +253,24 @@ class DSPolicy:
         mode : {"paper", "chart"}
         eps : float or None
             Defaults to ``model.eps_``, else ``1e-3``.
+        speed : {"free", "imitated"} or None
+            None: ``"imitated"`` for a model that keeps a speed (``speed_A_``,
+            an improved policy), else ``"free"``.  A model that keeps a speed
+            keeps it: ``"free"`` would change its field and is refused.
         **kwargs
-            ``n_extra``, ``extra0``, ``mean_slack`` (see :class:`DSPolicy`).
+            ``speed``, ``n_extra``, ``extra0``, ``mean_slack`` (see :class:`DSPolicy`).
         """
         model._check_fitted()
         if eps is None:
             eps = getattr(model, "eps_", None) or 1e-3
+        speed_A = getattr(model, "speed_A_", None)
+        if speed is None:
+            speed = "free" if speed_A is None else "imitated"
+        if speed == "free" and speed_A is not None:
+            raise ValueError("this model keeps the speed of its speed_A_ (an improved policy); "
+                             "speed='free' would change its field: use speed='imitated'")
         return cls(model.priors_, model.means_x_, model.covariances_x_, model.A_, model.attractor_,
-                   mode=mode, eps=eps, source=model, **kwargs)
+                   mode=mode, eps=eps, speed=speed, speed_A=speed_A, source=model, **kwargs)
 
     # -- parameter maps -------------------------------------------------------
     def _as_batch(self, theta):
@@ -286,7 +327,7 @@ class DSPolicy:
         """The policy ``theta`` (m,) as a :class:`~dspolicy.learn.stable.StableDS`.
 
         The weights are the source model's, ``A_`` comes from ``theta``,
-        ``b_ = -A x_g`` and ``eps_ = eps``; the velocity covariances ``Q_k``
+        ``b_ = -A x_g``, ``eps_ = eps`` and ``speed_A_`` is :attr:`speed_A`; the velocity covariances ``Q_k``
         are the source's, so the joint GMM stays consistent.  The result
         saves and loads like any fitted model.  Extra entries are ignored.
 
@@ -301,10 +342,10 @@ class DSPolicy:
         src = self.source
         params = {k: v for k, v in src.get_params().items() if k != "eps"} if isinstance(src, StableDS) else {}
         params["n_components"] = self.K
-        info = {**(getattr(src, "fit_info_", {}) or {}), "policy_mode": self.mode}
+        info = {**(getattr(src, "fit_info_", {}) or {}), "policy_mode": self.mode, "policy_speed": self.speed}
         return StableDS.from_arrays(self.priors, self.means_x, self.covariances_x, self.to_A(theta)[0],
                                     self.attractor, velocity_covariances=getattr(src, "velocity_covariances_", None),
-                                    fit_info=info, eps=self.eps, **params)
+                                    speed_A=self.speed_A, fit_info=info, eps=self.eps, **params)
 
     # -- the fixed weights ----------------------------------------------------
     def weight_params(self):
@@ -316,9 +357,12 @@ class DSPolicy:
         return field.weights(np.asarray(X, float), self.weight_params())
 
     def velocity(self, theta, X):
-        """``f(x) = sum_k w_k(x) A_k (x - x_g)`` of one policy ``theta`` (m,) at points ``X`` (n, d) -> (n, d)."""
+        """``f(x) = sum_k w_k(x) A_k (x - x_g)`` of one policy ``theta`` (m,) at points ``X`` (n, d) -> (n, d),
+        at the imitated DS's speed with ``speed = "imitated"``."""
         X = np.asarray(X, float)
-        return field.affine_mix(self.weights(X), X - self.attractor, self.to_A(theta)[0])
+        w, y = self.weights(X), X - self.attractor
+        v = field.affine_mix(w, y, self.to_A(theta)[0])
+        return v if self.speed_A is None else field.keep_speed(v, field.affine_mix(w, y, self.speed_A))
 
     # -- stability ------------------------------------------------------------
     def max_sym_eig(self, theta):
@@ -379,70 +423,76 @@ class DSPolicy:
         return mean
 
     def repair(self, mean, samples):
-        """Shape exploration samples so that every one satisfies (41).
-
-        ``"paper"`` mode: :func:`shape_noise` per sample and component, with
-        the noise ``D = A_k(sample) - A_k(mean)``.  Samples that need no
-        shaping are returned bit for bit.  A non-finite sample is replaced by
-        the mean.
-
-        If the mean itself is not strictly feasible, it is first projected
-        (:meth:`project_mean`) and the noise is applied to the projected mean;
-        ``info["mean_projected"]`` says so.  Callers should keep the mean
-        feasible with :meth:`project_mean` after each update.
-
-        In ``"chart"`` mode every sample is stable: returned unchanged.
-
-        Parameters
-        ----------
-        mean : array (m,)
-            The search mean the samples were drawn around.
-        samples : array (P, m)
-
-        Returns
-        -------
-        repaired : array (P, m)
-            The extra entries are copied from ``samples``.
-        info : dict
-            ``shaped_fraction`` (samples with any component shaped),
-            ``shaped_component_fraction`` (over samples x components),
-            ``eta_mean``, ``eta_min``, ``eta`` (P, K), ``mean_projected``,
-            ``n_nonfinite``.
-        """
-        samples = self._as_batch(samples)
-        mean = np.asarray(mean, float).reshape(-1)
-        if mean.shape != (self.n_params,):
-            raise ValueError(f"mean must have shape ({self.n_params},), got {mean.shape}")
-        P, K = samples.shape[0], self.K
-        finite = np.all(np.isfinite(samples), axis=1)
-        if self.mode == "chart":
-            out = samples.copy()
-            out[~finite, : self.n_motion] = mean[: self.n_motion]
-            return out, {"shaped_fraction": 0.0, "shaped_component_fraction": 0.0, "eta_mean": 1.0,
-                         "eta_min": 1.0, "eta": np.ones((P, K)), "mean_projected": False,
-                         "n_nonfinite": int(np.sum(~finite))}
-        A_mean = self.to_A(mean)[0]
-        base_mean = self.project_mean(mean)
-        mean_projected = bool(np.any(base_mean != mean))
-        A_base = self.to_A(base_mean)[0]
-        A_s = self.to_A(np.where(finite[:, None], samples, mean))
-        A_rep, eta = shape_noise(A_base, A_s - A_mean, self.eps, finite)
-        shaped = eta < 1.0
-        unchanged = ~np.any(shaped, axis=1) & finite & (not mean_projected)
-        out = samples.copy()
-        out[:, : self.n_motion] = A_rep.reshape(P, -1)
-        out[unchanged] = samples[unchanged]
-        info = {
-            "shaped_fraction": float(np.mean(np.any(shaped, axis=1))),
-            "shaped_component_fraction": float(np.mean(shaped)),
-            "eta_mean": float(np.mean(eta)),
-            "eta_min": float(np.min(eta)),
-            "eta": eta,
-            "mean_projected": mean_projected,
-            "n_nonfinite": int(np.sum(~finite)),
-        }
-        return out, info
+        """Shape exploration samples so that every one satisfies (41): :func:`repair_samples`."""
+        return repair_samples(self, mean, samples)
 
     def __repr__(self):
-        return (f"DSPolicy(K={self.K}, d={self.d}, mode={self.mode!r}, eps={self.eps:g}, "
+        return (f"DSPolicy(K={self.K}, d={self.d}, mode={self.mode!r}, eps={self.eps:g}, speed={self.speed!r}, "
                 f"n_params={self.n_params}, n_extra={self.n_extra})")
+
+
+def repair_samples(policy, mean, samples):
+    """Shape exploration samples so that every one satisfies (41).
+
+    ``"paper"`` mode: :func:`shape_noise` per sample and component, with
+    the noise ``D = A_k(sample) - A_k(mean)``.  Samples that need no
+    shaping are returned bit for bit.  A non-finite sample is replaced by
+    the mean.
+
+    If the mean itself is not strictly feasible, it is first projected
+    (:meth:`DSPolicy.project_mean`) and the noise is applied to the projected mean;
+    ``info["mean_projected"]`` says so.  Callers should keep the mean
+    feasible with :meth:`DSPolicy.project_mean` after each update.
+
+    In ``"chart"`` mode every sample is stable: returned unchanged.
+
+    Parameters
+    ----------
+    policy : DSPolicy
+    mean : array (m,)
+        The search mean the samples were drawn around.
+    samples : array (P, m)
+
+    Returns
+    -------
+    repaired : array (P, m)
+        The extra entries are copied from ``samples``.
+    info : dict
+        ``shaped_fraction`` (samples with any component shaped),
+        ``shaped_component_fraction`` (over samples x components),
+        ``eta_mean``, ``eta_min``, ``eta`` (P, K), ``mean_projected``,
+        ``n_nonfinite``.
+    """
+    samples = policy._as_batch(samples)
+    mean = np.asarray(mean, float).reshape(-1)
+    if mean.shape != (policy.n_params,):
+        raise ValueError(f"mean must have shape ({policy.n_params},), got {mean.shape}")
+    P, K = samples.shape[0], policy.K
+    finite = np.all(np.isfinite(samples), axis=1)
+    if policy.mode == "chart":
+        out = samples.copy()
+        out[~finite, : policy.n_motion] = mean[: policy.n_motion]
+        return out, {"shaped_fraction": 0.0, "shaped_component_fraction": 0.0, "eta_mean": 1.0,
+                     "eta_min": 1.0, "eta": np.ones((P, K)), "mean_projected": False,
+                     "n_nonfinite": int(np.sum(~finite))}
+    A_mean = policy.to_A(mean)[0]
+    base_mean = policy.project_mean(mean)
+    mean_projected = bool(np.any(base_mean != mean))
+    A_base = policy.to_A(base_mean)[0]
+    A_s = policy.to_A(np.where(finite[:, None], samples, mean))
+    A_rep, eta = shape_noise(A_base, A_s - A_mean, policy.eps, finite)
+    shaped = eta < 1.0
+    unchanged = ~np.any(shaped, axis=1) & finite & (not mean_projected)
+    out = samples.copy()
+    out[:, : policy.n_motion] = A_rep.reshape(P, -1)
+    out[unchanged] = samples[unchanged]
+    info = {
+        "shaped_fraction": float(np.mean(np.any(shaped, axis=1))),
+        "shaped_component_fraction": float(np.mean(shaped)),
+        "eta_mean": float(np.mean(eta)),
+        "eta_min": float(np.min(eta)),
+        "eta": eta,
+        "mean_projected": mean_projected,
+        "n_nonfinite": int(np.sum(~finite)),
+    }
+    return out, info

@@ -3,7 +3,7 @@
 ``examples/*.toml`` hold the same configs as files; a test checks that they
 agree.  The presets reproduce the paper's experiments, so they use the
 paper's method: raw costs with its weights (``cost.normalize = false``, no
-imitation term), ``paper`` exploration, no restarts and no obstacle growth.  A task of one's own
+imitation term), ``paper`` exploration, the field's own speed, no restarts and no obstacle growth.  A task of one's own
 starts from the defaults instead (docs/improvement.md).  docs/method.md, section 7, says which experiment each one
 reproduces.
 """
@@ -29,7 +29,7 @@ PRESETS = {
                  "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
                       "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
-                      "result": "final"},
+                      "result": "final", "speed": "free"},
     },
     # Section VI-A: 3-D obstacle avoidance, reach into a bucket
     "bucket": {
@@ -46,7 +46,7 @@ PRESETS = {
         "cost": {"terminal": 1000.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3, "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.3, "popsize": 10, "updates": 200,
                       "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
-                      "result": "final"},
+                      "result": "final", "speed": "free"},
     },
 }
 
@@ -68,7 +68,7 @@ PRESETS["stiffness"] = {
              "stiffness": 2e-4, "normalize": False},
     "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.005, "sigma0_stiffness": 0.5,
                   "popsize": 10, "updates": 100, "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
-                  "result": "final"},
+                  "result": "final", "speed": "free"},
 }
 
 

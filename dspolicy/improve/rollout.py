@@ -131,11 +131,29 @@ def flatten_batch(A, x0, *extra):
     return (jnp.repeat(A, S, axis=0), jnp.tile(x0, (P, 1))) + tuple(jnp.repeat(e, S, axis=0) for e in extra)
 
 
-def make_field(An, goal, wp):
-    """``f(x) = sum_k w_k(x) A_k (x - x_g)`` for a flat batch: A (N, K, d, d), x (N, d) -> (N, d)."""
+def field_params(policy):
+    """The policy's fixed field constants for the kernels: ``(WeightParams, speed_A)`` (NumPy arrays;
+    ``speed_A`` (K, d, d), or None for a policy of free speed)."""
+    wp = field.WeightParams(*(np.asarray(a, float) for a in policy.weight_params()))
+    return wp, (None if policy.speed_A is None else np.array(policy.speed_A, float))
+
+
+def policy_velocity(w, y, An, speed_A):
+    """The policy's velocity from its weights ``w`` (N, K) at ``y = x - x_g`` (N, d), A (N, K, d, d) -> (N, d):
+    ``sum_k w_k A_k y``, at the speed of ``sum_k w_k S_k y`` when ``speed_A = S`` (K, d, d) is given
+    (:func:`dspolicy.learn.field.keep_speed`; docs/method.md, section 3.10)."""
+    v = field.affine_mix(w, y, An, xp=jnp)
+    if speed_A is None:
+        return v
+    return field.keep_speed(v, field.affine_mix(w, y, speed_A[None], xp=jnp), jnp)
+
+
+def make_field(An, goal, fp):
+    """The policies' field for a flat batch, A (N, K, d, d), x (N, d) -> (N, d); ``fp`` from :func:`field_params`."""
+    wp, speed_A = fp
 
     def f(x):
-        return field.affine_mix(field.weights(x, wp, jnp, fused=True), x - goal, An, xp=jnp)
+        return policy_velocity(field.weights(x, wp, jnp, fused=True), x - goal, An, speed_A)
 
     return f
 
@@ -144,9 +162,8 @@ def initial_paths(policy, starts, dt, n_steps):
     """The imitated DS's (``theta0``'s) kinematic paths from ``starts`` (S, d), without obstacles, (S, T+1, d)."""
     starts = np.atleast_2d(np.asarray(starts, float))
     A0 = policy.to_A(policy.theta0[None])
-    wp = field.WeightParams(*(np.asarray(a, float) for a in policy.weight_params()))
-    xs, _ = _rollout_paths(A0, wp, np.asarray(policy.attractor, float), starts, (), float(dt), n_steps=int(n_steps),
-                           obs_kinds=())
+    xs, _ = _rollout_paths(A0, field_params(policy), np.asarray(policy.attractor, float), starts, (), float(dt),
+                           n_steps=int(n_steps), obs_kinds=())
     return np.asarray(xs)[0]
 
 
@@ -273,12 +290,11 @@ class RolloutBase:
     def _device_constants(self, *extra):
         """The constant kernel arguments, on the device once (``device_put`` runs no JAX op).
 
-        ``(wp, goal, x0, via, cw, ref, *extra)``: ``cw`` the weights divided by
+        ``(fp, goal, x0, via, cw, ref, *extra)``: ``fp`` from :func:`field_params`, ``cw`` the weights divided by
         the scales, ``ref`` the reference paths (S, M, d), ``M = 0`` without
         the imitation term.
         """
-        wp = self.policy.weight_params()
-        return jax.device_put((field.WeightParams(*(np.asarray(a, float) for a in wp)), self.goal.copy(),
+        return jax.device_put((field_params(self.policy), self.goal.copy(),
                                self.starts.copy(), self.via_points.copy(), self.weight_vector() / self.scales,
                                self.reference.copy()) + extra)
 
@@ -359,10 +375,10 @@ class RolloutBase:
 # --- the kinematic kernels ----------------------------------------------------------------------
 
 @partial(jax.jit, static_argnames=("n_steps", "obs_kinds", "unroll"))
-def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
+def _rollout_costs(A, fp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
     """Batched rollouts and their raw cost components, packed by :func:`pack_outcomes`.
 
-    Shapes: A (P, K, d, d), x0 (S, d), goal (d,), wp the fixed weights,
+    Shapes: A (P, K, d, d), x0 (S, d), goal (d,), fp the fixed field constants (:func:`field_params`),
     obs_params tuple of 1-D arrays, via (n_via, d), cw (7,), ref (S, M, d).
 
     The carry holds the state, the previous command, the ``alive`` flag
@@ -377,7 +393,7 @@ def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_
     n_via = via.shape[0]
     An, x = flatten_batch(A, x0)
     N = x.shape[0]
-    f = make_field(An, goal, wp)
+    f = make_field(An, goal, fp)
     refn = batch_reference(ref, P)
     hit = make_collide(obs_kinds, obs_params)
     hit_step = make_collide_segment(obs_kinds, obs_params)
@@ -414,11 +430,11 @@ def _rollout_costs(A, wp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_
 
 
 @partial(jax.jit, static_argnames=("n_steps", "obs_kinds"))
-def _rollout_paths(A, wp, goal, x0, obs_params, dt, *, n_steps, obs_kinds):
+def _rollout_paths(A, fp, goal, x0, obs_params, dt, *, n_steps, obs_kinds):
     """States and applied velocities, (P, S, T+1, d) each (``xdot[T] = 0``; 0 once stopped)."""
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
     An, x = flatten_batch(A, x0)
-    f = make_field(An, goal, wp)
+    f = make_field(An, goal, fp)
     hit = make_collide(obs_kinds, obs_params)
     hit_step = make_collide_segment(obs_kinds, obs_params)
 
@@ -499,10 +515,10 @@ class Rollouts(RolloutBase):
         return self.weights.vector()
 
     def _kernel(self, theta, A, growth):
-        wp, goal, x0, via, cw, ref, obs = self._consts
+        fp, goal, x0, via, cw, ref, obs = self._consts
         if growth < 1.0:
             obs = self.obstacle_params(growth)
-        return _rollout_costs(A, wp, goal, x0, via, cw, ref, obs, self.dt, self.collision_penalty,
+        return _rollout_costs(A, fp, goal, x0, via, cw, ref, obs, self.dt, self.collision_penalty,
                               n_steps=self.n_steps, obs_kinds=self._obs_kinds, unroll=self.unroll)
 
     @property
@@ -569,8 +585,8 @@ class Rollouts(RolloutBase):
             Applied commands (0 once stopped, and at ``T``).
         """
         _, A = self._thetas(theta_batch)
-        wp, goal, x0, _, _, _, obs = self._consts
-        xs, vs = _rollout_paths(A, wp, goal, x0, obs, self.dt, n_steps=self.n_steps, obs_kinds=self._obs_kinds)
+        fp, goal, x0, _, _, _, obs = self._consts
+        xs, vs = _rollout_paths(A, fp, goal, x0, obs, self.dt, n_steps=self.n_steps, obs_kinds=self._obs_kinds)
         if return_velocities:
             return np.asarray(xs), np.asarray(vs)
         return np.asarray(xs)

@@ -47,7 +47,7 @@ import numpy as np
 
 from .._io import to_json, write_json
 from .._rundir import RunDir
-from ..evaluate.imitation import imitation_error
+from ..evaluate.imitation import imitation_error, peak_speed
 from ..limits import GIB
 from ..optim import make_optimizer, state_to_dict
 from .checkpoint import CHECKPOINT_VERSION, CheckpointError, check_sizes, read_checkpoint, write_history_csv
@@ -66,9 +66,10 @@ RUN_FILES = ("config.json", "history.csv", "checkpoint.json", "result.json", "mo
 
 
 def policy_hash(policy):
-    """SHA-256 of what the rollouts of ``policy`` depend on: ``theta0`` and the fixed weights."""
+    """SHA-256 of what the rollouts of ``policy`` depend on: ``theta0``, the fixed weights and the speed's matrices."""
     h = hashlib.sha256()
-    for a in (policy.theta0, *policy.weight_params()):
+    speed = () if policy.speed_A is None else (policy.speed_A,)
+    for a in (policy.theta0, *policy.weight_params(), *speed):
         a = np.ascontiguousarray(np.asarray(a, float))
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
@@ -110,23 +111,33 @@ def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
 
 
 def imitation_report(task, policy, theta, goal_tol):
-    """``imitation_error`` of ``theta`` and of ``theta0``, and their ratio, from the demonstrations' starts.
+    """``imitation_error`` of ``theta`` and of ``theta0``, and their ratio, from the demonstrations' starts,
+    and ``speed_ratio``, the ratio of their peak speeds (:func:`dspolicy.evaluate.imitation.peak_speed`).
 
     The rollouts have the task's horizon but not its obstacles: the error
     measures the path the policy draws, also where the imitated DS would run
     into an obstacle (a collision is a failure of the task, reported apart).
-    All None without demonstrations (``model.path``).
+    ``imitation_error_fraction`` is ``imitation_error`` over the workspace
+    diagonal ``L``, a scale that does not shrink with how well the fit drew
+    the demonstrations.  Without demonstrations (``model.path``) the
+    imitation entries are None and the speeds are measured from the training
+    starts.
     """
     demos = task.demos
-    if demos is None:
-        return {"imitation_error": None, "imitation_error_initial": None, "imitation_ratio": None}
-    ro = task.make_rollouts(policy, np.asarray(demos.positions[:, 0], float), obstacles=False)
+    starts = task.starts if demos is None else np.asarray(demos.positions[:, 0], float)
+    ro = task.make_rollouts(policy, starts, obstacles=False)
     X = ro.trajectories(np.array([policy.theta0, theta]))
-    ref = [demos.trajectory(i)[0] for i in range(demos.n_demos)]
-    goal = np.asarray(policy.attractor, float)
-    before, after = (imitation_error(X[j], ref, goal, goal_tol) for j in (0, 1))
-    return {"imitation_error": after, "imitation_error_initial": before,
-            "imitation_ratio": after / before if before > 0 else None}
+    v0, v1 = (float(v) for v in peak_speed(X, ro.dt))
+    out = {"imitation_error": None, "imitation_error_initial": None, "imitation_ratio": None,
+           "imitation_error_fraction": None, "speed_ratio": v1 / v0 if v0 > 0 and np.isfinite(v1) else None}
+    if demos is not None:
+        ref = [demos.trajectory(i)[0] for i in range(demos.n_demos)]
+        goal = np.asarray(policy.attractor, float)
+        before, after = (imitation_error(X[j], ref, goal, goal_tol) for j in (0, 1))
+        out.update(imitation_error=after, imitation_error_initial=before,
+                   imitation_ratio=after / before if before > 0 else None,
+                   imitation_error_fraction=after / task.workspace_diagonal)
+    return out
 
 
 def stalled(history, restart):
@@ -210,7 +221,7 @@ class ImprovementRun:
         self.settings = o
         #: the run's identity: the hash of the resolved config with these settings
         self.identity = config_hash({**task.config, "optimizer": o})
-        self.policy = task.make_policy(o["exploration"])
+        self.policy = task.make_policy(o["exploration"], o["speed"])
         self.rollouts = task.make_rollouts(self.policy)
         theta0 = self.policy.theta0
         self.policy_hash = policy_hash(self.policy)
@@ -450,6 +461,7 @@ class ImprovementRun:
             "unstable": self.n_unstable,
             "optimizer": self.settings["name"],
             "exploration": self.settings["exploration"],
+            "speed": self.settings["speed"],
             "seed": self.settings["seed"],
             "tolerances": {"via_point": self.via_tol, "goal": self.goal_tol},
             "restarts": self.restarts,

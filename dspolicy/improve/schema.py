@@ -41,6 +41,7 @@ from ..exceptions import DSPolicyError
 from ..learn.stable import OBJECTIVES
 from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
 from .impedance import DAMPING, DEFAULT_MASS, FEEDFORWARD
+from .policy import SPEEDS
 
 __all__ = ["ConfigError", "validate_config", "config_hash", "json_schema", "SECTIONS"]
 
@@ -380,6 +381,9 @@ class OptimizerSection(_Strict):
     #: the result's policy: the best mean seen (a success first, then the lower cost), or the final mean
     #: (Algorithm 1; after restarts the best of the restarts' final means)
     result: Literal["best", "final"] = "best"
+    #: the policy's speed: the imitated DS's (the search sets only the direction of motion), or the field's own
+    #: (free, the paper's method); docs/method.md, section 3.10
+    speed: Literal[SPEEDS] = "imitated"
 
 
 class LimitsSection(_Strict):

@@ -38,10 +38,11 @@ __all__ = ["load_suite", "run_suite", "summarize", "suite_markdown", "SUITE_VERS
 
 logger = logging.getLogger(__name__)
 
-SUITE_VERSION = 1
+#: 2: records have speed_ratio and imitation_error_fraction
+SUITE_VERSION = 2
 #: what a run's record keeps of its result.json
 RECORD_KEYS = ("success", "rollouts_to_success", "rollouts", "final_cost", "imitation_error",
-               "imitation_error_initial", "imitation_ratio", "unstable", "restarts", "collisions", "goal_error",
+               "imitation_error_initial", "imitation_ratio", "imitation_error_fraction", "speed_ratio", "unstable", "restarts", "collisions", "goal_error",
                "via_point_errors", "seconds", "n_steps")
 
 
@@ -202,6 +203,9 @@ def summarize(records, entries):
                 "rollouts_median": med, "rollouts_q1": q1, "rollouts_q3": q3,
                 "imitation_ratio_median": _median([r["imitation_ratio"] for r in rs]),
                 "imitation_ratio_median_success": _median([r["imitation_ratio"] for r in rs if r["success"]]),
+                "imitation_fraction_median_success": _median([r["imitation_error_fraction"] for r in rs
+                                                              if r["success"]]),
+                "speed_ratio_median": _median([r["speed_ratio"] for r in rs]),
                 "unstable": int(sum(r["unstable"] for r in rs)),
             }
     overall = {}
@@ -217,6 +221,7 @@ def summarize(records, entries):
             "rollouts_median": med, "rollouts_q1": q1, "rollouts_q3": q3,
             "imitation_ratio_median": _median([r["imitation_ratio"] for r in rs]),
             "imitation_ratio_worst_task": max(succ_medians) if succ_medians else None,
+            "speed_ratio_median": _median([r["speed_ratio"] for r in rs]),
             "unstable": int(sum(r["unstable"] for r in rs)),
         }
     claim = {}
@@ -242,13 +247,18 @@ def _fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
 
+def _percent(v):
+    return "" if v is None else f" ({100 * v:.2g} %)"
+
+
 def suite_markdown(doc):
     """The tables of a ``suite.json`` document as Markdown (``suite.md``)."""
     s, labels = doc["summary"], doc["optimizers"]
     n_tasks = len({r["task"] for r in doc["records"]})
     lines = [f"{plural(n_tasks, 'task')}, {plural(doc['seeds'], 'seed')} per task and optimizer.", "",
              "| optimizer | success | median rollouts to success (IQR) | median imitation ratio (all runs) | "
-             "worst task (its median over its successful runs) | unstable |", "|---|---|---|---|---|---|"]
+             "worst task (its median over its successful runs) | median peak speed ratio | unstable |",
+             "|---|---|---|---|---|---|---|"]
     for label in labels:
         o = s["overall"].get(label)
         if o is None:
@@ -256,15 +266,16 @@ def suite_markdown(doc):
         iqr = "" if o["rollouts_median"] is None else f" ({o['rollouts_q1']:g}-{o['rollouts_q3']:g})"
         lines.append(f"| {label} | {o['success_rate']:.0%} of {o['runs']} | {_fmt(o['rollouts_median'], 'g')}{iqr} | "
                      f"{_fmt(o['imitation_ratio_median'], '.2f')} | {_fmt(o['imitation_ratio_worst_task'], '.2f')} | "
-                     f"{o['unstable']} |")
+                     f"{_fmt(o['speed_ratio_median'], '.2f')} | {o['unstable']} |")
     lines += ["", "Per task: success rate, median rollouts to success, median imitation ratio of the successful "
-              "runs.", "", "| task | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+              "runs (in brackets: their median imitation error, in % of the workspace diagonal).", "", "| task | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for task, per in s["per_task"].items():
         cells = []
         for label in labels:
             c = per.get(label)
             cells.append("" if c is None else f"{c['success_rate']:.0%}, {_fmt(c['rollouts_median'], 'g')}, "
-                                              f"x{_fmt(c['imitation_ratio_median_success'], '.2f')}")
+                                              f"x{_fmt(c['imitation_ratio_median_success'], '.2f')}"
+                                              f"{_percent(c['imitation_fraction_median_success'])}")
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
     if s["xnes_vs_cmaes"]:
         lines += ["", "xNES against CMA-ES: median over the tasks where both succeeded at least once of "

@@ -250,12 +250,13 @@ class Task:
     def impedance(self):
         return self.config["task"]["impedance"]
 
-    def make_policy(self, exploration):
-        """The improvable policy: motion only, or motion and stiffness (60) with ``task.impedance``."""
+    def make_policy(self, exploration, speed="free"):
+        """The improvable policy: motion only, or motion and stiffness (60) with ``task.impedance``;
+        ``speed`` of :class:`~dspolicy.improve.policy.DSPolicy` (``"free"`` or ``"imitated"``)."""
         imp = self.impedance
         if imp is None:
-            return DSPolicy.from_model(self.model, mode=exploration)
-        return stiffness_policy(self.model, imp["k_bounds"], imp["k0"], exploration=exploration)
+            return DSPolicy.from_model(self.model, mode=exploration, speed=speed)
+        return stiffness_policy(self.model, imp["k_bounds"], imp["k0"], exploration=exploration, speed=speed)
 
     def make_rollouts(self, policy, starts=None, obstacles=True):
         """The rollouts of ``policy`` from ``starts`` (default: the training starts); without the task's

@@ -24,7 +24,12 @@ stay finite far from the data, where every density underflows.
 in any origin: ``f(x)`` with ``(y, c) = (x, b)``, or, for a model with
 ``b_k = -A_k x_g``, ``sum_k w_k A_k (x - x_g)`` with ``y = x - x_g`` and no
 ``c`` (the policies of the high level, without cancellation near the goal).
-The stiffness policy (60) has the same form.  ``M`` is shared by all points
+The stiffness policy (60) has the same form.
+
+:func:`keep_speed` rescales a field to the speed of another one,
+``|f_s(x)| f(x) / |f(x)|`` (docs/method.md, section 3.10): the field of an
+improved policy that keeps the imitated DS's speed (``f_s``) and takes only
+its direction from the search (``f``).  ``M`` is shared by all points
 (K, n, m) -- evaluated with one matrix product -- or given per point
 (N, K, n, m) -- the matrices mixed first, with broadcasting, which XLA fuses
 into the loop of a rollout scan (a batch of rollouts of different
@@ -42,7 +47,7 @@ import scipy.special
 from .._jax import jax
 
 __all__ = ["LOG_2PI", "WeightParams", "precision_factors", "weight_params", "component_log_density",
-           "log_weights", "weights", "stacked_matvec", "affine_mix", "field"]
+           "log_weights", "weights", "stacked_matvec", "affine_mix", "keep_speed", "field"]
 
 LOG_2PI = 1.8378770664093453
 
@@ -188,9 +193,32 @@ def affine_mix(w, y, M, c=None, xp=np):
     return out + (w @ c if c.ndim == 2 else xp.sum(w[:, :, None] * c, axis=1))
 
 
-def field(x, wp, A, b=None, xp=np):
+def keep_speed(v, v_speed, xp=np):
+    """``|v_s| v / |v|`` row by row: the direction of ``v`` at the speed of ``v_s``, (N, d), (N, d) -> (N, d).
+
+    docs/method.md, section 3.10.  A row with ``|v| = 0`` gives 0 (at the
+    goal both fields vanish).  For fields that satisfy (41) at the same
+    goal, the result is a positive multiple of ``v`` wherever ``x != x_g``,
+    so it keeps ``v``'s paths and its Lyapunov function.
+    """
+    m = xp.max(xp.abs(v), axis=-1, keepdims=True)
+    u = v / xp.where(m > 0, m, 1.0)  # |u| in [1, sqrt(d)]: no underflow or overflow in its norm
+    m_s = xp.max(xp.abs(v_speed), axis=-1, keepdims=True)
+    u_s = v_speed / xp.where(m_s > 0, m_s, 1.0)
+    speed = m_s * xp.sqrt(xp.sum(u_s * u_s, axis=-1, keepdims=True))
+    return u * xp.where(m > 0, speed / xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True) + (m <= 0)), 0.0)
+
+def field(x, wp, A, b=None, xp=np, speed=None):
     """The velocity field ``f(x) = sum_k w_k(x) (A_k x + b_k)``, (N, d) -> (N, d).
 
     ``A`` (K, d, d) or (N, K, d, d); ``b`` (K, d), (N, K, d) or None (zeros).
+    ``speed``: None, or ``(S, x_g)`` with ``S`` (K, d, d) and ``x_g`` (d,):
+    then the field moves at the speed of ``f_s(x) = sum_k w_k(x) S_k (x - x_g)``,
+    ``|f_s(x)| f(x) / |f(x)|`` (:func:`keep_speed`).
     """
-    return affine_mix(weights(x, wp, xp), x, A, b, xp)
+    w = weights(x, wp, xp)
+    v = affine_mix(w, x, A, b, xp)
+    if speed is None:
+        return v
+    S, goal = speed
+    return keep_speed(v, affine_mix(w, x - goal, S, xp=xp), xp)

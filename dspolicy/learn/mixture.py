@@ -102,7 +102,13 @@ class MixtureDS:
 
     ``priors_`` (K,), ``means_x_`` (K, d), ``covariances_x_`` (K, d, d),
     ``A_`` (K, d, d), ``b_`` (K, d), ``attractor_`` (d,),
-    ``velocity_covariances_`` (K, d, d).
+    ``velocity_covariances_`` (K, d, d); ``speed_A_`` (K, d, d) or None.
+
+    With ``speed_A_ = S`` the field keeps the speed of
+    ``f_s(x) = sum_k w_k(x) S_k (x - x_g)``:
+    ``f(x) = |f_s(x)| g(x) / |g(x)|`` with ``g(x) = sum_k w_k(x) (A_k x + b_k)``
+    (an improved policy that keeps the imitated DS's speed; docs/method.md,
+    section 3.10).  The joint GMM describes ``g``.
     """
 
     #: margin used by :meth:`check_stability` when none is given
@@ -115,7 +121,8 @@ class MixtureDS:
         modelio.register(cls)
 
     # -- the fitted arrays ------------------------------------------------------
-    def _set_fitted(self, priors, means_x, covariances_x, A, attractor, *, b=None, velocity_covariances=None):
+    def _set_fitted(self, priors, means_x, covariances_x, A, attractor, *, b=None, velocity_covariances=None,
+                    speed_A=None):
         """The one place where the fitted arrays are set (copies, float)."""
         means_x = np.array(means_x, float)
         covariances_x = np.array(covariances_x, float)
@@ -136,10 +143,13 @@ class MixtureDS:
         self.b_ = np.array(b, float)
         self.attractor_ = attractor
         self.velocity_covariances_ = np.array(velocity_covariances, float)
+        self.speed_A_ = None if speed_A is None else np.array(speed_A, float)
         shapes = {"priors": (self.priors_.shape, (K,)), "covariances_x": (self.covariances_x_.shape, (K, d, d)),
                   "A": (self.A_.shape, (K, d, d)), "b": (self.b_.shape, (K, d)),
                   "attractor": (self.attractor_.shape, (d,)),
                   "velocity_covariances": (self.velocity_covariances_.shape, (K, d, d))}
+        if self.speed_A_ is not None:
+            shapes["speed_A"] = (self.speed_A_.shape, (K, d, d))
         bad = {k: v for k, v in shapes.items() if v[0] != v[1]}
         if bad:
             raise ValueError("inconsistent shapes: " + ", ".join(f"{k} {v[0]}, expected {v[1]}"
@@ -147,7 +157,7 @@ class MixtureDS:
 
     @classmethod
     def from_arrays(cls, priors, means_x, covariances_x, A, attractor, *, b=None, velocity_covariances=None,
-                    fit_info=None, **params):
+                    speed_A=None, fit_info=None, **params):
         """A fitted model from its arrays, without fitting.
 
         Parameters
@@ -163,6 +173,9 @@ class MixtureDS:
         velocity_covariances : array (K, d, d) or None
             ``Q_k``; None: a negligible isotropic noise (``1e-8`` of the
             mean position variance).
+        speed_A : array (K, d, d) or None
+            ``S_k``: the field keeps the speed of ``sum_k w_k S_k (x - x_g)``
+            (see :class:`MixtureDS`); None: the plain GMR field.
         fit_info : dict or None
             Kept as ``fit_info_`` (where the arrays came from).
         **params
@@ -175,7 +188,7 @@ class MixtureDS:
         params.setdefault("n_components", int(np.shape(priors)[0]))
         model = cls(**params)
         model._set_fitted(priors, means_x, covariances_x, A, attractor, b=b,
-                          velocity_covariances=velocity_covariances)
+                          velocity_covariances=velocity_covariances, speed_A=speed_A)
         if fit_info is not None:
             model.fit_info_ = dict(fit_info)
         model._validate_fitted()
@@ -189,7 +202,7 @@ class MixtureDS:
         ``b_k = -A_k x_g`` unless ``b`` is given.
         """
         self._check_fitted()
-        names = ("priors", "means_x", "covariances_x", "A", "attractor", "b", "velocity_covariances")
+        names = ("priors", "means_x", "covariances_x", "A", "attractor", "b", "velocity_covariances", "speed_A")
         unknown = sorted(set(changes) - set(names))
         if unknown:
             raise TypeError(f"with_arrays: unknown array(s) {unknown}; expected {list(names)}")
@@ -231,10 +244,13 @@ class MixtureDS:
             raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit() first")
 
     def kernel_params(self):
-        """The model as JAX arrays for :mod:`dspolicy.learn.field`: ``(WeightParams, A, b)``."""
+        """The model as JAX arrays for :func:`dspolicy.learn.field.field`: ``(WeightParams, A, b, speed)``,
+        ``speed`` None or ``(speed_A, x_g)``."""
         self._check_fitted()
         wp = field.weight_params(self.priors_, self.means_x_, self.covariances_x_)
-        return field.WeightParams(*(jnp.asarray(a) for a in wp)), jnp.asarray(self.A_), jnp.asarray(self.b_)
+        speed = None if self.speed_A_ is None else (jnp.asarray(self.speed_A_), jnp.asarray(self.attractor_))
+        return (field.WeightParams(*(jnp.asarray(a) for a in wp)), jnp.asarray(self.A_), jnp.asarray(self.b_),
+                speed)
 
     def _as_points(self, X):
         self._check_fitted()
@@ -295,10 +311,19 @@ class MixtureDS:
         return np.asarray(jnp.swapaxes(traj, 0, 1))
 
     def check_stability(self, eps=None):
-        """Report the stability condition (41); see :class:`~dspolicy.learn.stability.StabilityReport`."""
+        """Report the stability condition (41); see :class:`~dspolicy.learn.stability.StabilityReport`.
+
+        With ``speed_A_`` the report covers its matrices too (with
+        ``b = -S_k x_g``): the speed-keeping field is stable when both are
+        (docs/method.md, section 3.10).
+        """
         self._check_fitted()
         eps = self._default_eps if eps is None else float(eps)
-        return stability.report(self.A_, self.b_, self.attractor_, eps)
+        A, b = self.A_, self.b_
+        if self.speed_A_ is not None:
+            A = np.concatenate([A, self.speed_A_])
+            b = np.concatenate([b, -np.einsum("kij,j->ki", self.speed_A_, self.attractor_)])
+        return stability.report(A, b, self.attractor_, eps)
 
     # -- persistence --------------------------------------------------------
     def save(self, path):
@@ -335,7 +360,8 @@ class MixtureDS:
             else:  # files written before Q was stored: the Schur complements of the joint GMM
                 Q = conditional_of_joint(state["means"], state["covariances"])[2]
             model._set_fitted(arrays["priors"], arrays["means_x"], arrays["covariances_x"], arrays["A"],
-                              arrays["attractor"], b=arrays["b"], velocity_covariances=Q)
+                              arrays["attractor"], b=arrays["b"], velocity_covariances=Q,
+                              speed_A=arrays.get("speed_A"))
             model._read_extra_state(state)
         except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as exc:
             raise ModelFileError(f"bad 'state' section: {exc}") from None
@@ -370,14 +396,16 @@ def _weights_jit(x, wp):
 
 
 @jax.jit
-def _velocity_jit(x, wp, A, b):
-    return field.field(x, wp, A, b, jnp)
+def _velocity_jit(x, wp, A, b, speed):
+    return field.field(x, wp, A, b, jnp, speed)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "method"))
 def _simulate_jit(x0, dt, params, n_steps, method):
+    wp, A, b, speed = params
+
     def f(x):
-        return field.field(x, *params, xp=jnp)
+        return field.field(x, wp, A, b, jnp, speed)
 
     def step(x, _):
         if method == "euler":

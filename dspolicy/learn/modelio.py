@@ -1,21 +1,25 @@
 """Saving and loading fitted dynamical systems as JSON (no pickle); docs/method.md, section 2.7.
 
-File layout, format version 1::
+File layout, format version 2::
 
     {
       "format": "dspolicy-model",
-      "format_version": 1,
+      "format_version": 2,
       "class": "StableDS" | "GMRDS",
       "params": {...constructor arguments...},
       "n_dims": d, "n_components": K,
       "priors": [K], "means_x": [K][d], "covariances_x": [K][d][d],
       "A": [K][d][d], "b": [K][d], "attractor": [d],
+      "speed_A": [K][d][d],              (optional: a field that keeps a speed)
       "state": {"velocity_covariances": [K][d][d],
                 "means": [K][2d], "covariances": [K][2d][2d], ...class-specific...}
     }
 
 The DS is fully described by ``priors, means_x, covariances_x, A, b`` (the
-weights and the local linear systems); the joint GMM over ``[x; xdot]`` in
+weights and the local linear systems) and, where present, ``speed_A``: the
+matrices of the field whose speed it keeps (docs/method.md, section 3.10).
+Version 2 added ``speed_A``; version 1 files (without it) still load, and a
+reader of version 1 refuses a version 2 file rather than drop its speed; the joint GMM over ``[x; xdot]`` in
 ``state`` gives the velocity covariances ``Q_k`` (its Schur complements).
 Loading checks the version, every shape, finiteness, positive definite
 covariances, and then hands the arrays to the class, which checks what is
@@ -40,7 +44,9 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "register", "model_classes", "model_to_di
            "save_model", "load_model"]
 
 FORMAT = "dspolicy-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: the versions this reader accepts (1: before ``speed_A``)
+READ_VERSIONS = (1, 2)
 
 _CLASSES: dict[str, type] = {}
 
@@ -72,6 +78,7 @@ def model_to_dict(model):
         "A": model.A_.tolist(),
         "b": model.b_.tolist(),
         "attractor": model.attractor_.tolist(),
+        **({} if model.speed_A_ is None else {"speed_A": model.speed_A_.tolist()}),
         "state": model._extra_state(),
     }
 
@@ -131,9 +138,10 @@ def model_from_dict(doc, where="model"):
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise ModelFileError(f"{where}: not a dspolicy model file (no \"format\": \"{FORMAT}\")")
     version = doc.get("format_version")
-    if version != FORMAT_VERSION:
+    if isinstance(version, bool) or version not in READ_VERSIONS:
         raise ModelFileError(
-            f"{where}: unknown format_version {version!r}; this dspolicy reads version {FORMAT_VERSION}"
+            f"{where}: unknown format_version {version!r}; this dspolicy reads versions "
+            f"{', '.join(map(str, READ_VERSIONS))}"
         )
     name = doc.get("class")
     if name not in _CLASSES:
@@ -152,6 +160,10 @@ def model_from_dict(doc, where="model"):
     arrays["A"] = _array(doc, "A", (K, d, d), where)
     arrays["b"] = _array(doc, "b", (K, d), where)
     arrays["attractor"] = _array(doc, "attractor", (d,), where)
+    if "speed_A" in doc:
+        if version < 2:
+            raise ModelFileError(f"{where}: field 'speed_A' needs format_version 2, got {version}")
+        arrays["speed_A"] = _array(doc, "speed_A", (K, d, d), where)
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ModelFileError(f"{where}: 'params' must be an object")

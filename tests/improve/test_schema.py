@@ -74,7 +74,7 @@ def test_resolved_config_has_every_field_and_a_stable_hash():
     assert set(cfg) == {"model", "task", "cost", "optimizer", "limits"}
     assert cfg["optimizer"] == {"name": "xnes", "exploration": "chart", "sigma0": 0.1, "sigma0_stiffness": 0.5,
                                 "popsize": 10, "updates": 200, "seed": 0, "restarts": 4,
-                                "obstacle_growth": 0.1, "result": "best"}
+                                "obstacle_growth": 0.1, "result": "best", "speed": "imitated"}
     assert cfg["task"]["n_steps"] is None and cfg["cost"]["normalize"] is True  # derived after the fit
     assert cfg["task"]["success"] == {"via_point_tol": 0.01, "goal_tol": 0.01, "via_point_tol_abs": None,
                                       "goal_tol_abs": None}
@@ -85,7 +85,8 @@ def test_resolved_config_has_every_field_and_a_stable_hash():
                             "limits": {"memory_gib": 16}})
     assert config_hash(more) == config_hash(cfg)
     for change in ({"task": {"n_steps": 999}}, {"optimizer": {"seed": 1}}, {"cost": {"terminal": 2.0}},
-                   {"task": {"via_points": [[1.0, 2.0]]}}, {"optimizer": {"result": "final"}}):
+                   {"task": {"via_points": [[1.0, 2.0]]}}, {"optimizer": {"result": "final"}},
+                   {"optimizer": {"speed": "free"}}):
         assert config_hash(validate_config({"model": {"source": "lasa:Sine"}, **change})) != config_hash(cfg)
 
 

@@ -104,7 +104,8 @@ def test_stable_round_trip_keeps_fit_information(saved, stable_synth3):
 def test_file_layout(name, docs, models):
     doc, model = docs[name], models[name]
     assert doc["format"] == FORMAT == "dspolicy-model"
-    assert doc["format_version"] == FORMAT_VERSION == 1
+    assert doc["format_version"] == FORMAT_VERSION == 2
+    assert "speed_A" not in doc  # only a model that keeps a speed writes it
     assert doc["class"] == name
     assert (doc["n_dims"], doc["n_components"]) == (D, K)
     assert doc["params"] == model.get_params()
@@ -274,7 +275,7 @@ def test_wrong_format(tmp_path, docs):
         load_model(_write(tmp_path, doc))
 
 
-@pytest.mark.parametrize("version", [2, 0, "1", None])
+@pytest.mark.parametrize("version", [3, 0, "1", None, True])
 def test_unknown_format_version(tmp_path, docs, version):
     doc = copy.deepcopy(docs["StableDS"])
     doc["format_version"] = version
