@@ -7,7 +7,9 @@ without JAX: a Python loop over the 1000 steps, vectorized over the
 population with numpy, computing the same log-sum-exp weights, velocity,
 collision check and cost accumulators.  Both give the same costs (checked).
 
-Also reported: compile time, scaling in n_steps, population and K, and
+Also reported: compile time, scaling in n_steps, population and K, the cost
+of keeping the imitated DS's speed (``speed = "imitated"`` against
+``"free"``, the same population, timed alternately), and
 ``paper_run_seconds``, a complete learning run (200 updates x 10 rollouts,
 xNES with stability-preserving repair) timed end to end, JIT compile included.
 
@@ -167,6 +169,26 @@ def time_both(pol, x0, obstacles, P, n_steps, n_numpy=3, n_jax=30, unroll=DEFAUL
     return np_ms, jax_ms, first - jax_ms / 1e3, diff
 
 
+def speed_overhead(pol, x0, obstacles, n=30, P=10, n_steps=1000):
+    """Rollouts of a speed-keeping policy (docs/method.md, section 3.10) against the same policy of free speed.
+
+    The two are timed alternately (medians of ``n`` each), so that a load change hits both.
+    """
+    kept = DSPolicy(pol.priors, pol.means_x, pol.covariances_x, pol.A0, pol.attractor, eps=EPS, speed="imitated")
+    X = _population(pol, P)
+    ros = [Rollouts(p, x0[None], dt=DT, n_steps=n_steps, obstacles=obstacles) for p in (pol, kept)]
+    for ro in ros:
+        ro.evaluate(X)  # compile
+    times = [[], []]
+    for _ in range(n):
+        for i, ro in enumerate(ros):
+            t0 = time.perf_counter()
+            ro.evaluate(X)
+            times[i].append(1e3 * (time.perf_counter() - t0))
+    free_ms, kept_ms = (float(np.median(t)) for t in times)
+    return {"speed_free_ms": free_ms, "speed_imitated_ms": kept_ms, "speed_overhead_ratio": kept_ms / free_ms}
+
+
 def _minima(pol, x0, obstacles, n):
     """Best-of-n times (robust to a loaded machine), and the compiled kernel alone.
 
@@ -299,6 +321,7 @@ def _run(quick):
     doc.update({"numpy_loop_ms": np_ms, "dspolicy_ms": jax_ms, "ratio": np_ms / jax_ms, "compile_seconds": comp,
                 "max_relative_cost_difference": diff})
     doc.update(_minima(pol, x0, obstacles, n=3 if quick else 10))
+    doc.update(speed_overhead(pol, x0, obstacles, n=5 if quick else 30))
     reps = 1 if quick else 3
     doc["scaling_n_steps"] = []
     for T in (250, 500, 1000, 2000):
@@ -327,6 +350,8 @@ def _print(doc):
           f"dspolicy {doc['dspolicy_ms']:.2f} ms -> {doc['ratio']:.0f}x (compile {doc['compile_seconds']:.2f} s)")
     print(f"  best of n: numpy {doc['numpy_loop_ms_min']:.1f} ms, dspolicy {doc['dspolicy_ms_min']:.2f} ms "
           f"(kernel {doc['kernel_ms_min']:.2f} ms) -> {doc['ratio_of_minima']:.0f}x")
+    print(f"  speed kept (docs/method.md 3.10): {doc['speed_imitated_ms']:.2f} ms against "
+          f"{doc['speed_free_ms']:.2f} ms free -> x{doc['speed_overhead_ratio']:.2f}")
     print(f"paper run ({doc['updates']} x {doc['popsize']} rollouts, {doc['optimizer']}): "
           f"{doc['paper_run_seconds']:.2f} s, cost {doc['initial_cost']:.4g} -> {doc['final_mean_cost']:.4g}, "
           f"unstable evaluated {doc['unstable_evaluated']}")

@@ -7,7 +7,8 @@ fitted once; every variant is then run with xNES (the default exploration) over 
     python benchmarks/suite_weights.py --seeds 2 --tasks via --json runs/weights.json
 
 prints one line per task and weight set (success, median imitation ratio, and the median ratio of
-the result's peak speed to the imitated DS's, :mod:`suite_speed`), and a summary per weight set.  Slow: some 10 s per run.
+the result's peak speed to the imitated DS's from the training starts,
+:func:`dspolicy.evaluate.imitation.peak_speed`), and a summary per weight set.  Slow: some 10 s per run.
 """
 
 from __future__ import annotations
@@ -20,12 +21,10 @@ import sys
 
 import numpy as np
 
+from dspolicy.evaluate.imitation import peak_speed
 from dspolicy.improve.config import build_task, load_config
 from dspolicy.improve.costs import CostWeights
 from dspolicy.improve.run import ImprovementRun
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from suite_speed import peak_speeds  # noqa: E402  (a sibling script, not a package)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -74,7 +73,8 @@ def main(argv=None):
             for s in range(args.seeds):
                 run = ImprovementRun(t2, None, seed=s)
                 rs.append(run.run())
-                v0, v1 = peak_speeds(run, [run.policy.theta0, run.final_theta])
+                X = run.rollouts.trajectories(np.array([run.policy.theta0, run.final_theta]))
+                v0, v1 = peak_speed(X, run.rollouts.dt)
                 speeds.append(float(v1 / v0))
             for s, (r, speed) in enumerate(zip(rs, speeds)):
                 records.append({"task": fname[:-5], "variant": v, "seed": s, "success": r["success"],

@@ -14,10 +14,11 @@ import time
 
 import numpy as np
 
-from ._io import write_json
-from ._rundir import RunDir
+from ._io import read_json, write_json
+from ._rundir import IdentityError, RunDir
 from .evaluate import fit_report
 from .exceptions import DSPolicyError
+from .improve.schema import config_differences
 
 __all__ = ["ArgumentError", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
            "check_output_file", "vector3", "fit_line", "figure",
@@ -96,6 +97,25 @@ def error_message(exc):
     else:
         msg = str(exc).strip()
     return msg.splitlines()[0] if msg else type(exc).__name__
+
+
+def check_resume(rd, config, **kwargs):
+    """``rd.check(**kwargs)``; a resume refused for another config names the settings that differ.
+
+    They are read from the run's ``config.json`` (the resolved config it ran with), up to three.
+    """
+    try:
+        return rd.check(**kwargs)
+    except IdentityError as exc:
+        try:
+            changed = config_differences(read_json(os.path.join(rd.root, "config.json")), config)
+        except (OSError, DSPolicyError, ValueError):
+            raise exc from None
+        if not changed:
+            raise
+        more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
+        raise IdentityError(f"{rd.root}: --resume needs the config the run there was made with; changed: "
+                            f"{'; '.join(changed[:3])}{more}") from None
 
 
 def fit_line(text, width=LINE):

@@ -43,6 +43,10 @@ class RunDirError(DSPolicyError):
     """A run directory that this run may not write: locked, another run's, or a user's files."""
 
 
+class IdentityError(RunDirError):
+    """A resume whose run identity (its config hash) is not the folder's run's."""
+
+
 def _same_file(a, b):
     return os.path.realpath(a) == os.path.realpath(b)
 
@@ -162,9 +166,9 @@ class RunDir:
             raise RunDirError(f"{root} holds a run started by '{man.get('owner')}', which the {self.owner} "
                               f"does not replace; choose another output folder")
         if resume and running and identity is not None and man.get("identity") != identity:
-            raise RunDirError(f"{root}: the run there was made with another task or model (config hash "
-                              f"{str(man.get('identity'))[:12]}, this one {identity[:12]}); --resume needs the same "
-                              f"config, or use another --out")
+            raise IdentityError(f"{root}: the run there was made with another task or model (config hash "
+                                f"{str(man.get('identity'))[:12]}, this one {identity[:12]}); --resume needs the "
+                                f"same config, or use another --out")
         if running and not (resume or fresh):
             raise RunDirError(f"{root} already holds a run; use --resume to continue it or --out for a new one")
         return man

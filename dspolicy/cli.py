@@ -26,6 +26,7 @@ from ._cliutil import (
     Progress,
     check_number,
     check_output_file,
+    check_resume,
     error_message,
     figure,
     fit_line,
@@ -45,7 +46,7 @@ from .improve import ConfigError, ImprovementRun, compare, load_config, parse_en
 from .improve.checkpoint import read_checkpoint
 from .improve.config import prepare_task
 from .improve.run import RUN_FILES
-from .learn import GMRDS, StableDS, load_model, stability, with_goal
+from .learn import GMRDS, StableDS, load_model, with_goal
 from .limits import SIM_STEPS, check_limit
 
 logger = logging.getLogger("dspolicy.cli")
@@ -383,7 +384,7 @@ def cmd_improve(args):
     _override(doc, "optimizer", overrides)
     task = prepare_task(doc)  # every check but the fit's
     rd = RunDir(out, "improve", RUN_FILES, inputs=_task_inputs(task, args))
-    rd.check(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json")
+    check_resume(rd, task.config, resume=args.resume, identity=task.config_hash, has_run="checkpoint.json")
     checkpoint = os.path.join(out, "checkpoint.json")
     updates = None  # a resume without --updates keeps the run's own budget, not the config's
     if args.resume and os.path.exists(checkpoint):
@@ -434,6 +435,8 @@ def cmd_compare(args):
         def on_entry(label, s):
             med = "none" if s["median"] is None else f"{s['median']:g} (IQR {s['q1']:g}-{s['q3']:g})"
             ratio = "" if s["imitation_ratio_median"] is None else f", imitation x{s['imitation_ratio_median']:.2f}"
+            if s["speed_ratio_median"] is not None:
+                ratio += f", speed x{s['speed_ratio_median']:.2f}"
             print(fit_line(f"{label}: success {s['success_rate']:.0%}, rollouts to success {med}, "
                            f"final cost {s['final_cost_median']:.4g}{ratio}"))
 
@@ -451,7 +454,7 @@ def _simulate_settings(args, model):
     """Every check of ``simulate`` that does not need MuJoCo: starts, vias, force, gains, durations, stability."""
     if model.n_dims_ != 3:
         raise ValueError(f"--model: the Panda needs a 3-D model; {args.model} is {model.n_dims_}-D")
-    rep = stability.report(model.A_, model.b_, model.attractor_)
+    rep = model.check_stability(0.0)  # the A_k and, for a field that keeps a speed, its speed_A_
     if not rep.stable and not args.allow_unstable:
         raise ArgumentError(f"--model: {args.model} is not certified stable (max eig(A_k + A_k^T) = "
                             f"{rep.max_sym_eig:.3g}, must be < 0, and b_k = -A_k x_g); it may not reach its goal. "

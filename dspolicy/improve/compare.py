@@ -77,13 +77,14 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
         raise ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
     summary, curves, unstable_total = {}, {}, 0
     for label, opt, mode in entries:
-        per_seed, finals, curve, ratios = [], [], [], []
+        per_seed, finals, curve, ratios, speeds = [], [], [], [], []
         for seed in range(seeds):
             run = ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed, updates=updates)
             res = run.run(None if progress is None else progress(label, seed, run.settings["updates"]))
             per_seed.append(res["rollouts_to_success"])
             finals.append(res["final_cost"])
             ratios.append(res["imitation_ratio"])
+            speeds.append(res["speed_ratio"])
             unstable_total += res["unstable"]
             curve.append({"rollouts": [r["rollouts"] for r in run.history],
                           "cost": [r["cost_mean"] for r in run.history]})
@@ -93,10 +94,11 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
                           "median": med, "q1": q1, "q3": q3,
                           "final_cost_median": float(np.median(finals)), "final_costs": finals,
                           "imitation_ratios": ratios,
-                          "imitation_ratio_median": (float(np.median([r for r in ratios if r is not None]))
-                                                     if any(r is not None for r in ratios) else None),
+                          "imitation_ratio_median": quartiles(ratios)[0],
+                          "speed_ratios": speeds, "speed_ratio_median": quartiles(speeds)[0],
                           "exploration": run.settings["exploration"], "optimizer": opt}
         curves[label] = curve
         if on_entry is not None:
             on_entry(label, summary[label])
     return {"seeds": seeds, "optimizers": summary, "unstable_total": unstable_total, "curves": curves}
+

@@ -305,6 +305,9 @@ def _prepare(doc, user_costs):
         if m["scale"] != 1.0:
             model = _scaled(model, m["scale"])
         shown, d, goal = None, model.n_dims_, model.attractor_
+        if model.speed_A_ is not None and cfg["optimizer"]["speed"] == "free":
+            raise ConfigError(f"optimizer.speed: 'free', but model.path {m['path']} keeps the imitated DS's speed "
+                              f"(an improved policy); 'free' would change its field: use 'imitated'")
     # the limit, and the memory of one start (its rollouts and trajectories, as in Task.estimate): a huge
     # task.starts.random is refused before its starts are drawn
     bound = _n_steps_bound(t, shown)

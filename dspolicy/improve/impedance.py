@@ -86,7 +86,8 @@ Default weights: :meth:`CostWeights.via_point_task` (``alpha_1 = 1e-3``,
 inf in a rollout makes its total ``+inf``.
 
 Implementation: as :mod:`dspolicy.improve.rollout` -- one jitted function,
-the batch layout, the field and the packed output of
+the batch layout, the field (:func:`~dspolicy.improve.rollout.policy_velocity`,
+which keeps the imitated DS's speed where the policy does) and the packed output of
 :class:`~dspolicy.improve.rollout.RolloutBase`, ``jax.lax.scan`` over time
 with the cost sums in the carry.  The stiffness policy (60) has the form of
 the field, ``sum_k w_k (M_k x_d + c_k)``, and is evaluated by the same

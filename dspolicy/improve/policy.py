@@ -164,7 +164,8 @@ class DSPolicy:
     speed_A : array (K, d, d) or None
         With ``speed = "imitated"``: the matrices of the field whose speed is
         kept (default ``A0``; a model that already keeps a speed passes its
-        ``speed_A_``).  They must satisfy (41).
+        ``speed_A_``).  They must satisfy (41) with some margin.
+    n_extra : int
         Number of trailing entries of ``theta`` passed through untouched.
     extra0 : array (n_extra,) or None
         Initial values of the extra entries (zeros by default).
@@ -235,8 +236,8 @@ class DSPolicy:
         self.speed_A = None
         if speed == "imitated":
             self.speed_A = self.A0.copy() if speed_A is None else np.array(speed_A, float)
-            if self.speed_A.shape != (K, d, d) or not np.all(stability.component_holds(self.speed_A, eps)):
-                raise ValueError(f"speed_A must be {K} matrices ({d}, {d}) that satisfy (41) with eps {eps:g}")
+            if self.speed_A.shape != (K, d, d) or not np.all(stability.component_holds(self.speed_A, 0.0)):
+                raise ValueError(f"speed_A must be {K} matrices ({d}, {d}) with A_k + A_k^T negative definite")
         elif speed_A is not None:
             raise ValueError("speed_A is given, but speed is 'free'; use speed='imitated'")
 
@@ -258,7 +259,7 @@ class DSPolicy:
             an improved policy), else ``"free"``.  A model that keeps a speed
             keeps it: ``"free"`` would change its field and is refused.
         **kwargs
-            ``speed``, ``n_extra``, ``extra0``, ``mean_slack`` (see :class:`DSPolicy`).
+            ``n_extra``, ``extra0``, ``mean_slack`` (see :class:`DSPolicy`).
         """
         model._check_fitted()
         if eps is None:

@@ -15,8 +15,10 @@ Implementation: one jitted function per kind.  The population and the
 starts are flattened into one batch of ``N = P * S`` rollouts (row
 ``p * S + s``) and ``jax.lax.scan`` runs over time; the cost accumulators
 live in the scan carry, so the cost path never stores a trajectory (only
-``trajectories`` does).  The field is :func:`dspolicy.learn.field.affine_mix`
-of the fixed weights, with one ``A`` per rollout.  A step during which the
+``trajectories`` does).  The field is :func:`policy_velocity`:
+:func:`dspolicy.learn.field.affine_mix` of the fixed weights, with one ``A``
+per rollout, at the imitated DS's speed for a policy that keeps it
+(:func:`dspolicy.learn.field.keep_speed`, docs/method.md, section 3.10).  A step during which the
 state may touch an obstacle is a collision: the rollout stops there (its
 state freezes and no running cost accrues).  JAX compiles once per
 (P, S, n_steps, K, d, obstacle types x number of tool spheres, n_via);

@@ -28,7 +28,9 @@ the best of the restarts' final means.
 
 Every result reports how well the improved policy keeps the skill:
 ``imitation_error``, ``imitation_error_initial`` (of the imitated DS) and
-their ratio (:func:`dspolicy.evaluate.imitation.imitation_error`).
+their ratio (:func:`dspolicy.evaluate.imitation.imitation_error`), the error
+as a fraction of the workspace diagonal, and ``speed_ratio``, the ratio of
+the peak speeds (:func:`dspolicy.evaluate.imitation.peak_speed`).
 
 A run directory holds ``config.json``, ``history.csv``, ``checkpoint.json``
 (written atomically after every update, so ``resume`` works after any

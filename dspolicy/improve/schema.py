@@ -43,7 +43,7 @@ from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
 from .impedance import DAMPING, DEFAULT_MASS, FEEDFORWARD
 from .policy import SPEEDS
 
-__all__ = ["ConfigError", "validate_config", "config_hash", "json_schema", "SECTIONS"]
+__all__ = ["ConfigError", "validate_config", "config_hash", "config_differences", "json_schema", "SECTIONS"]
 
 SECTIONS = ("model", "task", "cost", "optimizer", "limits")
 #: the names of optimizer.name (dspolicy.optim) and optimizer.exploration (dspolicy.improve.policy)
@@ -503,6 +503,26 @@ def config_hash(cfg):
     fixed["optimizer"] = {k: v for k, v in fixed["optimizer"].items() if k != "updates"}
     text = json.dumps(fixed, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def config_differences(old, new):
+    """What makes two resolved configs different runs (:func:`config_hash`), ``["task.n_steps: 300 -> 400", ...]``.
+
+    Keys are dotted paths; ``limits`` and ``optimizer.updates`` are left out, as in the hash.
+    """
+    def flat(doc, prefix=""):
+        if not isinstance(doc, dict):
+            return {prefix[:-1]: doc}
+        out = {}
+        for k, v in doc.items():
+            out.update(flat(v, f"{prefix}{k}."))
+        return out
+
+    a, b = flat(old), flat(new)
+    keys = sorted(k for k in set(a) | set(b) if not (k.startswith("limits.") or k == "optimizer.updates"))
+    missing = "(unset)"
+    return [f"{k}: {json.dumps(a.get(k, missing))} -> {json.dumps(b.get(k, missing))}" for k in keys
+            if a.get(k, missing) != b.get(k, missing)]
 
 
 def json_schema():

@@ -163,6 +163,7 @@ def _run_task(task, entries, seeds, previous, keep_theta, updates, *, progress=N
                 res = run.run(cb)
                 rec = {"task": name, "optimizer": label, "seed": seed, "identity": run.identity,
                        "updates_override": updates, "exploration": run.settings["exploration"],
+                       "speed": run.settings["speed"],
                        **{k: res[k] for k in RECORD_KEYS}}
                 if keep_theta:
                     rec["theta"] = run.final_theta.tolist()

@@ -18,8 +18,9 @@ File layout, format version 2::
 The DS is fully described by ``priors, means_x, covariances_x, A, b`` (the
 weights and the local linear systems) and, where present, ``speed_A``: the
 matrices of the field whose speed it keeps (docs/method.md, section 3.10).
-Version 2 added ``speed_A``; version 1 files (without it) still load, and a
-reader of version 1 refuses a version 2 file rather than drop its speed; the joint GMM over ``[x; xdot]`` in
+Version 2 added ``speed_A``, and only a model with ``speed_A`` is written as
+version 2: a reader of version 1 refuses it rather than drop its speed, and
+reads every other model as before; the joint GMM over ``[x; xdot]`` in
 ``state`` gives the velocity covariances ``Q_k`` (its Schur complements).
 Loading checks the version, every shape, finiteness, positive definite
 covariances, and then hands the arrays to the class, which checks what is
@@ -67,7 +68,7 @@ def model_to_dict(model):
     model._check_fitted()
     return {
         "format": FORMAT,
-        "format_version": FORMAT_VERSION,
+        "format_version": FORMAT_VERSION if model.speed_A_ is not None else 1,  # readable by older readers
         "class": type(model).__name__,
         "params": model.get_params(),
         "n_dims": model.n_dims_,

@@ -85,6 +85,14 @@ def test_improve_writes_a_run_and_resumes_it(capsys, tmp_path, tiny_config):
     assert code == 0, stderr
     assert stdout.splitlines()[0].endswith(f"5 updates x {POPSIZE} rollouts, seed 0")
     assert json.loads((out / "result.json").read_text())["updates"] == 5 and len(read_history(out / "history.csv")) == 5
+    # a resume with another config is refused, naming what changed (and --updates is not a change)
+    changed = json.loads(tiny_config.read_text())
+    changed["task"]["n_steps"] = 120
+    changed["optimizer"]["speed"] = "free"
+    (tmp_path / "changed.json").write_text(json.dumps(changed))
+    code, _, stderr = run_cli(capsys, "improve", tmp_path / "changed.json", "--out", out, "--resume", "--updates", "9")
+    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert 'changed: optimizer.speed: "imitated" -> "free"; task.n_steps: 100 -> 120' in stderr, stderr
 
 
 def test_improve_bad_input_exits_2_with_one_line(capsys, tmp_path):

@@ -59,6 +59,9 @@ def test_suite_writes_records_summary_and_figure_and_resumes(capsys, suite_folde
     for r in recs:
         assert r["rollouts"] == 60 and r["unstable"] == 0
         assert r["imitation_ratio"] == pytest.approx(r["imitation_error"] / r["imitation_error_initial"])
+        assert 0.5 < r["speed_ratio"] < 2.0  # the default policy keeps the imitated DS's speed
+        P = _demos().positions.reshape(-1, 2)  # every task point lies in the demonstrations' box
+        assert r["imitation_error_fraction"] == pytest.approx(r["imitation_error"] / np.linalg.norm(np.ptp(P, axis=0)))
     # the summary, recomputed here from the records
     for t in ("disc", "via"):
         for o in ("xnes-chart", "cmaes"):
@@ -66,6 +69,10 @@ def test_suite_writes_records_summary_and_figure_and_resumes(capsys, suite_folde
             s = doc["summary"]["per_task"][t][o]
             assert s["success_rate"] == sum(r["success"] for r in rs) / 2
             assert s["imitation_ratio_median"] == pytest.approx(np.median([r["imitation_ratio"] for r in rs]))
+            assert s["speed_ratio_median"] == pytest.approx(np.median([r["speed_ratio"] for r in rs]))
+            fractions = [r["imitation_error_fraction"] for r in rs if r["success"]]
+            assert s["imitation_fraction_median_success"] == (pytest.approx(np.median(fractions)) if fractions
+                                                              else None)
     ov = doc["summary"]["overall"]["xnes-chart"]
     assert ov["runs"] == 4 and ov["success_rate"] == np.mean([r["success"] for r in recs
                                                                if r["optimizer"] == "xnes-chart"])

@@ -14,8 +14,9 @@ from dspolicy import StableDS
 from dspolicy.evaluate.imitation import peak_speed
 from dspolicy.exceptions import ModelFileError
 from dspolicy.improve import DSPolicy, Rollouts
-from dspolicy.improve.config import build_task
-from dspolicy.improve.run import ImprovementRun
+from dspolicy.improve.config import ConfigError, build_task
+from dspolicy.improve.impedance import ImpedanceRollouts, stiffness_policy
+from dspolicy.improve.run import ImprovementRun, policy_hash
 from dspolicy.learn import field, load_model, scaled, with_goal
 
 
@@ -128,7 +129,7 @@ def test_policy_rollouts_move_at_the_imitated_speed(pair, mode):
     X, V = ro.trajectories(theta, return_velocities=True)
     x, v = X[0, :, :-1].reshape(-1, 2), V[0, :, :-1].reshape(-1, 2)
     A_theta = policy.to_A(theta)[0]
-    np.testing.assert_allclose(v, oracle_kept(arrays_of(model), A_theta, policy.A0, x), rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(v, oracle_kept(arrays_of(model), A_theta, model.A_, x), rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(policy.velocity(theta, x), v, rtol=1e-9, atol=1e-12)
     # the saved policy is the same field
     np.testing.assert_allclose(policy.with_theta(theta).predict(x), v, rtol=1e-9, atol=1e-12)
@@ -184,3 +185,43 @@ def run_model(run, folder):
     path = folder / "model.json"
     run.policy.with_theta(run.final_theta).save(path)
     return path
+
+
+def test_impedance_desired_motion_keeps_the_speed(pair):
+    model, A = pair
+    policy = stiffness_policy(model, (10.0, 100.0), speed="imitated")
+    theta = policy.from_A(A, extra=policy.theta0[policy.n_motion:])[0]
+    ro = ImpedanceRollouts(policy, [[1.0, 0.9]], dt=0.01, n_steps=60)
+    _, xd = ro.trajectories(theta, return_desired=True)
+    xd = xd[0, 0]  # (T+1, d)
+    vd = np.diff(xd, axis=0) / ro.dt  # x_d follows the policy by Euler steps
+    np.testing.assert_allclose(vd[:-1], oracle_kept(arrays_of(model), A, model.A_, xd[:-2]), rtol=1e-7, atol=1e-10)
+
+
+def test_attractor_move_and_hash_and_overflow(pair):
+    model, A = pair
+    kept = model.with_arrays(A=A, speed_A=model.A_)
+    goal = model.attractor_ + np.array([0.2, 0.1])
+    moved = with_goal(kept, goal, mode="attractor")  # the mixture stays, the goal moves: b_k = -A_k x_g'
+    X = np.random.default_rng(3).uniform(-1.0, 2.0, (40, 2))
+    arrays = (model.priors_, model.means_x_, model.covariances_x_, goal)
+    np.testing.assert_allclose(moved.predict(X), oracle_kept(arrays, A, model.A_, X), rtol=1e-9, atol=1e-12)
+    # the run identity sees the speed's matrices
+    free = DSPolicy.from_model(model)
+    assert policy_hash(DSPolicy.from_model(model, speed="imitated")) != policy_hash(free)
+    assert policy_hash(DSPolicy.from_model(kept)) != policy_hash(DSPolicy.from_model(model.with_arrays(A=A)))
+    # no overflow in the norms
+    out = field.keep_speed(np.array([[3e300, 4e300]]), np.array([[0.0, 1e300]]))
+    np.testing.assert_allclose(out, [[6e299, 8e299]], rtol=1e-14)
+
+
+def test_an_improved_model_is_not_run_at_free_speed(pair, tmp_path):
+    model, A = pair
+    model.with_arrays(A=A, speed_A=model.A_).save(tmp_path / "improved.json")
+    doc = small_config(tmp_path / "improved.json")
+    doc["optimizer"]["speed"] = "free"
+    with pytest.raises(ConfigError, match="optimizer.speed: 'free', but model.path .* keeps the imitated DS's speed"):
+        build_task(doc)
+    doc["optimizer"]["speed"] = "imitated"  # improving it again keeps its speed matrices
+    run = ImprovementRun(build_task(doc), None)
+    np.testing.assert_array_equal(run.policy.speed_A, model.A_)

@@ -104,8 +104,8 @@ def test_stable_round_trip_keeps_fit_information(saved, stable_synth3):
 def test_file_layout(name, docs, models):
     doc, model = docs[name], models[name]
     assert doc["format"] == FORMAT == "dspolicy-model"
-    assert doc["format_version"] == FORMAT_VERSION == 2
-    assert "speed_A" not in doc  # only a model that keeps a speed writes it
+    assert FORMAT_VERSION == 2 and doc["format_version"] == 1  # version 2 only for a model with speed_A
+    assert "speed_A" not in doc
     assert doc["class"] == name
     assert (doc["n_dims"], doc["n_components"]) == (D, K)
     assert doc["params"] == model.get_params()
