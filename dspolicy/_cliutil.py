@@ -114,8 +114,9 @@ def check_resume(rd, config, **kwargs):
         if not changed:
             raise
         more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
-        raise IdentityError(f"{rd.root}: --resume needs the config the run there was made with; changed: "
-                            f"{'; '.join(changed[:3])}{more}") from None
+        raise IdentityError(f"{rd.root}: the run there was made with another config (changed: "
+                            f"{'; '.join(changed[:3])}{more}); resume it with its own config, or use another "
+                            f"--out") from None
 
 
 def fit_line(text, width=LINE):

@@ -409,8 +409,8 @@ def cmd_improve(args):
     print(f"  {result['rollouts']} rollouts ({result['restarts']} restarts), {result['seconds']:.1f} s, unstable "
           f"policies {result['unstable']}")
     if result["imitation_error"] is not None:
-        print(fit_line(f"  imitation error {result['imitation_error']:.3g} (imitated DS "
-                       f"{result['imitation_error_initial']:.3g}, ratio {result['imitation_ratio']:.2f})"))
+        print(fit_line(f"  imitation error {result['imitation_error']:#.3g} (imitated DS "
+                       f"{result['imitation_error_initial']:#.3g}, ratio {result['imitation_ratio']:.2f})"))
     if result["speed_ratio"] is not None:
         print(f"  peak speed x{result['speed_ratio']:.2f} the imitated DS's ({run.settings['speed']} speed)")
     print(f"wrote {out}/:\n  config.json, history.csv, result.json, model.json"

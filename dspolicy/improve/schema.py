@@ -520,8 +520,12 @@ def config_differences(old, new):
 
     a, b = flat(old), flat(new)
     keys = sorted(k for k in set(a) | set(b) if not (k.startswith("limits.") or k == "optimizer.updates"))
-    missing = "(unset)"
-    return [f"{k}: {json.dumps(a.get(k, missing))} -> {json.dumps(b.get(k, missing))}" for k in keys
+    missing = object()
+
+    def show(v):
+        return "unset" if v is missing or v is None else json.dumps(v)
+
+    return [f"{k}: {show(a.get(k, missing))} -> {show(b.get(k, missing))}" for k in keys
             if a.get(k, missing) != b.get(k, missing)]
 
 

@@ -24,7 +24,7 @@ from dspolicy.improve import config as config_module
 from dspolicy.improve import preset
 from dspolicy.improve.config import ConfigError, Task, build_task
 from dspolicy.improve.presets import PRESETS
-from dspolicy.improve.schema import config_hash, json_schema, validate_config
+from dspolicy.improve.schema import config_differences, config_hash, json_schema, validate_config
 from dspolicy.learn import StableDS
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -173,3 +173,11 @@ def test_n_components_errors_say_what_is_allowed(value, message):
     with pytest.raises(ConfigError) as info:
         validate_config({"model": {"source": "lasa:Sine", "n_components": value}})
     assert str(info.value) == message
+
+
+def test_config_differences_name_what_makes_another_run():
+    base = validate_config({"model": {"source": "lasa:Sine"}})
+    other = validate_config({"model": {"source": "lasa:Sine"}, "task": {"n_steps": 700},
+                             "optimizer": {"updates": 5, "speed": "free"}, "limits": {"memory_gib": 8}})
+    assert config_differences(base, other) == ['optimizer.speed: "imitated" -> "free"', "task.n_steps: unset -> 700"]
+    assert config_differences(base, base) == []
