@@ -24,16 +24,16 @@ stay finite far from the data, where every density underflows.
 in any origin: ``f(x)`` with ``(y, c) = (x, b)``, or, for a model with
 ``b_k = -A_k x_g``, ``sum_k w_k A_k (x - x_g)`` with ``y = x - x_g`` and no
 ``c`` (the policies of the high level, without cancellation near the goal).
-The stiffness policy (60) has the same form.
-
-:func:`keep_speed` rescales a field to the speed of another one,
-``|f_s(x)| f(x) / |f(x)|`` (docs/method.md, section 3.10): the field of an
-improved policy that keeps the imitated DS's speed (``f_s``) and takes only
-its direction from the search (``f``).  ``M`` is shared by all points
+The stiffness policy (60) has the same form.  ``M`` is shared by all points
 (K, n, m) -- evaluated with one matrix product -- or given per point
 (N, K, n, m) -- the matrices mixed first, with broadcasting, which XLA fuses
 into the loop of a rollout scan (a batch of rollouts of different
 policies); the rollouts also evaluate the weights that way (``fused=True``).
+
+:func:`keep_speed` rescales a field to the speed of another one,
+``|f_s(x)| f(x) / |f(x)|`` (docs/method.md, section 3.10): the field of an
+improved policy that keeps the imitated DS's speed (``f_s``) and takes only
+its direction from the search (``f``).
 """
 
 from __future__ import annotations
@@ -207,6 +207,7 @@ def keep_speed(v, v_speed, xp=np):
     u_s = v_speed / xp.where(m_s > 0, m_s, 1.0)
     speed = m_s * xp.sqrt(xp.sum(u_s * u_s, axis=-1, keepdims=True))
     return u * xp.where(m > 0, speed / xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True) + (m <= 0)), 0.0)
+
 
 def field(x, wp, A, b=None, xp=np, speed=None):
     """The velocity field ``f(x) = sum_k w_k(x) (A_k x + b_k)``, (N, d) -> (N, d).
