@@ -115,8 +115,8 @@ def check_resume(rd, config, **kwargs):
             raise
         more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
         raise IdentityError(f"{rd.root}: the run there was made with another config (changed: "
-                            f"{'; '.join(changed[:3])}{more}); resume it with its own config, or use another "
-                            f"--out") from None
+                            f"{'; '.join(changed[:3])}{more}); --resume needs that run's own config, or use "
+                            f"another --out") from None
 
 
 def fit_line(text, width=LINE):

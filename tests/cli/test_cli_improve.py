@@ -93,7 +93,7 @@ def test_improve_writes_a_run_and_resumes_it(capsys, tmp_path, tiny_config):
     code, _, stderr = run_cli(capsys, "improve", tmp_path / "changed.json", "--out", out, "--resume", "--updates", "9")
     assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
     assert 'another config (changed: optimizer.speed: "imitated" -> "free"; task.n_steps: 100 -> 120)' in stderr
-    assert "resume it with its own config, or use another --out" in stderr
+    assert "--resume needs that run's own config, or use another --out" in stderr
 
 
 def test_improve_bad_input_exits_2_with_one_line(capsys, tmp_path):
