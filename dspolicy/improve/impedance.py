@@ -86,7 +86,7 @@ Default weights: :meth:`CostWeights.via_point_task` (``alpha_1 = 1e-3``,
 inf in a rollout makes its total ``+inf``.
 
 Implementation: as :mod:`dspolicy.improve.rollout` -- one jitted function,
-the batch layout, the field (:func:`~dspolicy.improve.rollout.policy_velocity`,
+the batch layout, the field (:func:`dspolicy.learn.field.tied_velocity`,
 which keeps the imitated DS's speed where the policy does) and the packed output of
 :class:`~dspolicy.improve.rollout.RolloutBase`, ``jax.lax.scan`` over time
 with the cost sums in the carry.  The stiffness policy (60) has the form of
@@ -105,7 +105,7 @@ from ..learn import field
 from . import costs as _costs
 from .costs import COMPONENTS, CostWeights
 from .policy import DSPolicy
-from .rollout import RolloutBase, batch_reference, flatten_batch, make_field, pack_outcomes, policy_velocity
+from .rollout import RolloutBase, batch_reference, flatten_batch, make_field, pack_outcomes
 
 __all__ = ["ImpedanceRollouts", "stiffness_policy", "stiffness_map", "check_k_bounds", "n_stiffness_params",
            "constant_stiffness_extra", "check_step", "IMPEDANCE_COMPONENTS", "DAMPING", "FORCE_TYPES"]
@@ -322,7 +322,7 @@ def _setup(A, TH, x0, goal, fp, kmin, kmax, mass, unit_damping):
     def policy(xd):
         """``(f(x_d), K_P(x_d), K_D)``, each (N, d)."""
         w = field.weights(xd, wp, jnp, fused=True)
-        v = policy_velocity(w, xd - goal, An, speed_A)
+        v = field.tied_velocity(w, xd - goal, An, speed_A, jnp)
         raw = field.affine_mix(w, xd, THn[..., :-1], THn[..., -1], xp=jnp)  # (60): sum_k w_k [x_d; 1]^T theta_k
         k = stiffness_map(raw, kmin, kmax, jnp)
         kd = 2.0 * jnp.sqrt(k if unit_damping else mass * k)

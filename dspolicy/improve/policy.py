@@ -361,9 +361,7 @@ class DSPolicy:
         """``f(x) = sum_k w_k(x) A_k (x - x_g)`` of one policy ``theta`` (m,) at points ``X`` (n, d) -> (n, d),
         at the imitated DS's speed with ``speed = "imitated"``."""
         X = np.asarray(X, float)
-        w, y = self.weights(X), X - self.attractor
-        v = field.affine_mix(w, y, self.to_A(theta)[0])
-        return v if self.speed_A is None else field.keep_speed(v, field.affine_mix(w, y, self.speed_A))
+        return field.tied_velocity(self.weights(X), X - self.attractor, self.to_A(theta)[0], self.speed_A)
 
     # -- stability ------------------------------------------------------------
     def max_sym_eig(self, theta):

@@ -15,10 +15,9 @@ Implementation: one jitted function per kind.  The population and the
 starts are flattened into one batch of ``N = P * S`` rollouts (row
 ``p * S + s``) and ``jax.lax.scan`` runs over time; the cost accumulators
 live in the scan carry, so the cost path never stores a trajectory (only
-``trajectories`` does).  The field is :func:`policy_velocity`:
-:func:`dspolicy.learn.field.affine_mix` of the fixed weights, with one ``A``
-per rollout, at the imitated DS's speed for a policy that keeps it
-(:func:`dspolicy.learn.field.keep_speed`, docs/method.md, section 3.10).  A step during which the
+``trajectories`` does).  The field is :func:`dspolicy.learn.field.tied_velocity`
+of the fixed weights, with one ``A`` per rollout, at the imitated DS's speed
+for a policy that keeps it (docs/method.md, section 3.10).  A step during which the
 state may touch an obstacle is a collision: the rollout stops there (its
 state freezes and no running cost accrues).  JAX compiles once per
 (P, S, n_steps, K, d, obstacle types x number of tool spheres, n_via);
@@ -140,22 +139,12 @@ def field_params(policy):
     return wp, (None if policy.speed_A is None else np.array(policy.speed_A, float))
 
 
-def policy_velocity(w, y, An, speed_A):
-    """The policy's velocity from its weights ``w`` (N, K) at ``y = x - x_g`` (N, d), A (N, K, d, d) -> (N, d):
-    ``sum_k w_k A_k y``, at the speed of ``sum_k w_k S_k y`` when ``speed_A = S`` (K, d, d) is given
-    (:func:`dspolicy.learn.field.keep_speed`; docs/method.md, section 3.10)."""
-    v = field.affine_mix(w, y, An, xp=jnp)
-    if speed_A is None:
-        return v
-    return field.keep_speed(v, field.affine_mix(w, y, speed_A[None], xp=jnp), jnp)
-
-
 def make_field(An, goal, fp):
     """The policies' field for a flat batch, A (N, K, d, d), x (N, d) -> (N, d); ``fp`` from :func:`field_params`."""
     wp, speed_A = fp
 
     def f(x):
-        return policy_velocity(field.weights(x, wp, jnp, fused=True), x - goal, An, speed_A)
+        return field.tied_velocity(field.weights(x, wp, jnp, fused=True), x - goal, An, speed_A, jnp)
 
     return f
 

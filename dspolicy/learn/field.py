@@ -47,7 +47,7 @@ import scipy.special
 from .._jax import jax
 
 __all__ = ["LOG_2PI", "WeightParams", "precision_factors", "weight_params", "component_log_density",
-           "log_weights", "weights", "stacked_matvec", "affine_mix", "keep_speed", "field"]
+           "log_weights", "weights", "stacked_matvec", "affine_mix", "keep_speed", "tied_velocity", "field"]
 
 LOG_2PI = 1.8378770664093453
 
@@ -207,6 +207,21 @@ def keep_speed(v, v_speed, xp=np):
     u_s = v_speed / xp.where(m_s > 0, m_s, 1.0)
     speed = m_s * xp.sqrt(xp.sum(u_s * u_s, axis=-1, keepdims=True))
     return u * xp.where(m > 0, speed / xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True) + (m <= 0)), 0.0)
+
+
+def tied_velocity(w, y, A, speed_A=None, xp=np):
+    """A policy's velocity ``sum_k w_k A_k y`` at ``y = x - x_g`` (N, d), from its weights ``w`` (N, K), -> (N, d).
+
+    ``A`` (K, d, d) or (N, K, d, d), as in :func:`affine_mix`.  With
+    ``speed_A = S`` (K, d, d), at the speed of ``sum_k w_k S_k y``
+    (:func:`keep_speed`; docs/method.md, section 3.10), ``S`` evaluated in
+    the same order as ``A``.
+    """
+    v = affine_mix(w, y, A, xp=xp)
+    if speed_A is None:
+        return v
+    S = speed_A if A.ndim == 3 else speed_A[None]
+    return keep_speed(v, affine_mix(w, y, S, xp=xp), xp)
 
 
 def field(x, wp, A, b=None, xp=np, speed=None):
