@@ -83,7 +83,7 @@ import numpy as np
 from .._jax import jnp
 
 __all__ = ["CostWeights", "COMPONENTS", "NORMALIZED_WEIGHTS", "cost_scales", "collision_penalty_default", "reference_costs", "normalize_user_costs",
-           "evaluate_user_costs", "nonfinite_to_inf"]
+           "evaluate_user_costs", "nonfinite_to_inf", "as_points"]
 
 #: the built-in components, in this order everywhere
 COMPONENTS = ("terminal", "via_point", "acceleration", "velocity", "control", "collision", "imitation")
@@ -425,3 +425,17 @@ def evaluate_user_costs(user_costs, trajs, xdots):
                         v = np.inf
                     arr[p, s] = v if np.isfinite(v) else np.inf
     return out
+
+
+def as_points(value, d, field_name):
+    """Points (n, d) from ``value``: None or empty gives (0, d); ValueError naming ``field_name``."""
+    pts = np.zeros((0, d)) if value is None else np.asarray(value, float)
+    if pts.size == 0:
+        return np.zeros((0, d))
+    if pts.ndim == 1:
+        pts = pts[None]
+    if pts.ndim != 2 or pts.shape[1] != d:
+        raise ValueError(f"{field_name} must have shape (n, {d}), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError(f"{field_name} contain NaN or inf")
+    return pts

@@ -105,7 +105,7 @@ from ..learn import field
 from . import costs as _costs
 from .costs import COMPONENTS, CostWeights
 from .policy import DSPolicy
-from .rollout import RolloutBase, batch_reference, flatten_batch, make_field, pack_outcomes
+from .rollout import RolloutBase, batch_reference, flatten_batch, make_field, make_weights, pack_outcomes
 
 __all__ = ["ImpedanceRollouts", "stiffness_policy", "stiffness_map", "check_k_bounds", "n_stiffness_params",
            "constant_stiffness_extra", "check_step", "IMPEDANCE_COMPONENTS", "DAMPING", "FORCE_TYPES"]
@@ -314,15 +314,15 @@ def _make_force(kinds, params, d):
 
 # --- the compiled kernels ----------------------------------------------------------------------
 
-def _setup(A, TH, x0, goal, fp, kmin, kmax, mass, unit_damping):
-    An, x, THn = flatten_batch(A, x0, TH)  # (N, K, d, d), (N, d), (N, K, d, d+1)
-    f = make_field(An, goal, fp)
-    wp, speed_A = fp
+def _setup(A, lp, TH, x0, goal, fp, kmin, kmax, mass, unit_damping):
+    An, x, THn, lpn = flatten_batch(A, x0, TH, lp)  # (N, K, d, d), (N, d), (N, K, d, d+1), (N, K)
+    f = make_field(An, lpn, goal, fp)
+    weights, speed_A = make_weights(fp, lpn), fp[1]
 
     def policy(xd):
         """``(f(x_d), K_P(x_d), K_D)``, each (N, d)."""
-        w = field.weights(xd, wp, jnp, fused=True)
-        v = field.tied_velocity(w, xd - goal, An, speed_A, jnp)
+        w, w_speed = weights(xd)
+        v = field.tied_velocity(w, xd - goal, An, speed_A, jnp, w_speed)
         raw = field.affine_mix(w, xd, THn[..., :-1], THn[..., -1], xp=jnp)  # (60): sum_k w_k [x_d; 1]^T theta_k
         k = stiffness_map(raw, kmin, kmax, jnp)
         kd = 2.0 * jnp.sqrt(k if unit_damping else mass * k)
@@ -359,11 +359,11 @@ def _step_fn(policy, F, dt, mass, ff, via, refn):
 
 
 @partial(jax.jit, static_argnames=("n_steps", "force_kinds", "unit_damping", "ff"))
-def _impedance_costs(A, TH, fp, goal, x0, via, cw, ref, force_params, dt, kmin, kmax, mass, *,
+def _impedance_costs(A, lp, TH, fp, goal, x0, via, cw, ref, force_params, dt, kmin, kmax, mass, *,
                      n_steps, force_kinds, unit_damping, ff):
     """Raw components (8) and outcomes, packed by :func:`~dspolicy.improve.rollout.pack_outcomes`."""
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
-    x, policy, f = _setup(A, TH, x0, goal, fp, kmin, kmax, mass, unit_damping)
+    x, policy, f = _setup(A, lp, TH, x0, goal, fp, kmin, kmax, mass, unit_damping)
     N = x.shape[0]
     F = _make_force(force_kinds, force_params, d)
     refn = batch_reference(ref, P)
@@ -387,11 +387,11 @@ def _impedance_costs(A, TH, fp, goal, x0, via, cw, ref, force_params, dt, kmin, 
 
 
 @partial(jax.jit, static_argnames=("n_steps", "force_kinds", "unit_damping", "ff"))
-def _impedance_paths(A, TH, fp, goal, x0, force_params, dt, kmin, kmax, mass, *,
+def _impedance_paths(A, lp, TH, fp, goal, x0, force_params, dt, kmin, kmax, mass, *,
                      n_steps, force_kinds, unit_damping, ff):
     """``x, xdot, x_d`` (P, S, T+1, d) and ``K_P`` (P, S, T, d)."""
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
-    x, policy, f = _setup(A, TH, x0, goal, fp, kmin, kmax, mass, unit_damping)
+    x, policy, f = _setup(A, lp, TH, x0, goal, fp, kmin, kmax, mass, unit_damping)
     F = _make_force(force_kinds, force_params, d)
     carry0 = (x, jnp.zeros_like(x), x, f(x), jnp.zeros((5, x.shape[0])), jnp.zeros((x.shape[0], 0)))
     step = _step_fn(policy, F, dt, mass, ff, jnp.zeros((0, d)), jnp.zeros((x.shape[0], 0, d)))
@@ -507,17 +507,17 @@ class ImpedanceRollouts(RolloutBase):
         return dict(n_steps=self.n_steps, force_kinds=self._force_kinds, unit_damping=self.damping == "unit",
                     ff=self.feedforward == "acceleration")
 
-    def _kernel(self, theta, A, growth):  # no obstacles: growth has no effect
+    def _kernel(self, theta, A, lp, growth):  # no obstacles: growth has no effect
         fp, goal, x0, via, cw, ref, forces = self._consts
         kmin, kmax = self.k_bounds
-        return _impedance_costs(A, self._stiffness(theta), fp, goal, x0, via, cw, ref, forces, self.dt, kmin, kmax,
+        return _impedance_costs(A, lp, self._stiffness(theta), fp, goal, x0, via, cw, ref, forces, self.dt, kmin, kmax,
                                 self.mass, **self._static())
 
     def _paths(self, theta_batch):
-        theta, A = self._thetas(theta_batch)
+        theta, A, lp = self._thetas(theta_batch)
         fp, goal, x0, _, _, _, forces = self._consts
         kmin, kmax = self.k_bounds
-        return [np.asarray(a) for a in _impedance_paths(A, self._stiffness(theta), fp, goal, x0, forces, self.dt,
+        return [np.asarray(a) for a in _impedance_paths(A, lp, self._stiffness(theta), fp, goal, x0, forces, self.dt,
                                                         kmin, kmax, self.mass, **self._static())]
 
     def trajectories(self, theta_batch, return_velocities=False, return_desired=False):

@@ -34,6 +34,12 @@ The policy's speed (``speed``, docs/method.md, section 3.10):
     moves at the imitated DS's speed.  It draws the same paths as ``f`` and
     is stable whenever ``f`` is (a positive multiple of it away from the goal).
 
+Local components (``local_means``; :mod:`dspolicy.improve.local`,
+docs/method.md, section 3.11) add ``J`` Gaussians with searched ``A_j`` and
+gates ``zeta_j`` (their priors, 0 at ``theta0``): ``theta`` is then
+``[motion of the K + J matrices, zeta (J), extra]``.  The speed stays that
+of the model's own components.
+
 ``n_extra`` trailing entries of ``theta`` are passed through untouched by
 every method here (a hook for parameters that are not part of the motion,
 e.g. stiffness); :meth:`DSPolicy.split` separates them.
@@ -78,8 +84,9 @@ import numpy as np
 
 from ..learn import field, stability
 from ..learn.stable import StableDS
+from .local import local_arrays
 
-__all__ = ["DSPolicy", "MODES", "SPEEDS", "repair_samples", "shape_noise"]
+__all__ = ["DSPolicy", "MODES", "SPEEDS", "feasible_A", "matrix_scale", "policy_model", "repair_samples", "shape_noise"]
 
 MODES = ("paper", "chart")
 #: the policy's speed: the field's own (the paper), or the imitated DS's (docs/method.md, section 3.10)
@@ -175,25 +182,34 @@ class DSPolicy:
     source : MixtureDS or None
         The model the policy came from (used by :meth:`with_theta` for the
         constructor parameters and the velocity covariances of the joint GMM).
+    local_means, local_covariances : arrays (J, d), (J, d, d), or None
+        Local components (:mod:`dspolicy.improve.local`): centres and covariances.
+    local_scale : float
+        ``zeta_s``: the gate at which one has half the weight at its centre.
 
     Attributes
     ----------
     K, d : int
-    n_motion : int
+        ``K`` counts the local components too (``K_model + n_local``).
+    n_local : int
+    n_A : int
         ``K d^2``, the entries of ``theta`` that define the ``A_k``.
+    n_motion : int
+        ``n_A + J``: the matrices and the gates.
     n_extra : int
     n_params : int
         ``m = n_motion + n_extra``.
     theta0 : array (m,)
         The parameters of the initial model.
     A0 : array (K, d, d)
-    speed_A : array (K, d, d) or None
-        The matrices whose field sets the speed (``A0`` with
+    speed_A : array (K_model, d, d) or None
+        The matrices whose field sets the speed (the model's ``A0`` with
         ``speed = "imitated"``, else None).
     """
 
     def __init__(self, priors, means_x, covariances_x, A, attractor, *, mode="paper", eps=1e-3, speed="free",
-                 speed_A=None, n_extra=0, extra0=None, mean_slack=None, source=None):
+                 speed_A=None, n_extra=0, extra0=None, mean_slack=None, source=None, local_means=None,
+                 local_covariances=None, local_scale=1.0):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if speed not in SPEEDS:
@@ -214,20 +230,38 @@ class DSPolicy:
             raise ValueError(f"attractor has shape {self.attractor.shape}, expected ({d},)")
         self.mode = mode
         self.eps = eps
-        self.K, self.d = int(K), int(d)
-        self.n_motion = self.K * self.d * self.d
+        self.mean_slack = 0.1 * eps if mean_slack is None else float(mean_slack)
+        if local_means is None and local_covariances is not None:
+            raise ValueError("local_covariances is given without local_means")
+        if not (np.isfinite(local_scale) and local_scale > 0):
+            raise ValueError(f"local_scale must be positive, got {local_scale}")
+        local = None
+        if local_means is not None:
+            local = local_arrays(self.priors, self.means_x, self.covariances_x, feasible_A(self.eps, self.mean_slack, A), local_means,
+                                 local_covariances)
+            A = np.concatenate([feasible_A(self.eps, self.mean_slack, A), local["A"]])
+            self.priors = np.concatenate([self.priors, local["priors"]])
+            self.means_x = np.concatenate([self.means_x, local["means"]])
+            self.covariances_x = np.concatenate([self.covariances_x, local["covariances"]])
+        self.local_w0 = None if local is None else local["w0"]
+        self.n_local = 0 if local is None else int(local["means"].shape[0])
+        self.local_scale = float(local_scale)
+        self.K_model = int(K)
+        self.K, self.d = int(K) + self.n_local, int(d)
+        self.n_A = self.K * self.d * self.d
+        self.n_motion = self.n_A + self.n_local
         self.n_extra = int(n_extra)
         if self.n_extra < 0:
             raise ValueError(f"n_extra must be >= 0, got {n_extra}")
         self.n_params = self.n_motion + self.n_extra
-        self.mean_slack = 0.1 * eps if mean_slack is None else float(mean_slack)
         self.source = source
         extra0 = np.zeros(self.n_extra) if extra0 is None else np.asarray(extra0, float).reshape(-1)
         if extra0.shape != (self.n_extra,):
             raise ValueError(f"extra0 has shape {extra0.shape}, expected ({self.n_extra},)")
         self.n_L = stability.n_chart_params(self.d)[0]
         if mode == "paper":
-            motion0 = self.project_mean(np.concatenate([A.reshape(-1), np.zeros(self.n_extra)]))[: self.n_motion]
+            motion0 = self.project_mean(np.concatenate([A.reshape(-1), np.zeros(self.n_local + self.n_extra)]))
+            motion0 = motion0[: self.n_motion]
         else:
             motion0 = self.from_A(A)[0, : self.n_motion]
         self.theta0 = np.concatenate([motion0, extra0])
@@ -235,9 +269,11 @@ class DSPolicy:
         self.speed = speed
         self.speed_A = None
         if speed == "imitated":
-            self.speed_A = self.A0.copy() if speed_A is None else np.array(speed_A, float)
-            if self.speed_A.shape != (K, d, d) or not np.all(stability.component_holds(self.speed_A, 0.0)):
-                raise ValueError(f"speed_A must be {K} matrices ({d}, {d}) with A_k + A_k^T negative definite")
+            K0 = self.K_model
+            S = self.A0[:K0].copy() if speed_A is None else np.array(speed_A, float)
+            if S.shape != (K0, d, d) or not np.all(stability.component_holds(S, 0.0)):
+                raise ValueError(f"speed_A must be {K0} matrices ({d}, {d}) with A_k + A_k^T negative definite")
+            self.speed_A = S  # the model's components alone set the speed, with their own weights
         elif speed_A is not None:
             raise ValueError("speed_A is given, but speed is 'free'; use speed='imitated'")
 
@@ -300,17 +336,18 @@ class DSPolicy:
         """
         theta = self._as_batch(theta)
         P, K, d = theta.shape[0], self.K, self.d
-        motion = theta[:, : self.n_motion]
+        motion = theta[:, : self.n_A]
         if self.mode == "paper":
             return motion.reshape(P, K, d, d).copy()
         packed = motion.reshape(P, K, d * d)
         with np.errstate(all="ignore"):
             return stability.A_from_chart(packed[..., : self.n_L], packed[..., self.n_L:], self.eps)
 
-    def from_A(self, A, extra=None):
+    def from_A(self, A, extra=None, gates=None):
         """Parameter vectors of system matrices ``A`` (P, K, d, d) -> (P, m).
 
-        In ``"chart"`` mode ``A`` is first projected onto (41).
+        In ``"chart"`` mode ``A`` is first projected onto (41).  ``gates``
+        (P, J) or (J,): the local components' ``zeta_j`` (default 0).
         """
         A = np.asarray(A, float)
         if A.ndim == 3:
@@ -321,47 +358,50 @@ class DSPolicy:
         else:
             L, N = stability.chart_from_A(A, self.eps)
             motion = np.concatenate([L, N], axis=-1).reshape(P, -1)
+        gates = np.zeros((P, self.n_local)) if gates is None else np.broadcast_to(gates, (P, self.n_local))
         extra = np.zeros((P, self.n_extra)) if extra is None else np.broadcast_to(extra, (P, self.n_extra))
-        return np.concatenate([motion, extra], axis=1)
+        return np.concatenate([motion, gates, extra], axis=1)
+
+    def log_prior_offsets(self, theta):
+        """``log pi_k(theta) - log pi_k`` per policy, (P, m) or (m,) -> (P, K).
+
+        0 for the model's components; ``log (zeta_j / zeta_s)^2`` for a local
+        one (``-inf`` at ``zeta_j = 0``: no weight), added to the fixed
+        log-priors of :meth:`weight_params`.
+        """
+        theta = self._as_batch(theta)
+        z = theta[:, self.n_A: self.n_motion] / self.local_scale
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gate = np.where(z == 0.0, -np.inf, np.log(z * z))
+        return np.concatenate([np.zeros((theta.shape[0], self.K_model)), gate], axis=1)
 
     def with_theta(self, theta):
-        """The policy ``theta`` (m,) as a :class:`~dspolicy.learn.stable.StableDS`.
-
-        The weights are the source model's, ``A_`` comes from ``theta``,
-        ``b_ = -A x_g``, ``eps_ = eps`` and ``speed_A_`` is :attr:`speed_A`; the velocity covariances ``Q_k``
-        are the source's, so the joint GMM stays consistent.  The result
-        saves and loads like any fitted model.  Extra entries are ignored.
-
-        Raises
-        ------
-        ValueError
-            If ``theta`` does not satisfy (41).
-        """
-        theta = np.asarray(theta, float).reshape(-1)
-        if not self.is_stable(theta[None])[0]:
-            raise ValueError("theta violates the stability condition (41); repair or project it first")
-        src = self.source
-        params = {k: v for k, v in src.get_params().items() if k != "eps"} if isinstance(src, StableDS) else {}
-        params["n_components"] = self.K
-        info = {**(getattr(src, "fit_info_", {}) or {}), "policy_mode": self.mode, "policy_speed": self.speed}
-        return StableDS.from_arrays(self.priors, self.means_x, self.covariances_x, self.to_A(theta)[0],
-                                    self.attractor, velocity_covariances=getattr(src, "velocity_covariances_", None),
-                                    speed_A=self.speed_A, fit_info=info, eps=self.eps, **params)
+        """The policy ``theta`` (m,) as a :class:`~dspolicy.learn.stable.StableDS`: :func:`policy_model`."""
+        return policy_model(self, theta)
 
     # -- the fixed weights ----------------------------------------------------
-    def weight_params(self):
-        """The fixed position marginal of the weights, :class:`~dspolicy.learn.field.WeightParams`."""
-        return field.weight_params(self.priors, self.means_x, self.covariances_x)
+    def weight_params(self, theta=None):
+        """The position marginal of the weights, :class:`~dspolicy.learn.field.WeightParams`.
 
-    def weights(self, X):
-        """``w_k(x)`` for points ``X`` (n, d) -> (n, K) (numpy)."""
-        return field.weights(np.asarray(X, float), self.weight_params())
+        ``theta`` None: the fixed one (a local component at its reference
+        prior, ``|zeta_j| = zeta_s``); else that of the policy ``theta`` (m,).
+        """
+        priors = self.priors
+        if theta is not None:
+            priors = priors * np.exp(self.log_prior_offsets(theta)[0])
+        return field.weight_params(priors, self.means_x, self.covariances_x)
+
+    def weights(self, X, theta=None):
+        """``w_k(x)`` for points ``X`` (n, d) -> (n, K) (numpy); ``theta`` as in :meth:`weight_params`."""
+        return field.weights(np.asarray(X, float), self.weight_params(theta))
 
     def velocity(self, theta, X):
         """``f(x) = sum_k w_k(x) A_k (x - x_g)`` of one policy ``theta`` (m,) at points ``X`` (n, d) -> (n, d),
         at the imitated DS's speed with ``speed = "imitated"``."""
         X = np.asarray(X, float)
-        return field.tied_velocity(self.weights(X), X - self.attractor, self.to_A(theta)[0], self.speed_A)
+        logw = field.log_weights(X, self.weight_params(theta))
+        w_s = field.first_weights(logw, self.K_model)  # the imitated DS's weights, which set the speed
+        return field.tied_velocity(np.exp(logw), X - self.attractor, self.to_A(theta)[0], self.speed_A, w_speed=w_s)
 
     # -- stability ------------------------------------------------------------
     def max_sym_eig(self, theta):
@@ -414,11 +454,7 @@ class DSPolicy:
             raise ValueError("mean contains NaN or inf")
         if self.mode == "chart":
             return mean
-        A = self.to_A(mean)[0]
-        bad = ~stability.strictly_inside(A, self.eps)
-        if np.any(bad):
-            A[bad] = stability.project(A[bad], self.eps, self.mean_slack)
-            mean[: self.n_motion] = A.reshape(-1)
+        mean[: self.n_A] = feasible_A(self.eps, self.mean_slack, self.to_A(mean)[0]).reshape(-1)
         return mean
 
     def repair(self, mean, samples):
@@ -427,7 +463,21 @@ class DSPolicy:
 
     def __repr__(self):
         return (f"DSPolicy(K={self.K}, d={self.d}, mode={self.mode!r}, eps={self.eps:g}, speed={self.speed!r}, "
-                f"n_params={self.n_params}, n_extra={self.n_extra})")
+                f"n_local={self.n_local}, n_params={self.n_params}, n_extra={self.n_extra})")
+
+
+def matrix_scale(policy):
+    """The RMS of ``theta0``'s matrix entries (1 if they are all 0): the unit of the step sizes (section 3.7)."""
+    return float(np.sqrt(np.mean(policy.theta0[: policy.n_A] ** 2))) or 1.0
+
+
+def feasible_A(eps, slack, A):
+    """``A`` (K, d, d) with every component not strictly inside (41) projected to margin ``eps/2 + slack``."""
+    A = np.array(A, float)
+    bad = ~stability.strictly_inside(A, eps)
+    if np.any(bad):
+        A[bad] = stability.project(A[bad], eps, slack)
+    return A
 
 
 def repair_samples(policy, mean, samples):
@@ -483,7 +533,7 @@ def repair_samples(policy, mean, samples):
     shaped = eta < 1.0
     unchanged = ~np.any(shaped, axis=1) & finite & (not mean_projected)
     out = samples.copy()
-    out[:, : policy.n_motion] = A_rep.reshape(P, -1)
+    out[:, : policy.n_A] = A_rep.reshape(P, -1)
     out[unchanged] = samples[unchanged]
     info = {
         "shaped_fraction": float(np.mean(np.any(shaped, axis=1))),
@@ -495,3 +545,40 @@ def repair_samples(policy, mean, samples):
         "n_nonfinite": int(np.sum(~finite)),
     }
     return out, info
+
+
+def policy_model(policy, theta):
+    """The policy ``theta`` (m,) of ``policy`` as a :class:`~dspolicy.learn.stable.StableDS`.
+
+    The weights are the source model's and the open local components' (a
+    shut one, ``zeta_j = 0``, has weight 0 and is left out), ``A_`` comes from
+    ``theta``, ``b_ = -A x_g``, ``eps_ = eps`` and ``speed_A_`` is
+    :attr:`DSPolicy.speed_A` (for the model's own components, the first
+    ones).  The velocity covariances ``Q_k`` are the source's (a local
+    component's: mixed at its centre), so the joint GMM stays consistent.
+    The result saves and loads like any fitted model.  Extra entries are
+    ignored.
+
+    Raises
+    ------
+    ValueError
+        If ``theta`` does not satisfy (41).
+    """
+    theta = np.asarray(theta, float).reshape(-1)
+    if not policy.is_stable(theta[None])[0]:
+        raise ValueError("theta violates the stability condition (41); repair or project it first")
+    src = policy.source
+    params = {k: v for k, v in src.get_params().items() if k != "eps"} if isinstance(src, StableDS) else {}
+    priors = policy.priors * np.exp(policy.log_prior_offsets(theta)[0])
+    keep = priors > 0  # a local component that is shut (zeta_j = 0) is left out of the model
+    params["n_components"] = int(np.sum(keep))
+    info = {**(getattr(src, "fit_info_", {}) or {}), "policy_mode": policy.mode, "policy_speed": policy.speed}
+    if policy.n_local:
+        info["policy_local_components"] = int(np.sum(keep[policy.K_model:]))
+    Q = getattr(src, "velocity_covariances_", None)
+    if Q is not None and policy.n_local:
+        Q = np.concatenate([Q, np.einsum("jk,kab->jab", policy.local_w0, Q)])
+    return StableDS.from_arrays(priors[keep] / np.sum(priors[keep]), policy.means_x[keep], policy.covariances_x[keep],
+                                policy.to_A(theta)[0][keep], policy.attractor,
+                                velocity_covariances=None if Q is None else Q[keep], speed_A=policy.speed_A,
+                                fit_info=info, eps=policy.eps, **params)

@@ -29,7 +29,7 @@ PRESETS = {
                  "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.1, "popsize": 10, "updates": 200,
                       "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
-                      "result": "final", "speed": "free"},
+                      "result": "final", "speed": "free", "local_width": 0.0},
     },
     # Section VI-A: 3-D obstacle avoidance, reach into a bucket
     "bucket": {
@@ -46,7 +46,7 @@ PRESETS = {
         "cost": {"terminal": 1000.0, "acceleration": 1e-5, "velocity": 0.1, "control": 1e-3, "normalize": False},
         "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.3, "popsize": 10, "updates": 200,
                       "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
-                      "result": "final", "speed": "free"},
+                      "result": "final", "speed": "free", "local_width": 0.0},
     },
 }
 
@@ -68,7 +68,7 @@ PRESETS["stiffness"] = {
              "stiffness": 2e-4, "normalize": False},
     "optimizer": {"name": "xnes", "exploration": "paper", "sigma0": 0.005, "sigma0_stiffness": 0.5,
                   "popsize": 10, "updates": 100, "seed": 0, "restarts": 0, "obstacle_growth": 0.0,
-                  "result": "final", "speed": "free"},
+                  "result": "final", "speed": "free", "local_width": 0.0},
 }
 
 

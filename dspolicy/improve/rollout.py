@@ -16,8 +16,9 @@ starts are flattened into one batch of ``N = P * S`` rollouts (row
 ``p * S + s``) and ``jax.lax.scan`` runs over time; the cost accumulators
 live in the scan carry, so the cost path never stores a trajectory (only
 ``trajectories`` does).  The field is :func:`dspolicy.learn.field.tied_velocity`
-of the fixed weights, with one ``A`` per rollout, at the imitated DS's speed
-for a policy that keeps it (docs/method.md, section 3.10).  A step during which the
+with one ``A`` and one row of log-prior offsets per rollout (local components,
+section 3.11), at the imitated DS's speed for a policy that keeps it (section
+3.10).  A step during which the
 state may touch an obstacle is a collision: the rollout stops there (its
 state freezes and no running cost accrues).  JAX compiles once per
 (P, S, n_steps, K, d, obstacle types x number of tool spheres, n_via);
@@ -134,17 +135,35 @@ def flatten_batch(A, x0, *extra):
 
 def field_params(policy):
     """The policy's fixed field constants for the kernels: ``(WeightParams, speed_A)`` (NumPy arrays;
-    ``speed_A`` (K, d, d), or None for a policy of free speed)."""
+    ``speed_A`` (K_model, d, d), or None for a policy of free speed)."""
     wp = field.WeightParams(*(np.asarray(a, float) for a in policy.weight_params()))
     return wp, (None if policy.speed_A is None else np.array(policy.speed_A, float))
 
 
-def make_field(An, goal, fp):
-    """The policies' field for a flat batch, A (N, K, d, d), x (N, d) -> (N, d); ``fp`` from :func:`field_params`."""
+def make_weights(fp, lpn):
+    """``x`` (N, d) -> ``(w, w_speed)``: the policies' weights (N, K), with ``lpn`` (N, K) each row's log-prior
+    offsets (:meth:`DSPolicy.log_prior_offsets`), and those of the first ``K_s`` components alone, ``K_s`` the
+    speed's matrices (:func:`dspolicy.learn.field.first_weights`); ``fp`` from :func:`field_params`."""
     wp, speed_A = fp
+    wp = wp._replace(c=wp.c + lpn)
+    K = wp.prec.shape[0]
+    n_speed = K if speed_A is None else speed_A.shape[0]
+
+    def weights(x):
+        logp = field.fused_log_densities(x, wp, jnp)
+        w = field.first_weights(logp, K, jnp)
+        return w, (w if n_speed >= K else field.first_weights(logp, n_speed, jnp))
+
+    return weights
+
+
+def make_field(An, lpn, goal, fp):
+    """The policies' field for a flat batch, A (N, K, d, d), x (N, d) -> (N, d); ``lpn``, ``fp``: :func:`make_weights`."""
+    weights, speed_A = make_weights(fp, lpn), fp[1]
 
     def f(x):
-        return field.tied_velocity(field.weights(x, wp, jnp, fused=True), x - goal, An, speed_A, jnp)
+        w, w_speed = weights(x)
+        return field.tied_velocity(w, x - goal, An, speed_A, jnp, w_speed)
 
     return f
 
@@ -152,8 +171,9 @@ def make_field(An, goal, fp):
 def initial_paths(policy, starts, dt, n_steps):
     """The imitated DS's (``theta0``'s) kinematic paths from ``starts`` (S, d), without obstacles, (S, T+1, d)."""
     starts = np.atleast_2d(np.asarray(starts, float))
-    A0 = policy.to_A(policy.theta0[None])
-    xs, _ = _rollout_paths(A0, field_params(policy), np.asarray(policy.attractor, float), starts, (), float(dt),
+    th0 = policy.theta0[None]
+    xs, _ = _rollout_paths(policy.to_A(th0), policy.log_prior_offsets(th0), field_params(policy),
+                           np.asarray(policy.attractor, float), starts, (), float(dt),
                            n_steps=int(n_steps), obs_kinds=())
     return np.asarray(xs)[0]
 
@@ -196,20 +216,6 @@ def unpack_outcomes(packed, n, d):
         "final": packed[..., n + 4:n + 4 + d],
         "via_min": packed[..., n + 4 + d:],
     }
-
-
-def as_points(value, d, field_name):
-    """Points (n, d) from ``value``: None or empty gives (0, d); ValueError naming ``field_name``."""
-    pts = np.zeros((0, d)) if value is None else np.asarray(value, float)
-    if pts.size == 0:
-        return np.zeros((0, d))
-    if pts.ndim == 1:
-        pts = pts[None]
-    if pts.ndim != 2 or pts.shape[1] != d:
-        raise ValueError(f"{field_name} must have shape (n, {d}), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError(f"{field_name} contain NaN or inf")
-    return pts
 
 
 class RolloutBase:
@@ -256,7 +262,7 @@ class RolloutBase:
         self.n_steps = int(n_steps)
         if self.n_steps < 1:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
-        self.via_points = as_points(via_points, d, "via_points")
+        self.via_points = _costs.as_points(via_points, d, "via_points")
         self.goal = np.asarray(policy.attractor, float)
         n = len(self.components)
         scales = np.ones(n) if scales is None else np.asarray(scales, float).reshape(-1)
@@ -294,13 +300,13 @@ class RolloutBase:
         if theta.ndim == 1:
             theta = theta[None]
         with np.errstate(all="ignore"):
-            return theta, self.policy.to_A(theta)
+            return theta, self.policy.to_A(theta), self.policy.log_prior_offsets(theta)
 
     def weight_vector(self):
         """The weights of :attr:`components`, in order."""
         raise NotImplementedError
 
-    def _kernel(self, theta, A, growth):
+    def _kernel(self, theta, A, lp, growth):
         raise NotImplementedError
 
     #: whether ``evaluate(..., growth=g < 1)`` differs from ``growth=1`` (no obstacles here)
@@ -324,8 +330,8 @@ class RolloutBase:
         growth = float(growth)
         if not 0.0 <= growth <= 1.0:
             raise ValueError(f"growth must lie in [0, 1], got {growth}")
-        theta, A = self._thetas(theta_batch)
-        packed = self._kernel(theta, A, growth)
+        theta, A, lp = self._thetas(theta_batch)
+        packed = self._kernel(theta, A, lp, growth)
         return self._result(unpack_outcomes(np.asarray(packed), len(self.components), self.policy.d), theta, A)
 
     def _extra_costs(self, theta):
@@ -366,10 +372,11 @@ class RolloutBase:
 # --- the kinematic kernels ----------------------------------------------------------------------
 
 @partial(jax.jit, static_argnames=("n_steps", "obs_kinds", "unroll"))
-def _rollout_costs(A, fp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
+def _rollout_costs(A, lp, fp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_steps, obs_kinds, unroll):
     """Batched rollouts and their raw cost components, packed by :func:`pack_outcomes`.
 
-    Shapes: A (P, K, d, d), x0 (S, d), goal (d,), fp the fixed field constants (:func:`field_params`),
+    Shapes: A (P, K, d, d), lp (P, K) the log-prior offsets, x0 (S, d), goal (d,), fp the fixed field
+    constants (:func:`field_params`),
     obs_params tuple of 1-D arrays, via (n_via, d), cw (7,), ref (S, M, d).
 
     The carry holds the state, the previous command, the ``alive`` flag
@@ -382,9 +389,9 @@ def _rollout_costs(A, fp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_
     """
     P, S = A.shape[0], x0.shape[0]
     n_via = via.shape[0]
-    An, x = flatten_batch(A, x0)
+    An, x, lpn = flatten_batch(A, x0, lp)
     N = x.shape[0]
-    f = make_field(An, goal, fp)
+    f = make_field(An, lpn, goal, fp)
     refn = batch_reference(ref, P)
     hit = make_collide(obs_kinds, obs_params)
     hit_step = make_collide_segment(obs_kinds, obs_params)
@@ -421,11 +428,11 @@ def _rollout_costs(A, fp, goal, x0, via, cw, ref, obs_params, dt, penalty, *, n_
 
 
 @partial(jax.jit, static_argnames=("n_steps", "obs_kinds"))
-def _rollout_paths(A, fp, goal, x0, obs_params, dt, *, n_steps, obs_kinds):
+def _rollout_paths(A, lp, fp, goal, x0, obs_params, dt, *, n_steps, obs_kinds):
     """States and applied velocities, (P, S, T+1, d) each (``xdot[T] = 0``; 0 once stopped)."""
     P, S, d = A.shape[0], x0.shape[0], x0.shape[1]
-    An, x = flatten_batch(A, x0)
-    f = make_field(An, goal, fp)
+    An, x, lpn = flatten_batch(A, x0, lp)
+    f = make_field(An, lpn, goal, fp)
     hit = make_collide(obs_kinds, obs_params)
     hit_step = make_collide_segment(obs_kinds, obs_params)
 
@@ -505,11 +512,11 @@ class Rollouts(RolloutBase):
         """The weights of the seven built-in components, in order (7,)."""
         return self.weights.vector()
 
-    def _kernel(self, theta, A, growth):
+    def _kernel(self, theta, A, lp, growth):
         fp, goal, x0, via, cw, ref, obs = self._consts
         if growth < 1.0:
             obs = self.obstacle_params(growth)
-        return _rollout_costs(A, fp, goal, x0, via, cw, ref, obs, self.dt, self.collision_penalty,
+        return _rollout_costs(A, lp, fp, goal, x0, via, cw, ref, obs, self.dt, self.collision_penalty,
                               n_steps=self.n_steps, obs_kinds=self._obs_kinds, unroll=self.unroll)
 
     @property
@@ -575,9 +582,9 @@ class Rollouts(RolloutBase):
         xdot : array (P, S, T+1, d), only if ``return_velocities``
             Applied commands (0 once stopped, and at ``T``).
         """
-        _, A = self._thetas(theta_batch)
+        _, A, lp = self._thetas(theta_batch)
         fp, goal, x0, _, _, _, obs = self._consts
-        xs, vs = _rollout_paths(A, fp, goal, x0, obs, self.dt, n_steps=self.n_steps, obs_kinds=self._obs_kinds)
+        xs, vs = _rollout_paths(A, lp, fp, goal, x0, obs, self.dt, n_steps=self.n_steps, obs_kinds=self._obs_kinds)
         if return_velocities:
             return np.asarray(xs), np.asarray(vs)
         return np.asarray(xs)

@@ -53,6 +53,7 @@ from ..evaluate.imitation import imitation_error, peak_speed
 from ..limits import GIB
 from ..optim import make_optimizer, state_to_dict
 from .checkpoint import CHECKPOINT_VERSION, CheckpointError, check_sizes, read_checkpoint, write_history_csv
+from .policy import matrix_scale
 from .schema import config_hash
 
 __all__ = ["ImprovementRun", "initial_step_sizes", "imitation_report", "stalled", "growth", "RUN_FILES"]
@@ -102,9 +103,7 @@ def initial_step_sizes(policy, sigma0, sigma0_stiffness=0.5):
         ``None`` when the policy has no extra entries.
     """
     theta0 = policy.theta0
-    motion = theta0[: policy.n_motion]
-    scale = float(np.sqrt(np.mean(motion**2))) or 1.0
-    sigma_abs = float(sigma0) * scale
+    sigma_abs = float(sigma0) * matrix_scale(policy)  # the matrices: the gates of local components start at 0
     if policy.n_extra == 0:
         return sigma_abs, None
     stds = np.ones(theta0.size)
@@ -223,7 +222,7 @@ class ImprovementRun:
         self.settings = o
         #: the run's identity: the hash of the resolved config with these settings
         self.identity = config_hash({**task.config, "optimizer": o})
-        self.policy = task.make_policy(o["exploration"], o["speed"])
+        self.policy = task.make_policy(o["exploration"], o["speed"], o["local_width"])
         self.rollouts = task.make_rollouts(self.policy)
         theta0 = self.policy.theta0
         self.policy_hash = policy_hash(self.policy)

@@ -384,6 +384,9 @@ class OptimizerSection(_Strict):
     #: the policy's speed: the imitated DS's (the search sets only the direction of motion), or the field's own
     #: (free, the paper's method); docs/method.md, section 3.10
     speed: Literal[SPEEDS] = "imitated"
+    #: a local component, shut at theta0, at each via-point and obstacle: its standard deviation as a fraction of
+    #: the workspace diagonal (0: none, the paper's method); docs/method.md, section 3.11
+    local_width: Annotated[float, Field(ge=0.0, le=1.0)] = 0.05
 
 
 class LimitsSection(_Strict):

@@ -20,7 +20,8 @@ from ..limits import GIB, check_limit
 from ..optim import memory_estimate
 from .costs import cost_scales
 from .impedance import ImpedanceRollouts, n_stiffness_params, stiffness_policy
-from .policy import DSPolicy
+from .local import feature_centres
+from .policy import DSPolicy, matrix_scale
 from .rollout import Rollouts
 from .schema import ConfigError, config_hash
 
@@ -250,13 +251,35 @@ class Task:
     def impedance(self):
         return self.config["task"]["impedance"]
 
-    def make_policy(self, exploration, speed="free"):
+    def make_policy(self, exploration, speed="free", local_width=0.0):
         """The improvable policy: motion only, or motion and stiffness (60) with ``task.impedance``;
-        ``speed`` of :class:`~dspolicy.improve.policy.DSPolicy` (``"free"`` or ``"imitated"``)."""
+        ``speed`` of :class:`~dspolicy.improve.policy.DSPolicy` (``"free"`` or ``"imitated"``).
+
+        ``local_width > 0`` (a fraction of :attr:`workspace_diagonal`): a
+        local component at each of :func:`~dspolicy.improve.local.feature_centres`, shut at ``theta0``
+        (docs/method.md, section 3.11), with the gate scale ``zeta_s`` the
+        initial step size ``optimizer.sigma0`` gives the matrices.  Not with
+        ``task.impedance``, whose stiffness (60) has one entry per component
+        of the model.
+        """
         imp = self.impedance
-        if imp is None:
-            return DSPolicy.from_model(self.model, mode=exploration, speed=speed)
-        return stiffness_policy(self.model, imp["k_bounds"], imp["k0"], exploration=exploration, speed=speed)
+        if imp is not None:
+            return stiffness_policy(self.model, imp["k_bounds"], imp["k0"], exploration=exploration, speed=speed)
+        policy = DSPolicy.from_model(self.model, mode=exploration, speed=speed)
+        if not local_width > 0:
+            return policy
+        sigma = float(local_width) * self.workspace_diagonal
+        paths = Rollouts(policy, self.starts, dt=self.config["task"]["dt"], n_steps=self.n_steps).initial_paths
+        centres = feature_centres(paths, self.via_points, self.obstacles, self.tool_spheres, sigma)
+        if len(centres) == 0:
+            return policy
+        logger.info("%d local components (std %.3g of the diagonal) at the via-points and obstacles", len(centres),
+                    local_width)
+        scale = float(self.config["optimizer"]["sigma0"]) * matrix_scale(policy)  # the matrices' initial step
+        return DSPolicy.from_model(self.model, mode=exploration, speed=speed, local_means=centres,
+                                   local_covariances=np.broadcast_to(sigma**2 * np.eye(self.d),
+                                                                     (len(centres), self.d, self.d)),
+                                   local_scale=scale)
 
     def make_rollouts(self, policy, starts=None, obstacles=True):
         """The rollouts of ``policy`` from ``starts`` (default: the training starts); without the task's

@@ -47,7 +47,8 @@ import scipy.special
 from .._jax import jax
 
 __all__ = ["LOG_2PI", "WeightParams", "precision_factors", "weight_params", "component_log_density",
-           "log_weights", "weights", "stacked_matvec", "affine_mix", "keep_speed", "tied_velocity", "field"]
+           "log_weights", "weights", "fused_log_densities", "first_weights", "stacked_matvec", "affine_mix",
+           "keep_speed", "tied_velocity", "field"]
 
 LOG_2PI = 1.8378770664093453
 
@@ -153,11 +154,29 @@ def weights(x, wp, xp=np, fused=False):
         return xp.ones((x.shape[0], 1))
     if not fused:
         return xp.exp(log_weights(x, wp, xp))
+    return first_weights(fused_log_densities(x, wp, xp), wp.prec.shape[0], xp)
+
+
+def fused_log_densities(x, wp, xp=np):
+    """``c_k - 1/2 |P_k x - P_k mu_k|^2``, (N, d) -> (N, K): the log densities up to a constant, for the
+    loop kernel (``weights(fused=True)``; broadcasting and reductions only).  ``wp.c`` may be (N, K),
+    one row of log-priors per point (the per-policy priors of local components)."""
     if wp.c is None or wp.prec_mu is None:
         raise ValueError("weights(fused=True) needs WeightParams.c and .prec_mu (use weight_params)")
     z = xp.sum(wp.prec[None] * x[:, None, None, :], axis=-1) - wp.prec_mu  # P_k x - P_k mu_k, (N, K, d)
-    logp = wp.c - 0.5 * xp.sum(z * z, axis=-1)
-    w = xp.exp(logp - xp.max(logp, axis=1, keepdims=True))
+    return wp.c - 0.5 * xp.sum(z * z, axis=-1)
+
+
+def first_weights(logp, n, xp=np):
+    """The weights of the first ``n`` components alone, from log densities ``logp`` (N, K) -> (N, n).
+
+    ``w_k = exp(logp_k) / sum_{i < n} exp(logp_i)``, normalised by the
+    largest entry: the mixture of the first ``n`` components, as if the
+    others were not there (with ``n = K``, the weights (6)).  A log
+    density of ``-inf`` (a prior of 0) gives a weight of 0.
+    """
+    a = logp[:, :n]
+    w = xp.exp(a - xp.max(a, axis=1, keepdims=True))
     return w / xp.sum(w, axis=1, keepdims=True)
 
 
@@ -209,32 +228,38 @@ def keep_speed(v, v_speed, xp=np):
     return u * xp.where(m > 0, speed / xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True) + (m <= 0)), 0.0)
 
 
-def tied_velocity(w, y, A, speed_A=None, xp=np):
+def tied_velocity(w, y, A, speed_A=None, xp=np, w_speed=None):
     """A policy's velocity ``sum_k w_k A_k y`` at ``y = x - x_g`` (N, d), from its weights ``w`` (N, K), -> (N, d).
 
     ``A`` (K, d, d) or (N, K, d, d), as in :func:`affine_mix`.  With
-    ``speed_A = S`` (K, d, d), at the speed of ``sum_k w_k S_k y``
+    ``speed_A = S`` (K_s, d, d), at the speed of ``sum_k w_speed,k S_k y``
     (:func:`keep_speed`; docs/method.md, section 3.10), ``S`` evaluated in
-    the same order as ``A``.
+    the same order as ``A``; ``w_speed`` (N, K_s) are the weights of the
+    first ``K_s`` components alone (:func:`first_weights`; default ``w``,
+    for ``K_s = K``).
     """
     v = affine_mix(w, y, A, xp=xp)
     if speed_A is None:
         return v
     S = speed_A if A.ndim == 3 else speed_A[None]
-    return keep_speed(v, affine_mix(w, y, S, xp=xp), xp)
+    return keep_speed(v, affine_mix(w if w_speed is None else w_speed, y, S, xp=xp), xp)
 
 
 def field(x, wp, A, b=None, xp=np, speed=None):
     """The velocity field ``f(x) = sum_k w_k(x) (A_k x + b_k)``, (N, d) -> (N, d).
 
     ``A`` (K, d, d) or (N, K, d, d); ``b`` (K, d), (N, K, d) or None (zeros).
-    ``speed``: None, or ``(S, x_g)`` with ``S`` (K, d, d) and ``x_g`` (d,):
-    then the field moves at the speed of ``f_s(x) = sum_k w_k(x) S_k (x - x_g)``,
-    ``|f_s(x)| f(x) / |f(x)|`` (:func:`keep_speed`).
+    ``speed``: None, or ``(S, x_g)`` with ``S`` (K_s, d, d), ``K_s <= K``, and
+    ``x_g`` (d,): then the field moves at the speed of
+    ``f_s(x) = sum_{k < K_s} w'_k(x) S_k (x - x_g)``, ``|f_s(x)| f(x) / |f(x)|``
+    (:func:`keep_speed`), with ``w'`` the weights of the first ``K_s``
+    components alone (:func:`first_weights`; ``w`` itself for ``K_s = K``).
     """
-    w = weights(x, wp, xp)
+    logw = log_weights(x, wp, xp)
+    w = xp.exp(logw)
     v = affine_mix(w, x, A, b, xp)
     if speed is None:
         return v
     S, goal = speed
-    return keep_speed(v, affine_mix(w, x - goal, S, xp=xp), xp)
+    w_s = w if S.shape[0] == w.shape[1] else first_weights(logw, S.shape[0], xp)
+    return keep_speed(v, affine_mix(w_s, x - goal, S, xp=xp), xp)

@@ -102,10 +102,12 @@ class MixtureDS:
 
     ``priors_`` (K,), ``means_x_`` (K, d), ``covariances_x_`` (K, d, d),
     ``A_`` (K, d, d), ``b_`` (K, d), ``attractor_`` (d,),
-    ``velocity_covariances_`` (K, d, d); ``speed_A_`` (K, d, d) or None.
+    ``velocity_covariances_`` (K, d, d); ``speed_A_`` (K_s, d, d), ``K_s <= K``, or None.
 
     With ``speed_A_ = S`` the field keeps the speed of
-    ``f_s(x) = sum_k w_k(x) S_k (x - x_g)``:
+    ``f_s(x) = sum_{k < K_s} w'_k(x) S_k (x - x_g)``, ``w'`` the weights of the
+    first ``K_s`` components alone (all of them for ``K_s = K``; fewer after
+    local components, docs/method.md, section 3.11):
     ``f(x) = |f_s(x)| g(x) / |g(x)|`` with ``g(x) = sum_k w_k(x) (A_k x + b_k)``
     (an improved policy that keeps the imitated DS's speed; docs/method.md,
     section 3.10).  The joint GMM describes ``g``.
@@ -149,7 +151,8 @@ class MixtureDS:
                   "attractor": (self.attractor_.shape, (d,)),
                   "velocity_covariances": (self.velocity_covariances_.shape, (K, d, d))}
         if self.speed_A_ is not None:
-            shapes["speed_A"] = (self.speed_A_.shape, (K, d, d))
+            K_s = self.speed_A_.shape[0] if self.speed_A_.ndim == 3 and 1 <= self.speed_A_.shape[0] <= K else K
+            shapes["speed_A"] = (self.speed_A_.shape, (K_s, d, d))
         bad = {k: v for k, v in shapes.items() if v[0] != v[1]}
         if bad:
             raise ValueError("inconsistent shapes: " + ", ".join(f"{k} {v[0]}, expected {v[1]}"
@@ -173,8 +176,8 @@ class MixtureDS:
         velocity_covariances : array (K, d, d) or None
             ``Q_k``; None: a negligible isotropic noise (``1e-8`` of the
             mean position variance).
-        speed_A : array (K, d, d) or None
-            ``S_k``: the field keeps the speed of ``sum_k w_k S_k (x - x_g)``
+        speed_A : array (K_s, d, d) or None, ``K_s <= K``
+            ``S_k``: the field keeps the speed of ``sum_{k < K_s} w'_k S_k (x - x_g)``
             (see :class:`MixtureDS`); None: the plain GMR field.
         fit_info : dict or None
             Kept as ``fit_info_`` (where the arrays came from).

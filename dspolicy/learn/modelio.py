@@ -10,14 +10,16 @@ File layout, format version 2::
       "n_dims": d, "n_components": K,
       "priors": [K], "means_x": [K][d], "covariances_x": [K][d][d],
       "A": [K][d][d], "b": [K][d], "attractor": [d],
-      "speed_A": [K][d][d],              (optional: a field that keeps a speed)
+      "speed_A": [K_s][d][d],            (optional, K_s <= K: a field that keeps a speed)
       "state": {"velocity_covariances": [K][d][d],
                 "means": [K][2d], "covariances": [K][2d][2d], ...class-specific...}
     }
 
 The DS is fully described by ``priors, means_x, covariances_x, A, b`` (the
 weights and the local linear systems) and, where present, ``speed_A``: the
-matrices of the field whose speed it keeps (docs/method.md, section 3.10).
+matrices of the field whose speed it keeps (docs/method.md, section 3.10),
+with the weights of the first ``K_s`` components alone (``K_s < K`` after
+local components, section 3.11).
 Version 2 added ``speed_A``, and only a model with ``speed_A`` is written as
 version 2: a reader of version 1 refuses it rather than drop its speed, and
 reads every other model as before; the joint GMM over ``[x; xdot]`` in
@@ -164,7 +166,11 @@ def model_from_dict(doc, where="model"):
     if "speed_A" in doc:
         if version < 2:
             raise ModelFileError(f"{where}: field 'speed_A' needs format_version 2, got {version}")
-        arrays["speed_A"] = _array(doc, "speed_A", (K, d, d), where)
+        K_s = np.shape(doc["speed_A"])[0] if np.ndim(doc["speed_A"]) == 3 else K
+        if not 1 <= K_s <= K:
+            raise ModelFileError(f"{where}: field 'speed_A' has {K_s} matrices; expected 1 to {K} (the first "
+                                 f"components, which set the speed)")
+        arrays["speed_A"] = _array(doc, "speed_A", (K_s, d, d), where)
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ModelFileError(f"{where}: 'params' must be an object")

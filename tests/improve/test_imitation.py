@@ -201,7 +201,8 @@ def stalling_task(tmp_path_factory):
     """A via-point the policy cannot reach with a tiny step: every restart stalls."""
     doc = small_config(saved_hand_model(tmp_path_factory.mktemp("stall")), via_points=[[1.6, -0.9]],
                        success={"via_point_tol_abs": 1e-4, "goal_tol_abs": 0.05})
-    doc["optimizer"].update(sigma0=1e-9, popsize=4, updates=8 * STALL_UPDATES, restarts=2)
+    # no local component: its gate would make the flat cost differ at 1e-9 between means
+    doc["optimizer"].update(sigma0=1e-9, popsize=4, updates=8 * STALL_UPDATES, restarts=2, local_width=0.0)
     return build_task(doc)
 
 

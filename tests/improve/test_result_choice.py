@@ -29,7 +29,7 @@ def jittery_task(model_path, result):
     """The small task with a large step: the mean jumps about, so the last mean is not the best one."""
     doc = small_config(model_path)
     doc["optimizer"].update({"sigma0": 1.0, "updates": 12, "restarts": 0, "result": result,
-                            "speed": "free"})  # a task where the best mean is not the last (checked below)
+                            "speed": "free", "local_width": 0.0})  # the best mean is not the last (checked below)
     return build_task(doc)
 
 

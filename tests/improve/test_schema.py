@@ -74,7 +74,8 @@ def test_resolved_config_has_every_field_and_a_stable_hash():
     assert set(cfg) == {"model", "task", "cost", "optimizer", "limits"}
     assert cfg["optimizer"] == {"name": "xnes", "exploration": "chart", "sigma0": 0.1, "sigma0_stiffness": 0.5,
                                 "popsize": 10, "updates": 200, "seed": 0, "restarts": 4,
-                                "obstacle_growth": 0.1, "result": "best", "speed": "imitated"}
+                                "obstacle_growth": 0.1, "result": "best", "speed": "imitated",
+                                "local_width": 0.05}
     assert cfg["task"]["n_steps"] is None and cfg["cost"]["normalize"] is True  # derived after the fit
     assert cfg["task"]["success"] == {"via_point_tol": 0.01, "goal_tol": 0.01, "via_point_tol_abs": None,
                                       "goal_tol_abs": None}

@@ -106,10 +106,22 @@ def test_speed_in_a_file_is_checked(pair, tmp_path):
     (tmp_path / "old.json").write_text(json.dumps(old))
     with pytest.raises(ModelFileError, match="speed_A.*format_version 2"):
         load_model(tmp_path / "old.json")
+    narrow = dict(doc, speed_A=[[row[:1] for row in S] for S in doc["speed_A"]])
+    (tmp_path / "narrow.json").write_text(json.dumps(narrow))
+    with pytest.raises(ModelFileError, match="speed_A.*shape"):
+        load_model(tmp_path / "narrow.json")
+    long = dict(doc, speed_A=doc["speed_A"] + doc["speed_A"][:1])  # more speed matrices than components
+    (tmp_path / "long.json").write_text(json.dumps(long))
+    with pytest.raises(ModelFileError, match="speed_A.*4 matrices; expected 1 to 3"):
+        load_model(tmp_path / "long.json")
+    # fewer: the first components alone set the speed (local components, docs/method.md, section 3.11)
     short = dict(doc, speed_A=doc["speed_A"][:2])
     (tmp_path / "short.json").write_text(json.dumps(short))
-    with pytest.raises(ModelFileError, match="speed_A.*shape"):
-        load_model(tmp_path / "short.json")
+    X = np.random.default_rng(2).uniform(-1.0, 2.0, (50, 2))
+    w = mixture_weights(X, model.priors_[:2], model.means_x_[:2], model.covariances_x_[:2])
+    v, v0 = oracle_field(arrays_of(model), A, X), np.einsum("nk,kij,nj->ni", w, model.A_[:2], X - model.attractor_)
+    np.testing.assert_allclose(load_model(tmp_path / "short.json").predict(X),
+                               v * (np.linalg.norm(v0, axis=1) / np.linalg.norm(v, axis=1))[:, None], rtol=1e-9)
     with pytest.raises(ValueError, match="stability"):
         model.with_arrays(speed_A=-model.A_)
 
