@@ -237,9 +237,10 @@ class DSPolicy:
             raise ValueError(f"local_scale must be positive, got {local_scale}")
         local = None
         if local_means is not None:
-            local = local_arrays(self.priors, self.means_x, self.covariances_x, feasible_A(self.eps, self.mean_slack, A), local_means,
-                                 local_covariances)
-            A = np.concatenate([feasible_A(self.eps, self.mean_slack, A), local["A"]])
+            # the local matrices start at the mixture of stable ones; the model's own go through the mode's map
+            local = local_arrays(self.priors, self.means_x, self.covariances_x,
+                                 feasible_A(self.eps, self.mean_slack, A), local_means, local_covariances)
+            A = np.concatenate([A, local["A"]])
             self.priors = np.concatenate([self.priors, local["priors"]])
             self.means_x = np.concatenate([self.means_x, local["means"]])
             self.covariances_x = np.concatenate([self.covariances_x, local["covariances"]])
@@ -271,8 +272,10 @@ class DSPolicy:
         if speed == "imitated":
             K0 = self.K_model
             S = self.A0[:K0].copy() if speed_A is None else np.array(speed_A, float)
-            if S.shape != (K0, d, d) or not np.all(stability.component_holds(S, 0.0)):
-                raise ValueError(f"speed_A must be {K0} matrices ({d}, {d}) with A_k + A_k^T negative definite")
+            if (S.ndim != 3 or not 1 <= S.shape[0] <= K0 or S.shape[1:] != (d, d)
+                    or not np.all(stability.component_holds(S, 0.0))):
+                raise ValueError(f"speed_A must be 1 to {K0} matrices ({d}, {d}) (for the first components) with "
+                                 f"A_k + A_k^T negative definite, got shape {S.shape}")
             self.speed_A = S  # the model's components alone set the speed, with their own weights
         elif speed_A is not None:
             raise ValueError("speed_A is given, but speed is 'free'; use speed='imitated'")
@@ -372,7 +375,7 @@ class DSPolicy:
         theta = self._as_batch(theta)
         z = theta[:, self.n_A: self.n_motion] / self.local_scale
         with np.errstate(divide="ignore", invalid="ignore"):
-            gate = np.where(z == 0.0, -np.inf, np.log(z * z))
+            gate = np.where(z == 0.0, -np.inf, 2.0 * np.log(np.abs(z)))  # no overflow of z^2
         return np.concatenate([np.zeros((theta.shape[0], self.K_model)), gate], axis=1)
 
     def with_theta(self, theta):
@@ -400,7 +403,7 @@ class DSPolicy:
         at the imitated DS's speed with ``speed = "imitated"``."""
         X = np.asarray(X, float)
         logw = field.log_weights(X, self.weight_params(theta))
-        w_s = field.first_weights(logw, self.K_model)  # the imitated DS's weights, which set the speed
+        w_s = None if self.speed_A is None else field.first_weights(logw, len(self.speed_A))  # the speed's weights
         return field.tied_velocity(np.exp(logw), X - self.attractor, self.to_A(theta)[0], self.speed_A, w_speed=w_s)
 
     # -- stability ------------------------------------------------------------
@@ -467,8 +470,9 @@ class DSPolicy:
 
 
 def matrix_scale(policy):
-    """The RMS of ``theta0``'s matrix entries (1 if they are all 0): the unit of the step sizes (section 3.7)."""
-    return float(np.sqrt(np.mean(policy.theta0[: policy.n_A] ** 2))) or 1.0
+    """The RMS of ``theta0``'s entries for the model's own matrices (1 if they are all 0): the unit of the step
+    sizes (section 3.7), the same with and without local components."""
+    return float(np.sqrt(np.mean(policy.theta0[: policy.K_model * policy.d**2] ** 2))) or 1.0
 
 
 def feasible_A(eps, slack, A):
@@ -534,6 +538,7 @@ def repair_samples(policy, mean, samples):
     unchanged = ~np.any(shaped, axis=1) & finite & (not mean_projected)
     out = samples.copy()
     out[:, : policy.n_A] = A_rep.reshape(P, -1)
+    out[~finite, policy.n_A: policy.n_motion] = mean[policy.n_A: policy.n_motion]  # and the gates
     out[unchanged] = samples[unchanged]
     info = {
         "shaped_fraction": float(np.mean(np.any(shaped, axis=1))),
@@ -570,7 +575,7 @@ def policy_model(policy, theta):
     src = policy.source
     params = {k: v for k, v in src.get_params().items() if k != "eps"} if isinstance(src, StableDS) else {}
     priors = policy.priors * np.exp(policy.log_prior_offsets(theta)[0])
-    keep = priors > 0  # a local component that is shut (zeta_j = 0) is left out of the model
+    keep = (priors > 0) | (np.arange(policy.K) < policy.K_model)  # a shut local component is left out
     params["n_components"] = int(np.sum(keep))
     info = {**(getattr(src, "fit_info_", {}) or {}), "policy_mode": policy.mode, "policy_speed": policy.speed}
     if policy.n_local:

@@ -181,6 +181,8 @@ class Task:
         K = 10 if K == "bic" else int(K)  # StableDS's max_components for "bic"
         d, P, T = self.d, int(o["popsize"]), int(self.n_steps or self.n_steps_bound)
         S, S_all = len(self.starts), len(self.starts) + len(self.test_starts)
+        if not t["impedance"] and o["local_width"] > 0:  # at most one local component per via-point and obstacle
+            K = K + len(self.via_points) + len(self.obstacles)
         m = K * d * d + (n_stiffness_params(K, d) if t["impedance"] else 0)
         rollout, trajectory = _start_bytes(d, P, T)
         memory = float(memory_estimate(m, P)) + 8.0 * P * K * d * d + S * rollout + S_all * trajectory

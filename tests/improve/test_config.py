@@ -259,8 +259,8 @@ def test_task_with_impedance(model_path, no_fit):
     doc = small_config(model_path, impedance=imp, dt=0.001, n_steps=50)
     doc["cost"]["stiffness"] = 1e-4
     task = build_task(doc)
-    pol = task.make_policy("paper")
-    assert pol.n_extra == 3 * 2 * 3 and pol.k_bounds == (100.0, 3000.0)
+    pol = task.make_policy("paper", local_width=0.05)  # no local components: (60) has one entry per component
+    assert pol.n_extra == 3 * 2 * 3 and pol.k_bounds == (100.0, 3000.0) and pol.n_local == 0
     ro = task.make_rollouts(pol)
     assert isinstance(ro, ImpedanceRollouts)
     assert (ro.mass, ro.damping, ro.feedforward, ro.stiffness_weight) == (2.0, "mass", "acceleration", 1e-4)

@@ -236,16 +236,17 @@ def test_initial_step_sizes_closed_form():
     sig, stds = initial_step_sizes(pol, 0.2)
     assert sig == pytest.approx(0.2 * rms) and stds is None
     local = DSPolicy.from_model(model, local_means=[[0.5, 0.5]], local_covariances=[0.01 * np.eye(2)])
-    rms_A = np.sqrt(np.mean(local.theta0[: local.n_A] ** 2))  # a gate (0) is not a matrix entry
-    assert rms_A > np.sqrt(np.mean(local.theta0**2))
-    assert initial_step_sizes(local, 0.2) == (pytest.approx(0.2 * rms_A), None)
+    # local components change neither the model's matrices' step nor the unit (their gates and mixed matrices
+    # are not the model's entries)
+    assert np.sqrt(np.mean(local.theta0[: local.n_A] ** 2)) != pytest.approx(rms)
+    assert initial_step_sizes(local, 0.2) == (pytest.approx(0.2 * rms, rel=1e-12), None)
     imp = stiffness_policy(model, (100.0, 3000.0))
     sig, stds = initial_step_sizes(imp, 0.005, 0.5)
     rms = np.sqrt(np.mean(imp.theta0[: imp.n_motion] ** 2))
     assert sig == pytest.approx(0.005 * rms)
     np.testing.assert_array_equal(stds[: imp.n_motion], 1.0)
     np.testing.assert_allclose(sig * stds[imp.n_motion:], 0.5)
-    zero = SimpleNamespace(theta0=np.zeros(4), n_A=4, n_motion=4, n_extra=0)  # only these are read
+    zero = SimpleNamespace(theta0=np.zeros(4), K_model=1, d=2, n_motion=4, n_extra=0)  # only these are read
     assert initial_step_sizes(zero, 0.3) == (0.3, None)  # RMS 0 counts as 1
 
 
