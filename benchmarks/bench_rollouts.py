@@ -199,12 +199,13 @@ def _minima(pol, x0, obstacles, n):
     ro = Rollouts(pol, x0[None], dt=DT, n_steps=1000, obstacles=obstacles)
     X = _population(pol, 10)
     ro.evaluate(X)
+    args = ro._thetas(X)  # the parameter maps, outside the kernel's timing
     np_t, ev_t, k_t = [], [], []
     for _ in range(n):  # interleaved, so that both see the same load
         np_t.append(_times_ms(lambda: numpy_rollouts(pol, X, x0, obstacles, 1000, ro.weights,
                                                      ro.collision_penalty), 1)[0])
         ev_t.append(_times_ms(lambda: ro.evaluate(X), 10).min())
-        k_t.append(_times_ms(lambda: jax.block_until_ready(ro._kernel(*ro._thetas(X), 1.0)), 10).min())
+        k_t.append(_times_ms(lambda: jax.block_until_ready(ro._kernel(*args, 1.0)), 10).min())
     return {"numpy_loop_ms_min": min(np_t), "dspolicy_ms_min": min(ev_t), "kernel_ms_min": min(k_t),
             "ratio_of_minima": min(np_t) / min(ev_t)}
 

@@ -42,6 +42,8 @@ A task config (TOML or JSON) has four tables::
                                 # cost); final: the final mean (the paper's Algorithm 1)
     speed = "imitated"          # imitated: the policy keeps the imitated DS's speed, the search
                                 # sets the direction; free: the field's own (the paper's)
+    local_width = 0.05          # a component at each via-point and obstacle, shut at the start:
+                                # its std as a fraction of the workspace diagonal (0: none)
 
     [limits]                    # optional: raise the size limits of dspolicy.limits
     memory_gib = 4

@@ -457,6 +457,9 @@ class ImpedanceRollouts(RolloutBase):
         d, K = policy.d, policy.K
         if d not in (2, 3):
             raise ValueError(f"the point mass is 2-D or 3-D, the policy has d = {d}")
+        if getattr(policy, "n_local", 0):
+            raise ValueError(f"the stiffness (60) has one entry per component of the model; a policy with "
+                             f"{policy.n_local} local components has no stiffness for them")
         if policy.n_extra != n_stiffness_params(K, d):
             raise ValueError(f"policy.n_extra must be K d (d+1) = {n_stiffness_params(K, d)} stiffness parameters, "
                              f"got {policy.n_extra}; build it with stiffness_policy()")

@@ -2,8 +2,8 @@
 
 docs/method.md, sections 3.1 and 3.2.  During policy improvement the weights
 ``w_k(x)`` of a fitted :class:`~dspolicy.learn.mixture.MixtureDS` (priors,
-``mu_k^x``, ``S_k^xx``) stay fixed.
-Only the local systems ``A_k`` are searched, and ``b_k = -A_k x_g`` always,
+``mu_k^x``, ``S_k^xx``) stay fixed (but for the gates of local components,
+below).  The local systems ``A_k`` are searched, and ``b_k = -A_k x_g`` always,
 so every policy is
 
     f(x) = sum_k w_k(x) A_k (x - x_g).
@@ -149,7 +149,7 @@ def shape_noise(A_base, D, eps, active):
 
 
 class DSPolicy:
-    """A mixture DS policy with fixed weights and searchable ``A_k``.
+    """A mixture DS policy with fixed weights (but for local gates) and searchable ``A_k``.
 
     Build it with :meth:`from_model`, or directly from arrays.
 
@@ -168,10 +168,11 @@ class DSPolicy:
     speed : {"free", "imitated"}
         ``"imitated"``: every policy moves at the speed of ``theta0``'s field
         (see the module docstring).
-    speed_A : array (K, d, d) or None
+    speed_A : array (K_s, d, d), ``K_s <= K`` (the model's components), or None
         With ``speed = "imitated"``: the matrices of the field whose speed is
-        kept (default ``A0``; a model that already keeps a speed passes its
-        ``speed_A_``).  They must satisfy (41) with some margin.
+        kept, for the first ``K_s`` components with their own weights (default
+        ``A0`` of the model's components; a model that already keeps a speed
+        passes its ``speed_A_``).  They must satisfy (41) with some margin.
     n_extra : int
         Number of trailing entries of ``theta`` passed through untouched.
     extra0 : array (n_extra,) or None
@@ -202,7 +203,7 @@ class DSPolicy:
     theta0 : array (m,)
         The parameters of the initial model.
     A0 : array (K, d, d)
-    speed_A : array (K_model, d, d) or None
+    speed_A : array (K_s, d, d) or None
         The matrices whose field sets the speed (the model's ``A0`` with
         ``speed = "imitated"``, else None).
     """
@@ -322,7 +323,7 @@ class DSPolicy:
         return theta
 
     def split(self, theta):
-        """``(motion_part, extra_part)`` of ``theta`` (..., m) -> (..., K d^2), (..., n_extra)."""
+        """``(motion_part, extra_part)`` of ``theta`` (..., m) -> (..., n_motion), (..., n_extra)."""
         theta = np.asarray(theta, float)
         return theta[..., : self.n_motion], theta[..., self.n_motion:]
 
@@ -384,15 +385,11 @@ class DSPolicy:
 
     # -- the fixed weights ----------------------------------------------------
     def weight_params(self, theta=None):
-        """The position marginal of the weights, :class:`~dspolicy.learn.field.WeightParams`.
-
-        ``theta`` None: the fixed one (a local component at its reference
-        prior, ``|zeta_j| = zeta_s``); else that of the policy ``theta`` (m,).
-        """
-        priors = self.priors
-        if theta is not None:
-            priors = priors * np.exp(self.log_prior_offsets(theta)[0])
-        return field.weight_params(priors, self.means_x, self.covariances_x)
+        """The weights' :class:`~dspolicy.learn.field.WeightParams`: fixed (local components at their reference
+        prior) for ``theta`` None, else of the policy ``theta`` (m,) (:meth:`log_prior_offsets`, in log space)."""
+        wp = field.weight_params(self.priors, self.means_x, self.covariances_x)
+        off = 0.0 if theta is None else self.log_prior_offsets(theta)[0]
+        return wp._replace(log_priors=wp.log_priors + off, c=wp.c + off)
 
     def weights(self, X, theta=None):
         """``w_k(x)`` for points ``X`` (n, d) -> (n, K) (numpy); ``theta`` as in :meth:`weight_params`."""
@@ -509,7 +506,8 @@ def repair_samples(policy, mean, samples):
     Returns
     -------
     repaired : array (P, m)
-        The extra entries are copied from ``samples``.
+        The gates and the extra entries are copied from ``samples`` (the
+        mean's gates for a non-finite sample).
     info : dict
         ``shaped_fraction`` (samples with any component shaped),
         ``shaped_component_fraction`` (over samples x components),
@@ -574,7 +572,8 @@ def policy_model(policy, theta):
         raise ValueError("theta violates the stability condition (41); repair or project it first")
     src = policy.source
     params = {k: v for k, v in src.get_params().items() if k != "eps"} if isinstance(src, StableDS) else {}
-    priors = policy.priors * np.exp(policy.log_prior_offsets(theta)[0])
+    log_p = policy.weight_params(theta).log_priors
+    priors = np.exp(log_p - np.max(log_p))
     keep = (priors > 0) | (np.arange(policy.K) < policy.K_model)  # a shut local component is left out
     params["n_components"] = int(np.sum(keep))
     info = {**(getattr(src, "fit_info_", {}) or {}), "policy_mode": policy.mode, "policy_speed": policy.speed}

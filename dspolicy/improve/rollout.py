@@ -158,7 +158,8 @@ def make_weights(fp, lpn):
 
 
 def make_field(An, lpn, goal, fp):
-    """The policies' field for a flat batch, A (N, K, d, d), x (N, d) -> (N, d); ``lpn``, ``fp``: :func:`make_weights`."""
+    """The policies' field for a flat batch, A (N, K, d, d), x (N, d) -> (N, d); ``lpn``, ``fp`` as in
+    :func:`make_weights`."""
     weights, speed_A = make_weights(fp, lpn), fp[1]
 
     def f(x):

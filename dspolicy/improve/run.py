@@ -56,7 +56,8 @@ from .checkpoint import CHECKPOINT_VERSION, CheckpointError, check_sizes, read_c
 from .policy import matrix_scale
 from .schema import config_hash
 
-__all__ = ["ImprovementRun", "initial_step_sizes", "imitation_report", "stalled", "growth", "RUN_FILES"]
+__all__ = ["ImprovementRun", "initial_step_sizes", "imitation_report", "local_report", "stalled", "growth",
+           "RUN_FILES"]
 
 logger = logging.getLogger(__name__)
 
@@ -139,6 +140,17 @@ def imitation_report(task, policy, theta, goal_tol):
                    imitation_ratio=after / before if before > 0 else None,
                    imitation_error_fraction=after / task.workspace_diagonal)
     return out
+
+
+def local_report(policy, theta):
+    """The local components of ``policy`` (docs/method.md, section 3.11) and how far ``theta`` opened them:
+    ``[{"centre", "std", "weight_at_centre"}]`` (weight 0: shut), [] without any."""
+    if not policy.n_local:
+        return []
+    c = policy.means_x[policy.K_model:]
+    w = policy.weights(c, theta)[np.arange(policy.n_local), policy.K_model + np.arange(policy.n_local)]
+    std = np.sqrt(np.max(np.linalg.eigvalsh(policy.covariances_x[policy.K_model:]), axis=1))
+    return [{"centre": ci.tolist(), "std": float(si), "weight_at_centre": float(wi)} for ci, si, wi in zip(c, std, w)]
 
 
 def stalled(history, restart):
@@ -471,6 +483,7 @@ class ImprovementRun:
             "n_steps": int(self.rollouts.n_steps),
             "reference": self.task.reference,
             **imitation_report(self.task, self.policy, mean, self.goal_tol),
+            "local_components": local_report(self.policy, mean),
         }
         if len(self.task.test_starts):
             test = self.task.make_rollouts(self.policy, self.task.test_starts).evaluate(mean[None])

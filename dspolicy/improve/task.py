@@ -22,7 +22,7 @@ from .costs import cost_scales
 from .impedance import ImpedanceRollouts, n_stiffness_params, stiffness_policy
 from .local import feature_centres
 from .policy import DSPolicy, matrix_scale
-from .rollout import Rollouts
+from .rollout import Rollouts, initial_paths
 from .schema import ConfigError, config_hash
 
 __all__ = ["Task", "HORIZON_MARGIN"]
@@ -181,9 +181,9 @@ class Task:
         K = 10 if K == "bic" else int(K)  # StableDS's max_components for "bic"
         d, P, T = self.d, int(o["popsize"]), int(self.n_steps or self.n_steps_bound)
         S, S_all = len(self.starts), len(self.starts) + len(self.test_starts)
-        if not t["impedance"] and o["local_width"] > 0:  # at most one local component per via-point and obstacle
-            K = K + len(self.via_points) + len(self.obstacles)
-        m = K * d * d + (n_stiffness_params(K, d) if t["impedance"] else 0)
+        J = len(self.via_points) + len(self.obstacles) if not t["impedance"] and o["local_width"] > 0 else 0
+        K = K + J  # at most one local component per via-point and obstacle, each with a gate
+        m = K * d * d + J + (n_stiffness_params(K, d) if t["impedance"] else 0)
         rollout, trajectory = _start_bytes(d, P, T)
         memory = float(memory_estimate(m, P)) + 8.0 * P * K * d * d + S * rollout + S_all * trajectory
         steps = float(runs) * (int(o["updates"]) * (P + 1) + 1) * S * T + S_all * T
@@ -260,7 +260,7 @@ class Task:
         ``local_width > 0`` (a fraction of :attr:`workspace_diagonal`): a
         local component at each of :func:`~dspolicy.improve.local.feature_centres`, shut at ``theta0``
         (docs/method.md, section 3.11), with the gate scale ``zeta_s`` the
-        initial step size ``optimizer.sigma0`` gives the matrices.  Not with
+        initial step size ``optimizer.sigma0`` gives the model's matrices.  Not with
         ``task.impedance``, whose stiffness (60) has one entry per component
         of the model.
         """
@@ -271,12 +271,12 @@ class Task:
         if not local_width > 0:
             return policy
         sigma = float(local_width) * self.workspace_diagonal
-        paths = Rollouts(policy, self.starts, dt=self.config["task"]["dt"], n_steps=self.n_steps).initial_paths
+        paths = initial_paths(policy, self.starts, self.config["task"]["dt"], self.n_steps)
         centres = feature_centres(paths, self.via_points, self.obstacles, self.tool_spheres, sigma)
         if len(centres) == 0:
             return policy
-        logger.info("%d local components (std %.3g of the diagonal) at the via-points and obstacles", len(centres),
-                    local_width)
+        logger.info("local components: %d, shut at the start, std %.3g (%.3g of the workspace diagonal), at the "
+                    "via-points and obstacles", len(centres), sigma, local_width)
         scale = float(self.config["optimizer"]["sigma0"]) * matrix_scale(policy)  # the matrices' initial step
         return DSPolicy.from_model(self.model, mode=exploration, speed=speed, local_means=centres,
                                    local_covariances=np.broadcast_to(sigma**2 * np.eye(self.d),

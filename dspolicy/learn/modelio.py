@@ -166,7 +166,11 @@ def model_from_dict(doc, where="model"):
     if "speed_A" in doc:
         if version < 2:
             raise ModelFileError(f"{where}: field 'speed_A' needs format_version 2, got {version}")
-        K_s = np.shape(doc["speed_A"])[0] if np.ndim(doc["speed_A"]) == 3 else K
+        try:
+            shape = np.shape(np.asarray(doc["speed_A"], dtype=float))
+        except (TypeError, ValueError, OverflowError):
+            raise ModelFileError(f"{where}: field 'speed_A' is not a numeric array") from None
+        K_s = shape[0] if len(shape) == 3 else K
         if not 1 <= K_s <= K:
             raise ModelFileError(f"{where}: field 'speed_A' has {K_s} matrices; expected 1 to {K} (the first "
                                  f"components, which set the speed)")

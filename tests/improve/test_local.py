@@ -102,7 +102,7 @@ def test_the_local_matrices_start_at_the_mixture_and_every_gate_is_stable(model)
     y = X - model.attractor_
     for theta in thetas:
         A = pol.to_A(theta)[0]
-        assert np.all(lam_max(A + np.swapaxes(A, -1, -2)) <= -pol.eps * (1 - 1e-9))
+        assert np.all(lam_max(A) <= -pol.eps * (1 - 1e-9))
         v = pol.velocity(theta, X)
         assert np.all(np.sum(y * v, axis=1) < 0)  # |x - x_g|^2 decreases along the field
 
@@ -115,7 +115,7 @@ def test_paper_repair_shapes_the_matrices_and_keeps_the_gates(model):
     assert info["shaped_fraction"] > 0.5
     np.testing.assert_array_equal(rep[:, pol.n_A:], X[:, pol.n_A:])
     A = pol.to_A(rep)
-    assert np.all(lam_max(A + np.swapaxes(A, -1, -2)) <= -pol.eps * (1 - 1e-9))
+    assert np.all(lam_max(A) <= -pol.eps * (1 - 1e-9))
 
 
 def test_rollouts_match_an_euler_loop(model):
@@ -180,3 +180,89 @@ def test_the_task_puts_a_component_at_each_via_point_and_obstacle_on_the_path(tm
     assert pol.n_local == 2
     np.testing.assert_allclose(pol.covariances_x[-1], (0.05 * task.workspace_diagonal) ** 2 * np.eye(2))
     assert task.make_policy("chart", "imitated", 0.0).n_local == 0
+
+
+def test_an_improved_model_improves_again_from_its_own_field(model, tmp_path):
+    pol = local_policy(model)
+    theta = pol.theta0.copy()
+    theta[pol.n_A] = 0.04
+    theta[3 * 4: 4 * 4] += 0.1
+    path = tmp_path / "improved.json"
+    pol.with_theta(theta).save(path)
+    improved = load_model(path)
+    assert improved.n_components_ == 4 and improved.speed_A_.shape == (3, 2, 2)
+    again = DSPolicy.from_model(improved, mode="chart", local_means=[[0.3, 0.2]],
+                                local_covariances=[SIGMA**2 * np.eye(2)], local_scale=SCALE)
+    assert (again.K_model, again.n_local, again.speed_A.shape) == (4, 1, (3, 2, 2))
+    X = np.random.default_rng(8).uniform(-1.0, 2.0, (100, 2))
+    np.testing.assert_allclose(again.velocity(again.theta0, X), improved.predict(X), rtol=1e-8, atol=1e-12)
+    traj = Rollouts(again, [[1.0, 0.9]], dt=0.02, n_steps=50).trajectories(again.theta0)[0, 0]
+    np.testing.assert_allclose(traj, improved.simulate([[1.0, 0.9]], dt=0.02, n_steps=50)[0], rtol=1e-8, atol=1e-12)
+
+
+def test_theta0_is_exact_for_a_component_on_its_margin():
+    m = hand_model(d=2, K=3, seed=2)
+    A = m.A_.copy()
+    S = 0.5 * (A[1] + A[1].T)
+    A[1] = A[1] - (np.linalg.eigvalsh(S).max() + 0.5 * m.eps_) * np.eye(2)  # lambda_max(A + A^T) = -eps exactly
+    edge = m.with_arrays(A=A, b=-np.einsum("kij,j->ki", A, m.attractor_))
+    assert lam_max(A[1]) == pytest.approx(-m.eps_, rel=1e-9)
+    X = np.random.default_rng(9).uniform(-1.0, 2.0, (100, 2))
+    plain = DSPolicy.from_model(edge, mode="chart", speed="imitated")
+    pol = local_policy(edge)
+    np.testing.assert_array_equal(pol.theta0[: plain.n_A], plain.theta0)
+    np.testing.assert_array_equal(pol.velocity(pol.theta0, X), plain.velocity(plain.theta0, X))
+
+
+def test_a_huge_gate_is_a_finite_policy(model):
+    pol = local_policy(model)
+    theta = pol.theta0.copy()
+    theta[pol.n_A] = 1e200  # (zeta / zeta_s)^2 overflows; its logarithm does not
+    w = pol.weights(CENTRES, theta)
+    assert np.all(np.isfinite(w)) and w[0, 3] == pytest.approx(1.0)
+    traj = Rollouts(pol, [[1.0, 0.9]], dt=0.02, n_steps=30).trajectories(theta)
+    assert np.all(np.isfinite(traj))
+
+
+def test_paper_repair_gives_a_nonfinite_sample_the_means_gates(model):
+    pol = local_policy(model, mode="paper")
+    mean = pol.theta0.copy()
+    mean[pol.n_A:] = [0.01, 0.02]
+    X = np.tile(mean, (3, 1))
+    X[1, pol.n_A] = np.nan
+    X[2, 0] = np.inf
+    rep, info = repair_samples(pol, mean, X)
+    assert info["n_nonfinite"] == 2
+    np.testing.assert_array_equal(rep[1:, pol.n_A:], [[0.01, 0.02], [0.01, 0.02]])
+    assert np.all(np.isfinite(rep))
+
+
+def test_impedance_rollouts_refuse_local_components(model):
+    from dspolicy.improve.impedance import ImpedanceRollouts, n_stiffness_params
+
+    pol = DSPolicy.from_model(model, local_means=CENTRES, local_covariances=np.stack([SIGMA**2 * np.eye(2)] * 2),
+                              n_extra=n_stiffness_params(5, 2))
+    with pytest.raises(ValueError, match="2 local components has no stiffness"):
+        ImpedanceRollouts(pol, [[1.0, 0.9]], k_bounds=(100.0, 1000.0))
+
+
+def test_the_run_reports_its_local_components(tmp_path):
+    from improve_support import saved_hand_model
+
+    from dspolicy.improve.run import ImprovementRun
+
+    doc = small_config(saved_hand_model(tmp_path), via_points=[[0.7, 0.6]])
+    doc["optimizer"].update(updates=3, local_width=0.05)
+    run = ImprovementRun(build_task(doc).fit(), str(tmp_path / "run"))
+    res = run.run()
+    run.close()
+    (local,) = res["local_components"]
+    pol = run.policy
+    assert local["std"] == pytest.approx(0.05 * run.task.workspace_diagonal)
+    theta = run.final_theta
+    z2 = (theta[pol.n_A] / pol.local_scale) ** 2
+    # the weight at the centre, from the gate: z^2 pi_ref N_j(c) / (z^2 pi_ref N_j(c) + sum_k pi_k N_k(c)), with
+    # pi_ref N_j(c) = sum_k pi_k N_k(c) (the model's mixture at the centre)
+    assert local["weight_at_centre"] == pytest.approx(z2 / (z2 + 1.0), rel=1e-9)
+    shut = ImprovementRun(build_task({**doc, "optimizer": {**doc["optimizer"], "local_width": 0.0}}).fit(), None)
+    assert shut.policy.n_local == 0

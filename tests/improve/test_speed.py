@@ -114,6 +114,10 @@ def test_speed_in_a_file_is_checked(pair, tmp_path):
     (tmp_path / "long.json").write_text(json.dumps(long))
     with pytest.raises(ModelFileError, match="speed_A.*4 matrices; expected 1 to 3"):
         load_model(tmp_path / "long.json")
+    ragged = dict(doc, speed_A=[doc["speed_A"][0], [[1.0]]])
+    (tmp_path / "ragged.json").write_text(json.dumps(ragged))
+    with pytest.raises(ModelFileError, match="speed_A' is not a numeric array"):
+        load_model(tmp_path / "ragged.json")
     # fewer: the first components alone set the speed (local components, docs/method.md, section 3.11)
     short = dict(doc, speed_A=doc["speed_A"][:2])
     (tmp_path / "short.json").write_text(json.dumps(short))
