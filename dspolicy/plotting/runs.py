@@ -44,12 +44,14 @@ def plot_cost_curves(ax, history, components=None):
     """
     x = [r["update"] for r in history]
     total = np.array([r["cost_mean"] for r in history], float)
-    ax.semilogy(x, np.maximum(total, 1e-300), "k-", lw=2, label="total", zorder=3)
+    # the total is a wide pale band under the components: a component that is most of the total
+    # (a via-point cost before the via-point is met) stays visible on top of it
+    ax.semilogy(x, np.maximum(total, 1e-300), "k-", lw=4, alpha=0.3, label="total", zorder=1)
     names = components or [c for c in COMPONENTS if c in history[0]]
     for c in names:
         y = np.array([r[c] for r in history], float)
         if np.any(y > 0):
-            ax.semilogy(x, np.where(y > 0, y, np.nan), lw=1.2, label=c)
+            ax.semilogy(x, np.where(y > 0, y, np.nan), lw=1.2, label=c, zorder=3)
     finite = total[np.isfinite(total) & (total > 0)]
     if finite.size:
         ax.set_ylim(bottom=max(ax.get_ylim()[0], float(finite.max()) * 10.0 ** -COST_DECADES))

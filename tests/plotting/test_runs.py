@@ -110,6 +110,9 @@ def test_cost_curves_show_the_total_and_the_non_zero_components():
     np.testing.assert_array_equal(lines["terminal"].get_ydata(), [1.0, 0.5, 0.25])
     np.testing.assert_array_equal(lines["via_point"].get_ydata(), [3.0, np.nan, np.nan])  # zeros are gaps
     assert ax.get_yscale() == "log"
+    # a component that is all of the total (the via-point cost before it is met) is not hidden under it
+    assert all(lines[c].get_zorder() > lines["total"].get_zorder() for c in ("terminal", "via_point"))
+    assert lines["via_point"].get_linewidth() < lines["total"].get_linewidth()
     only = plot_cost_curves(ax2(), HISTORY, components=["terminal"])
     assert [ln.get_label() for ln in only.lines] == ["total", "terminal"]
 
