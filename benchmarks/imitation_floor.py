@@ -77,6 +77,8 @@ def main(argv=None):
     p.add_argument("--tasks", default=os.path.join(ROOT, "benchmarks", "tasks"), help="folder of task configs")
     p.add_argument("--json", default=None, help="write the results to this file (JSON)")
     args = p.parse_args(argv)
+    if args.json and os.path.exists(args.json):  # never overwrite a file this run did not write
+        p.error(f"--json: {args.json} exists; give a new file")
     out = {}
     for path in sorted(glob.glob(os.path.join(args.tasks, "*.toml"))):
         name = os.path.basename(path)[: -len(".toml")]
@@ -87,7 +89,7 @@ def main(argv=None):
         print(f"{name:20s} floor x{r['ratio']:.2f} (pushed out {r['pushed_out']:.3g}, "
               f"imitated DS {r['initial']:.3g})", flush=True)
     if args.json:
-        with open(args.json, "x") as fh:  # never overwrite a file we did not write in this run
+        with open(args.json, "x") as fh:
             json.dump({"version": 1, "tasks": out}, fh, indent=1)
     return 0
 
