@@ -400,7 +400,9 @@ class DSPolicy:
         at the imitated DS's speed with ``speed = "imitated"``."""
         X = np.asarray(X, float)
         logw = field.log_weights(X, self.weight_params(theta))
-        w_s = None if self.speed_A is None else field.first_weights(logw, len(self.speed_A))  # the speed's weights
+        # always renormalised, also for K_s = K, so that a policy with shut local components moves bit for bit
+        # as the same policy without them
+        w_s = None if self.speed_A is None else field.first_weights(logw, len(self.speed_A))
         return field.tied_velocity(np.exp(logw), X - self.attractor, self.to_A(theta)[0], self.speed_A, w_speed=w_s)
 
     # -- stability ------------------------------------------------------------

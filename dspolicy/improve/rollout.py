@@ -143,7 +143,7 @@ def field_params(policy):
 def make_weights(fp, lpn):
     """``x`` (N, d) -> ``(w, w_speed)``: the policies' weights (N, K), with ``lpn`` (N, K) each row's log-prior
     offsets (:meth:`DSPolicy.log_prior_offsets`), and those of the first ``K_s`` components alone, ``K_s`` the
-    speed's matrices (:func:`dspolicy.learn.field.first_weights`); ``fp`` from :func:`field_params`."""
+    speed's matrices (:func:`dspolicy.learn.field.speed_weights`); ``fp`` from :func:`field_params`."""
     wp, speed_A = fp
     wp = wp._replace(c=wp.c + lpn)
     K = wp.prec.shape[0]
@@ -152,7 +152,7 @@ def make_weights(fp, lpn):
     def weights(x):
         logp = field.fused_log_densities(x, wp, jnp)
         w = field.first_weights(logp, K, jnp)
-        return w, (w if n_speed >= K else field.first_weights(logp, n_speed, jnp))
+        return w, field.speed_weights(logp, w, n_speed, jnp)
 
     return weights
 

@@ -47,7 +47,8 @@ import scipy.special
 from .._jax import jax
 
 __all__ = ["LOG_2PI", "WeightParams", "precision_factors", "weight_params", "component_log_density",
-           "log_weights", "weights", "fused_log_densities", "first_weights", "stacked_matvec", "affine_mix",
+           "log_weights", "weights", "fused_log_densities", "first_weights", "speed_weights",
+           "stacked_matvec", "affine_mix",
            "keep_speed", "tied_velocity", "field"]
 
 LOG_2PI = 1.8378770664093453
@@ -180,6 +181,12 @@ def first_weights(logp, n, xp=np):
     return w / xp.sum(w, axis=1, keepdims=True)
 
 
+def speed_weights(logp, w, n, xp=np):
+    """The weights of a speed field with matrices for the first ``n`` components (docs/method.md, sections
+    3.10-3.11), (N, n): ``w`` (N, K) itself for ``n = K``, else :func:`first_weights` of ``logp`` (N, K)."""
+    return w if n >= w.shape[1] else first_weights(logp, n, xp)
+
+
 def affine_mix(w, y, M, c=None, xp=np):
     """``sum_k w_k (M_k y + c_k)`` for every point.
 
@@ -261,5 +268,5 @@ def field(x, wp, A, b=None, xp=np, speed=None):
     if speed is None:
         return v
     S, goal = speed
-    w_s = w if S.shape[0] == w.shape[1] else first_weights(logw, S.shape[0], xp)
+    w_s = speed_weights(logw, w, S.shape[0], xp)
     return keep_speed(v, affine_mix(w_s, x - goal, S, xp=xp), xp)

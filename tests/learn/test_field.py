@@ -321,3 +321,11 @@ def test_affine_mix_in_the_goal_origin_is_the_field(model, xp):
         f = np.asarray(_field_j(jnp.asarray(x), as_jax(wp), Aj, jnp.asarray(b)))
     np.testing.assert_allclose(shifted, direct, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(f, direct, rtol=1e-12, atol=1e-12)
+
+
+def test_speed_weights_are_the_first_components_renormalised_or_the_weights_themselves():
+    p = np.array([[0.2, 0.3, 0.5], [0.6, 0.0, 0.4]])
+    logp = np.log(p) + np.array([[3.0], [-7.0]])  # densities up to a constant per point
+    w = p.copy()
+    np.testing.assert_allclose(field.speed_weights(logp, w, 2), [[0.4, 0.6], [1.0, 0.0]], rtol=1e-14)
+    assert field.speed_weights(logp, w, 3) is w  # a speed matrix for every component: the weights (6)
