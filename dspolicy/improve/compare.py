@@ -101,4 +101,3 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
         if on_entry is not None:
             on_entry(label, summary[label])
     return {"seeds": seeds, "optimizers": summary, "unstable_total": unstable_total, "curves": curves}
-
