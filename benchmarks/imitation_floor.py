@@ -28,6 +28,7 @@ import sys
 import numpy as np
 
 from dspolicy.evaluate.imitation import imitation_error
+from dspolicy.exceptions import DSPolicyError
 from dspolicy.improve.config import load_config, prepare_task
 from dspolicy.improve.obstacles import Box, Sphere
 from dspolicy.improve.run import ImprovementRun
@@ -79,19 +80,27 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.json and os.path.exists(args.json):  # never overwrite a file this run did not write
         p.error(f"--json: {args.json} exists; give a new file")
-    out = {}
-    for path in sorted(glob.glob(os.path.join(args.tasks, "*.toml"))):
+    out, failed = {}, 0
+    paths = sorted(glob.glob(os.path.join(args.tasks, "*.toml")))
+    if not paths:
+        p.error(f"--tasks: no task configs (*.toml) in {args.tasks}")
+    for path in paths:
         name = os.path.basename(path)[: -len(".toml")]
-        task = prepare_task(load_config(path))
-        if not task.obstacles:
+        try:
+            task = prepare_task(load_config(path))
+            if not task.obstacles:
+                continue
+            out[name] = r = floor(task)
+        except (DSPolicyError, ValueError) as exc:  # a bad config or an obstacle type it cannot push out of
+            print(f"{name}: {str(exc).splitlines()[0]}", file=sys.stderr)
+            failed += 1
             continue
-        out[name] = r = floor(task)
         print(f"{name:20s} floor x{r['ratio']:.2f} (pushed out {r['pushed_out']:.3g}, "
               f"imitated DS {r['initial']:.3g})", flush=True)
     if args.json:
         with open(args.json, "x") as fh:
             json.dump({"version": 1, "tasks": out}, fh, indent=1)
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
