@@ -41,6 +41,7 @@ DEFERRED = {
     "dspolicy.cli": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",
                      "dspolicy.robot.render": "MuJoCo"},
     "dspolicy.optim.cmaes": {"cma": "pycma imports matplotlib"},
+    "dspolicy.learn.estimator": {"sklearn.utils": "only scikit-learn calls __sklearn_tags__; not a dependency"},
     "dspolicy.data.demonstrations": {"scipy.signal": "1 s to import, for smooth() only"},
     "dspolicy._cliutil": {"dspolicy.plotting": "matplotlib"},
     "dspolicy._suite": {"dspolicy.plotting": "matplotlib"},

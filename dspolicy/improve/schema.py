@@ -284,7 +284,7 @@ class ModelSection(_Strict):
                                                {"type": "array", "items": {"type": "integer", "minimum": 0},
                                                 "minItems": 1}, {"type": "null"}]})] = None
     eps: PositiveFloat = 1e-3
-    random_state: NonNegInt | None = 0
+    random_state: NonNegInt = 0
     scale: PositiveFloat = 1.0
 
     @model_validator(mode="after")

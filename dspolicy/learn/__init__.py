@@ -11,7 +11,8 @@
 ``stable``                  ``StableDS``: the constrained fit (44)
 ``transforms``              ``with_goal`` (Fig. 13), ``scaled``
 ``modelio``                 model files (JSON)
-``fitdata``                 the inputs of ``fit``
+``fitdata``                 the inputs of ``fit``, the seed
+``estimator``               scikit-learn's conventions: parameters, score
 ==========================  ================================================
 """
 

@@ -6,13 +6,15 @@ Shared by :class:`~dspolicy.learn.mixture.GMRDS` and
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 
 from ..data import Demonstrations
 from ..exceptions import DataError
 from .gmm import select_n_components_bic
 
-__all__ = ["as_fit_data", "demo_positions", "resolve_n_components", "rms_radius"]
+__all__ = ["as_fit_data", "demo_positions", "resolve_n_components", "resolve_seed", "rms_radius"]
 
 
 def demo_positions(X):
@@ -85,6 +87,25 @@ def as_fit_data(X, Xdot=None, attractor=None):
 def rms_radius(X, attractor):
     """The data's RMS distance to the attractor (1 if it is 0): the unit of the fits' scaled coordinates."""
     return float(np.sqrt(np.mean(np.sum((X - attractor) ** 2, axis=1)))) or 1.0
+
+
+def resolve_seed(random_state):
+    """The integer seed of a fit, from a model's ``random_state``.
+
+    An integer ``>= 0`` is its own seed (the fit is reproducible).  ``None``
+    means what it means in scikit-learn: a fresh seed, drawn from the
+    operating system's entropy, so two fits differ.  Both models record the
+    seed they used (``seed_``), so such a fit can still be repeated.
+
+    Raises ``ValueError`` naming ``random_state`` for anything else (a
+    ``numpy`` Generator or RandomState is not accepted: the seed must be
+    recordable in the model file).
+    """
+    if random_state is None:
+        return int(np.random.SeedSequence().generate_state(1)[0])
+    if isinstance(random_state, bool) or not isinstance(random_state, numbers.Integral) or random_state < 0:
+        raise ValueError(f"random_state must be an integer >= 0 or None, got {random_state!r}")
+    return int(random_state)
 
 
 def resolve_n_components(n_components, Z, max_components, random_state):

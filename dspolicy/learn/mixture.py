@@ -21,7 +21,6 @@ stable: it is the baseline that the constrained
 from __future__ import annotations
 
 import copy
-import inspect
 import logging
 from functools import partial
 
@@ -30,7 +29,8 @@ import numpy as np
 from .._jax import jax, jnp
 from ..exceptions import DataError, ModelFileError, NotFittedError
 from . import field, modelio, stability
-from .fitdata import as_fit_data, resolve_n_components, rms_radius
+from .estimator import Estimator
+from .fitdata import as_fit_data, resolve_n_components, resolve_seed, rms_radius
 from .gmm import GMM
 
 __all__ = ["MixtureDS", "GMRDS", "joint_gmm", "conditional_of_joint"]
@@ -95,7 +95,7 @@ def conditional_of_joint(means, covariances):
     return A, b, stability.sym(Q)
 
 
-class MixtureDS:
+class MixtureDS(Estimator):
     """Shared behaviour of fitted GMR dynamical systems.
 
     Learned attributes (set by :meth:`_set_fitted` only):
@@ -374,25 +374,6 @@ class MixtureDS:
     def _validate_file(self):
         """Class-specific checks of a loaded model (raise ModelFileError)."""
 
-    def get_params(self, deep=True):
-        """Constructor arguments, as in scikit-learn (``deep`` is accepted and ignored: no nested estimators)."""
-        names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
-        return {n: getattr(self, n) for n in names}
-
-    def set_params(self, **params):
-        """Set constructor arguments (scikit-learn's ``clone`` and ``GridSearchCV`` use it)."""
-        valid = self.get_params()
-        for key, value in params.items():
-            if key not in valid:
-                raise ValueError(f"invalid parameter {key!r} for {type(self).__name__}; valid: {sorted(valid)}")
-            setattr(self, key, value)
-        return self
-
-    def __repr__(self):
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
-        return f"{type(self).__name__}({args})"
-
-
 @jax.jit
 def _weights_jit(x, wp):
     return field.weights(x, wp, jnp)
@@ -440,7 +421,11 @@ class GMRDS(MixtureDS):
         variance.
     n_init : int
         EM restarts.
-    random_state : int or None
+    random_state : int or None, default 0
+        Seed of EM's initialisations (and of the BIC's).  ``None`` draws a
+        fresh seed, as in scikit-learn; the seed used is ``seed_``
+        (:func:`~dspolicy.learn.fitdata.resolve_seed`, the same rule as
+        :class:`~dspolicy.learn.stable.StableDS`).
 
     Attributes
     ----------
@@ -451,6 +436,8 @@ class GMRDS(MixtureDS):
     log_likelihood_ : float
         EM's mean log-likelihood per sample (in the scaled coordinates of
         the fit).
+    seed_ : int
+        The seed the fit used.
 
     Notes
     -----
@@ -459,7 +446,7 @@ class GMRDS(MixtureDS):
     is violated.
     """
 
-    def __init__(self, n_components=5, *, max_components=15, reg_covar=1e-4, n_init=1, random_state=None):
+    def __init__(self, n_components=5, *, max_components=15, reg_covar=1e-4, n_init=1, random_state=0):
         self.n_components = n_components
         self.max_components = max_components
         self.reg_covar = reg_covar
@@ -472,13 +459,14 @@ class GMRDS(MixtureDS):
         d = X.shape[1]
         scale = rms_radius(X, attractor)
         Z = np.hstack([(X - attractor) / scale, Xdot / scale])
-        K = resolve_n_components(self.n_components, Z, self.max_components, self.random_state)
-        gmm = GMM(n_components=K, reg_covar=self.reg_covar, n_init=self.n_init,
-                  random_state=self.random_state).fit(Z)
+        seed = resolve_seed(self.random_state)
+        K = resolve_n_components(self.n_components, Z, self.max_components, seed)
+        gmm = GMM(n_components=K, reg_covar=self.reg_covar, n_init=self.n_init, random_state=seed).fit(Z)
         # back to the data's units: [x; xdot] = [x_g; 0] + scale * z
         means = np.concatenate([attractor, np.zeros(d)]) + scale * gmm.means_
         covs = scale**2 * gmm.covariances_
         A, b, Q = conditional_of_joint(means, covs)
         self._set_fitted(gmm.priors_, means[:, :d], covs[:, :d, :d], A, attractor, b=b, velocity_covariances=Q)
         self.log_likelihood_ = gmm.log_likelihood_
+        self.seed_ = seed
         return self

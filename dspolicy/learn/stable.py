@@ -35,7 +35,7 @@ import scipy.optimize
 from .._jax import jax, jnp
 from ..exceptions import ModelFileError
 from . import field, stability
-from .fitdata import as_fit_data, demo_positions, resolve_n_components, rms_radius
+from .fitdata import as_fit_data, demo_positions, resolve_n_components, resolve_seed, rms_radius
 from .gmm import GMM
 from .mixture import MixtureDS
 
@@ -280,7 +280,12 @@ class StableDS(MixtureDS):
         (x4, at most 5 times) and the fit continues from where it was.  (41)
         guarantees convergence, but not its speed: a tiny margin can leave
         slow regions where a reproduction crawls.
-    random_state : int or None
+    random_state : int or None, default 0
+        Seed of the EM initialisations (restart ``r`` uses ``seed + 7919 r``).
+        ``None`` draws a fresh seed, as in scikit-learn; the seed used is
+        ``seed_`` and ``fit_info_["seed"]``
+        (:func:`~dspolicy.learn.fitdata.resolve_seed`, the same rule as
+        :class:`~dspolicy.learn.mixture.GMRDS`).
 
     Attributes
     ----------
@@ -296,11 +301,13 @@ class StableDS(MixtureDS):
         Final objective (normalised, in the scaled coordinates).
     fit_info_ : dict
         ``K``, ``seconds``, ``n_iter``, ``restarts`` (objective per restart),
-        ``eps`` (the margins tried).
+        ``eps`` (the margins tried), ``scale``, ``seed``.
+    seed_ : int
+        The seed the fit used.
     """
 
     def __init__(self, n_components=5, *, objective="mse", eps=1e-3, min_std=0.05, n_restarts=2,
-                 max_iter=400, max_components=10, convergence=None, random_state=None):
+                 max_iter=400, max_components=10, convergence=None, random_state=0):
         self.n_components = n_components
         self.objective = objective
         self.eps = eps
@@ -367,7 +374,7 @@ class StableDS(MixtureDS):
         scale = rms_radius(X, attractor)
         z = (X - attractor) / scale
         zdot = Xdot / scale
-        seed0 = 0 if self.random_state is None else int(self.random_state)
+        seed0 = resolve_seed(self.random_state)
         K = resolve_n_components(self.n_components, np.hstack([z, zdot]), self.max_components, seed0)
         zj, zdotj = jnp.asarray(z), jnp.asarray(zdot)
 
@@ -399,7 +406,8 @@ class StableDS(MixtureDS):
                 self._set_from_params(params, d, scale, attractor, z, zdot)
         self.objective_value_ = best[0]
         self.fit_info_ = {"K": K, "seconds": time.perf_counter() - t0, "n_iter": n_iter,
-                          "restarts": restarts, "eps": tried, "scale": scale}
+                          "restarts": restarts, "eps": tried, "scale": scale, "seed": seed0}
+        self.seed_ = seed0
         self._validate_fitted()  # the chart guarantees (41); checked, not assumed
         return self
 
