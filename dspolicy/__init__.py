@@ -9,6 +9,7 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
 ==============================  ==============================================
 ``dspolicy.exceptions``         input errors (``ValueError`` subclasses),
                                 ``NotFittedError``
+``dspolicy._version``           ``__version__``, from the package metadata
 ``dspolicy._io``                atomic file writes, the JSON codec
 ``dspolicy._jax``               JAX in 64-bit mode
 ``dspolicy.limits``             the size limits checked before any work
@@ -30,12 +31,14 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
                                 configs, presets, the improvement loop,
                                 optimizer comparisons
 ``dspolicy.robot``              a simulated Franka Emika Panda (MuJoCo), 1 kHz
-                                impedance control; imports MuJoCo
+                                impedance control; imports MuJoCo, which
+                                the ``robot`` extra installs
 ``dspolicy.plotting``           figures; imports matplotlib
 ``dspolicy._cliutil``           the command line's checks and progress line
 ``dspolicy._demo``              ``dspolicy demo``
 ``dspolicy._suite``             ``dspolicy suite``
 ``dspolicy.cli``                the ``dspolicy`` command line
+``dspolicy.__main__``           ``python -m dspolicy``
 ==============================  ==============================================
 
 Notation (docs/method.md, section 1)
@@ -55,11 +58,10 @@ All public functions take and return NumPy arrays; JAX is used inside, in
 64-bit mode.  ``import dspolicy`` imports neither MuJoCo nor matplotlib.
 """
 
+from ._version import __version__
 from .data import Demonstrations, load_lasa
 from .exceptions import DataError, DSPolicyError, ModelFileError, NotFittedError, OutlierDemoWarning
 from .learn import GMRDS, StabilityReport, StableDS, load_model, with_goal
-
-__version__ = "0.1.0"
 
 __all__ = [
     "Demonstrations",

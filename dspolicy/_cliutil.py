@@ -6,6 +6,9 @@ value and what is valid (``--subsample: must be an integer >= 1, got 0``).
 
 from __future__ import annotations
 
+import argparse
+import functools
+import importlib.util
 import math
 import os
 import shutil
@@ -22,7 +25,8 @@ from .improve.schema import config_differences
 
 __all__ = ["ArgumentError", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
            "check_output_file", "vector3", "fit_line", "figure",
-           "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES"]
+           "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES", "n_components_type", "ROBOT_INSTALL",
+           "missing_robot_package", "needs_robot"]
 
 #: the files that ``dspolicy fit`` and ``dspolicy simulate`` write in their folders
 FIT_FILES = ("model.json", "metrics.json", "figure.png")
@@ -55,6 +59,19 @@ def check_number(flag, value, *, low=None, high=None, low_open=False, integer=Fa
             rng.append(f"<= {high:g}")
         kind = "an integer" if integer else ("a finite number" if finite else "a number")
         raise ArgumentError(f"{flag}: must be {kind}{' ' + ' and '.join(rng) if rng else ''}, got {value:g}")
+    return value
+
+
+def n_components_type(text):
+    """The argparse type of ``-K``: an integer >= 1, or ``"bic"``."""
+    if text.lower() == "bic":
+        return "bic"
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or 'bic', got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"K must be >= 1, got {value}")
     return value
 
 
@@ -220,3 +237,40 @@ def simulate_dirs(args, time_scale):
         return rd, (rd, name)
     return (RunDir(args.out, "simulate", SIM_FILES, inputs=[args.model]),
             (RunDir(out_dir, "render", files, inputs=[args.model]), name))
+
+
+#: the packages of the ``robot`` extra (pyproject.toml): import name -> the name pip installs
+ROBOT_PACKAGES = {"mujoco": "mujoco", "gymnasium_robotics": "gymnasium-robotics", "PIL": "Pillow"}
+ROBOT_INSTALL = "pip install 'dspolicy[robot]'"
+
+
+def missing_robot_package():
+    """The pip name of the first package of the ``robot`` extra that is not installed, or None.
+
+    Found with :func:`importlib.util.find_spec`, which imports none of them.
+    """
+    for module, package in ROBOT_PACKAGES.items():
+        if importlib.util.find_spec(module) is None:
+            return package
+    return None
+
+
+def needs_robot(command):
+    """``command(args)``, with a missing package of the ``robot`` extra turned into one error line naming it.
+
+    Only a :class:`ModuleNotFoundError` for one of :data:`ROBOT_PACKAGES` is turned into an
+    :class:`ArgumentError` (exit status 2); any other error passes unchanged.
+    """
+
+    @functools.wraps(command)
+    def run(args):
+        try:
+            return command(args)
+        except ModuleNotFoundError as exc:
+            package = ROBOT_PACKAGES.get((exc.name or "").split(".")[0])
+            if package is None:
+                raise
+            raise ArgumentError(f"'dspolicy {args.command}' needs the robot extra ({package} is not installed): "
+                                f"{ROBOT_INSTALL}") from None
+
+    return run

@@ -1,5 +1,9 @@
 """``dspolicy demo``: the main job on built-in data (a fit, two improvement runs, the Panda).
 
+The last part (the bucket reach, improved and run on the Panda) needs the
+``robot`` extra; without it, or with ``--no-robot``, the demo skips that part
+(and says why when the extra is missing).
+
 The demo starts afresh each time, but replaces only what an earlier demo
 wrote: each of its four folders is a :class:`dspolicy._rundir.RunDir`
 owned by ``"demo"``, and every folder is checked before any work.
@@ -12,7 +16,16 @@ import os
 import time
 
 from . import scenes
-from ._cliutil import FIT_FILES, SIM_FILES, Progress, check_number, fit_to_dir, summary_line
+from ._cliutil import (
+    FIT_FILES,
+    ROBOT_INSTALL,
+    SIM_FILES,
+    Progress,
+    check_number,
+    fit_to_dir,
+    missing_robot_package,
+    summary_line,
+)
 from ._io import write_json
 from ._rundir import RunDir
 from .data import load_lasa
@@ -30,7 +43,12 @@ def cmd_demo(args):
     t0 = time.perf_counter()
     check_number("--updates", args.updates, low=1, integer=True)
     check_number("--bucket-updates", args.bucket_updates, low=1, integer=True)
-    parts = _demo_parts(args)
+    missing = None if args.no_robot else missing_robot_package()
+    robot = not args.no_robot and missing is None
+    if missing:
+        print(f"dspolicy demo: skipping the robot part, the bucket reach on the simulated Panda ({missing} is "
+              f"not installed; {ROBOT_INSTALL} adds it)")
+    parts = _demo_parts(args, robot)
     for rd, _ in parts:  # every folder is checked before any work: the demo replaces only what it wrote
         rd.check(fresh=True)
     demos = load_lasa(args.shape).subsample(2)
@@ -53,21 +71,22 @@ def cmd_demo(args):
           f"{[round(e, 3) for e in result['via_point_errors']]} (tolerance {run.via_tol:.3g}),\n  first success "
           f"{first}, unstable policies {result['unstable']}")
     print(f"wrote {out}/result.json, history.csv, model.json, costs.png, rollouts.png")
-    if not args.no_robot:
+    if robot:
         _demo_bucket_on_panda(args, parts[2][1], parts[3][0])
     print(f"done ({time.perf_counter() - t0:.1f} s in all)")
     return 0
 
 
-def _demo_parts(args):
-    """``[(RunDir, folder), ...]`` of the demo's four parts: the fit, the via-point and bucket runs, the Panda."""
+def _demo_parts(args, robot):
+    """``[(RunDir, folder), ...]`` of the demo's parts: the fit, the via-point run, and with ``robot`` the
+    bucket run and the Panda."""
     via, bucket = os.path.join(args.out, "viapoint"), os.path.join(args.out, "bucket")
     panda = os.path.join(bucket, "panda")
     parts = [(RunDir(args.out, "fit", FIT_FILES, owner="demo"), args.out),
              (RunDir(via, "improve", RUN_FILES, owner="demo"), via),
              (RunDir(bucket, "improve", RUN_FILES, owner="demo"), bucket),
              (RunDir(panda, "simulate", SIM_FILES + ("reach.gif",), owner="demo"), panda)]
-    return parts if not args.no_robot else parts[:2]
+    return parts if robot else parts[:2]
 
 
 def _demo_improvement(preset_name, updates, out):

@@ -3,8 +3,8 @@
 Subcommands: ``fit``, ``plot``, ``benchmark lasa``, ``improve``, ``compare``,
 ``suite``, ``simulate`` and ``demo``; the work is done by the library.  Input errors
 exit with status 2 and a one-line message on stderr, without a traceback.
-Only this module configures logging output.  The robot (MuJoCo) and the
-figures (matplotlib) are imported by the commands that need them.
+Only this module configures logging output.  The robot (MuJoCo, the ``robot``
+extra) and the figures (matplotlib) are imported by the commands that need them.
 """
 
 from __future__ import annotations
@@ -31,6 +31,8 @@ from ._cliutil import (
     figure,
     fit_line,
     fit_to_dir,
+    n_components_type,
+    needs_robot,
     simulate_dirs,
     summary_line,
     vector3,
@@ -39,6 +41,7 @@ from ._demo import cmd_demo
 from ._io import atomic_write, write_json
 from ._rundir import RunDir
 from ._suite import add_suite_parser, cmd_suite
+from ._version import __version__
 from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
 from .evaluate import lasa_benchmark, reproduction_settings
 from .exceptions import DSPolicyError
@@ -88,22 +91,10 @@ def _configure_logging(verbose, quiet):
     warnings.showwarning = showwarning
 
 
-def _n_components(text):
-    if text.lower() == "bic":
-        return "bic"
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer or 'bic', got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"K must be >= 1, got {value}")
-    return value
-
-
 def _add_model_args(p, default_objective="mse", default_restarts=2):
     p.add_argument("--objective", choices=["mse", "likelihood", "rmse"], default=default_objective,
                    help="fit objective (default: %(default)s)")
-    p.add_argument("-K", "--K", "--n-components", dest="K", type=_n_components, default=None,
+    p.add_argument("-K", "--K", "--n-components", dest="K", type=n_components_type, default=None,
                    help="number of Gaussians, or 'bic' (default: bic for fit, 10 for benchmark)")
     p.add_argument("--eps", type=float, default=1e-3, help="stability margin in 1/s (default: %(default)s)")
     p.add_argument("--min-std", type=float, default=0.05,
@@ -134,6 +125,7 @@ def build_parser():
     parser = _Parser(prog="dspolicy", description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug output")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    parser.add_argument("--version", action="version", version=f"dspolicy {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("fit", help="fit a stable DS to demonstrations")
@@ -566,7 +558,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     _configure_logging(args.verbose, args.quiet)
     handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo, "improve": cmd_improve,
-                "compare": cmd_compare, "simulate": cmd_simulate, "suite": cmd_suite}
+                "compare": cmd_compare, "simulate": needs_robot(cmd_simulate), "suite": cmd_suite}
     try:
         if args.command == "benchmark":
             return cmd_benchmark_lasa(args)

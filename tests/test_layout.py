@@ -23,7 +23,7 @@ PKG = ROOT / "dspolicy"
 
 #: the layers, lowest first; a module may import its own layer's package and lower layers only
 LAYERS = [
-    {"exceptions"},
+    {"exceptions", "_version"},
     {"_io", "_jax", "limits"},
     {"data", "_rundir"},
     {"learn", "optim"},
@@ -33,6 +33,7 @@ LAYERS = [
     {"_cliutil"},
     {"_demo", "_suite"},
     {"cli"},
+    {"__main__"},
 ]
 LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}
 

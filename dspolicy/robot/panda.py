@@ -69,11 +69,13 @@ TOOLS = {"fingertip": "fingertip", "end_effector": "end_effector"}
 def panda_asset_dir():
     """The directory of the Panda model inside the installed ``gymnasium-robotics``.
 
-    Found without importing the package (its import pulls in gymnasium).
+    Found without importing the package (its import pulls in gymnasium).  Raises
+    :class:`ModuleNotFoundError` (an :class:`ImportError`) when it is not installed.
     """
     spec = importlib.util.find_spec("gymnasium_robotics")
     if spec is None or not spec.submodule_search_locations:
-        raise ImportError("dspolicy.robot needs the 'gymnasium-robotics' package (pip install gymnasium-robotics)")
+        raise ModuleNotFoundError("dspolicy.robot needs the 'gymnasium-robotics' package, which the robot extra "
+                                  "installs: pip install 'dspolicy[robot]'", name="gymnasium_robotics")
     path = os.path.join(spec.submodule_search_locations[0], *GYM_PANDA_DIR)
     if not os.path.isfile(os.path.join(path, "chain.xml")):
         raise ImportError(f"no Panda model found in gymnasium-robotics at {path}")
