@@ -4,8 +4,8 @@ Each benchmark measures a baseline in the same run and reports the ratio, so
 that numbers from a shared, noisy machine stay comparable.
 
     python benchmarks/run.py            # everything
-    python benchmarks/run.py gradient   # one of: gradient, rollouts, lasa, coco, robot, stiffness,
-                                        # panda_bucket, panda_stiffness
+    python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
+                                        # stiffness, panda_bucket, panda_stiffness
 """
 
 from __future__ import annotations
@@ -118,6 +118,16 @@ def bench_rollouts():
     return _write("rollouts", doc)
 
 
+def bench_runtime():
+    """The NumPy runtime of the field (one state, K = 10, d = 3) against ``predict``, for 1 kHz control."""
+    sys.path.insert(0, HERE)
+    import bench_runtime
+
+    doc = bench_runtime.run()
+    print(bench_runtime.summary(doc))
+    return _write("runtime", doc)
+
+
 def _script(name, module, func="run"):
     """Run ``func()`` of the benchmark script ``benchmarks/<module>.py`` and write its JSON as ``name``."""
     import importlib
@@ -129,6 +139,8 @@ def _script(name, module, func="run"):
 BENCHMARKS = {
     "gradient": bench_gradient,
     "rollouts": bench_rollouts,
+    # f(x) for one state in a control loop: model.runtime() against predict (target <= 20 us per call)
+    "runtime": bench_runtime,
     "lasa": bench_lasa,
     # XNES against pycma on COCO/BBOB (ERT table, docs/benchmarks.md)
     "coco": lambda: _script("coco", "bench_coco"),

@@ -32,6 +32,7 @@ from ..exceptions import DataError, ModelFileError, NotFittedError
 from . import field, modelio, stability
 from .fitdata import as_fit_data, resolve_n_components, rms_radius
 from .gmm import GMM
+from .runtime import FieldRuntime
 
 __all__ = ["MixtureDS", "GMRDS", "joint_gmm", "conditional_of_joint"]
 
@@ -279,6 +280,15 @@ class MixtureDS:
         """
         X = self._as_points(X)
         return np.asarray(_velocity_jit(jnp.asarray(X), *self.kernel_params()))
+
+    def runtime(self, max_speed=None):
+        """The field for one state in NumPy, for control loops: a :class:`~dspolicy.learn.runtime.FieldRuntime`.
+
+        A second implementation of :meth:`predict`, a few microseconds per
+        call without JAX (docs/method.md, section 2.8); ``max_speed`` caps the
+        speed, ``f(x) min(1, max_speed / |f(x)|)``.
+        """
+        return FieldRuntime(self, max_speed=max_speed)
 
     def weights(self, X):
         """Mixture weights ``w_k(x)``, shape (n, K)."""
