@@ -35,6 +35,7 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
 ``dspolicy._cliutil``           the command line's checks and progress line
 ``dspolicy._demo``              ``dspolicy demo``
 ``dspolicy._suite``             ``dspolicy suite``
+``dspolicy._export``            ``dspolicy export``
 ``dspolicy.cli``                the ``dspolicy`` command line
 ==============================  ==============================================
 

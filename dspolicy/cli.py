@@ -36,6 +36,7 @@ from ._cliutil import (
     vector3,
 )
 from ._demo import cmd_demo
+from ._export import add_export_parser, cmd_export
 from ._io import atomic_write, write_json
 from ._rundir import RunDir
 from ._suite import add_suite_parser, cmd_suite
@@ -182,6 +183,7 @@ def build_parser():
     _add_limit_args(p)
 
     add_suite_parser(sub)
+    add_export_parser(sub)
 
     p = sub.add_parser("simulate", help="execute a 3-D DS on the simulated Panda (MuJoCo)")
     p.add_argument("--robot", choices=["panda"], default="panda")
@@ -566,7 +568,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     _configure_logging(args.verbose, args.quiet)
     handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo, "improve": cmd_improve,
-                "compare": cmd_compare, "simulate": cmd_simulate, "suite": cmd_suite}
+                "compare": cmd_compare, "simulate": cmd_simulate, "suite": cmd_suite, "export": cmd_export}
     try:
         if args.command == "benchmark":
             return cmd_benchmark_lasa(args)

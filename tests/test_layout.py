@@ -31,7 +31,7 @@ LAYERS = [
     {"improve", "robot"},
     {"plotting"},
     {"_cliutil"},
-    {"_demo", "_suite"},
+    {"_demo", "_suite", "_export"},
     {"cli"},
 ]
 LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}

@@ -11,6 +11,9 @@
 ``stable``                  ``StableDS``: the constrained fit (44)
 ``transforms``              ``with_goal`` (Fig. 13), ``scaled``
 ``modelio``                 model files (JSON)
+``runtime``                 ``FieldRuntime``: ``f(x)`` for one state in NumPy,
+                            for control loops (``model.runtime()``)
+``export``                  LPV-DS YAML, ds-opt MAT (``dspolicy export``)
 ``fitdata``                 the inputs of ``fit``
 ==========================  ================================================
 """
