@@ -7,7 +7,9 @@ preallocated buffers; the baseline, measured in the same run, is
 ``model.predict`` on the same single states (JAX dispatch).  Model: a
 ``StableDS`` with K = 10 components in d = 3 (random arrays, fixed seed);
 also timed, for information: the same with the speed law of section 3.10
-(``speed_A``) and with ``max_speed``.  Each timing is the median over
+(``speed_A``), with ``max_speed``, and the variable-impedance runtime
+(the motion with the speed law and the stiffness (60),
+dspolicy/improve/runtime.py).  Each timing is the median over
 blocks of calls on 1000 states that change from call to call; the runtime's
 velocities are checked against ``predict`` on them.  Target: at most 20 us
 per call for the plain model.
@@ -92,6 +94,10 @@ def run():
     doc["speed_law_max_relative_error"] = max_error(speed, rt_s, states)
     rt_m = speed.runtime(max_speed=float(np.median(np.linalg.norm(speed.predict(states), axis=1))))
     doc["speed_law_max_speed_runtime_us"], _ = per_call_us(rt_m, states)
+    from dspolicy.improve.runtime import ImpedanceRuntime
+
+    rt_i = ImpedanceRuntime(speed, rng.normal(size=K * D * (D + 1)), (200.0, 2000.0))
+    doc["impedance_runtime_us"], _ = per_call_us(rt_i, states)
     doc.update({"numpy": np.__version__, "python": platform.python_version(),
                 "processor": platform.processor() or platform.machine()})
     return doc
@@ -101,7 +107,8 @@ def summary(doc):
     return (f"runtime: {doc['runtime_us']:.1f} us/call (K = {doc['K']}, d = {doc['d']}; target <= "
             f"{doc['target_us']:g}: {'pass' if doc['meets_target'] else 'FAIL'}), predict {doc['predict_us']:.0f} us "
             f"-> {doc['ratio']:.0f}x; with the speed law {doc['speed_law_runtime_us']:.1f} us, and max_speed "
-            f"{doc['speed_law_max_speed_runtime_us']:.1f} us; max error {doc['max_relative_error']:.1e}")
+            f"{doc['speed_law_max_speed_runtime_us']:.1f} us, with the stiffness (60) "
+            f"{doc['impedance_runtime_us']:.1f} us; max error {doc['max_relative_error']:.1e}")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ runs the loop and keeps the books.
                             the part shared with the impedance rollouts
 ``impedance``               variable-impedance rollouts and the stiffness
                             policy (50)-(60), (63)
+``runtime``                 ``ImpedanceRuntime``: ``f(x_d)`` and the
+                            stiffness (60) for one state, in NumPy
 ``config``                  task configs: schema, validation, ``Task``
 ``presets``                 the built-in tasks (Section VI)
 ``run``                     ``ImprovementRun``: the loop, checkpoints, resume

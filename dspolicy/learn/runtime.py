@@ -12,12 +12,14 @@ It is a **second implementation of the field on purpose**.  The reference is
 rollouts trace; this one restates the same formulas, written for one state
 with preallocated buffers (``out=`` everywhere), and computes::
 
-    z_k   = P_k x - P_k mu_k                           (one product with [x; 1])
-    l_k   = log pi_k + log |P_k| - 1/2 |z_k|^2          (the log densities, up to -d/2 log 2 pi)
+    z_k   = [P_k x - P_k mu_k; sqrt(c_k - min_i c_i)]      (one product with [x; 1])
+    l_k   = [-1/2 .. -1/2, 1] (z_k * z_k)                   = c_k - 1/2 |P_k (x - mu_k)|^2 - min_i c_i
+            with c_k = log pi_k + log |P_k|                 (the log densities, up to a constant)
     w_k   = exp(l_k - max_i l_i) / sum_i exp(l_i - max_i l_i)           (6), log-sum-exp
     f(x)  = sum_k w_k (A_k x + b_k)                                     (5)
 
-with the speed law of section 3.10 where the model has ``speed_A_``
+(a component with prior 0, weight 0 everywhere, is left out), with the
+speed law of section 3.10 where the model has ``speed_A_``
 (``|f_s(x)| f(x) / |f(x)|``, ``f_s(x) = sum_{k < K_s} w'_k S_k (x - x_g)``,
 ``w'`` the weights of the first ``K_s`` components alone), and, with
 ``max_speed``, the cap ``f(x) min(1, max_speed / |f(x)|)``.  The tests check
@@ -51,6 +53,12 @@ class FieldRuntime:
     max_speed : float or None
         If given (> 0), the field is capped at that speed:
         ``f(x) min(1, max_speed / |f(x)|)``.
+    mix : array (K, n, d + 1) or None
+        ``[M_k | c_k]``: another map of the field's form, evaluated with the
+        same weights at every call, ``sum_k w_k(x) (M_k x + c_k)`` (n,), in
+        :attr:`mixed` (the stiffness policy (60) of a variable-impedance
+        policy, :mod:`dspolicy.improve.runtime`).  It costs no extra product:
+        its rows join those of ``[A_k | b_k]``.
 
     Attributes
     ----------
@@ -59,6 +67,9 @@ class FieldRuntime:
     n_components : int
         ``K``.
     max_speed : float or None
+    mixed : ndarray (n,) or None
+        With ``mix``: ``sum_k w_k(x) (M_k x + c_k)`` at the state of the last
+        call (read-only, overwritten by the next call).
 
     Notes
     -----
@@ -76,39 +87,58 @@ class FieldRuntime:
     array([-1., -2.])
     """
 
-    def __init__(self, model, max_speed=None):
+    def __init__(self, model, max_speed=None, mix=None):
         model._check_fitted()
         if max_speed is not None:
             max_speed = float(max_speed)
             if not (math.isfinite(max_speed) and max_speed > 0):
                 raise ValueError(f"max_speed must be a positive finite number or None, got {max_speed}")
         self.max_speed = max_speed
-        wp = field.weight_params(model.priors_, model.means_x_, model.covariances_x_)
         K, d = np.shape(model.means_x_)
         self.n_dims, self.n_components = int(d), int(K)
         self._shape = (self.n_dims,)
-        # [P_k | -P_k mu_k] and [A_k | b_k], stacked over k: (K d, d + 1), one product each with [x; 1]
-        self._P1 = np.ascontiguousarray(np.concatenate([wp.prec.reshape(K * d, d), -wp.prec_mu.reshape(K * d, 1)],
-                                                       axis=1))
-        # [A_k | b_k] with a last row [0 .. 0 | 1]: the rows of V = [A_k x + b_k; 1], (K (d + 1), d + 1), so that
-        # one product e @ V gives the unnormalised field and the weights' sum together
-        AB = np.zeros((K, d + 1, d + 1))
-        AB[:, :d, :d] = model.A_
-        AB[:, :d, d] = model.b_
+        n = 0
+        if mix is not None:
+            mix = np.asarray(mix, float)
+            if mix.ndim != 3 or mix.shape[0] != K or mix.shape[2] != d + 1 or not np.all(np.isfinite(mix)):
+                raise ValueError(f"mix must be finite, of shape ({K}, n, {d + 1}), got shape {mix.shape}")
+            n = mix.shape[1]
+        # a component with prior 0 has weight 0 everywhere (log pi_k = -inf): it is left out
+        keep = np.asarray(model.priors_) > 0
+        wp = field.weight_params(model.priors_[keep], model.means_x_[keep], model.covariances_x_[keep])
+        Kr = int(keep.sum())
+        # rows [P_k | -P_k mu_k], then [0 .. 0 | sqrt(c_k - min c)], c_k = log pi_k + log |P_k|: after squaring,
+        # one product with [-1/2 .. -1/2, 1] gives l_k - min c = c_k - min c - 1/2 |P_k x - P_k mu_k|^2
+        P1 = np.zeros((Kr, d + 1, d + 1))
+        P1[:, :d, :d] = wp.prec
+        P1[:, :d, d] = -wp.prec_mu
+        P1[:, d, d] = np.sqrt(wp.c - wp.c.min())
+        self._P1 = P1.reshape(Kr * (d + 1), d + 1)
+        self._half = np.concatenate([np.full(d, -0.5), [1.0]])
+        # [A_k | b_k], then a row [0 .. 0 | 1], then the rows of mix: V_k = [A_k x + b_k; 1; M_k x + c_k], so that
+        # one product e @ V gives the unnormalised field, the weights' sum and the mixed map together
+        AB = np.zeros((Kr, d + 1 + n, d + 1))
+        AB[:, :d, :d] = model.A_[keep]
+        AB[:, :d, d] = model.b_[keep]
         AB[:, d, d] = 1.0
-        self._AB = AB.reshape(K * (d + 1), d + 1)
-        self._half = np.full(d, -0.5)
-        self._c = np.array(wp.c, float)  # log pi_k + log |P_k|
+        if n:
+            AB[:, d + 1:] = mix[keep]
+        self._AB = AB.reshape(Kr * (d + 1 + n), d + 1)
         self._x1 = np.ones(d + 1)
         self._x = self._x1[:d]
-        self._z = np.empty(K * d)
-        self._z2 = self._z.reshape(K, d)
-        self._logp = np.empty(K)
-        self._e = np.empty(K)
-        self._V = np.empty(K * (d + 1))
-        self._V2 = self._V.reshape(K, d + 1)
-        self._f1 = np.empty(d + 1)
+        self._z = np.empty(Kr * (d + 1))
+        self._z2 = self._z.reshape(Kr, d + 1)
+        self._logp = np.empty(Kr)
+        self._e = np.empty(Kr)
+        self._V = np.empty(Kr * (d + 1 + n))
+        self._V2 = self._V.reshape(Kr, d + 1 + n)
+        self._f1 = np.empty(d + 1 + n)
         self._f = self._f1[:d]
+        self._mixed = self._f1[d + 1:] if n else None
+        self.mixed = None
+        if n:
+            self.mixed = self._mixed.view()
+            self.mixed.flags.writeable = False
         self._view = self._f.view()
         self._view.flags.writeable = False
         speed_A = getattr(model, "speed_A_", None)
@@ -116,13 +146,16 @@ class FieldRuntime:
             self._S = None
         else:
             S = np.asarray(speed_A, float)
-            self._Ks = int(S.shape[0])
+            S = S[keep[: S.shape[0]]]
+            self._Ks = int(S.shape[0])  # the first K_s components, those with prior 0 left out
+            if self._Ks == 0:
+                raise ValueError("every component of the speed law (speed_A) has prior 0")
+            self._all_speed = self._Ks == Kr
             self._S = np.ascontiguousarray(S.reshape(self._Ks * d, d))
             self._goal = np.array(model.attractor_, float)
             self._y = np.empty(d)
             self._Sy = np.empty(self._Ks * d)
             self._Sy2 = self._Sy.reshape(self._Ks, d)
-            self._es = self._e[: self._Ks]
             self._ls = self._logp[: self._Ks]
             self._es_own = np.empty(self._Ks)
             self._fs = np.empty(d)
@@ -158,19 +191,20 @@ class FieldRuntime:
             x = self._as_state(x)
         self._x[...] = x
         z, logp, e = self._z, self._logp, self._e
-        np.dot(self._P1, self._x1, out=z)  # P_k x - P_k mu_k
+        np.dot(self._P1, self._x1, out=z)  # [P_k x - P_k mu_k; sqrt(c_k - min c)]
         np.multiply(z, z, out=z)
-        np.dot(self._z2, self._half, out=logp)  # -1/2 |z_k|^2
-        np.add(logp, self._c, out=logp)
+        np.dot(self._z2, self._half, out=logp)  # c_k - min c - 1/2 |z_k|^2
         np.subtract(logp, max(logp.tolist()), out=e)
         np.exp(e, out=e)
-        np.dot(self._AB, self._x1, out=self._V)  # [A_k x + b_k; 1]
+        np.dot(self._AB, self._x1, out=self._V)  # [A_k x + b_k; 1; M_k x + c_k]
         f1, f = self._f1, self._f
-        np.dot(e, self._V2, out=f1)  # [sum_k e_k (A_k x + b_k); sum_k e_k]
-        s = float(f1[-1])
+        np.dot(e, self._V2, out=f1)  # [sum_k e_k (A_k x + b_k); sum_k e_k; sum_k e_k (M_k x + c_k)]
+        s = float(f1[self.n_dims])
         if not math.isfinite(s):
             raise DataError(f"x gives no finite weights (NaN, inf or too far out): {self._x.tolist()}")
         np.divide(f, s, out=f)
+        if self._mixed is not None:
+            np.divide(self._mixed, s, out=self._mixed)
         if self._S is not None:
             self._keep_speed(s)
         if self.max_speed is not None:
@@ -189,7 +223,7 @@ class FieldRuntime:
         f, fs = self._f, self._fs
         np.subtract(self._x, self._goal, out=self._y)
         np.dot(self._S, self._y, out=self._Sy)  # S_k (x - x_g)
-        if self._Ks == self.n_components:
+        if self._all_speed:
             np.dot(self._e, self._Sy2, out=fs)
         else:  # the first K_s components alone, normalised by their own largest log density
             es = self._es_own

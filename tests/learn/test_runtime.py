@@ -47,11 +47,12 @@ def test_far_from_the_data_every_density_underflows_but_the_field_is_finite():
     np.testing.assert_allclose(v, model.predict(x)[0], rtol=TOL, atol=TOL * term_scale(model, x[None])[0])
 
 
-def test_a_component_with_prior_zero_has_no_weight():
-    model = random_model("stable", 9, K=4)
+@pytest.mark.parametrize("kind,K_s", [("stable", None), ("speed", 4), ("speed", 2)])
+def test_a_component_with_prior_zero_has_no_weight(kind, K_s):
+    model = random_model(kind, 9, K=4)
     priors = model.priors_.copy()
     priors[1], priors[0] = 0.0, priors[0] + priors[1]
-    model = model.with_arrays(priors=priors)
+    model = model.with_arrays(priors=priors, **({} if K_s is None else {"speed_A": model.speed_A_[:K_s]}))
     X = sample_points(model, 9, n=50)
     err = np.linalg.norm(runtime_all(model.runtime(), X) - model.predict(X), axis=1)
     assert np.all(err <= TOL * term_scale(model, X)), err.max()
@@ -131,3 +132,19 @@ def test_fitted_models(stable_synth3, synth3_demos):
     for model in (stable_synth3, GMRDS(3, random_state=0).fit(synth3_demos)):
         err = np.linalg.norm(runtime_all(model.runtime(), X) - model.predict(X), axis=1)
         assert np.all(err <= TOL * term_scale(model, X)), err.max()
+
+
+@pytest.mark.parametrize("kind,max_speed", [("stable", None), ("speed", 0.1), ("local", None)])
+def test_mix_is_mixed_with_the_fields_weights(kind, max_speed):
+    model = random_model(kind, 11)
+    K, d = model.n_components_, model.n_dims_
+    M = np.random.default_rng(11).normal(size=(K, 4, d + 1))
+    rt = FieldRuntime(model, max_speed=max_speed, mix=M)
+    X = sample_points(model, 11, n=50)[:60]
+    got = np.array([(rt(x), rt.mixed.copy())[1] for x in X])
+    w = model.weights(X)
+    expected = np.einsum("nk,kjc,nc->nj", w, M, np.hstack([X, np.ones((len(X), 1))]))
+    scale = np.abs(M).max() * (1 + np.abs(X).sum(axis=1))
+    assert np.all(np.abs(got - expected).max(axis=1) <= TOL * scale)
+    with pytest.raises(ValueError, match=r"mix must be finite, of shape"):
+        FieldRuntime(model, mix=M[:, :, :d])
