@@ -1,7 +1,7 @@
 """The ``dspolicy`` command line: arguments and printing only.
 
 Subcommands: ``fit``, ``plot``, ``benchmark lasa``, ``improve``, ``compare``,
-``suite``, ``simulate`` and ``demo``; the work is done by the library.  Input errors
+``suite``, ``simulate``, ``export`` and ``demo``; the work is done by the library.  Input errors
 exit with status 2 and a one-line message on stderr, without a traceback.
 Only this module configures logging output.  The robot (MuJoCo, the ``robot``
 extra) and the figures (matplotlib) are imported by the commands that need them.
@@ -38,6 +38,7 @@ from ._cliutil import (
     vector3,
 )
 from ._demo import cmd_demo
+from ._export import add_export_parser, cmd_export
 from ._io import atomic_write, write_json
 from ._rundir import RunDir
 from ._suite import add_suite_parser, cmd_suite
@@ -174,6 +175,7 @@ def build_parser():
     _add_limit_args(p)
 
     add_suite_parser(sub)
+    add_export_parser(sub)
 
     p = sub.add_parser("simulate", help="execute a 3-D DS on the simulated Panda (MuJoCo)")
     p.add_argument("--robot", choices=["panda"], default="panda")
@@ -558,7 +560,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     _configure_logging(args.verbose, args.quiet)
     handlers = {"fit": cmd_fit, "plot": cmd_plot, "demo": cmd_demo, "improve": cmd_improve,
-                "compare": cmd_compare, "simulate": needs_robot(cmd_simulate), "suite": cmd_suite}
+                "compare": cmd_compare, "simulate": needs_robot(cmd_simulate), "suite": cmd_suite,
+                "export": cmd_export}
     try:
         if args.command == "benchmark":
             return cmd_benchmark_lasa(args)

@@ -31,7 +31,7 @@ LAYERS = [
     {"improve", "robot"},
     {"plotting"},
     {"_cliutil"},
-    {"_demo", "_suite"},
+    {"_demo", "_suite", "_export"},
     {"cli"},
     {"__main__"},
 ]
