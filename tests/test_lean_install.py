@@ -31,6 +31,8 @@ COMMANDS = [
     (["improve", "--preset", "viapoint", "--updates", "2", "--out", "viapoint"],
      ["viapoint/result.json", "viapoint/history.csv", "viapoint/model.json", "viapoint/costs.png",
       "viapoint/rollouts.png"]),
+    (["export", "fit/model.json", "--format", "lpvds-yaml", "--out", "export/model.yml"], ["export/model.yml"]),
+    (["export", "viapoint/model.json", "--format", "mat", "--out", "export/viapoint.mat"], ["export/viapoint.mat"]),
 ]
 
 #: the packages of the ``robot`` extra that a lean install does not have (Pillow comes with matplotlib)
