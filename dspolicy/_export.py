@@ -33,6 +33,8 @@ def add_export_parser(sub):
 
 
 def cmd_export(args):
+    if os.path.isdir(args.out):
+        raise ArgumentError(f"--out: {args.out} is a folder; give a file name")
     if os.path.lexists(args.out):
         raise ArgumentError(f"--out: {args.out} exists, and dspolicy never overwrites a file; give another path")
     check_output_file("--out", args.out)

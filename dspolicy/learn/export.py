@@ -65,17 +65,13 @@ import numpy as np
 import scipy.io
 
 from .._io import atomic_write
-from . import modelio
+from . import modelio, stability
 
 __all__ = ["FORMATS", "ExportError", "export_model", "lpvds_yaml", "ds_opt_mat"]
 
 logger = logging.getLogger(__name__)
 
 FORMATS = ("lpvds-yaml", "mat", "json")
-
-#: relative tolerance of ``b_k = -A_k x_g`` for the YAML format (round-off of the product)
-TIED_RTOL = 1e-12
-
 
 class ExportError(ValueError):
     """The model cannot be written exactly in the requested format (the message says why)."""
@@ -121,12 +117,10 @@ def lpvds_yaml(model, name="dspolicy-model", drop_speed_law=False):
     """
     _check_exportable(model, "lpvds-yaml", drop_speed_law)
     A, b, xg = model.A_, model.b_, model.attractor_
-    gap = np.abs(b + np.einsum("kij,j->ki", A, xg))
-    size = np.abs(A) @ np.abs(xg) + np.abs(b)
-    if np.any(gap > TIED_RTOL * size + 1e-300):
+    if not stability.bias_tied(A, b, xg):  # the first part of (41), with the stability test's tolerance
         raise ExportError(f"lpvds-yaml: the lpvDS library computes f(x) = sum_k gamma_k(x) A_k (x - attractor), "
                           f"so b_k must be -A_k x_g, but this {type(model).__name__} has free biases (max "
-                          f"|b_k + A_k x_g| = {gap.max():.3g}); export it with --format mat (ds-opt's lpv_ds "
+                          f"|b_k + A_k x_g| = {stability.bias_residual(A, b, xg):.3g}); export it with --format mat (ds-opt's lpv_ds "
                           "takes b_k) or json")
     K, d = model.n_components_, model.n_dims_
     lines = [
