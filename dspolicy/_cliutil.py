@@ -21,6 +21,7 @@ from .exceptions import DSPolicyError
 from .improve.schema import config_differences
 
 __all__ = ["ArgumentError", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
+           "add_model_args", "check_model_args",
            "check_output_file", "vector3", "fit_line", "figure",
            "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES"]
 
@@ -36,6 +37,37 @@ LINE = 79
 
 class ArgumentError(DSPolicyError):
     """A command-line value that cannot be used."""
+
+
+def add_model_args(p, n_components, default_objective="mse", default_restarts=2, max_speed=False):
+    """The fit's flags (``fit``, ``benchmark lasa``); ``n_components`` parses ``-K``; ``max_speed``: add
+    ``--max-speed`` (the model's speed limit, docs/method.md, section 2.8)."""
+    p.add_argument("--objective", choices=["mse", "likelihood", "rmse"], default=default_objective,
+                   help="fit objective (default: %(default)s)")
+    p.add_argument("-K", "--K", "--n-components", dest="K", type=n_components, default=None,
+                   help="number of Gaussians, or 'bic' (default: bic for fit, 10 for benchmark)")
+    p.add_argument("--eps", type=float, default=1e-3, help="stability margin in 1/s (default: %(default)s)")
+    p.add_argument("--min-std", type=float, default=0.05,
+                   help="floor on component widths, fraction of the data's RMS radius (default: %(default)s)")
+    p.add_argument("--restarts", type=int, default=default_restarts,
+                   help="independent initialisations (default: %(default)s)")
+    p.add_argument("--max-iter", type=int, default=400, help="L-BFGS iterations (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    if max_speed:
+        p.add_argument("--max-speed", type=float, default=None, metavar="V",
+                       help="speed limit of the model's field, in the data's units per second; the fit ignores "
+                            "it, predict, simulate, improve and the robot apply it (default: none)")
+
+
+def check_model_args(args):
+    """Every check of :func:`add_model_args`'s flags, before any work."""
+    check_number("--eps", args.eps, low=0, low_open=True)
+    check_number("--min-std", args.min_std, low=0, low_open=True, high=1)
+    check_number("--restarts", args.restarts, low=1, integer=True)
+    check_number("--max-iter", args.max_iter, low=1, integer=True)
+    check_number("--seed", args.seed, low=0, integer=True)
+    if getattr(args, "max_speed", None) is not None:
+        check_number("--max-speed", args.max_speed, low=0, low_open=True)
 
 
 def check_number(flag, value, *, low=None, high=None, low_open=False, integer=False, finite=True):

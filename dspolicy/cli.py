@@ -24,6 +24,8 @@ from ._cliutil import (
     RENDER_FPS,
     ArgumentError,
     Progress,
+    add_model_args,
+    check_model_args,
     check_number,
     check_output_file,
     check_resume,
@@ -100,20 +102,6 @@ def _n_components(text):
     return value
 
 
-def _add_model_args(p, default_objective="mse", default_restarts=2):
-    p.add_argument("--objective", choices=["mse", "likelihood", "rmse"], default=default_objective,
-                   help="fit objective (default: %(default)s)")
-    p.add_argument("-K", "--K", "--n-components", dest="K", type=_n_components, default=None,
-                   help="number of Gaussians, or 'bic' (default: bic for fit, 10 for benchmark)")
-    p.add_argument("--eps", type=float, default=1e-3, help="stability margin in 1/s (default: %(default)s)")
-    p.add_argument("--min-std", type=float, default=0.05,
-                   help="floor on component widths, fraction of the data's RMS radius (default: %(default)s)")
-    p.add_argument("--restarts", type=int, default=default_restarts,
-                   help="independent initialisations (default: %(default)s)")
-    p.add_argument("--max-iter", type=int, default=400, help="L-BFGS iterations (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-
-
 def _add_data_args(p, required=True):
     p.add_argument("--data", required=required,
                    help="lasa:NAME, synthetic[:Nd], or a .csv / .npz file (see docs/data_format.md)")
@@ -138,7 +126,7 @@ def build_parser():
 
     p = sub.add_parser("fit", help="fit a stable DS to demonstrations")
     _add_data_args(p)
-    _add_model_args(p)
+    add_model_args(p, _n_components, max_speed=True)
     p.add_argument("--model", choices=["stable", "gmr"], default="stable",
                    help="StableDS (constrained) or GMRDS (unconstrained EM baseline)")
     p.add_argument("--out", default="runs/fit", help="output directory (default: %(default)s)")
@@ -152,7 +140,7 @@ def build_parser():
     p = sub.add_parser("benchmark", help="benchmarks")
     bsub = p.add_subparsers(dest="benchmark", required=True)
     b = bsub.add_parser("lasa", help="the LASA handwriting benchmark, ds-opt protocol")
-    _add_model_args(b, default_objective="rmse", default_restarts=1)
+    add_model_args(b, _n_components, default_objective="rmse", default_restarts=1)
     b.add_argument("--repetitions", type=int, default=1, help="fits per shape (default: %(default)s)")
     b.add_argument("--shapes", default=None, help="comma-separated subset of shapes (default: all 26)")
     b.add_argument("--json", default=None, metavar="PATH", help="write the results as JSON")
@@ -197,7 +185,8 @@ def build_parser():
     p.add_argument("--base", default=None, metavar="X,Y,Z",
                    help="robot base position in task coordinates (default: -0.25,0,0 for --scene bucket, else origin)")
     p.add_argument("--time-scale", type=float, default=None,
-                   help="run the DS s times slower-or-equal, 0 < s <= 1 (default: 0.2 for bucket, else 1)")
+                   help="run the DS s times slower-or-equal, 0 < s <= 1 (default: 1 for a model with a max_speed "
+                        "or a scene other than bucket, else 0.2)")
     p.add_argument("--goal", default=None, metavar="X,Y,Z",
                    help="a new goal: the DS is translated there (Fig. 13); in the bucket scene the bucket moves "
                         "with it")
@@ -227,14 +216,6 @@ def _check_data_args(args):
     check_number("--smooth", args.smooth, low=0, integer=True)
 
 
-def _check_model_args(args):
-    check_number("--eps", args.eps, low=0, low_open=True)
-    check_number("--min-std", args.min_std, low=0, low_open=True, high=1)
-    check_number("--restarts", args.restarts, low=1, integer=True)
-    check_number("--max-iter", args.max_iter, low=1, integer=True)
-    check_number("--seed", args.seed, low=0, integer=True)
-
-
 def _load_data(args):
     _check_data_args(args)
     demos = load_demonstrations(args.data)
@@ -261,9 +242,9 @@ def _data_file(spec):
 def _make_model(args, kind="stable"):
     K = "bic" if args.K is None else args.K
     if kind == "gmr":
-        return GMRDS(K, random_state=args.seed)
-    return StableDS(K, objective=args.objective, eps=args.eps, min_std=args.min_std,
-                    n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed)
+        return GMRDS(K, random_state=args.seed, max_speed=getattr(args, "max_speed", None))
+    return StableDS(K, objective=args.objective, eps=args.eps, min_std=args.min_std, n_restarts=args.restarts,
+                    max_iter=args.max_iter, random_state=args.seed, max_speed=getattr(args, "max_speed", None))
 
 
 def _task_doc(args):
@@ -293,7 +274,7 @@ def _override(doc, section, values):
 # --- commands ------------------------------------------------------------------
 
 def cmd_fit(args):
-    _check_model_args(args)
+    check_model_args(args)
     demos = _load_data(args)
     model = _make_model(args, args.model)
     with RunDir(args.out, "fit", FIT_FILES, inputs=[_data_file(args.data)]).open() as rd:
@@ -328,7 +309,7 @@ def cmd_plot(args):
 
 def cmd_benchmark_lasa(args):
     lb = lasa_benchmark
-    _check_model_args(args)
+    check_model_args(args)
     check_number("--repetitions", args.repetitions, low=1, integer=True)
     for flag, path in (("--json", args.json), ("--markdown", args.markdown), ("--plot", args.plot)):
         check_output_file(flag, path)  # before the benchmark, not after it
@@ -469,7 +450,8 @@ def _simulate_settings(args, model):
     force = vector3(args.force, "--force") if args.force else None
     check_number("--k-p", args.k_p, low=0, low_open=True)
     check_number("--duration", args.duration, low=0, low_open=True)
-    time_scale = args.time_scale if args.time_scale is not None else (0.2 if args.scene == "bucket" else 1.0)
+    slow = args.scene == "bucket" and getattr(model, "max_speed", None) is None  # docs/robot.md: a limit runs at 1
+    time_scale = args.time_scale if args.time_scale is not None else (0.2 if slow else 1.0)
     check_number("--time-scale", time_scale, low=0, low_open=True, high=1)
     check_number("--max-steps", args.max_steps, low=1)
     steps = args.duration / time_scale / SIM_DT

@@ -14,7 +14,8 @@ import numpy as np
 
 from .data import Demonstrations
 
-__all__ = ["BUCKET", "BUCKET_GOAL", "PANDA_HAND_SPHERES", "make_bucket_demos"]
+__all__ = ["BUCKET", "BUCKET_GOAL", "PANDA_HAND_SPHERES", "PANDA_CARTESIAN_SPEED", "PANDA_CARTESIAN_ACCELERATION",
+           "PANDA_TOOL_SPEED", "make_bucket_demos"]
 
 #: the bucket of the 3-D obstacle task (Section VI-A): open-topped, on the table (z = 0)
 BUCKET = {"type": "bucket", "center": [0.5, 0.0, 0.0], "radius": 0.15, "height": 0.15, "wall": 0.01,
@@ -30,6 +31,15 @@ BUCKET_GOAL = (0.5, 0.0, 0.03)
 #: every height) and, roughly, link 6 (towards the base, from 19 cm up).
 PANDA_HAND_SPHERES = [[0.0, 0.0, 0.02, 0.035], [0.0, 0.0, 0.10, 0.11], [0.0, 0.0, 0.13, 0.11],
                       [0.0, 0.0, 0.16, 0.11], [-0.05, 0.0, 0.27, 0.10]]
+
+#: Franka Emika Panda's documented Cartesian limits: translational speed (m/s) and acceleration (m/s^2)
+PANDA_CARTESIAN_SPEED = 1.7
+PANDA_CARTESIAN_ACCELERATION = 13.0
+#: the speed limit of the bucket task's DS (m/s, the tool point's; the model's ``max_speed``, docs/method.md,
+#: section 2.8).  Lower than PANDA_CARTESIAN_SPEED: on the simulated arm (base (-0.25, 0, 0), docs/robot.md)
+#: the peak joint speed over its limit grows about in proportion to the tool speed, 0.44 at 0.25 m/s and 0.92
+#: at 0.5 m/s from the benchmark's starts, so 0.4 m/s keeps a margin of about a quarter on every joint.
+PANDA_TOOL_SPEED = 0.4
 
 
 def make_bucket_demos(n_demos=5, n_steps=300, dt=0.01, seed=0):

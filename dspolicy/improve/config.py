@@ -306,6 +306,8 @@ def _prepare(doc, user_costs):
     else:
         if m["scale"] != 1.0:
             model = _scaled(model, m["scale"])
+        if m["max_speed"] is not None:  # in the task's units; else the file's own (docs/method.md, section 2.8)
+            model = model.with_max_speed(m["max_speed"])
         shown, d, goal = None, model.n_dims_, model.attractor_
         if model.speed_A_ is not None and cfg["optimizer"]["speed"] == "free":
             raise ConfigError(f"optimizer.speed: 'free', but model.path {m['path']} keeps the imitated DS's speed "

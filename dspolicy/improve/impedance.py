@@ -87,7 +87,7 @@ inf in a rollout makes its total ``+inf``.
 
 Implementation: as :mod:`dspolicy.improve.rollout` -- one jitted function,
 the batch layout, the field (:func:`dspolicy.learn.field.tied_velocity`,
-which keeps the imitated DS's speed where the policy does) and the packed output of
+which keeps the imitated DS's speed where the policy does, and caps it at its ``max_speed``) and the packed output of
 :class:`~dspolicy.improve.rollout.RolloutBase`, ``jax.lax.scan`` over time
 with the cost sums in the carry.  The stiffness policy (60) has the form of
 the field, ``sum_k w_k (M_k x_d + c_k)``, and is evaluated by the same
@@ -322,7 +322,7 @@ def _setup(A, lp, TH, x0, goal, fp, kmin, kmax, mass, unit_damping):
     def policy(xd):
         """``(f(x_d), K_P(x_d), K_D)``, each (N, d)."""
         w, w_speed = weights(xd)
-        v = field.tied_velocity(w, xd - goal, An, speed_A, jnp, w_speed)
+        v = field.tied_velocity(w, xd - goal, An, speed_A, jnp, w_speed, fp[2])
         raw = field.affine_mix(w, xd, THn[..., :-1], THn[..., -1], xp=jnp)  # (60): sum_k w_k [x_d; 1]^T theta_k
         k = stiffness_map(raw, kmin, kmax, jnp)
         kd = 2.0 * jnp.sqrt(k if unit_damping else mass * k)

@@ -187,6 +187,8 @@ class DSPolicy:
         Local components (:mod:`dspolicy.improve.local`): centres and covariances.
     local_scale : float
         ``zeta_s``: the gate at which one has half the weight at its centre.
+    max_speed : float > 0 or None
+        Speed limit of every policy's field, after the speed law (docs/method.md, section 2.8).
 
     Attributes
     ----------
@@ -210,7 +212,7 @@ class DSPolicy:
 
     def __init__(self, priors, means_x, covariances_x, A, attractor, *, mode="paper", eps=1e-3, speed="free",
                  speed_A=None, n_extra=0, extra0=None, mean_slack=None, source=None, local_means=None,
-                 local_covariances=None, local_scale=1.0):
+                 local_covariances=None, local_scale=1.0, max_speed=None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if speed not in SPEEDS:
@@ -269,6 +271,7 @@ class DSPolicy:
         self.theta0 = np.concatenate([motion0, extra0])
         self.A0 = self.to_A(self.theta0)[0]
         self.speed = speed
+        self.max_speed = field.check_max_speed(max_speed)
         self.speed_A = None
         if speed == "imitated":
             K0 = self.K_model
@@ -298,6 +301,7 @@ class DSPolicy:
             None: ``"imitated"`` for a model that keeps a speed (``speed_A_``,
             an improved policy), else ``"free"``.  A model that keeps a speed
             keeps it: ``"free"`` would change its field and is refused.
+            The policy keeps the model's ``max_speed`` unless ``kwargs`` sets one.
         **kwargs
             ``n_extra``, ``extra0``, ``mean_slack`` (see :class:`DSPolicy`).
         """
@@ -311,7 +315,8 @@ class DSPolicy:
             raise ValueError("this model keeps the speed of its speed_A_ (an improved policy); "
                              "speed='free' would change its field: use speed='imitated'")
         return cls(model.priors_, model.means_x_, model.covariances_x_, model.A_, model.attractor_,
-                   mode=mode, eps=eps, speed=speed, speed_A=speed_A, source=model, **kwargs)
+                   mode=mode, eps=eps, speed=speed, speed_A=speed_A, source=model,
+                   **{"max_speed": getattr(model, "max_speed", None), **kwargs})
 
     # -- parameter maps -------------------------------------------------------
     def _as_batch(self, theta):
@@ -403,7 +408,8 @@ class DSPolicy:
         # always renormalised, also for K_s = K, so that a policy with shut local components moves bit for bit
         # as the same policy without them
         w_s = None if self.speed_A is None else field.first_weights(logw, len(self.speed_A))
-        return field.tied_velocity(np.exp(logw), X - self.attractor, self.to_A(theta)[0], self.speed_A, w_speed=w_s)
+        return field.tied_velocity(np.exp(logw), X - self.attractor, self.to_A(theta)[0], self.speed_A, w_speed=w_s,
+                                   max_speed=self.max_speed)
 
     # -- stability ------------------------------------------------------------
     def max_sym_eig(self, theta):
@@ -432,7 +438,7 @@ class DSPolicy:
         return stability.holds(A, self.eps)
 
     def project_mean(self, mean):
-        """Project a search mean onto (41).
+        """Project a search mean (m,) onto (41), -> (m,).
 
         In ``"paper"`` mode every ``A_k`` that is not strictly inside the
         stable set is replaced by its Frobenius-nearest matrix with
@@ -440,14 +446,6 @@ class DSPolicy:
         (:func:`~dspolicy.learn.stability.project`; the skew part is kept).
         Strictly feasible components are returned bit for bit.  In
         ``"chart"`` mode this is the identity.  The extra entries are untouched.
-
-        Parameters
-        ----------
-        mean : array (m,)
-
-        Returns
-        -------
-        mean : array (m,)
         """
         mean = np.array(mean, float).reshape(-1)
         if mean.shape != (self.n_params,):
@@ -577,7 +575,7 @@ def policy_model(policy, theta):
     log_p = policy.weight_params(theta).log_priors
     priors = np.exp(log_p - np.max(log_p))
     keep = (priors > 0) | (np.arange(policy.K) < policy.K_model)  # a shut local component is left out
-    params["n_components"] = int(np.sum(keep))
+    params["n_components"], params["max_speed"] = int(np.sum(keep)), policy.max_speed
     info = {**(getattr(src, "fit_info_", {}) or {}), "policy_mode": policy.mode, "policy_speed": policy.speed}
     if policy.n_local:
         info["policy_local_components"] = int(np.sum(keep[policy.K_model:]))

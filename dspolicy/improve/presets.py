@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import copy
 
-from ..scenes import BUCKET, PANDA_HAND_SPHERES
+from ..scenes import BUCKET, PANDA_HAND_SPHERES, PANDA_TOOL_SPEED
 from .config import ConfigError
 
 __all__ = ["PRESETS", "preset"]
@@ -33,7 +33,8 @@ PRESETS = {
     },
     # Section VI-A: 3-D obstacle avoidance, reach into a bucket
     "bucket": {
-        "model": {"source": "bucket", "n_components": 5, "objective": "mse"},
+        # the tool's speed limit on the Panda (docs/robot.md), seen by the optimizer's rollouts (section 2.8)
+        "model": {"source": "bucket", "n_components": 5, "objective": "mse", "max_speed": PANDA_TOOL_SPEED},
         # improved from the 5 demo starts and 20 random starts above the table (seed 1);
         # evaluated from 10 other random starts (seed 0) that the optimizer never sees
         "task": {"starts": ["demos", {"random": 20, "low": [0.0, -0.25, 0.22], "high": [0.3, 0.25, 0.35],

@@ -18,7 +18,7 @@ live in the scan carry, so the cost path never stores a trajectory (only
 ``trajectories`` does).  The field is :func:`dspolicy.learn.field.tied_velocity`
 with one ``A`` and one row of log-prior offsets per rollout (local components,
 section 3.11), at the imitated DS's speed for a policy that keeps it (section
-3.10).  A step during which the
+3.10), capped at the policy's ``max_speed`` (section 2.8).  A step during which the
 state may touch an obstacle is a collision: the rollout stops there (its
 state freezes and no running cost accrues).  JAX compiles once per
 (P, S, n_steps, K, d, obstacle types x number of tool spheres, n_via);
@@ -134,17 +134,17 @@ def flatten_batch(A, x0, *extra):
 
 
 def field_params(policy):
-    """The policy's fixed field constants for the kernels: ``(WeightParams, speed_A)`` (NumPy arrays;
-    ``speed_A`` (K_model, d, d), or None for a policy of free speed)."""
+    """The policy's fixed field constants for the kernels: ``(WeightParams, speed_A, max_speed)`` (NumPy arrays;
+    ``speed_A`` (K_model, d, d), or None for a policy of free speed; ``max_speed`` a float or None, section 2.8)."""
     wp = field.WeightParams(*(np.asarray(a, float) for a in policy.weight_params()))
-    return wp, (None if policy.speed_A is None else np.array(policy.speed_A, float))
+    return wp, (None if policy.speed_A is None else np.array(policy.speed_A, float)), policy.max_speed
 
 
 def make_weights(fp, lpn):
     """``x`` (N, d) -> ``(w, w_speed)``: the policies' weights (N, K), with ``lpn`` (N, K) each row's log-prior
     offsets (:meth:`DSPolicy.log_prior_offsets`), and those of the first ``K_s`` components alone, ``K_s`` the
     speed's matrices (:func:`dspolicy.learn.field.speed_weights`); ``fp`` from :func:`field_params`."""
-    wp, speed_A = fp
+    wp, speed_A = fp[:2]
     wp = wp._replace(c=wp.c + lpn)
     K = wp.prec.shape[0]
     n_speed = K if speed_A is None else speed_A.shape[0]
@@ -164,7 +164,7 @@ def make_field(An, lpn, goal, fp):
 
     def f(x):
         w, w_speed = weights(x)
-        return field.tied_velocity(w, x - goal, An, speed_A, jnp, w_speed)
+        return field.tied_velocity(w, x - goal, An, speed_A, jnp, w_speed, fp[2])
 
     return f
 

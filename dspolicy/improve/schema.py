@@ -286,6 +286,9 @@ class ModelSection(_Strict):
     eps: PositiveFloat = 1e-3
     random_state: NonNegInt | None = 0
     scale: PositiveFloat = 1.0
+    #: the speed limit of the model's field, in the task's units per second (after ``scale``); docs/method.md,
+    #: section 2.8.  None: a fitted model has none, a loaded one (``path``) keeps its own.
+    max_speed: PositiveFloat | None = None
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -504,6 +507,8 @@ def config_hash(cfg):
     """
     fixed = {k: v for k, v in cfg.items() if k != "limits"}
     fixed["optimizer"] = {k: v for k, v in fixed["optimizer"].items() if k != "updates"}
+    if fixed["model"].get("max_speed", 0) is None:  # no speed limit: the hash of the configs before it existed
+        fixed["model"] = {k: v for k, v in fixed["model"].items() if k != "max_speed"}
     text = json.dumps(fixed, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -522,6 +527,9 @@ def config_differences(old, new):
         return out
 
     a, b = flat(old), flat(new)
+    for doc in (a, b):  # as in the hash: no speed limit is the same as a config from before model.max_speed
+        if doc.get("model.max_speed", 0) is None:
+            del doc["model.max_speed"]
     keys = sorted(k for k in set(a) | set(b) if not (k.startswith("limits.") or k == "optimizer.updates"))
     missing = object()
 

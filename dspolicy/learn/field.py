@@ -34,6 +34,10 @@ policies); the rollouts also evaluate the weights that way (``fused=True``).
 ``|f_s(x)| f(x) / |f(x)|`` (docs/method.md, section 3.10): the field of an
 improved policy that keeps the imitated DS's speed (``f_s``) and takes only
 its direction from the search (``f``).
+
+:func:`limit_speed` caps a field's speed, ``f(x) min(1, v_max / |f(x)|)``
+(docs/method.md, section 2.8): a model's ``max_speed``, applied after
+:func:`keep_speed` wherever a model's or a policy's field is evaluated.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from .._jax import jax
 __all__ = ["LOG_2PI", "WeightParams", "precision_factors", "weight_params", "component_log_density",
            "log_weights", "weights", "fused_log_densities", "first_weights", "speed_weights",
            "stacked_matvec", "affine_mix",
-           "keep_speed", "tied_velocity", "field"]
+           "keep_speed", "limit_speed", "check_max_speed", "tied_velocity", "field"]
 
 LOG_2PI = 1.8378770664093453
 
@@ -235,7 +239,38 @@ def keep_speed(v, v_speed, xp=np):
     return u * xp.where(m > 0, speed / xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True) + (m <= 0)), 0.0)
 
 
-def tied_velocity(w, y, A, speed_A=None, xp=np, w_speed=None):
+def check_max_speed(value, name="max_speed"):
+    """``value`` as a float > 0, or None; a ``ValueError`` naming ``name`` and the value otherwise."""
+    if value is None:
+        return None
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        out = float("nan")
+    if isinstance(value, bool) or not (np.isfinite(out) and out > 0):
+        raise ValueError(f"{name} must be a positive number (in the data's units per second) or None, got {value!r}")
+    return out
+
+
+def limit_speed(v, max_speed, xp=np):
+    """``v min(1, v_max / |v|)`` row by row: speeds capped at ``v_max``, directions kept, (N, d) -> (N, d).
+
+    docs/method.md, section 2.8.  ``max_speed`` None: ``v`` unchanged.  The
+    factor is a positive scalar at every point, so the result has the paths,
+    the equilibrium and the Lyapunov function of ``v``'s field; it is the
+    identity where ``|v| <= v_max``.  The norm is taken as ``m |v / m|``,
+    ``m = max_i |v_i|`` (as in :func:`keep_speed`), so it neither under- nor
+    overflows.
+    """
+    if max_speed is None:
+        return v
+    m = xp.max(xp.abs(v), axis=-1, keepdims=True)
+    u = v / xp.where(m > 0, m, 1.0)
+    speed = m * xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True))
+    return v * xp.where(speed > max_speed, max_speed / xp.where(speed > 0, speed, 1.0), 1.0)
+
+
+def tied_velocity(w, y, A, speed_A=None, xp=np, w_speed=None, max_speed=None):
     """A policy's velocity ``sum_k w_k A_k y`` at ``y = x - x_g`` (N, d), from its weights ``w`` (N, K), -> (N, d).
 
     ``A`` (K, d, d) or (N, K, d, d), as in :func:`affine_mix`.  With
@@ -243,16 +278,16 @@ def tied_velocity(w, y, A, speed_A=None, xp=np, w_speed=None):
     (:func:`keep_speed`; docs/method.md, section 3.10), ``S`` evaluated in
     the same order as ``A``; ``w_speed`` (N, K_s) are the weights of the
     first ``K_s`` components alone (:func:`first_weights`; default ``w``,
-    for ``K_s = K``).
+    for ``K_s = K``).  ``max_speed``: the speed limit of :func:`limit_speed`, applied last.
     """
     v = affine_mix(w, y, A, xp=xp)
-    if speed_A is None:
-        return v
-    S = speed_A if A.ndim == 3 else speed_A[None]
-    return keep_speed(v, affine_mix(w if w_speed is None else w_speed, y, S, xp=xp), xp)
+    if speed_A is not None:
+        S = speed_A if A.ndim == 3 else speed_A[None]
+        v = keep_speed(v, affine_mix(w if w_speed is None else w_speed, y, S, xp=xp), xp)
+    return limit_speed(v, max_speed, xp)
 
 
-def field(x, wp, A, b=None, xp=np, speed=None):
+def field(x, wp, A, b=None, xp=np, speed=None, max_speed=None):
     """The velocity field ``f(x) = sum_k w_k(x) (A_k x + b_k)``, (N, d) -> (N, d).
 
     ``A`` (K, d, d) or (N, K, d, d); ``b`` (K, d), (N, K, d) or None (zeros).
@@ -261,12 +296,14 @@ def field(x, wp, A, b=None, xp=np, speed=None):
     ``f_s(x) = sum_{k < K_s} w'_k(x) S_k (x - x_g)``, ``|f_s(x)| f(x) / |f(x)|``
     (:func:`keep_speed`), with ``w'`` the weights of the first ``K_s``
     components alone (:func:`first_weights`; ``w`` itself for ``K_s = K``).
+    ``max_speed``: None, or the speed limit of :func:`limit_speed` (after the
+    speed law; docs/method.md, section 2.8).
     """
     logw = log_weights(x, wp, xp)
     w = xp.exp(logw)
     v = affine_mix(w, x, A, b, xp)
-    if speed is None:
-        return v
-    S, goal = speed
-    w_s = speed_weights(logw, w, S.shape[0], xp)
-    return keep_speed(v, affine_mix(w_s, x - goal, S, xp=xp), xp)
+    if speed is not None:
+        S, goal = speed
+        w_s = speed_weights(logw, w, S.shape[0], xp)
+        v = keep_speed(v, affine_mix(w_s, x - goal, S, xp=xp), xp)
+    return limit_speed(v, max_speed, xp)

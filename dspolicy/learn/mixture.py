@@ -111,6 +111,14 @@ class MixtureDS:
     ``f(x) = |f_s(x)| g(x) / |g(x)|`` with ``g(x) = sum_k w_k(x) (A_k x + b_k)``
     (an improved policy that keeps the imitated DS's speed; docs/method.md,
     section 3.10).  The joint GMM describes ``g``.
+
+    A model's ``max_speed`` parameter (None, or a speed in the data's units
+    per second) caps the speed of the field that ``predict`` and ``simulate``
+    evaluate, after the speed law: ``f(x) min(1, max_speed / |f(x)|)``
+    (docs/method.md, section 2.8).  It is a constructor parameter, so
+    ``get_params``, ``set_params``, scikit-learn's ``clone`` and the model file
+    carry it; a fitted model gets one with :meth:`with_max_speed` or
+    ``set_params(max_speed=...)``, without refitting.  The fit ignores it.
     """
 
     #: margin used by :meth:`check_stability` when none is given
@@ -247,13 +255,24 @@ class MixtureDS:
             raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit() first")
 
     def kernel_params(self):
-        """The model as JAX arrays for :func:`dspolicy.learn.field.field`: ``(WeightParams, A, b, speed)``,
-        ``speed`` None or ``(speed_A, x_g)``."""
+        """The model as JAX arrays for :func:`dspolicy.learn.field.field`:
+        ``(WeightParams, A, b, speed, max_speed)``, ``speed`` None or ``(speed_A, x_g)``, ``max_speed`` None or a
+        float (the speed limit, docs/method.md, section 2.8)."""
         self._check_fitted()
         wp = field.weight_params(self.priors_, self.means_x_, self.covariances_x_)
         speed = None if self.speed_A_ is None else (jnp.asarray(self.speed_A_), jnp.asarray(self.attractor_))
         return (field.WeightParams(*(jnp.asarray(a) for a in wp)), jnp.asarray(self.A_), jnp.asarray(self.b_),
-                speed)
+                speed, field.check_max_speed(getattr(self, "max_speed", None)))
+
+    def with_max_speed(self, max_speed):
+        """A copy of this fitted model whose speed is capped at ``max_speed`` (data units per second; None: no
+        limit), ``f(x) min(1, max_speed / |f(x)|)`` (docs/method.md, section 2.8), without refitting.
+
+        The same as ``copy.deepcopy(model).set_params(max_speed=max_speed)``.
+        Raises ``ValueError`` for a value that is not a positive number or None.
+        """
+        self._check_fitted()
+        return copy.deepcopy(self).set_params(max_speed=max_speed)
 
     def _as_points(self, X):
         self._check_fitted()
@@ -385,7 +404,7 @@ class MixtureDS:
         for key, value in params.items():
             if key not in valid:
                 raise ValueError(f"invalid parameter {key!r} for {type(self).__name__}; valid: {sorted(valid)}")
-            setattr(self, key, value)
+            setattr(self, key, field.check_max_speed(value) if key == "max_speed" else value)
         return self
 
     def __repr__(self):
@@ -399,16 +418,16 @@ def _weights_jit(x, wp):
 
 
 @jax.jit
-def _velocity_jit(x, wp, A, b, speed):
-    return field.field(x, wp, A, b, jnp, speed)
+def _velocity_jit(x, wp, A, b, speed, max_speed):
+    return field.field(x, wp, A, b, jnp, speed, max_speed)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "method"))
 def _simulate_jit(x0, dt, params, n_steps, method):
-    wp, A, b, speed = params
+    wp, A, b, speed, max_speed = params
 
     def f(x):
-        return field.field(x, wp, A, b, jnp, speed)
+        return field.field(x, wp, A, b, jnp, speed, max_speed)
 
     def step(x, _):
         if method == "euler":
@@ -441,6 +460,10 @@ class GMRDS(MixtureDS):
     n_init : int
         EM restarts.
     random_state : int or None
+    max_speed : float > 0 or None
+        Speed limit of the field (data units per second; docs/method.md,
+        section 2.8), applied by ``predict`` and ``simulate``; the fit
+        ignores it.  None: no limit.
 
     Attributes
     ----------
@@ -459,12 +482,14 @@ class GMRDS(MixtureDS):
     is violated.
     """
 
-    def __init__(self, n_components=5, *, max_components=15, reg_covar=1e-4, n_init=1, random_state=None):
+    def __init__(self, n_components=5, *, max_components=15, reg_covar=1e-4, n_init=1, random_state=None,
+                 max_speed=None):
         self.n_components = n_components
         self.max_components = max_components
         self.reg_covar = reg_covar
         self.n_init = n_init
         self.random_state = random_state
+        self.max_speed = max_speed
 
     def fit(self, X, Xdot=None, attractor=None):
         """Fit by EM (see :func:`~dspolicy.learn.fitdata.as_fit_data` for the inputs). Returns self."""

@@ -6,7 +6,7 @@ File layout, format version 2::
       "format": "dspolicy-model",
       "format_version": 2,
       "class": "StableDS" | "GMRDS",
-      "params": {...constructor arguments...},
+      "params": {...constructor arguments...},   (with "max_speed": v_max or null, section 2.8)
       "n_dims": d, "n_components": K,
       "priors": [K], "means_x": [K][d], "covariances_x": [K][d][d],
       "A": [K][d][d], "b": [K][d], "attractor": [d],
@@ -42,6 +42,7 @@ import numpy as np
 
 from .._io import read_json, write_json
 from ..exceptions import FileFormatError, ModelFileError
+from .field import check_max_speed
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "register", "model_classes", "model_to_dict", "model_from_dict",
            "save_model", "load_model"]
@@ -178,6 +179,10 @@ def model_from_dict(doc, where="model"):
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ModelFileError(f"{where}: 'params' must be an object")
+    try:  # the speed limit (docs/method.md, section 2.8); files without it have none
+        check_max_speed(params.get("max_speed"), "field 'params.max_speed'")
+    except ValueError as exc:
+        raise ModelFileError(f"{where}: {exc}") from None
     if "state" not in doc:
         raise ModelFileError(f"{where}: bad 'state' section: missing field 'state'")
     state = doc["state"]

@@ -281,6 +281,10 @@ class StableDS(MixtureDS):
         guarantees convergence, but not its speed: a tiny margin can leave
         slow regions where a reproduction crawls.
     random_state : int or None
+    max_speed : float > 0 or None
+        Speed limit of the field (data units per second; docs/method.md,
+        section 2.8), applied by ``predict`` and ``simulate``; the fit
+        (and its convergence check) ignores it.  None: no limit.
 
     Attributes
     ----------
@@ -300,7 +304,7 @@ class StableDS(MixtureDS):
     """
 
     def __init__(self, n_components=5, *, objective="mse", eps=1e-3, min_std=0.05, n_restarts=2,
-                 max_iter=400, max_components=10, convergence=None, random_state=None):
+                 max_iter=400, max_components=10, convergence=None, random_state=None, max_speed=None):
         self.n_components = n_components
         self.objective = objective
         self.eps = eps
@@ -310,6 +314,7 @@ class StableDS(MixtureDS):
         self.max_components = max_components
         self.convergence = convergence
         self.random_state = random_state
+        self.max_speed = max_speed
 
     _tied_bias = True
 
@@ -421,7 +426,8 @@ class StableDS(MixtureDS):
         return float(res.fun), _unflatten(res.x, layout), int(res.nit)
 
     def _reproductions_converge(self, starts, conv):
-        traj = self.simulate(starts, float(conv.get("dt", 0.01)), int(conv.get("n_steps", 3000)))
+        model = self if self.max_speed is None else self.with_max_speed(None)  # the fit ignores the limit
+        traj = model.simulate(starts, float(conv.get("dt", 0.01)), int(conv.get("n_steps", 3000)))
         dist = np.linalg.norm(traj - self.attractor_, axis=2).min(axis=1)
         return bool(np.all(dist < float(conv.get("tol", 0.1))))
 

@@ -69,7 +69,8 @@ def scaled(model, s):
     Positions and velocities scale by ``s``: the means, ``b_k`` and the
     attractor by ``s``, the covariances by ``s^2``.  Every ``A_k`` is
     unchanged (``d(s x)/dt = A (s x) + s b``), so (41) and the margin are
-    preserved.
+    preserved.  A speed limit ``max_speed`` (section 2.8) scales by ``s``;
+    :func:`with_goal` keeps it as it is.
 
     Raises
     ------
@@ -79,6 +80,8 @@ def scaled(model, s):
     s = float(s)
     if not (np.isfinite(s) and s > 0):
         raise ValueError(f"the scale must be a positive number, got {s}")
-    return model.with_arrays(means_x=model.means_x_ * s, covariances_x=model.covariances_x_ * s**2,
-                             b=model.b_ * s, attractor=model.attractor_ * s,
-                             velocity_covariances=model.velocity_covariances_ * s**2)
+    out = model.with_arrays(means_x=model.means_x_ * s, covariances_x=model.covariances_x_ * s**2,
+                            b=model.b_ * s, attractor=model.attractor_ * s,
+                            velocity_covariances=model.velocity_covariances_ * s**2)
+    v_max = getattr(model, "max_speed", None)
+    return out if v_max is None else out.set_params(max_speed=v_max * s)  # a speed limit is a velocity

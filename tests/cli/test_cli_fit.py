@@ -108,6 +108,17 @@ def test_fit_2d_gmr_baseline(capsys, tmp_path):
     assert type(model) is GMRDS
     np.testing.assert_allclose(model.means_x_, ref.means_x_, rtol=1e-12)
     np.testing.assert_allclose(model.A_, ref.A_, rtol=1e-12)
+    assert model.max_speed is None
+    # --max-speed: the same fit, with the limit in the model file (docs/method.md, section 2.8)
+    code, _, _ = run_cli(capsys, "-q", "fit", "--data", path, "--model", "gmr", "-K", "2", "--max-speed", "0.05",
+                         "--out", tmp_path / "gmr_lim")
+    assert code == 0
+    lim = load_model(tmp_path / "gmr_lim" / "model.json")
+    assert lim.max_speed == 0.05
+    np.testing.assert_allclose(lim.A_, ref.A_, rtol=1e-12)
+    X = load_demonstrations(str(path)).stacked()[0]
+    speed = np.linalg.norm(lim.predict(X), axis=1)
+    assert np.max(speed) <= 0.05 * (1 + 1e-12) < np.max(np.linalg.norm(model.predict(X), axis=1))
 
 
 @pytest.mark.slow  # a 1-D fit: a JAX compile of its own
@@ -161,6 +172,9 @@ def _bad_inputs(tmp_path):
         (["fit", "--data", "lasa:NoSuchShape"], "NoSuchShape"),
         (["fit", "--data", bad_csv], "line 3"),
         (["fit", "--data", tmp_path / "missing.csv"], "missing.csv"),
+        (["fit", "--data", tiny, "--max-speed", "0"], "--max-speed"),
+        (["fit", "--data", tiny, "--max-speed", "-1"], "--max-speed"),
+        (["fit", "--data", tiny, "--max-speed", "inf"], "--max-speed"),
     ]
 
 

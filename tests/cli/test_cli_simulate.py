@@ -128,7 +128,7 @@ def test_simulate_new_goal_moves_the_ds_and_the_bucket(tmp_path, capsys):
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["goal"] == pytest.approx([0.45, 0.12, 0.03])
     assert result["bucket_center"] == pytest.approx([0.45, 0.12, 0.0])
-    assert result["runs"][0]["time_scale"] == 0.2  # the bucket scene's default
+    assert result["runs"][0]["time_scale"] == 1.0  # the default for a model with a speed limit (docs/robot.md)
     assert result["goal_error"] < 0.01 and result["contacts"] == 0
 
 

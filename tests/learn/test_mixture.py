@@ -381,10 +381,12 @@ def test_simulate_bad_arguments(two_equal, kwargs, match):
 
 def test_get_params_and_repr():
     m = GMRDS(3, reg_covar=1e-3)
-    expected = {"n_components": 3, "max_components": 15, "reg_covar": 1e-3, "n_init": 1, "random_state": None}
+    expected = {"n_components": 3, "max_components": 15, "reg_covar": 1e-3, "n_init": 1, "random_state": None,
+                "max_speed": None}
     assert m.get_params() == expected
     assert m.get_params(deep=False) == expected
-    assert repr(m) == "GMRDS(n_components=3, max_components=15, reg_covar=0.001, n_init=1, random_state=None)"
+    assert repr(m) == ("GMRDS(n_components=3, max_components=15, reg_covar=0.001, n_init=1, random_state=None, "
+                       "max_speed=None)")
 
 
 def test_set_params():
