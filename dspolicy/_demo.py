@@ -97,19 +97,22 @@ def _demo_bucket_on_panda(args, out, panda_rd):
 
     sim = PandaSim("bucket", base=(-0.25, 0.0, 0.0))
     x0 = scenes.make_bucket_demos().positions[0, 0]
-    time_scale = 0.2
-    res = run_ds(sim, run.mean_model(), x0, duration=5.0 / time_scale, k_p=1000.0, time_scale=time_scale,
-                 record_every=100)
+    model = run.mean_model()
+    limited = model.max_speed is not None  # the preset's tool speed limit: its own speed (docs/robot.md)
+    time_scale = 1.0 if limited else 0.2
+    res = run_ds(sim, model, x0, duration=5.0 / time_scale, k_p=1000.0, time_scale=time_scale, record_every=100,
+                 max_acceleration=scenes.PANDA_CARTESIAN_ACCELERATION if limited else None)
     sim_result = {**run_summary(res, x0), "k_p": 1000.0}
     del sim_result["via_point_errors"]
-    print(f"  on the simulated Panda (1 kHz impedance control, K_P = 1000 N/m, DS slowed to 0.2x):\n  "
+    speed = f"at most {model.max_speed:g} m/s" if limited else "DS slowed to 0.2x"
+    print(f"  on the simulated Panda (1 kHz impedance control, K_P = 1000 N/m, {speed}):\n  "
           f"robot-bucket contacts {res['contacts']}, fingertip {1000 * res['goal_error']:.1f} mm from the goal, "
           f"tracking rms {1000 * res['tracking_error_rms']:.1f} mm,\n  {res['real_time_factor']:.0f}x real time")
     with panda_rd.open(fresh=True) as rd:
         try:
             from .robot.render import render_run
 
-            paths = render_run(sim, res, rd.root, fps=1, speedup=5.0, png=False, name="reach")
+            paths = render_run(sim, res, rd.root, fps=5 * time_scale, speedup=1 / time_scale, png=False, name="reach")
             sim_result["render"] = paths["gif"]
             print(f"wrote {paths['gif']}")
         except Exception as exc:  # noqa: BLE001 - rendering needs OpenGL (EGL); the run itself is done

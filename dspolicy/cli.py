@@ -187,6 +187,9 @@ def build_parser():
     p.add_argument("--time-scale", type=float, default=None,
                    help="run the DS s times slower-or-equal, 0 < s <= 1 (default: 1 for a model with a max_speed "
                         "or a scene other than bucket, else 0.2)")
+    p.add_argument("--max-acceleration", type=float, default=None, metavar="A",
+                   help="start the target from rest, its speed growing at most A m/s^2; 0: off (default: 13, "
+                        "Franka's Cartesian limit, for a model with a max_speed, else 0)")
     p.add_argument("--goal", default=None, metavar="X,Y,Z",
                    help="a new goal: the DS is translated there (Fig. 13); in the bucket scene the bucket moves "
                         "with it")
@@ -452,6 +455,9 @@ def _simulate_settings(args, model):
     check_number("--duration", args.duration, low=0, low_open=True)
     slow = args.scene == "bucket" and getattr(model, "max_speed", None) is None  # docs/robot.md: a limit runs at 1
     time_scale = args.time_scale if args.time_scale is not None else (0.2 if slow else 1.0)
+    check_number("--max-acceleration", args.max_acceleration, low=0)
+    if args.max_acceleration is None:  # Franka's Cartesian limit for a model with a speed limit (docs/robot.md)
+        args.max_acceleration = 0.0 if getattr(model, "max_speed", None) is None else scenes.PANDA_CARTESIAN_ACCELERATION
     check_number("--time-scale", time_scale, low=0, low_open=True, high=1)
     check_number("--max-steps", args.max_steps, low=1)
     steps = args.duration / time_scale / SIM_DT
@@ -518,7 +524,7 @@ def _simulate_starts(args, sim, model, starts, vias, force, time_scale, bucket_c
           f"{args.duration:g} s each, K_P = {args.k_p:g} N/m")
     for i, x0 in enumerate(starts):
         res = run_ds(sim, model, x0, duration=args.duration / time_scale, k_p=args.k_p, force=force,
-                     time_scale=time_scale)
+                     time_scale=time_scale, max_acceleration=args.max_acceleration or None)
         r = run_summary(res, x0, vias)
         runs.append(r)
         print(fit_line(f"  start {i}: contacts {r['contacts']}, goal error {r['goal_error']:.4f} m, "

@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from ..learn import load_model
+from ..learn.field import limit_speed
 from ..scenes import BUCKET as _BUCKET
 from .controller import QDOT_MAX, TAU_MAX, ContactCounter, ImpedanceController, apply_tool_force
 
@@ -482,7 +483,37 @@ class PandaSim:
         }
 
 
-def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=None, time_scale=1.0, **run_kw):
+def start_ramp(model, x0, *, dt=DT, time_scale=1.0, max_acceleration=None, n_max=None):
+    """The first steps of the target under a speed cap that grows at ``max_acceleration`` (m/s^2).
+
+    Euler steps ``x <- x + dt v``, ``v = limit_speed(s f(x), a_max (t + dt))``
+    (:func:`dspolicy.learn.field.limit_speed`, docs/method.md, section 2.8),
+    while the cap is below the field's speed ``|s f(x)|``; the rest follows
+    the field itself.  The target then starts from rest and its speed grows
+    by at most ``a_max dt`` a step.  ``max_acceleration`` None: no steps.
+
+    Returns
+    -------
+    xs : ndarray (m, 3), vs : ndarray (m, 3), x : ndarray (3,)
+        The ramp's points and velocities (``m <= n_max`` steps) and the
+        point where the field takes over.
+    """
+    x = np.asarray(x0, dtype=float).reshape(1, -1)
+    xs, vs = [], []
+    n_max = int(1e9) if n_max is None else int(n_max)
+    while max_acceleration is not None and len(xs) < n_max:
+        v = time_scale * model.predict(x)
+        cap = max_acceleration * (len(xs) + 1) * dt
+        if cap >= np.linalg.norm(v):
+            break
+        xs.append(x[0])
+        vs.append(limit_speed(v, cap)[0])
+        x = x + dt * vs[-1]
+    return np.reshape(xs, (-1, x.shape[1])), np.reshape(vs, (-1, x.shape[1])), x[0]
+
+
+def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=None, time_scale=1.0,
+           max_acceleration=None, **run_kw):
     """Execute a dspolicy DS on the simulated arm.
 
     ``model`` is a fitted 3-D DS or the path of a saved one
@@ -494,7 +525,10 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     (0, 1] slows the reproduction down by ``1/s`` without changing its path
     (the same points, visited ``1/s`` times later; the DS's speeds scaled by
     ``s``), to keep the joint speeds within the Panda's limits; give a
-    ``duration`` about ``1/s`` times longer.  ``offset`` (3,) maps DS
+    ``duration`` about ``1/s`` times longer.  ``max_acceleration`` (m/s^2,
+    or None) starts the target from rest under a speed cap that grows at
+    that rate (:func:`start_ramp`; docs/method.md, section 2.8); the model's
+    own ``max_speed`` caps it throughout.  ``offset`` (3,) maps DS
     coordinates to world coordinates (added).  The arm is reset at ``x0``
     (DS coordinates; default the current tool position).  Raises
     ``ValueError`` for a model that is not 3-D, a ``time_scale`` outside
@@ -503,6 +537,8 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     s = float(time_scale)
     if not (0.0 < s <= 1.0):
         raise ValueError(f"time_scale must be in (0, 1], got {time_scale!r}")
+    if max_acceleration is not None and not (np.isfinite(max_acceleration) and max_acceleration > 0):
+        raise ValueError(f"max_acceleration must be a positive number (m/s^2) or None, got {max_acceleration!r}")
     if isinstance(model, (str, os.PathLike)):
         model = load_model(model)
     n_dims = getattr(model, "n_dims_", None)
@@ -514,10 +550,13 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     x0 = np.asarray(x0, dtype=float)
     sim.reset(x0=x0 + off)
     n = int(round(duration / sim.dt))
-    xs = model.simulate(x0, dt=s * sim.dt, n_steps=n - 1, method="euler")[0]
-    xdot = s * model.predict(xs)
-    res = sim.run(xs + off, k_p=k_p, force=force, xdot_d=xdot, **run_kw)
+    ramp_x, ramp_v, x1 = start_ramp(model, x0, dt=sim.dt, time_scale=s, max_acceleration=max_acceleration,
+                                    n_max=n - 1)
+    xs = model.simulate(x1, dt=s * sim.dt, n_steps=n - 1 - len(ramp_x), method="euler")[0]
+    xdot = np.concatenate([ramp_v, s * model.predict(xs)])
+    res = sim.run(np.concatenate([ramp_x, xs]) + off, k_p=k_p, force=force, xdot_d=xdot, **run_kw)
     res["time_scale"] = s
+    res["max_acceleration"], res["ramp_steps"] = max_acceleration, len(ramp_x)
     res["attractor"] = np.asarray(model.attractor_, dtype=float) + off
     res["goal_error"] = float(np.linalg.norm(res["x"][-1] - res["attractor"]))
     return res
@@ -540,11 +579,14 @@ def run_summary(res, x0, via_points=()):
     dict
         ``start``, ``contacts``, ``goal_error`` (m), ``via_point_errors``
         (m), ``tracking_error_rms`` (m), ``real_time_factor``, ``stable``,
-        ``unstable_reason``, ``time_scale``.
+        ``unstable_reason``, ``time_scale``, ``max_acceleration`` (m/s^2 or
+        None), ``joint_speed_ratio`` (the peak joint speed over its limit; None
+        if not finite).
     """
     return {"start": [float(v) for v in x0], "contacts": int(res["contacts"]),
             "goal_error": float(res["goal_error"]),
             "via_point_errors": [float(np.min(np.linalg.norm(res["x"] - v, axis=1))) for v in via_points],
             "tracking_error_rms": float(res["tracking_error_rms"]),
             "real_time_factor": float(res["real_time_factor"]), "stable": bool(res["stable"]),
-            "unstable_reason": res.get("unstable_reason"), "time_scale": float(res["time_scale"])}
+            "unstable_reason": res.get("unstable_reason"), "time_scale": float(res["time_scale"]),
+            "max_acceleration": res.get("max_acceleration"), "joint_speed_ratio": float(res["joint_speed_ratio"]) if np.isfinite(res["joint_speed_ratio"]) else None}

@@ -59,13 +59,16 @@ def test_demo_end_to_end_and_again(capsys, tmp_path):
     assert bucket["updates"] == 3 and bucket["test_starts"]["n"] > 0
     sim = json.loads((out / "bucket" / "panda" / "result.json").read_text())
     from dspolicy.robot import PandaSim, run_ds, run_summary
-    from dspolicy.scenes import make_bucket_demos
+    from dspolicy.scenes import PANDA_CARTESIAN_ACCELERATION, make_bucket_demos
 
     x0 = make_bucket_demos().positions[0, 0]
+    # the preset's tool speed limit (docs/robot.md): at the DS's own speed, starting at Franka's acceleration
     res = run_ds(PandaSim("bucket", base=(-0.25, 0.0, 0.0)), str(out / "bucket" / "model.json"), x0,
-                 duration=25.0, k_p=1000.0, time_scale=0.2, record_every=100)
+                 duration=5.0, k_p=1000.0, time_scale=1.0, max_acceleration=PANDA_CARTESIAN_ACCELERATION,
+                 record_every=100)
     want = run_summary(res, x0)
-    assert sim["start"] == want["start"] and sim["k_p"] == 1000.0 and sim["time_scale"] == 0.2
+    assert sim["start"] == want["start"] and sim["k_p"] == 1000.0 and sim["time_scale"] == 1.0
+    assert sim["max_acceleration"] == PANDA_CARTESIAN_ACCELERATION
     assert (sim["contacts"], sim["stable"]) == (want["contacts"], want["stable"])
     assert sim["goal_error"] == pytest.approx(want["goal_error"], rel=1e-6)
     assert sim["goal_error"] == pytest.approx(np.linalg.norm(res["x"][-1] - res["attractor"]), rel=1e-6)
@@ -75,15 +78,15 @@ def test_demo_end_to_end_and_again(capsys, tmp_path):
     from PIL import Image
 
     with Image.open(sim["render"]) as gif:
-        # 1 frame per simulated second (the postures at 0, 1, ..., 24 s), 5x faster: 200 ms each; identical
+        # 5 frames per simulated second (the postures at 0, 0.2, ..., 4.8 s), in real time: 200 ms each; identical
         # consecutive frames (the arm at rest) are one frame shown longer, so count the time
         durations = []
         for i in range(gif.n_frames):
             gif.seek(i)
             durations.append(gif.info["duration"])
-    # as many frames as whole recorded seconds: 25 for a run of 25 s, fewer if the arm stopped early (a joint
+    # as many frames as recorded fifths of a second: 25 for a run of 5 s, fewer if the arm stopped early (a joint
     # speed limit: how far this 3-update policy gets depends on the MuJoCo and JAX versions)
-    frames = len(res["qpos_frames"][::round(1.0 / res["frame_dt"])])
+    frames = len(res["qpos_frames"][::round(0.2 / res["frame_dt"])])
     assert sum(durations) == frames * 200 and (frames == 25 or not sim["stable"])
     assert f"robot-bucket contacts {sim['contacts']}" in stdout
 

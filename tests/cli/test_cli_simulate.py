@@ -63,6 +63,8 @@ def test_simulate_bad_input_exits_2(models, tmp_path, capsys):
         (["--model", m3, "--scene", "empty"], "--start"),
         (["--model", m3, "--start", "0.4,0.1,0.3", "--k-p", "0"], "--k-p"),
         (["--model", m3, "--start", "0.4,0.1,0.3", "--time-scale", "2"], "--time-scale"),
+        (["--model", m3, "--start", "0.4,0.1,0.3", "--max-acceleration", "-1"], "--max-acceleration"),
+        (["--model", m3, "--start", "0.4,0.1,0.3", "--max-acceleration", "inf"], "--max-acceleration"),
         (["--model", m3, "--start", "0.4,0.1,0.3", "--force", "1,2"], "--force"),
         (["--model", m3, "--start", "0.4,0.1,0.3", "--base", "0,0,0.1"], "base"),
         # a goal that would lift the bucket off the table

@@ -295,3 +295,46 @@ def test_run_summary_of_a_path_through_the_bucket_wall(tmp_path):
     assert s["contacts"] == res["contacts"] == int(res["contacts_per_step"].sum()) > 0
     assert s["stable"] is True and s["unstable_reason"] is None
     assert s["goal_error"] > 0.1  # held back by the wall
+
+
+# --------------------------------------------------------------------------
+# speed limit and start ramp (docs/method.md, section 2.8)
+# --------------------------------------------------------------------------
+
+
+def test_run_ds_follows_the_limited_field_and_ramps_up(sim_bucket, ds3):
+    from dspolicy.learn import load_model
+
+    v_max, a_max = 0.2, 3.0  # v_max / (a_max dt) is not an integer: no tie between the cap and the speed
+    model = load_model(ds3).with_max_speed(v_max)
+    res = run_ds(sim_bucket, model, x0=X0, duration=1.0, k_p=800.0)
+    step = np.linalg.norm(np.diff(res["x_d"], axis=0), axis=1) / sim_bucket.dt
+    assert step.max() <= v_max * (1 + 1e-12) and step[0] == pytest.approx(v_max)  # |f(X0)| = 3 * 0.1 > v_max
+    ramp = run_ds(sim_bucket, model, x0=X0, duration=1.0, k_p=800.0, max_acceleration=a_max)
+    speed = np.linalg.norm(np.diff(ramp["x_d"], axis=0), axis=1) / sim_bucket.dt
+    n = ramp["ramp_steps"]
+    assert n == int(np.ceil(v_max / (a_max * sim_bucket.dt))) - 1  # the cap a (k + 1) dt is below v_max
+    np.testing.assert_allclose(speed[:n], a_max * sim_bucket.dt * np.arange(1, n + 1), rtol=1e-9)
+    assert np.max(np.diff(speed)) <= a_max * sim_bucket.dt * (1 + 1e-9)
+    assert ramp["stable"] and ramp["goal_error"] < res["goal_error"] + v_max * v_max / a_max  # at most that late
+    with pytest.raises(ValueError, match="max_acceleration"):
+        run_ds(sim_bucket, model, x0=X0, duration=0.1, max_acceleration=0.0)
+
+
+@pytest.mark.slow  # 11 MuJoCo runs of 5 s, ~15 s
+def test_the_bucket_policy_runs_at_time_scale_1_within_the_joint_limits():
+    """The issue's target: docs/bucket/model.json (improved with the tool's speed limit) at time scale 1 from
+    the benchmark's 11 starts: contact-free, within 1 cm of the goal, every joint under its speed limit."""
+    from dspolicy.learn import load_model
+    from dspolicy.scenes import PANDA_CARTESIAN_ACCELERATION, PANDA_TOOL_SPEED, make_bucket_demos
+
+    model = load_model(os.path.join(os.path.dirname(__file__), "..", "..", "docs", "bucket", "model.json"))
+    assert model.max_speed == PANDA_TOOL_SPEED
+    sim = PandaSim("bucket", base=[-0.25, 0.0, 0.0])
+    starts = np.vstack([make_bucket_demos().positions[:, 0],
+                        np.random.default_rng(0).uniform((0.0, -0.25, 0.22), (0.3, 0.25, 0.35), (6, 3))])
+    for x0 in starts:
+        res = run_ds(sim, model, x0=x0, duration=5.0, k_p=1000.0, max_acceleration=PANDA_CARTESIAN_ACCELERATION)
+        assert res["stable"], res["unstable_reason"]
+        assert res["contacts"] == 0 and res["goal_error"] < 0.01
+        assert res["joint_speed_ratio"] < 1.0
