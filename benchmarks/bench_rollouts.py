@@ -9,7 +9,8 @@ collision check and cost accumulators.  Both give the same costs (checked).
 
 Also reported: compile time, scaling in n_steps, population and K, the cost
 of keeping the imitated DS's speed (``speed = "imitated"`` against
-``"free"``, the same population, timed alternately), and
+``"free"``, the same population, timed alternately) and of a speed limit
+(``max_speed``, docs/method.md, section 2.8, timed with them), and
 ``paper_run_seconds``, a complete learning run (200 updates x 10 rollouts,
 xNES with stability-preserving repair) timed end to end, JIT compile included.
 
@@ -170,23 +171,28 @@ def time_both(pol, x0, obstacles, P, n_steps, n_numpy=3, n_jax=30, unroll=DEFAUL
 
 
 def speed_overhead(pol, x0, obstacles, n=30, P=10, n_steps=1000):
-    """Rollouts of a speed-keeping policy (docs/method.md, section 3.10) against the same policy of free speed.
+    """Rollouts of a speed-keeping policy (docs/method.md, section 3.10) and of a speed-limited one (section
+    2.8) against the same policy of free speed.
 
     The two are timed alternately (medians of ``n`` each), so that a load change hits both.
     """
     kept = DSPolicy(pol.priors, pol.means_x, pol.covariances_x, pol.A0, pol.attractor, eps=EPS, speed="imitated")
+    # the speed limit of section 2.8, at half the policy's initial speed at the start (so that it binds)
+    v_max = 0.5 * float(np.linalg.norm(pol.velocity(pol.theta0, x0[None])))
+    limited = DSPolicy(pol.priors, pol.means_x, pol.covariances_x, pol.A0, pol.attractor, eps=EPS, max_speed=v_max)
     X = _population(pol, P)
-    ros = [Rollouts(p, x0[None], dt=DT, n_steps=n_steps, obstacles=obstacles) for p in (pol, kept)]
+    ros = [Rollouts(p, x0[None], dt=DT, n_steps=n_steps, obstacles=obstacles) for p in (pol, kept, limited)]
     for ro in ros:
         ro.evaluate(X)  # compile
-    times = [[], []]
+    times = [[], [], []]
     for _ in range(n):
         for i, ro in enumerate(ros):
             t0 = time.perf_counter()
             ro.evaluate(X)
             times[i].append(1e3 * (time.perf_counter() - t0))
-    free_ms, kept_ms = (float(np.median(t)) for t in times)
-    return {"speed_free_ms": free_ms, "speed_imitated_ms": kept_ms, "speed_overhead_ratio": kept_ms / free_ms}
+    free_ms, kept_ms, lim_ms = (float(np.median(t)) for t in times)
+    return {"speed_free_ms": free_ms, "speed_imitated_ms": kept_ms, "speed_overhead_ratio": kept_ms / free_ms,
+            "speed_limited_ms": lim_ms, "speed_limit_overhead_ratio": lim_ms / free_ms}
 
 
 def _minima(pol, x0, obstacles, n):
@@ -352,6 +358,8 @@ def _print(doc):
           f"(kernel {doc['kernel_ms_min']:.2f} ms) -> {doc['ratio_of_minima']:.0f}x")
     print(f"  speed kept (docs/method.md 3.10): {doc['speed_imitated_ms']:.2f} ms against "
           f"{doc['speed_free_ms']:.2f} ms free -> x{doc['speed_overhead_ratio']:.2f}")
+    print(f"  speed limit (docs/method.md 2.8): {doc['speed_limited_ms']:.2f} ms -> "
+          f"x{doc['speed_limit_overhead_ratio']:.2f}")
     print(f"paper run ({doc['updates']} x {doc['popsize']} rollouts, {doc['optimizer']}): "
           f"{doc['paper_run_seconds']:.2f} s, cost {doc['initial_cost']:.4g} -> {doc['final_mean_cost']:.4g}, "
           f"unstable evaluated {doc['unstable_evaluated']}")
