@@ -2,7 +2,7 @@
 
 A 1 kHz Cartesian controller has 1000 us per cycle for everything; the field
 must take a small part of it.  ``model.runtime()`` (dspolicy/learn/runtime.py,
-docs/method.md, section 2.8) evaluates ``f(x)`` for one state with NumPy on
+docs/method.md, section 2.9) evaluates ``f(x)`` for one state with NumPy on
 preallocated buffers; the baseline, measured in the same run, is
 ``model.predict`` on the same single states (JAX dispatch).  Model: a
 ``StableDS`` with K = 10 components in d = 3 (random arrays, fixed seed);
@@ -92,7 +92,7 @@ def run():
     rt_s = speed.runtime()
     doc["speed_law_runtime_us"], _ = per_call_us(rt_s, states)
     doc["speed_law_max_relative_error"] = max_error(speed, rt_s, states)
-    rt_m = speed.runtime(max_speed=float(np.median(np.linalg.norm(speed.predict(states), axis=1))))
+    rt_m = speed.with_max_speed(float(np.median(np.linalg.norm(speed.predict(states), axis=1)))).runtime()
     doc["speed_law_max_speed_runtime_us"], _ = per_call_us(rt_m, states)
     from dspolicy.improve.runtime import ImpedanceRuntime
 

@@ -11,7 +11,7 @@ stiffness and damping
 
 with the motion's weights.  The motion and ``raw`` come from one
 :class:`~dspolicy.learn.runtime.FieldRuntime` (its ``mix``), a second
-implementation of the field on purpose (docs/method.md, section 2.8); the
+implementation of the field on purpose (docs/method.md, section 2.9); the
 sigmoid is the same formula as :func:`~dspolicy.improve.impedance.stiffness_map`,
 written with ``out=`` buffers.  tests/improve/test_runtime_impedance.py checks it
 against the stiffness profiles of :class:`~dspolicy.improve.impedance.ImpedanceRollouts`.
@@ -44,8 +44,6 @@ class ImpedanceRuntime:
     damping : {"unit", "mass"}
     mass : float
         ``m`` of ``damping = "mass"``.
-    max_speed : float or None
-        Caps the motion, as :class:`~dspolicy.learn.runtime.FieldRuntime`.
 
     Examples
     --------
@@ -58,7 +56,7 @@ class ImpedanceRuntime:
     array([500., 500.])
     """
 
-    def __init__(self, model, stiffness, k_bounds, *, damping="unit", mass=DEFAULT_MASS, max_speed=None):
+    def __init__(self, model, stiffness, k_bounds, *, damping="unit", mass=DEFAULT_MASS):
         K, d = np.shape(model.means_x_)
         th = np.asarray(stiffness, float)
         if th.size != K * d * (d + 1) or th.ndim not in (1, 3) or not np.all(np.isfinite(th)):
@@ -71,7 +69,7 @@ class ImpedanceRuntime:
             raise ValueError(f"mass must be a positive number, got {mass}")
         self.k_bounds = check_k_bounds(k_bounds)
         self.damping, self.mass = damping, mass
-        self.field = FieldRuntime(model, max_speed=max_speed, mix=th.reshape(K, d, d + 1))
+        self.field = FieldRuntime(model, mix=th.reshape(K, d, d + 1))
         kmin, kmax = self.k_bounds
         self._half_range = 0.5 * (kmax - kmin)
         self._kmid = kmin + self._half_range

@@ -39,8 +39,12 @@ class Estimator:
         for key, value in params.items():
             if key not in valid:
                 raise ValueError(f"invalid parameter {key!r} for {type(self).__name__}; valid: {sorted(valid)}")
-            setattr(self, key, value)
+            setattr(self, key, self._checked_param(key, value))
         return self
+
+    def _checked_param(self, key, value):
+        """``value`` for parameter ``key``, checked (a subclass refuses what it cannot use); here as given."""
+        return value
 
     def __repr__(self):
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())

@@ -1,4 +1,4 @@
-"""Exporting a fitted model to the field's real-time stacks: LPV-DS YAML, ds-opt MAT, our JSON; method.md 2.9.
+"""Exporting a fitted model to the field's real-time stacks: LPV-DS YAML, ds-opt MAT, our JSON; method.md 2.10.
 
 Three formats (:data:`FORMATS`):
 
@@ -46,7 +46,8 @@ the speed law of docs/method.md, section 3.10 (``speed_A_``; an improved
 policy keeps the imitated DS's speed) unless ``drop_speed_law=True``, which
 exports the field ``f`` alone -- the same paths (the speed law multiplies
 ``f`` by a positive number) at ``f``'s own speed --, and a speed cap
-``max_speed`` (set it in the controller instead).  The weights differ in one
+``max_speed`` unless ``drop_max_speed=True`` (the same paths, uncapped: set
+the cap in the controller that runs the field).  The weights differ in one
 place: both stacks evaluate the densities directly, not in log space, so far
 from the data, where every density underflows, the C++ library falls back to
 equal weights ``1/K`` (still a convex combination of stable ``A_k``).
@@ -92,13 +93,13 @@ def _yaml_list(a):
     return "[" + ", ".join(_yaml_float(v) for v in np.ravel(a, order="F")) + "]"
 
 
-def _check_exportable(model, fmt, drop_speed_law):
+def _check_exportable(model, fmt, drop_speed_law, drop_max_speed):
     model._check_fitted()
-    max_speed = getattr(model, "max_speed", None)
-    if max_speed is not None:
-        raise ExportError(f"{fmt}: the model caps its speed at max_speed = {max_speed:g}, which the format cannot "
-                          "hold; set the cap in the controller that runs the field, and export the model with "
-                          "max_speed = None")
+    if model.max_speed is not None and not drop_max_speed:
+        raise ExportError(f"{fmt}: the model caps its speed at max_speed = {model.max_speed:g} (docs/method.md, "
+                          "section 2.8), which the format cannot hold; export with --format json, or drop the cap "
+                          "(--drop-max-speed: the same paths, uncapped) and set it in the controller that runs "
+                          "the field")
     if model.speed_A_ is not None and not drop_speed_law:
         raise ExportError(f"{fmt}: the model keeps the imitated DS's speed (speed_A, {model.speed_A_.shape[0]} "
                           "matrices; docs/method.md, section 3.10), which the format cannot hold; export with "
@@ -106,16 +107,16 @@ def _check_exportable(model, fmt, drop_speed_law):
                           "own speed)")
 
 
-def lpvds_yaml(model, name="dspolicy-model", drop_speed_law=False):
+def lpvds_yaml(model, name="dspolicy-model", drop_speed_law=False, drop_max_speed=False):
     """The LPV-DS YAML text of ``model`` (see the module docstring for the keys and the order).
 
     Raises
     ------
     ExportError
         For free biases (``b_k != -A_k x_g``), ``speed_A_`` without
-        ``drop_speed_law``, or ``max_speed``.
+        ``drop_speed_law``, or ``max_speed`` without ``drop_max_speed``.
     """
-    _check_exportable(model, "lpvds-yaml", drop_speed_law)
+    _check_exportable(model, "lpvds-yaml", drop_speed_law, drop_max_speed)
     A, b, xg = model.A_, model.b_, model.attractor_
     if not stability.bias_tied(A, b, xg):  # the first part of (41), with the stability test's tolerance
         raise ExportError(f"lpvds-yaml: the lpvDS library computes f(x) = sum_k gamma_k(x) A_k (x - attractor), "
@@ -124,7 +125,7 @@ def lpvds_yaml(model, name="dspolicy-model", drop_speed_law=False):
                           "takes b_k) or json")
     K, d = model.n_components_, model.n_dims_
     lines = [
-        "# LPV-DS for the lpvDS library and ds_motion_generator, written by dspolicy (docs/method.md, 2.9).",
+        "# LPV-DS for the lpvDS library and ds_motion_generator, written by dspolicy (docs/method.md, 2.10).",
         "# f(x) = sum_k gamma_k(x) A_k (x - attractor), gamma_k(x) = Priors_k N(x; Mu_k, Sigma_k) / sum_i ...",
         "# Mu (M x K), Sigma (M x M x K) and A (M x M x K) are flattened column-major (MATLAB's X(:)).",
         f"name: {_yaml_string(name)}",
@@ -146,9 +147,9 @@ def _yaml_string(s):
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def ds_opt_mat(model, name="dspolicy-model", drop_speed_law=False):
+def ds_opt_mat(model, name="dspolicy-model", drop_speed_law=False, drop_max_speed=False):
     """The ds-opt MAT file of ``model`` as bytes (see the module docstring for the variables)."""
-    _check_exportable(model, "mat", drop_speed_law)
+    _check_exportable(model, "mat", drop_speed_law, drop_max_speed)
     d = model.n_dims_
     doc = {
         "name": str(name),
@@ -165,7 +166,7 @@ def ds_opt_mat(model, name="dspolicy-model", drop_speed_law=False):
     return buf.getvalue()
 
 
-def export_model(model, path, fmt, *, name=None, drop_speed_law=False):
+def export_model(model, path, fmt, *, name=None, drop_speed_law=False, drop_max_speed=False):
     """Write ``model`` to a new file ``path`` in the format ``fmt`` (one of :data:`FORMATS`).
 
     Parameters
@@ -181,6 +182,9 @@ def export_model(model, path, fmt, *, name=None, drop_speed_law=False):
         Export the field without the speed law (``speed_A_``; the same paths
         at the field's own speed) instead of refusing it.  Ignored by
         ``"json"``, which keeps everything.
+    drop_max_speed : bool
+        Export the field without its speed cap ``max_speed`` (the same
+        paths, uncapped) instead of refusing it; ignored by ``"json"``.
 
     Returns
     -------
@@ -201,9 +205,9 @@ def export_model(model, path, fmt, *, name=None, drop_speed_law=False):
         name = os.path.splitext(os.path.basename(path))[0] or "dspolicy-model"
     data = None
     if fmt == "mat":
-        data = ds_opt_mat(model, name, drop_speed_law)
+        data = ds_opt_mat(model, name, drop_speed_law, drop_max_speed)
     elif fmt == "lpvds-yaml":
-        data = lpvds_yaml(model, name, drop_speed_law)
+        data = lpvds_yaml(model, name, drop_speed_law, drop_max_speed)
     else:
         model._check_fitted()
     if os.path.lexists(path):
@@ -215,4 +219,7 @@ def export_model(model, path, fmt, *, name=None, drop_speed_law=False):
         atomic_write(path, data)
     if fmt != "json" and model.speed_A_ is not None:
         logger.warning("%s: wrote the field without its speed law (the same paths at the field's own speed)", path)
+    if fmt != "json" and model.max_speed is not None:
+        logger.warning("%s: wrote the field without its speed cap; cap the speed at %g in the controller", path,
+                       model.max_speed)
     return path

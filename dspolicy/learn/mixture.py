@@ -112,6 +112,14 @@ class MixtureDS(Estimator):
     ``f(x) = |f_s(x)| g(x) / |g(x)|`` with ``g(x) = sum_k w_k(x) (A_k x + b_k)``
     (an improved policy that keeps the imitated DS's speed; docs/method.md,
     section 3.10).  The joint GMM describes ``g``.
+
+    A model's ``max_speed`` parameter (None, or a speed in the data's units
+    per second) caps the speed of the field that ``predict`` and ``simulate``
+    evaluate, after the speed law: ``f(x) min(1, max_speed / |f(x)|)``
+    (docs/method.md, section 2.8).  It is a constructor parameter, so
+    ``get_params``, ``set_params``, scikit-learn's ``clone`` and the model file
+    carry it; a fitted model gets one with :meth:`with_max_speed` or
+    ``set_params(max_speed=...)``, without refitting.  The fit ignores it.
     """
 
     #: margin used by :meth:`check_stability` when none is given
@@ -248,13 +256,28 @@ class MixtureDS(Estimator):
             raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit() first")
 
     def kernel_params(self):
-        """The model as JAX arrays for :func:`dspolicy.learn.field.field`: ``(WeightParams, A, b, speed)``,
-        ``speed`` None or ``(speed_A, x_g)``."""
+        """The model as JAX arrays for :func:`dspolicy.learn.field.field`:
+        ``(WeightParams, A, b, speed, max_speed)``, ``speed`` None or ``(speed_A, x_g)``, ``max_speed`` None or a
+        float (the speed limit, docs/method.md, section 2.8)."""
         self._check_fitted()
         wp = field.weight_params(self.priors_, self.means_x_, self.covariances_x_)
         speed = None if self.speed_A_ is None else (jnp.asarray(self.speed_A_), jnp.asarray(self.attractor_))
         return (field.WeightParams(*(jnp.asarray(a) for a in wp)), jnp.asarray(self.A_), jnp.asarray(self.b_),
-                speed)
+                speed, field.check_max_speed(getattr(self, "max_speed", None)))
+
+    def _checked_param(self, key, value):
+        """``set_params`` refuses a bad ``max_speed`` (field.check_max_speed), naming it."""
+        return field.check_max_speed(value) if key == "max_speed" else value
+
+    def with_max_speed(self, max_speed):
+        """A copy of this fitted model whose speed is capped at ``max_speed`` (data units per second; None: no
+        limit), ``f(x) min(1, max_speed / |f(x)|)`` (docs/method.md, section 2.8), without refitting.
+
+        The same as ``copy.deepcopy(model).set_params(max_speed=max_speed)``.
+        Raises ``ValueError`` for a value that is not a positive number or None.
+        """
+        self._check_fitted()
+        return copy.deepcopy(self).set_params(max_speed=max_speed)
 
     def _as_points(self, X):
         self._check_fitted()
@@ -281,14 +304,14 @@ class MixtureDS(Estimator):
         X = self._as_points(X)
         return np.asarray(_velocity_jit(jnp.asarray(X), *self.kernel_params()))
 
-    def runtime(self, max_speed=None):
+    def runtime(self):
         """The field for one state in NumPy, for control loops: a :class:`~dspolicy.learn.runtime.FieldRuntime`.
 
         A second implementation of :meth:`predict`, a few microseconds per
-        call without JAX (docs/method.md, section 2.8); ``max_speed`` caps the
-        speed, ``f(x) min(1, max_speed / |f(x)|)``.
+        call without JAX (docs/method.md, section 2.9), with the model's
+        speed law and speed cap ``max_speed``.
         """
-        return FieldRuntime(self, max_speed=max_speed)
+        return FieldRuntime(self)
 
     def weights(self, X):
         """Mixture weights ``w_k(x)``, shape (n, K)."""
@@ -390,16 +413,16 @@ def _weights_jit(x, wp):
 
 
 @jax.jit
-def _velocity_jit(x, wp, A, b, speed):
-    return field.field(x, wp, A, b, jnp, speed)
+def _velocity_jit(x, wp, A, b, speed, max_speed):
+    return field.field(x, wp, A, b, jnp, speed, max_speed)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "method"))
 def _simulate_jit(x0, dt, params, n_steps, method):
-    wp, A, b, speed = params
+    wp, A, b, speed, max_speed = params
 
     def f(x):
-        return field.field(x, wp, A, b, jnp, speed)
+        return field.field(x, wp, A, b, jnp, speed, max_speed)
 
     def step(x, _):
         if method == "euler":
@@ -436,6 +459,10 @@ class GMRDS(MixtureDS):
         fresh seed, as in scikit-learn; the seed used is ``seed_``
         (:func:`~dspolicy.learn.fitdata.resolve_seed`, the same rule as
         :class:`~dspolicy.learn.stable.StableDS`).
+    max_speed : float > 0 or None
+        Speed limit of the field (data units per second; docs/method.md,
+        section 2.8), applied by ``predict`` and ``simulate``; the fit
+        ignores it.  None: no limit.
 
     Attributes
     ----------
@@ -456,12 +483,14 @@ class GMRDS(MixtureDS):
     is violated.
     """
 
-    def __init__(self, n_components=5, *, max_components=15, reg_covar=1e-4, n_init=1, random_state=0):
+    def __init__(self, n_components=5, *, max_components=15, reg_covar=1e-4, n_init=1, random_state=0,
+                 max_speed=None):
         self.n_components = n_components
         self.max_components = max_components
         self.reg_covar = reg_covar
         self.n_init = n_init
         self.random_state = random_state
+        self.max_speed = max_speed
 
     def fit(self, X, Xdot=None, attractor=None):
         """Fit by EM (see :func:`~dspolicy.learn.fitdata.as_fit_data` for the inputs). Returns self."""

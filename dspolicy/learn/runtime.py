@@ -1,4 +1,4 @@
-"""A field for control loops: ``f(x)`` for one state in NumPy, without JAX; docs/method.md, section 2.8.
+"""A field for control loops: ``f(x)`` for one state in NumPy, without JAX; docs/method.md, section 2.9.
 
 :class:`FieldRuntime` (``model.runtime()``) evaluates the field of a fitted
 :class:`~dspolicy.learn.mixture.MixtureDS` at one state ``x`` (d,) in a few
@@ -50,9 +50,6 @@ class FieldRuntime:
         A fitted model (``StableDS``, ``GMRDS``, an improved policy's model,
         with or without ``speed_A_`` and local components).  Its arrays are
         copied: later changes to the model do not reach the runtime.
-    max_speed : float or None
-        If given (> 0), the field is capped at that speed:
-        ``f(x) min(1, max_speed / |f(x)|)``.
     mix : array (K, n, d + 1) or None
         ``[M_k | c_k]``: another map of the field's form, evaluated with the
         same weights at every call, ``sum_k w_k(x) (M_k x + c_k)`` (n,), in
@@ -87,13 +84,10 @@ class FieldRuntime:
     array([-1., -2.])
     """
 
-    def __init__(self, model, max_speed=None, mix=None):
+    def __init__(self, model, mix=None):
         model._check_fitted()
-        if max_speed is not None:
-            max_speed = float(max_speed)
-            if not (math.isfinite(max_speed) and max_speed > 0):
-                raise ValueError(f"max_speed must be a positive finite number or None, got {max_speed}")
-        self.max_speed = max_speed
+        #: the model's speed cap (docs/method.md, section 2.8), ``f(x) min(1, max_speed / |f(x)|)``; None: none
+        self.max_speed = field.check_max_speed(model.max_speed)
         K, d = np.shape(model.means_x_)
         self.n_dims, self.n_components = int(d), int(K)
         self._shape = (self.n_dims,)
@@ -190,6 +184,8 @@ class FieldRuntime:
         if getattr(x, "shape", None) != self._shape:
             x = self._as_state(x)
         self._x[...] = x
+        if not all(map(math.isfinite, self._x.tolist())):
+            raise DataError(f"x must be finite, got {self._x.tolist()}")
         z, logp, e = self._z, self._logp, self._e
         np.dot(self._P1, self._x1, out=z)  # [P_k x - P_k mu_k; sqrt(c_k - min c)]
         np.multiply(z, z, out=z)

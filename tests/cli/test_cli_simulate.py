@@ -63,6 +63,8 @@ def test_simulate_bad_input_exits_2(models, tmp_path, capsys):
         (["--model", m3, "--scene", "empty"], "--start"),
         (["--model", m3, "--start", "0.4,0.1,0.3", "--k-p", "0"], "--k-p"),
         (["--model", m3, "--start", "0.4,0.1,0.3", "--time-scale", "2"], "--time-scale"),
+        (["--model", m3, "--start", "0.4,0.1,0.3", "--max-acceleration", "-1"], "--max-acceleration"),
+        (["--model", m3, "--start", "0.4,0.1,0.3", "--max-acceleration", "inf"], "--max-acceleration"),
         (["--model", m3, "--start", "0.4,0.1,0.3", "--force", "1,2"], "--force"),
         (["--model", m3, "--start", "0.4,0.1,0.3", "--base", "0,0,0.1"], "base"),
         # a goal that would lift the bucket off the table
@@ -128,7 +130,7 @@ def test_simulate_new_goal_moves_the_ds_and_the_bucket(tmp_path, capsys):
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["goal"] == pytest.approx([0.45, 0.12, 0.03])
     assert result["bucket_center"] == pytest.approx([0.45, 0.12, 0.0])
-    assert result["runs"][0]["time_scale"] == 0.2  # the bucket scene's default
+    assert result["runs"][0]["time_scale"] == 1.0  # the default for a model with a speed limit (docs/robot.md)
     assert result["goal_error"] < 0.01 and result["contacts"] == 0
 
 

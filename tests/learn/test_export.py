@@ -1,4 +1,4 @@
-"""Exported models read back by readers written here from the formats' descriptions (docs/method.md, 2.9).
+"""Exported models read back by readers written here from the formats' descriptions (docs/method.md, 2.10).
 
 The readers know only the public layout of each format, not dspolicy's writer:
 
@@ -174,12 +174,23 @@ def test_free_biases_are_refused_by_the_yaml_format(tmp_path):
     assert not (tmp_path / "m.yml").exists()
 
 
-def test_max_speed_is_refused(tmp_path):
-    model = random_model("stable", 7)
-    model.max_speed = 0.25
+def test_max_speed_is_refused_or_dropped_on_request(tmp_path):
+    model = random_model("stable", 7).with_max_speed(0.25)
+    X = near_points(model, 7)
     for fmt in ("lpvds-yaml", "mat"):
-        with pytest.raises(ExportError, match="max_speed = 0.25"):
+        with pytest.raises(ExportError, match=r"max_speed = 0.25.*--drop-max-speed"):
             export_model(model, tmp_path / f"m.{fmt}", fmt)
+        assert not (tmp_path / f"m.{fmt}").exists()
+    # dropped: the uncapped field, read back by the independent readers
+    uncapped = model.with_max_speed(None)
+    assert np.sum(np.linalg.norm(uncapped.predict(X), axis=1) > 0.25) > 10  # the cap is active at these points
+    export_model(model, tmp_path / "m.yml", "lpvds-yaml", drop_max_speed=True)
+    assert_matches(uncapped, lpvds_field(parse_yaml((tmp_path / "m.yml").read_text()), X), X)
+    export_model(model, tmp_path / "m.mat", "mat", drop_max_speed=True)
+    assert_matches(uncapped, ds_opt_field(tmp_path / "m.mat", X), X)
+    # json keeps the cap
+    export_model(model, tmp_path / "m.json", "json")
+    assert load_model(tmp_path / "m.json").max_speed == 0.25
 
 
 @pytest.mark.parametrize("fmt", ["lpvds-yaml", "mat", "json"])

@@ -1,10 +1,12 @@
-"""The NumPy runtime of the field (dspolicy/learn/runtime.py; docs/method.md, section 2.8).
+"""The NumPy runtime of the field (dspolicy/learn/runtime.py; docs/method.md, section 2.9).
 
 The oracle is ``predict`` (the JAX reference, dspolicy/learn/field.py): the runtime is a second
 implementation on purpose and must agree with it to 1e-12 of the size of the terms the field sums
 (``term_scale``), near the data, far from it (log-sum-exp) and next to the goal.  The cap
 ``max_speed`` is checked against its formula, ``f(x) min(1, max_speed / |f(x)|)``, written here.
 """
+
+import warnings
 
 import numpy as np
 import pytest
@@ -66,8 +68,11 @@ def test_max_speed_caps_the_speed(kind):
     speed = np.linalg.norm(f, axis=1)
     cap = float(np.median(speed))
     expected = f * np.minimum(1.0, cap / np.where(speed > 0, speed, 1.0))[:, None]
-    got = runtime_all(model.runtime(max_speed=cap), X)
+    capped = model.with_max_speed(cap)
+    got = runtime_all(capped.runtime(), X)
+    assert capped.runtime().max_speed == cap
     assert np.all(np.linalg.norm(got - expected, axis=1) <= TOL * term_scale(model, X))
+    assert np.all(np.linalg.norm(got - capped.predict(X), axis=1) <= TOL * term_scale(model, X))
     assert np.all(np.linalg.norm(got, axis=1) <= cap * (1 + 1e-12))
     assert np.sum(speed > cap) > 10  # the cap is active on a good part of the points
 
@@ -108,12 +113,12 @@ def test_bad_states_are_refused():
     for bad in (np.zeros(2), np.zeros((1, 3)), np.zeros(4), 1.0):
         with pytest.raises(DataError, match=r"shape \(3,\)"):
             rt(bad)
-    for bad in ([np.nan, 0, 0], [np.inf, 0, 0], [1e200, 0, 0]):
-        with pytest.raises(DataError, match="no finite weights"), np.errstate(all="ignore"):
+    for bad in ([np.nan, 0, 0], [np.inf, 0, 0]):
+        with pytest.raises(DataError, match="x must be finite"), warnings.catch_warnings():
+            warnings.simplefilter("error")  # refused before any arithmetic: no RuntimeWarning
             rt(np.array(bad))
-    for bad in (0.0, -1.0, np.inf, np.nan):
-        with pytest.raises(ValueError, match="max_speed"):
-            model.runtime(max_speed=bad)
+    with pytest.raises(DataError, match="no finite weights"), np.errstate(all="ignore"):
+        rt(np.array([1e200, 0, 0]))
 
 
 def test_an_unfitted_model_has_no_runtime():
@@ -139,7 +144,7 @@ def test_mix_is_mixed_with_the_fields_weights(kind, max_speed):
     model = random_model(kind, 11)
     K, d = model.n_components_, model.n_dims_
     M = np.random.default_rng(11).normal(size=(K, 4, d + 1))
-    rt = FieldRuntime(model, max_speed=max_speed, mix=M)
+    rt = FieldRuntime(model.with_max_speed(max_speed), mix=M)
     X = sample_points(model, 11, n=50)[:60]
     got = np.array([(rt(x), rt.mixed.copy())[1] for x in X])
     w = model.weights(X)
