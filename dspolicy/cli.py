@@ -113,7 +113,8 @@ def _add_limit_args(p):
 
 
 def build_parser():
-    parser = _Parser(prog="dspolicy", description=__doc__.split("\n")[0])
+    parser = _Parser(prog="dspolicy", description="Stable dynamical-system policies learned from demonstrations, "
+                     "improved by natural evolution strategies, run on a simulated Franka Panda.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug output")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     parser.add_argument("--version", action="version", version=f"dspolicy {__version__}")
@@ -168,9 +169,11 @@ def build_parser():
     add_export_parser(sub)
 
     p = sub.add_parser("simulate", help="execute a 3-D DS on the simulated Panda (MuJoCo)")
-    p.add_argument("--robot", choices=["panda"], default="panda")
+    p.add_argument("--robot", choices=["panda"], default="panda", help="the robot (default: %(default)s)")
     p.add_argument("--model", required=True, help="a 3-D model JSON (fit / improve output)")
-    p.add_argument("--scene", choices=["bucket", "empty"], default="bucket")
+    p.add_argument("--scene", choices=["bucket", "empty"], default="bucket",
+                   help="bucket: the table with the bucket of the bucket task; empty: the table alone "
+                        "(default: %(default)s)")
     p.add_argument("--start", action="append", default=None, metavar="X,Y,Z",
                    help="a start of the tool (m), repeatable (default for --scene bucket: the 5 demo starts)")
     p.add_argument("--via", action="append", default=None, metavar="X,Y,Z", help="a via-point to report, repeatable")
@@ -523,8 +526,8 @@ def _simulate_starts(args, sim, model, starts, vias, force, time_scale, bucket_c
                      time_scale=time_scale, max_acceleration=args.max_acceleration or None)
         r = run_summary(res, x0, vias)
         runs.append(r)
-        print(fit_line(f"  start {i}: contacts {r['contacts']}, goal error {r['goal_error']:.4f} m, "
-                       f"tracking rms {r['tracking_error_rms']:.4f} m, {r['real_time_factor']:.1f}x real time"))
+        print(f"  start {i}: contacts {r['contacts']}, goal error {1e3 * r['goal_error']:.1f} mm, "
+              f"tracking rms {1e3 * r['tracking_error_rms']:.1f} mm, {r['real_time_factor']:.0f}x real time")
         if not r["stable"]:
             print(f"    UNSTABLE: {r['unstable_reason']}")
         if first is None:
