@@ -140,7 +140,11 @@ def test_simulate_reports_an_unstable_run(models, tmp_path, capsys):
     code, stdout, stderr = run_cli(capsys, "simulate", "--model", models["empty"], "--scene", "empty",
                                    "--start", "0.4,0.1,0.35", "--duration", "0.5", "--k-p", "1e8", "--out", tmp_path)
     assert code == 0, stderr  # an unstable run is a result, not an input error
-    result = json.loads((tmp_path / "result.json").read_text())
+
+    def no_constants(token):  # strict JSON: no NaN, Infinity or -Infinity tokens
+        raise AssertionError(f"result.json holds the non-standard token {token}")
+
+    result = json.loads((tmp_path / "result.json").read_text(), parse_constant=no_constants)
     assert result["stable"] is False and result["runs"][0]["stable"] is False
     reason = result["runs"][0]["unstable_reason"]
     assert "speed" in reason or "non-finite" in reason
