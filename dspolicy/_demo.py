@@ -118,9 +118,9 @@ def _demo_bucket_on_panda(args, out, panda_rd):
     x0 = scenes.make_bucket_demos().positions[0, 0]
     model = run.mean_model()
     limited = model.max_speed is not None  # the preset's tool speed limit: its own speed (docs/robot.md)
-    time_scale = 1.0 if limited else 0.2
+    time_scale, max_acceleration = scenes.arm_timing(model.max_speed, "bucket")
     res = run_ds(sim, model, x0, duration=5.0 / time_scale, k_p=1000.0, time_scale=time_scale, record_every=100,
-                 max_acceleration=scenes.PANDA_CARTESIAN_ACCELERATION if limited else None)
+                 max_acceleration=max_acceleration)
     sim_result = {**run_summary(res, x0), "k_p": 1000.0}
     del sim_result["via_point_errors"]
     speed = f"at most {model.max_speed:g} m/s" if limited else "DS slowed to 0.2x"

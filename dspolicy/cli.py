@@ -452,11 +452,11 @@ def _simulate_settings(args, model):
     force = vector3(args.force, "--force") if args.force else None
     check_number("--k-p", args.k_p, low=0, low_open=True)
     check_number("--duration", args.duration, low=0, low_open=True)
-    slow = args.scene == "bucket" and getattr(model, "max_speed", None) is None  # docs/robot.md: a limit runs at 1
-    time_scale = args.time_scale if args.time_scale is not None else (0.2 if slow else 1.0)
+    default_scale, default_acceleration = scenes.arm_timing(model.max_speed, args.scene)
+    time_scale = args.time_scale if args.time_scale is not None else default_scale
     check_number("--max-acceleration", args.max_acceleration, low=0)
-    if args.max_acceleration is None:  # Franka's Cartesian limit for a model with a speed limit (docs/robot.md)
-        args.max_acceleration = 0.0 if getattr(model, "max_speed", None) is None else scenes.PANDA_CARTESIAN_ACCELERATION
+    if args.max_acceleration is None:
+        args.max_acceleration = default_acceleration or 0.0
     check_number("--time-scale", time_scale, low=0, low_open=True, high=1)
     check_number("--max-steps", args.max_steps, low=1)
     steps = args.duration / time_scale / SIM_DT

@@ -15,7 +15,7 @@ import numpy as np
 from .data import Demonstrations
 
 __all__ = ["BUCKET", "BUCKET_GOAL", "PANDA_HAND_SPHERES", "PANDA_CARTESIAN_SPEED", "PANDA_CARTESIAN_ACCELERATION",
-           "PANDA_TOOL_SPEED", "make_bucket_demos"]
+           "PANDA_TOOL_SPEED", "BUCKET_TIME_SCALE", "arm_timing", "make_bucket_demos"]
 
 #: the bucket of the 3-D obstacle task (Section VI-A): open-topped, on the table (z = 0)
 BUCKET = {"type": "bucket", "center": [0.5, 0.0, 0.0], "radius": 0.15, "height": 0.15, "wall": 0.01,
@@ -40,6 +40,22 @@ PANDA_CARTESIAN_ACCELERATION = 13.0
 #: the peak joint speed over its limit grows about in proportion to the tool speed, 0.44 at 0.25 m/s and 0.92
 #: at 0.5 m/s from the benchmark's starts, so 0.4 m/s keeps a margin of about a quarter on every joint.
 PANDA_TOOL_SPEED = 0.4
+#: the time scale that keeps a DS without a speed limit within the joints' limits in the bucket scene
+#: (docs/robot.md: the improved bucket DS without its limit trips them at 0.5)
+BUCKET_TIME_SCALE = 0.2
+
+
+def arm_timing(max_speed, scene):
+    """``(time_scale, max_acceleration)`` for a DS on the simulated Panda, from its ``max_speed`` (docs/robot.md).
+
+    A DS with a speed limit runs at its own speed, starting from rest under
+    Franka's Cartesian acceleration (``PANDA_CARTESIAN_ACCELERATION``); one
+    without runs ``BUCKET_TIME_SCALE`` times slower in the bucket scene (at
+    its own speed elsewhere), with no start ramp (``None``).
+    """
+    if max_speed is not None:
+        return 1.0, PANDA_CARTESIAN_ACCELERATION
+    return (BUCKET_TIME_SCALE if scene == "bucket" else 1.0), None
 
 
 def make_bucket_demos(n_demos=5, n_steps=300, dt=0.01, seed=0):

@@ -107,7 +107,7 @@ from .costs import COMPONENTS, CostWeights
 from .policy import DSPolicy
 from .rollout import RolloutBase, batch_reference, flatten_batch, make_field, make_weights, pack_outcomes
 
-__all__ = ["ImpedanceRollouts", "stiffness_policy", "stiffness_map", "check_k_bounds", "n_stiffness_params",
+__all__ = ["ImpedanceRollouts", "stiffness_policy", "stiffness_map", "check_damping", "check_k_bounds", "n_stiffness_params",
            "constant_stiffness_extra", "check_step", "IMPEDANCE_COMPONENTS", "DAMPING", "FORCE_TYPES"]
 
 #: cost components reported by :class:`ImpedanceRollouts`, in order
@@ -136,6 +136,16 @@ def check_step(dt, k_max, mass):
         raise ValueError(f"dt = {dt} is too large for K_max = {k_max} and m = {mass}: "
                          f"need dt sqrt(K_max/m) <= {MAX_OMEGA_DT}, i.e. dt <= "
                          f"{MAX_OMEGA_DT / np.sqrt(k_max / mass):.3g}")
+
+
+def check_damping(damping, mass):
+    """``(damping, mass)``, checked: ``damping`` one of :data:`DAMPING`, ``mass`` a positive number (kg)."""
+    if damping not in DAMPING:
+        raise ValueError(f"damping must be one of {DAMPING}, got {damping!r}")
+    mass = float(mass)
+    if not (np.isfinite(mass) and mass > 0):
+        raise ValueError(f"mass must be a positive number, got {mass}")
+    return damping, mass
 
 
 def check_k_bounds(k_bounds):
@@ -468,13 +478,7 @@ class ImpedanceRollouts(RolloutBase):
             if k_bounds is None:
                 raise ValueError("k_bounds is required (the policy has none)")
         self.k_bounds = check_k_bounds(k_bounds)
-        mass = float(mass)
-        if not (np.isfinite(mass) and mass > 0):
-            raise ValueError(f"mass must be a positive number, got {mass}")
-        self.mass = mass
-        if damping not in DAMPING:
-            raise ValueError(f"damping must be one of {DAMPING}, got {damping!r}")
-        self.damping = damping
+        self.damping, self.mass = check_damping(damping, mass)
         if feedforward not in FEEDFORWARD:
             raise ValueError(f"feedforward must be one of {FEEDFORWARD}, got {feedforward!r}")
         self.feedforward = feedforward

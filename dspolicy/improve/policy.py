@@ -316,7 +316,7 @@ class DSPolicy:
                              "speed='free' would change its field: use speed='imitated'")
         return cls(model.priors_, model.means_x_, model.covariances_x_, model.A_, model.attractor_,
                    mode=mode, eps=eps, speed=speed, speed_A=speed_A, source=model,
-                   **{"max_speed": getattr(model, "max_speed", None), **kwargs})
+                   **{"max_speed": model.max_speed, **kwargs})
 
     # -- parameter maps -------------------------------------------------------
     def _as_batch(self, theta):

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..learn.runtime import FieldRuntime
-from .impedance import DAMPING, DEFAULT_MASS, check_k_bounds
+from .impedance import DEFAULT_MASS, check_damping, check_k_bounds
 
 __all__ = ["ImpedanceRuntime"]
 
@@ -62,13 +62,9 @@ class ImpedanceRuntime:
         if th.size != K * d * (d + 1) or th.ndim not in (1, 3) or not np.all(np.isfinite(th)):
             raise ValueError(f"stiffness must be K d (d+1) = {K * d * (d + 1)} finite numbers, (K, d, d+1) = "
                              f"({K}, {d}, {d + 1}), got shape {th.shape}")
-        if damping not in DAMPING:
-            raise ValueError(f"damping must be one of {DAMPING}, got {damping!r}")
-        mass = float(mass)
-        if not (np.isfinite(mass) and mass > 0):
-            raise ValueError(f"mass must be a positive number, got {mass}")
+        self.damping, mass = check_damping(damping, mass)
         self.k_bounds = check_k_bounds(k_bounds)
-        self.damping, self.mass = damping, mass
+        self.mass = mass
         self.field = FieldRuntime(model, mix=th.reshape(K, d, d + 1))
         kmin, kmax = self.k_bounds
         self._half_range = 0.5 * (kmax - kmin)

@@ -71,9 +71,9 @@ class Estimator:
         """
         X = self._as_points(X)
         Xdot = np.asarray(Xdot, dtype=float)
-        if Xdot.size != X.size or not np.all(np.isfinite(Xdot)):
+        Xdot = Xdot[None] if Xdot.ndim == 1 else Xdot
+        if Xdot.shape != X.shape or not np.all(np.isfinite(Xdot)):
             raise DataError(f"Xdot must be finite and have the shape of X, {X.shape}; got {Xdot.shape}")
-        Xdot = Xdot.reshape(X.shape)
         residual = np.sum((Xdot - self.predict(X)) ** 2, axis=0)
         total = np.sum((Xdot - Xdot.mean(axis=0)) ** 2, axis=0)
         safe = np.where(total > 0, total, 1.0)

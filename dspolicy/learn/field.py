@@ -223,6 +223,19 @@ def affine_mix(w, y, M, c=None, xp=np):
     return out + (w @ c if c.ndim == 2 else xp.sum(w[:, :, None] * c, axis=1))
 
 
+def _unit_scaled(v, xp):
+    """``(m, u)`` row by row: ``m = max_i |v_i|`` (N, 1) and ``u = v / m`` (a zero row stays 0), so that
+    ``|u|`` lies in ``[1, sqrt(d)]`` and its norm neither underflows nor overflows."""
+    m = xp.max(xp.abs(v), axis=-1, keepdims=True)
+    return m, v / xp.where(m > 0, m, 1.0)
+
+
+def _row_norm(v, xp):
+    """``|v|`` row by row as ``m |v / m|`` (:func:`_unit_scaled`), (N, d) -> (N, 1)."""
+    m, u = _unit_scaled(v, xp)
+    return m * xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True))
+
+
 def keep_speed(v, v_speed, xp=np):
     """``|v_s| v / |v|`` row by row: the direction of ``v`` at the speed of ``v_s``, (N, d), (N, d) -> (N, d).
 
@@ -231,11 +244,8 @@ def keep_speed(v, v_speed, xp=np):
     goal, the result is a positive multiple of ``v`` wherever ``x != x_g``,
     so it keeps ``v``'s paths and its Lyapunov function.
     """
-    m = xp.max(xp.abs(v), axis=-1, keepdims=True)
-    u = v / xp.where(m > 0, m, 1.0)  # |u| in [1, sqrt(d)]: no underflow or overflow in its norm
-    m_s = xp.max(xp.abs(v_speed), axis=-1, keepdims=True)
-    u_s = v_speed / xp.where(m_s > 0, m_s, 1.0)
-    speed = m_s * xp.sqrt(xp.sum(u_s * u_s, axis=-1, keepdims=True))
+    m, u = _unit_scaled(v, xp)
+    speed = _row_norm(v_speed, xp)
     return u * xp.where(m > 0, speed / xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True) + (m <= 0)), 0.0)
 
 
@@ -258,15 +268,12 @@ def limit_speed(v, max_speed, xp=np):
     docs/method.md, section 2.8.  ``max_speed`` None: ``v`` unchanged.  The
     factor is a positive scalar at every point, so the result has the paths,
     the equilibrium and the Lyapunov function of ``v``'s field; it is the
-    identity where ``|v| <= v_max``.  The norm is taken as ``m |v / m|``,
-    ``m = max_i |v_i|`` (as in :func:`keep_speed`), so it neither under- nor
-    overflows.
+    identity where ``|v| <= v_max``.  The norm is :func:`_row_norm`'s, which
+    neither under- nor overflows.
     """
     if max_speed is None:
         return v
-    m = xp.max(xp.abs(v), axis=-1, keepdims=True)
-    u = v / xp.where(m > 0, m, 1.0)
-    speed = m * xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True))
+    speed = _row_norm(v, xp)
     return v * (max_speed / xp.maximum(speed, max_speed))  # 1 where |v| <= v_max: no division by a small speed
 
 

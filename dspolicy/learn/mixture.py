@@ -263,7 +263,7 @@ class MixtureDS(Estimator):
         wp = field.weight_params(self.priors_, self.means_x_, self.covariances_x_)
         speed = None if self.speed_A_ is None else (jnp.asarray(self.speed_A_), jnp.asarray(self.attractor_))
         return (field.WeightParams(*(jnp.asarray(a) for a in wp)), jnp.asarray(self.A_), jnp.asarray(self.b_),
-                speed, field.check_max_speed(getattr(self, "max_speed", None)))
+                speed, field.check_max_speed(self.max_speed))
 
     def _checked_param(self, key, value):
         """``set_params`` refuses a bad ``max_speed`` (field.check_max_speed), naming it."""
@@ -494,6 +494,7 @@ class GMRDS(MixtureDS):
 
     def fit(self, X, Xdot=None, attractor=None):
         """Fit by EM (see :func:`~dspolicy.learn.fitdata.as_fit_data` for the inputs). Returns self."""
+        field.check_max_speed(self.max_speed)  # refused before the work, not at the first predict
         X, Xdot, attractor = as_fit_data(X, Xdot, attractor)
         d = X.shape[1]
         scale = rms_radius(X, attractor)

@@ -344,6 +344,7 @@ class StableDS(MixtureDS):
                              f"|b + A x_g| = {report.max_bias_residual:.3g})")
 
     def _validate(self):
+        field.check_max_speed(self.max_speed)
         if self.objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
         if not (np.isfinite(self.eps) and self.eps > 0):

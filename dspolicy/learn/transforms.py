@@ -83,5 +83,5 @@ def scaled(model, s):
     out = model.with_arrays(means_x=model.means_x_ * s, covariances_x=model.covariances_x_ * s**2,
                             b=model.b_ * s, attractor=model.attractor_ * s,
                             velocity_covariances=model.velocity_covariances_ * s**2)
-    v_max = getattr(model, "max_speed", None)
+    v_max = model.max_speed
     return out if v_max is None else out.set_params(max_speed=v_max * s)  # a speed limit is a velocity

@@ -503,8 +503,9 @@ def start_ramp(model, x0, *, dt=DT, time_scale=1.0, max_acceleration=None, n_max
     x = np.asarray(x0, dtype=float).reshape(1, -1)
     xs, vs = [], []
     n_max = int(1e9) if n_max is None else int(n_max)
+    field = model.runtime() if max_acceleration is not None else None  # f(x) for one state, without JAX dispatch
     while max_acceleration is not None and len(xs) < n_max:
-        v = time_scale * model.predict(x)
+        v = time_scale * field(x[0])[None]
         cap = max_acceleration * (len(xs) + 1) * dt
         if cap >= np.linalg.norm(v):
             break
@@ -554,7 +555,8 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     n = int(round(duration / sim.dt))
     ramp_x, ramp_v, x1 = start_ramp(model, x0, dt=sim.dt, time_scale=s, max_acceleration=max_acceleration,
                                     n_max=n - 1)
-    xs = model.simulate(x1, dt=s * sim.dt, n_steps=n - 1 - len(ramp_x), method="euler")[0]
+    # n - 1 steps whatever the ramp's length, cut after: the compiled simulate is reused from start to start
+    xs = model.simulate(x1, dt=s * sim.dt, n_steps=n - 1, method="euler")[0][: n - len(ramp_x)]
     xdot = np.concatenate([ramp_v, s * model.predict(xs)])
     res = sim.run(np.concatenate([ramp_x, xs]) + off, k_p=k_p, force=force, xdot_d=xdot, **run_kw)
     res["time_scale"] = s

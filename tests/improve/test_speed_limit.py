@@ -82,6 +82,11 @@ def test_bad_max_speed_is_refused_naming_the_field(bad):
         model.set_params(max_speed=bad)
     with pytest.raises(ValueError, match="max_speed"):
         DSPolicy.from_model(model, max_speed=bad)
+    # given to the constructor, it is refused by fit, before the work
+    X = np.random.default_rng(0).normal(size=(2, 20, 2))
+    for cls in (GMRDS, StableDS):
+        with pytest.raises(ValueError, match="max_speed must be a positive number"):
+            cls(2, max_speed=bad).fit(X, -X)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])

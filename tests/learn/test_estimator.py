@@ -69,6 +69,8 @@ def test_score_is_sklearn_r2_of_the_velocities():
     assert lin.score(P2, V2) == pytest.approx(0.5)
     with pytest.raises(DataError, match="Xdot must be finite and have the shape of X"):
         model.score(P, V[:-1])
+    with pytest.raises(DataError, match="Xdot must be finite and have the shape of X"):
+        model.score(P[:3], V[:3].T)  # the same size, transposed
 
 
 @pytest.mark.slow
