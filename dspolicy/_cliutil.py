@@ -276,6 +276,22 @@ ROBOT_PACKAGES = {"mujoco": "mujoco", "gymnasium_robotics": "gymnasium-robotics"
 ROBOT_INSTALL = "pip install 'dspolicy[robot]'"
 
 
+def attach_arm(task):
+    """Plug the simulated arm into ``task`` when ``task.rollouts = "panda"``; returns the task.
+
+    Here, above both, because the high level and the robot share a layer and
+    import neither the other (dspolicy/__init__.py): the high level only knows
+    an executor callable (dspolicy.improve.executed), the robot only runs DS
+    models (dspolicy.robot.rollouts).
+    """
+    t = task.config["task"]
+    if t["rollouts"] == "panda" and task.executor is None:
+        from .robot import ArmExecutor  # MuJoCo
+
+        task.executor = ArmExecutor.from_config(t["arm"], scene="bucket" if t["obstacles"] else "empty")
+    return task
+
+
 def missing_robot_package():
     """The pip name of the first package of the ``robot`` extra that is not installed, or None.
 

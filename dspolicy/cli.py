@@ -25,6 +25,7 @@ from ._cliutil import (
     ArgumentError,
     Progress,
     add_model_args,
+    attach_arm,
     check_model_args,
     check_number,
     check_output_file,
@@ -365,7 +366,7 @@ def cmd_improve(args):
     # the overrides go into the config, so that they are checked with it, before the model is fitted
     overrides = {"name": args.optimizer, "exploration": args.exploration, "seed": args.seed, "updates": args.updates}
     _override(doc, "optimizer", overrides)
-    task = prepare_task(doc)  # every check but the fit's
+    task = attach_arm(prepare_task(doc))  # every check but the fit's
     rd = RunDir(out, "improve", RUN_FILES, inputs=_task_inputs(task, args))
     check_resume(rd, task.config, resume=args.resume, identity=task.config_hash, has_run="checkpoint.json")
     checkpoint = os.path.join(out, "checkpoint.json")
@@ -407,7 +408,7 @@ def cmd_compare(args):
     entries = parse_entries(args.optimizers)
     check_number("--seeds", args.seeds, low=1, integer=True)
     _override(doc, "optimizer", {"updates": args.updates})
-    task = prepare_task(doc)
+    task = attach_arm(prepare_task(doc))
     task.check_limits(runs=len(entries) * args.seeds)
     with RunDir(out, "compare", COMPARE_FILES, inputs=_task_inputs(task, args)).open() as rd:
         task.fit(logger.info)

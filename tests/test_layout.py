@@ -44,7 +44,7 @@ DEFERRED = {
     "dspolicy.optim.cmaes": {"cma": "pycma imports matplotlib"},
     "dspolicy.learn.estimator": {"sklearn.utils": "only scikit-learn calls __sklearn_tags__; not a dependency"},
     "dspolicy.data.demonstrations": {"scipy.signal": "1 s to import, for smooth() only"},
-    "dspolicy._cliutil": {"dspolicy.plotting": "matplotlib"},
+    "dspolicy._cliutil": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo"},
     "dspolicy._suite": {"dspolicy.plotting": "matplotlib"},
     "dspolicy._demo": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",
                        "dspolicy.robot.render": "MuJoCo"},

@@ -74,7 +74,7 @@ from ..data import Demonstrations, load_demonstrations
 from ..exceptions import DSPolicyError
 from ..learn import StableDS, load_model, scaled
 from ..limits import GIB, LimitError, check_limit
-from ..scenes import make_bucket_demos
+from ..scenes import BUCKET, make_bucket_demos
 from .costs import COMPONENTS, CostWeights
 from .impedance import (
     check_step,
@@ -82,7 +82,7 @@ from .impedance import (
     parse_forces,
 )
 from .obstacles import as_tool_spheres, check_free, obstacles_from_config
-from .schema import EXPLORATION, OPTIMIZERS, ConfigError, config_hash, validate_config
+from .schema import EXPLORATION, OPTIMIZERS, ArmSection, ConfigError, config_hash, validate_config
 from .task import Task, _start_bytes
 
 __all__ = ["ConfigError", "OPTIMIZERS", "EXPLORATION", "Task", "build_task", "load_config", "config_hash",
@@ -148,6 +148,7 @@ def resolve_config(doc):
     elif cost["stiffness"] and not t["impedance"]:
         raise ConfigError("cost.stiffness: only meaningful with a task.impedance section")
     imp = t["impedance"]
+    _check_arm(t)
     if imp is not None:
         if t["obstacles"]:
             raise ConfigError("task.obstacles: the impedance (stiffness) task has no obstacles; "
@@ -159,6 +160,25 @@ def resolve_config(doc):
         except ValueError as exc:
             raise ConfigError(f"task.dt: {exc}") from None
     return cfg
+
+
+def _check_arm(t):
+    """``task.rollouts`` and ``task.arm``: the arm's defaults filled in with ``"panda"``, refused without it."""
+    if t["rollouts"] == "model":
+        if t["arm"] is not None:
+            raise ConfigError("task.arm: only with task.rollouts = 'panda'")
+        return
+    if t["arm"] is None:
+        t["arm"] = ArmSection().model_dump()
+    if t["impedance"] is not None:
+        raise ConfigError("task.rollouts: 'panda' does not run the stiffness task (task.impedance) yet; use 'model'")
+    kinds = [o.get("type") for o in t["obstacles"]]
+    if any(k != "bucket" for k in kinds) or len(kinds) > 1:
+        raise ConfigError(f"task.obstacles: with task.rollouts = 'panda' the obstacles are the arm's scene, which "
+                          f"holds at most the bucket; got {kinds}")
+    if kinds and any(v != BUCKET.get(k, v) for k, v in t["obstacles"][0].items()):
+        raise ConfigError(f"task.obstacles[0]: with task.rollouts = 'panda' the bucket is the arm's "
+                          f"(dspolicy.scenes.BUCKET), got {t['obstacles'][0]}")
 
 
 def _weights(cost):
@@ -242,6 +262,8 @@ def _geometry(t, d, goal, demos, budget):
     """Starts, test starts, via-points, obstacles and the tool model, checked against each other."""
     imp = t["impedance"]
     _check_impedance_geometry(imp, d)
+    if t["rollouts"] == "panda" and d != 3:
+        raise ConfigError(f"task.rollouts: 'panda' runs a 3-D model (the tool's position), the model is {d}-D")
     starts = _starts(t["starts"], d, demos, "task.starts", budget)
     via = _points(t["via_points"], d, "task.via_points")
     try:

@@ -40,6 +40,7 @@ from ..data.demonstrations import MAX_ABS_VALUE
 from ..exceptions import DSPolicyError
 from ..learn.stable import OBJECTIVES
 from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
+from ..scenes import PANDA_CARTESIAN_ACCELERATION
 from .impedance import DAMPING, DEFAULT_MASS, FEEDFORWARD
 from .policy import SPEEDS
 
@@ -334,6 +335,24 @@ class Impedance(_Strict):
     feedforward: Literal[FEEDFORWARD] = FEEDFORWARD[0]
 
 
+def _base(value):
+    p = _point(value, "the robot base")
+    if len(p) != 3 or p[2] != 0.0:
+        raise ValueError(f"the robot base is a 3-D point on the table (z = 0), got {_show(value)}")
+    return p
+
+
+class ArmSection(_Strict):
+    """``task.arm``: the simulated Panda of ``task.rollouts = "panda"`` (dspolicy.robot.ArmExecutor, docs/robot.md)."""
+
+    #: the robot base, world (task) coordinates, on the table (z = 0)
+    base: Annotated[list, PlainValidator(_base), WithJsonSchema(_POINT)] = [-0.25, 0.0, 0.0]
+    #: the controller's translational stiffness (N/m)
+    k_p: PositiveFloat = 1000.0
+    #: the start ramp's acceleration (m/s^2; None: no ramp), Franka's Cartesian limit by default
+    max_acceleration: PositiveFloat | None = PANDA_CARTESIAN_ACCELERATION
+
+
 class TaskSection(_Strict):
     """``[task]``: where the policy starts, for how long, and what it must do."""
 
@@ -348,6 +367,11 @@ class TaskSection(_Strict):
                            WithJsonSchema({"anyOf": [_STARTS_SCHEMA, {"type": "null"}]})] = None
     impedance: Impedance | None = None
     tool_spheres: Points | None = None
+    #: where the rollouts of the improvement run: the model (the policy's own path, a point or the tool spheres)
+    #: or the simulated Panda (dspolicy.improve.executed, docs/robot.md)
+    rollouts: Literal["model", "panda"] = "model"
+    #: the arm's settings with rollouts = "panda" (filled in with the defaults); None otherwise
+    arm: ArmSection | None = None
 
 
 class CostSection(_Strict):
@@ -509,6 +533,8 @@ def config_hash(cfg):
     fixed["optimizer"] = {k: v for k, v in fixed["optimizer"].items() if k != "updates"}
     if fixed["model"].get("max_speed", 0) is None:  # no speed limit: the hash of the configs before it existed
         fixed["model"] = {k: v for k, v in fixed["model"].items() if k != "max_speed"}
+    if fixed.get("task", {}).get("rollouts", "model") == "model":  # the model's rollouts: as before task.rollouts
+        fixed["task"] = {k: v for k, v in fixed["task"].items() if k not in ("rollouts", "arm")}
     text = json.dumps(fixed, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -530,6 +556,9 @@ def config_differences(old, new):
     for doc in (a, b):  # as in the hash: no speed limit is the same as a config from before model.max_speed
         if doc.get("model.max_speed", 0) is None:
             del doc["model.max_speed"]
+        if doc.get("task.rollouts", "model") == "model":
+            for k in [k for k in doc if k == "task.rollouts" or k == "task.arm" or k.startswith("task.arm.")]:
+                del doc[k]
     keys = sorted(k for k in set(a) | set(b) if not (k.startswith("limits.") or k == "optimizer.updates"))
     missing = object()
 

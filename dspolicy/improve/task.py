@@ -19,6 +19,7 @@ from ..learn import StableDS, scaled
 from ..limits import GIB, check_limit
 from ..optim import memory_estimate
 from .costs import cost_scales
+from .executed import ExecutedRollouts
 from .impedance import ImpedanceRollouts, n_stiffness_params, stiffness_policy
 from .local import feature_centres
 from .policy import DSPolicy, matrix_scale
@@ -81,6 +82,12 @@ class Task:
     reference : dict or None
         What :meth:`fit` measured on the imitated DS: ``arrival_time``,
         ``speed``, ``n_steps``, ``n_steps_derived``, ``arrived``.
+    executor : callable or None
+        What runs the rollouts with ``task.rollouts = "panda"``
+        (:class:`~dspolicy.improve.executed.ExecutedRollouts`), e.g.
+        ``dspolicy.robot.ArmExecutor.from_config(config["task"]["arm"])``; set
+        from a higher layer (the command line does it), since the high level
+        does not import the robot.
     """
 
     config: dict
@@ -100,6 +107,7 @@ class Task:
     n_steps: object = None
     scales: object = None
     reference: object = None
+    executor: object = None
 
     @property
     def d(self):
@@ -286,10 +294,18 @@ class Task:
 
     def make_rollouts(self, policy, starts=None, obstacles=True):
         """The rollouts of ``policy`` from ``starts`` (default: the training starts); without the task's
-        obstacles if ``obstacles`` is False (the policy's own path, for the imitation error)."""
+        obstacles if ``obstacles`` is False (the policy's own path, for the imitation error).  With
+        ``task.rollouts = "panda"`` (and ``obstacles``), executed by :attr:`executor` on the arm."""
         t = self.config["task"]
         starts = self.starts if starts is None else starts
         imp = self.impedance
+        if t.get("rollouts", "model") == "panda" and obstacles:
+            if self.executor is None:
+                raise ConfigError("task.rollouts = 'panda': no arm attached to the task; set task.executor = "
+                                  "dspolicy.robot.ArmExecutor.from_config(task.config['task']['arm']) (the command "
+                                  "line does it)")
+            return ExecutedRollouts(policy, starts, self.executor, dt=t["dt"], n_steps=self.n_steps,
+                                    via_points=self.via_points, weights=self.weights, scales=self.scales)
         if imp is not None:
             given = {k: imp[k] for k in ("force", "mass", "damping", "feedforward")}
             return ImpedanceRollouts(policy, starts, dt=t["dt"], n_steps=self.n_steps, k_bounds=imp["k_bounds"],

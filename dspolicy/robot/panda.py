@@ -279,6 +279,8 @@ class PandaSim:
         robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in robot_bodies]
         bucket_geoms = [g for g in range(m.ngeom) if m.geom(g).name.startswith("bucket")]
         self.contact_counter = ContactCounter(m, robot_geoms, bucket_geoms)
+        #: robot geoms against every scene geom (bucket, table, floor): what stops a run with ``stop_on_contact``
+        self.scene_counter = ContactCounter(m, robot_geoms, sorted(set(range(m.ngeom)) - set(robot_geoms)))
         self.controller = ImpedanceController(m, self.data, self.site, self.dof, self.qadr,
                                               k_rot=k_rot, k_null=k_null, zeta=zeta)
         self.reset(q=Q_HOME)
@@ -349,7 +351,7 @@ class PandaSim:
 
     # -- running ---------------------------------------------------------------
     def run(self, x_d, k_p=300.0, force=None, *, duration=None, xdot_d=None, f_ff=None,
-            record_every=50, qdot_max=QDOT_MAX):
+            record_every=50, qdot_max=QDOT_MAX, stop_on_contact=False, stop_on_torque=False):
         """Track a Cartesian target at 1 kHz from the current state.
 
         Parameters
@@ -369,6 +371,9 @@ class PandaSim:
             Feed-forward force of the controller.
         record_every : int
             Joint postures are kept every this many steps (for rendering).
+        stop_on_contact, stop_on_torque : bool
+            Stop at the first step with a robot-scene contact (any scene geom), or whose
+            torque command exceeds the Panda's limits (before MuJoCo clamps it).
 
         Returns
         -------
@@ -381,7 +386,8 @@ class PandaSim:
         ``real_time_factor`` (simulated / wall time), ``stable`` (bool),
         ``joint_speed_peak`` (7,) (max |qdot| per joint, rad/s) and
         ``joint_speed_ratio`` (its max over joints of peak / limit),
-        ``unstable_reason`` and ``unstable_step`` (None when stable),
+        ``unstable_reason`` and ``unstable_step`` (None when stable; a torque stop is unstable),
+        ``stop_step`` and ``stop_reason`` (``"contact"``, or the unstable reason; None if it ran to the end),
         ``qpos_frames`` (F, nq) and ``frame_dt``.  After an instability the
         arrays stop at the last finite step.
         """
@@ -421,7 +427,8 @@ class PandaSim:
         qvel = d.qvel
         sl = self.controller.sl
         qdot_max = np.asarray(qdot_max, dtype=float)
-        reason, bad = None, None
+        reason, bad, touched = None, None, None
+        scene = self.scene_counter if stop_on_contact else None
         d.xfrc_applied[:] = 0.0
         badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         warn0 = badqacc.number
@@ -435,7 +442,11 @@ class PandaSim:
             step1(m, d)
             if i % record_every == 0:
                 frames.append(d.qpos.copy())
-            compute(x_d[i], xdot_d[i], k[i], None if ff is None else ff[i])
+            tau = compute(x_d[i], xdot_d[i], k[i], None if ff is None else ff[i])
+            if stop_on_torque and not (np.abs(tau) <= TAU_MAX).all():
+                j = int(np.argmax(np.abs(tau) / TAU_MAX))
+                x[i], bad, reason = ctrl.x, i, f"joint {j + 1} torque {abs(tau[j]):.1f} N m beyond the limit {TAU_MAX[j]:g}"
+                break
             if f_ext is not None:
                 apply_tool_force(m, d, self.tool_body, self.site, f_ext[i])
             x[i] = ctrl.x
@@ -445,6 +456,9 @@ class PandaSim:
                     for g in count.robot_geoms_in_contact(d):
                         b = m.geom_bodyid[g]
                         by_body[b] = by_body.get(b, 0) + 1
+                if scene is not None and scene(d):
+                    touched = i
+                    break
             step2(m, d)
             # one comparison catches NaN (compares False) and overspeed
             qd_abs = np.abs(qvel[sl])
@@ -460,7 +474,8 @@ class PandaSim:
                 break
         wall = time.perf_counter() - t0
         d.xfrc_applied[:] = 0.0
-        n_done = n if bad is None else bad + 1
+        stop = bad if bad is not None else touched
+        n_done = n if stop is None else stop + 1
         x, xd_done, contacts = x[:n_done], x_d[:n_done], contacts[:n_done]
         err = np.linalg.norm(x - xd_done, axis=1)
         return {
@@ -480,6 +495,8 @@ class PandaSim:
             "joint_speed_ratio": float(np.max(qd_peak / qdot_max)) if np.all(np.isfinite(qd_peak)) else float("inf"),
             "unstable_reason": reason,
             "unstable_step": bad,
+            "stop_step": stop,
+            "stop_reason": reason if bad is not None else ("contact" if touched is not None else None),
             "qpos_frames": np.array(frames),
             "frame_dt": record_every * dt,
         }
@@ -562,33 +579,3 @@ def run_ds(sim, model, x0=None, *, duration=5.0, k_p=300.0, force=None, offset=N
     res["attractor"] = np.asarray(model.attractor_, dtype=float) + off
     res["goal_error"] = float(np.linalg.norm(res["x"][-1] - res["attractor"]))
     return res
-
-
-def run_summary(res, x0, via_points=()):
-    """The JSON-able summary of one :func:`run_ds` result (``result.json`` of ``dspolicy simulate``).
-
-    Parameters
-    ----------
-    res : dict
-        From :func:`run_ds`.
-    x0 : array (3,)
-        Its start.
-    via_points : array (n, 3)
-        Points whose closest approach of the tool is reported (m).
-
-    Returns
-    -------
-    dict
-        ``start``, ``contacts``, ``goal_error`` (m), ``via_point_errors``
-        (m), ``tracking_error_rms`` (m), ``real_time_factor``, ``stable``,
-        ``unstable_reason``, ``time_scale``, ``max_acceleration`` (m/s^2 or
-        None), ``joint_speed_ratio`` (the peak joint speed over its limit; None
-        if not finite).
-    """
-    return {"start": [float(v) for v in x0], "contacts": int(res["contacts"]),
-            "goal_error": float(res["goal_error"]),
-            "via_point_errors": [float(np.min(np.linalg.norm(res["x"] - v, axis=1))) for v in via_points],
-            "tracking_error_rms": float(res["tracking_error_rms"]),
-            "real_time_factor": float(res["real_time_factor"]), "stable": bool(res["stable"]),
-            "unstable_reason": res.get("unstable_reason"), "time_scale": float(res["time_scale"]),
-            "max_acceleration": res.get("max_acceleration"), "joint_speed_ratio": float(res["joint_speed_ratio"]) if np.isfinite(res["joint_speed_ratio"]) else None}

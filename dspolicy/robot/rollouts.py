@@ -1,0 +1,157 @@
+"""Rollouts on the simulated arm, for the high level; the summary of one run.
+
+A rollout executes one DS from one start on a :class:`~dspolicy.robot.panda.PandaSim` under the impedance
+controller (:func:`~dspolicy.robot.panda.run_ds`) and returns the tool trajectory the arm produced, sampled at
+the task's step, and where and why it stopped: at the first contact between a robot geom and the scene, or at
+the first joint-speed or torque-limit violation (docs/method.md, section 3.3; docs/robot.md).  Nothing here
+knows about policies or costs: :class:`dspolicy.improve.executed.ExecutedRollouts` turns these trajectories into
+the costs of the kinematic rollouts, and a higher layer (the command line) plugs an :class:`ArmExecutor` into
+the task.  One :class:`PandaSim` is built once and reset between rollouts; :func:`evaluate_population` is a
+function of (sim, models, starts) that an engine can call per sample or per chunk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..scenes import PANDA_CARTESIAN_ACCELERATION
+from .panda import PandaSim, run_ds
+
+__all__ = ["arm_rollout", "evaluate_population", "ArmExecutor", "run_summary", "DEFAULT_ARM"]
+
+#: the arm's settings of a task (``task.arm``): the base of docs/robot.md (every start of the bucket's box in
+#: reach), the stiffness of the transfer runs, and Franka's Cartesian acceleration for the start ramp
+DEFAULT_ARM = {"base": [-0.25, 0.0, 0.0], "k_p": 1000.0, "max_acceleration": PANDA_CARTESIAN_ACCELERATION}
+
+
+def _ratio(sim, dt):
+    r = float(dt) / sim.dt
+    if not (r >= 1 and abs(r - round(r)) < 1e-9):
+        raise ValueError(f"dt must be a whole multiple of the arm's step {sim.dt:g} s, got {dt!r}")
+    return int(round(r))
+
+
+def arm_rollout(sim, model, x0, n_steps, dt, *, k_p=1000.0, max_acceleration=None, force=None):
+    """One rollout of ``model`` from ``x0`` on the arm, stopped at the first contact or limit violation.
+
+    Parameters
+    ----------
+    sim : PandaSim
+        Reset here (at the IK posture of ``x0``).
+    model : fitted 3-D DS (``predict``, ``simulate``)
+    x0 : array (3,)
+        The start, world coordinates.
+    n_steps, dt : int, float
+        The task's horizon ``T`` and step (a whole multiple of the arm's 1 ms); the arm runs
+        ``T dt`` seconds (``T dt / 1 ms + 1`` steps).
+    k_p, max_acceleration, force
+        As in :func:`~dspolicy.robot.panda.run_ds`.
+
+    Returns
+    -------
+    dict
+        ``x`` (T+1, 3): the tool at ``t = 0, dt, .., T dt``; after a stop, the samples before it, then the
+        tool where it stopped (frozen to the end); ``stop_step``: ``t_c``, the task steps taken before the stop
+        (``ceil(i / r)`` for a stop at arm step ``i``, ``r = dt / 1 ms``), -1 if none; ``stop_reason``
+        (``"contact"``, a joint speed or torque beyond its limit, or None); ``contacts``, ``contact_bodies``,
+        ``arm_steps`` (arm steps run), ``wall`` (s).
+    """
+    r = _ratio(sim, dt)
+    n = int(n_steps) * r + 1
+    res = run_ds(sim, model, x0, duration=n * sim.dt, k_p=k_p, force=force, max_acceleration=max_acceleration,
+                 record_every=n, stop_on_contact=True, stop_on_torque=True)
+    x = res["x"]
+    stop = res["stop_step"]
+    X = np.empty((int(n_steps) + 1, 3))
+    if stop is None:
+        X[:] = x[::r]
+        t_c = -1
+    else:
+        t_c = -(-int(stop) // r)  # ceil
+        X[:t_c] = x[:stop:r][:t_c]
+        X[t_c:] = x[stop]
+    return {"x": X, "stop_step": t_c, "stop_reason": res["stop_reason"], "contacts": res["contacts"],
+            "contact_bodies": res["contact_bodies"], "arm_steps": len(x),
+            "wall": len(x) * sim.dt / max(res["real_time_factor"], 1e-12)}
+
+
+def evaluate_population(sim, models, starts, n_steps, dt, **run_kw):
+    """:func:`arm_rollout` of every model from every start, one after the other on ``sim``: a list (P) of lists
+    (S) of its dicts.  ``run_kw``: ``k_p``, ``max_acceleration``, ``force``."""
+    starts = np.atleast_2d(np.asarray(starts, float))
+    return [[arm_rollout(sim, m, x0, n_steps, dt, **run_kw) for x0 in starts] for m in models]
+
+
+class ArmExecutor:
+    """The arm as a rollout executor of the high level: one :class:`PandaSim`, built on first use, reused.
+
+    Parameters
+    ----------
+    base : array (3,)
+        The robot base (world coordinates, on the table).
+    k_p : float
+        Translational stiffness (N/m).
+    max_acceleration : float or None
+        The start ramp (m/s^2), :func:`~dspolicy.robot.panda.start_ramp`.
+    scene : {"bucket", "empty"}
+    force : array (3,) or None
+        A constant external force (N) on the tool.
+
+    Calling it, ``executor(models, starts, n_steps, dt)``, is :func:`evaluate_population` on its sim.
+    """
+
+    def __init__(self, base=DEFAULT_ARM["base"], k_p=DEFAULT_ARM["k_p"],
+                 max_acceleration=DEFAULT_ARM["max_acceleration"], scene="bucket", force=None):
+        self.base = np.asarray(base, float)
+        self.scene = scene
+        self.run_kw = {"k_p": float(k_p), "max_acceleration": max_acceleration, "force": force}
+        self._sim = None
+        #: rollouts executed so far, and their wall time (s)
+        self.n_rollouts, self.wall = 0, 0.0
+
+    @classmethod
+    def from_config(cls, arm, scene="bucket"):
+        """From a resolved ``task.arm`` table (``base``, ``k_p``, ``max_acceleration``)."""
+        return cls(arm["base"], arm["k_p"], arm["max_acceleration"], scene=scene)
+
+    @property
+    def sim(self):
+        if self._sim is None:
+            self._sim = PandaSim(self.scene, base=self.base)
+        return self._sim
+
+    def __call__(self, models, starts, n_steps, dt):
+        out = evaluate_population(self.sim, models, starts, n_steps, dt, **self.run_kw)
+        self.n_rollouts += sum(len(row) for row in out)
+        self.wall += sum(o["wall"] for row in out for o in row)
+        return out
+
+
+def run_summary(res, x0, via_points=()):
+    """The JSON-able summary of one :func:`run_ds` result (``result.json`` of ``dspolicy simulate``).
+
+    Parameters
+    ----------
+    res : dict
+        From :func:`run_ds`.
+    x0 : array (3,)
+        Its start.
+    via_points : array (n, 3)
+        Points whose closest approach of the tool is reported (m).
+
+    Returns
+    -------
+    dict
+        ``start``, ``contacts``, ``goal_error`` (m), ``via_point_errors``
+        (m), ``tracking_error_rms`` (m), ``real_time_factor``, ``stable``,
+        ``unstable_reason``, ``time_scale``, ``max_acceleration`` (m/s^2 or
+        None), ``joint_speed_ratio`` (the peak joint speed over its limit; None
+        if not finite).
+    """
+    return {"start": [float(v) for v in x0], "contacts": int(res["contacts"]),
+            "goal_error": float(res["goal_error"]),
+            "via_point_errors": [float(np.min(np.linalg.norm(res["x"] - v, axis=1))) for v in via_points],
+            "tracking_error_rms": float(res["tracking_error_rms"]),
+            "real_time_factor": float(res["real_time_factor"]), "stable": bool(res["stable"]),
+            "unstable_reason": res.get("unstable_reason"), "time_scale": float(res["time_scale"]),
+            "max_acceleration": res.get("max_acceleration"), "joint_speed_ratio": float(res["joint_speed_ratio"]) if np.isfinite(res["joint_speed_ratio"]) else None}
