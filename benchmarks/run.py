@@ -150,6 +150,8 @@ BENCHMARKS = {
     "stiffness": lambda: _script("stiffness", "bench_stiffness", "full"),
     # the bucket reach (imitated, improved, new goal) on the simulated Panda (docs/robot.md)
     "panda_bucket": lambda: _script("panda_bucket", "bench_panda_bucket"),
+    # the bucket learned with rollouts on the simulated Panda, warm-started from the sphere model (docs/robot.md)
+    "arm_bucket": lambda: _script("arm_bucket", "bench_arm_bucket"),
     # the learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)
     "panda_stiffness": lambda: _script("panda_stiffness", "bench_panda_stiffness"),
 }

@@ -12,6 +12,8 @@ runs the loop and keeps the books.
 ``costs``                   the named cost terms (14), (61)-(62)
 ``rollout``                 batched, compiled rollouts, and ``RolloutBase``,
                             the part shared with the impedance rollouts
+``executed``                rollouts run by an executor (the simulated arm,
+                            ``task.rollouts = "panda"``), costed alike
 ``impedance``               variable-impedance rollouts and the stiffness
                             policy (50)-(60), (63)
 ``runtime``                 ``ImpedanceRuntime``: ``f(x_d)`` and the
@@ -27,6 +29,7 @@ runs the loop and keeps the books.
 from .compare import compare, parse_entries
 from .config import ConfigError, Task, build_task, load_config
 from .costs import COMPONENTS, CostWeights
+from .executed import ExecutedRollouts
 from .impedance import ImpedanceRollouts, stiffness_policy
 from .obstacles import Box, Bucket, Cylinder, Sphere
 from .policy import DSPolicy
@@ -35,6 +38,6 @@ from .rollout import RolloutResult, Rollouts
 from .run import ImprovementRun, initial_step_sizes
 
 __all__ = ["COMPONENTS", "Box", "Bucket", "ConfigError", "CostWeights", "Cylinder", "DSPolicy",
-           "ImpedanceRollouts", "ImprovementRun", "PRESETS", "RolloutResult", "Rollouts", "Sphere", "Task",
+           "ExecutedRollouts", "ImpedanceRollouts", "ImprovementRun", "PRESETS", "RolloutResult", "Rollouts", "Sphere", "Task",
            "build_task", "compare", "initial_step_sizes", "load_config", "parse_entries", "preset",
            "stiffness_policy"]

@@ -12,7 +12,7 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 pytest.importorskip("mujoco", reason="mujoco is not installed (the robot simulation needs it)")
 try:
-    from dspolicy.robot import ArmExecutor, PandaSim, arm_rollout, run_ds
+    from dspolicy.robot import ArmExecutor, PandaSim, run_ds
     from dspolicy.robot.panda import panda_asset_dir
 
     panda_asset_dir()
