@@ -1,4 +1,4 @@
-"""Rollouts executed elsewhere (the simulated arm), costed like the kinematic ones; docs/method.md, section 3.3.
+"""Rollouts run by an executor (the simulated arm), costed like the kinematic ones; docs/method.md, 3.3 and 5.
 
 :class:`ExecutedRollouts` is a rollout kind of the high level whose trajectories come from an *executor*, a
 callable ``executor(models, starts, n_steps, dt)`` that runs each policy sample (a fitted DS,
