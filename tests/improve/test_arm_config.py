@@ -1,0 +1,73 @@
+"""``task.rollouts`` and ``task.arm`` (dspolicy.improve.schema, config, task): defaults, hashes, refusals.
+
+Without MuJoCo: the arm itself is tested in tests/robot/test_arm_rollouts.py.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from dspolicy.improve.config import build_task, prepare_task, resolve_config
+from dspolicy.improve.presets import preset
+from dspolicy.improve.schema import ConfigError, config_hash
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+BUCKET_MODEL = os.path.join(ROOT, "docs", "bucket", "model.json")
+
+
+def tiny_bucket_doc():
+    doc = preset("bucket")
+    doc["model"] = {"path": BUCKET_MODEL}
+    doc["task"].update(starts=[[0.15, 0.0, 0.3]], n_steps=20, test_starts=None, rollouts="panda")
+    doc["optimizer"].update(popsize=3, updates=1)
+    return doc
+
+
+def test_the_presets_keep_their_hash_and_panda_is_another_run():
+    # the hashes of the presets before task.rollouts existed (the tree before this key)
+    old = {"bucket": "6e85ceaab652baae9ae3b70fa6a61118ddbdae453b8b811623649a82beedb058",
+           "stiffness": "13d0936a48eda2c755a8d7d708fc48bcc60fd54435eee42380bf936334108dbd",
+           "viapoint": "571cb630f4311bb366f157b7b702066f8f66bb9d800118c8588ddab99abbb0b4"}
+    for name, h in old.items():
+        assert config_hash(resolve_config(preset(name))) == h
+        doc = preset(name)
+        doc["task"]["rollouts"] = "model"
+        assert config_hash(resolve_config(doc)) == h
+    doc = preset("bucket")
+    doc["task"]["rollouts"] = "panda"
+    cfg = resolve_config(doc)
+    assert cfg["task"]["arm"] == {"base": [-0.25, 0.0, 0.0], "k_p": 1000.0, "max_acceleration": 13.0}
+    assert config_hash(cfg) != old["bucket"]
+    doc["task"]["arm"] = {"k_p": 800.0}
+    assert config_hash(resolve_config(doc)) != config_hash(cfg)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"arm": {"k_p": 500.0}}, "task.arm: only with task.rollouts = 'panda'"),
+    ({"rollouts": "panda", "obstacles": [{"type": "sphere", "center": [0.5, 0, 0.2], "radius": 0.1}]},
+     "task.obstacles"),
+    ({"rollouts": "arm"}, "task.rollouts"),
+    ({"rollouts": "panda", "arm": {"base": [0.0, 0.0, 0.1]}}, "task.arm.base"),
+])
+def test_bad_arm_settings_are_refused_naming_the_field(change, message):
+    doc = preset("bucket")
+    doc["task"].update(change)
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
+        resolve_config(doc)
+
+
+def test_panda_rollouts_need_an_attached_arm_and_a_3d_model():
+    doc = preset("stiffness")
+    doc["task"]["rollouts"] = "panda"
+    with pytest.raises(ConfigError, match="task.impedance"):
+        prepare_task(doc)
+    doc = preset("viapoint")
+    doc["task"]["rollouts"] = "panda"
+    with pytest.raises(ConfigError, match="3-D"):
+        prepare_task(doc)
+    task = build_task(tiny_bucket_doc())
+    with pytest.raises(ConfigError, match="no arm attached"):
+        task.make_rollouts(task.make_policy("paper"))
+    assert task.make_rollouts(task.make_policy("paper"), obstacles=False).__class__.__name__ == "Rollouts"
