@@ -31,8 +31,9 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
                                 configs, presets, the improvement loop,
                                 optimizer comparisons
 ``dspolicy.robot``              a simulated Franka Emika Panda (MuJoCo), 1 kHz
-                                impedance control; imports MuJoCo, which
-                                the ``robot`` extra installs
+                                impedance control, rollouts on the arm for
+                                the high level; imports MuJoCo, which the
+                                ``robot`` extra installs
 ``dspolicy.plotting``           figures; imports matplotlib
 ``dspolicy._cliutil``           the command line's checks and progress line
 ``dspolicy._demo``              ``dspolicy demo``
