@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,robot]'
+	$(BIN)/python -m pip install --quiet -e '.[test,robot,cluster]'
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -25,7 +25,7 @@ test-fast: setup
 	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: setup
-	$(BIN)/python -m pip install --quiet -e '.[test,robot,bench]'
+	$(BIN)/python -m pip install --quiet -e '.[test,robot,cluster,bench]'
 	$(BIN)/python benchmarks/run.py
 
 clean:

@@ -13,6 +13,9 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
 ``dspolicy._io``                atomic file writes, the JSON codec
 ``dspolicy._jax``               JAX in 64-bit mode
 ``dspolicy.limits``             the size limits checked before any work
+``dspolicy._engine``            where a sweep's jobs run: inline, a local
+                                Dask cluster or a scheduler (imports Dask
+                                only then, the ``cluster`` extra)
 ``dspolicy._rundir``            run directories: one writer (a lock), files
                                 owned by the run that wrote them
 ``dspolicy.data``               demonstrations: the container, LASA, CSV,
@@ -37,6 +40,8 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
 ``dspolicy._cliutil``           the command line's checks and progress line
 ``dspolicy._demo``              ``dspolicy demo``
 ``dspolicy._suite``             ``dspolicy suite``
+``dspolicy._sweep``             ``--jobs`` / ``--scheduler``, the sweeps'
+                                progress line, ``dspolicy compare``
 ``dspolicy._export``            ``dspolicy export``
 ``dspolicy.cli``                the ``dspolicy`` command line
 ``dspolicy.__main__``           ``python -m dspolicy``

@@ -44,11 +44,12 @@ from ._export import add_export_parser, cmd_export
 from ._io import atomic_write, write_json
 from ._rundir import RunDir
 from ._suite import add_suite_parser, cmd_suite
+from ._sweep import add_engine_args, run_compare
 from ._version import __version__
 from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
 from .evaluate import lasa_benchmark, reproduction_settings
 from .exceptions import DSPolicyError
-from .improve import ConfigError, ImprovementRun, compare, load_config, parse_entries, preset
+from .improve import ConfigError, ImprovementRun, load_config, parse_entries, preset
 from .improve.checkpoint import read_checkpoint
 from .improve.config import prepare_task
 from .improve.run import RUN_FILES
@@ -59,7 +60,6 @@ logger = logging.getLogger("dspolicy.cli")
 
 EXIT_INPUT_ERROR = 2
 EXIT_INTERNAL_ERROR = 1
-COMPARE_FILES = ("compare.json", "compare.png")
 #: the simulated arm's control period (s), dspolicy.robot.panda.DT (not imported: it loads MuJoCo)
 SIM_DT = 0.001
 
@@ -162,7 +162,9 @@ def build_parser():
                    help="comma-separated; xnes-paper / xnes-chart pick the exploration (default: %(default)s)")
     p.add_argument("--seeds", type=int, default=5, help="seeds per optimizer (default: %(default)s)")
     p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
-    p.add_argument("--out", default=None, help="output directory (default: runs/compare-<name>)")
+    p.add_argument("--out", default=None, help="output directory (default: runs/compare-<name>); the same command "
+                   "run again skips the finished jobs and resumes the others")
+    add_engine_args(p)
     _add_limit_args(p)
 
     add_suite_parser(sub)
@@ -409,27 +411,7 @@ def cmd_compare(args):
     _override(doc, "optimizer", {"updates": args.updates})
     task = prepare_task(doc)
     task.check_limits(runs=len(entries) * args.seeds)
-    with RunDir(out, "compare", COMPARE_FILES, inputs=_task_inputs(task, args)).open() as rd:
-        task.fit(logger.info)
-
-        def progress(label, seed, updates):
-            return Progress(updates, label=f"{label} seed {seed} ")
-
-        def on_entry(label, s):
-            med = "none" if s["median"] is None else f"{s['median']:g} (IQR {s['q1']:g}-{s['q3']:g})"
-            ratio = "" if s["imitation_ratio_median"] is None else f", imitation x{s['imitation_ratio_median']:.2f}"
-            if s["speed_ratio_median"] is not None:
-                ratio += f", speed x{s['speed_ratio_median']:.2f}"
-            print(fit_line(f"{label}: success {s['success_rate']:.0%}, rollouts to success {med}, "
-                           f"final cost {s['final_cost_median']:.4g}{ratio}"))
-
-        result = {"task": name, **compare(task, entries, args.seeds, updates=args.updates, progress=progress,
-                                          on_entry=on_entry)}
-        write_json(rd.path("compare.json"), result)
-        from .plotting import plot_compare
-
-        plot_compare(rd.path("compare.png"), result["curves"])
-    print(f"wrote {out}/compare.json, {out}/compare.png (unstable policies: {result['unstable_total']})")
+    run_compare(args, task, name, entries, out, _task_inputs(task, args))
     return 0
 
 

@@ -24,14 +24,14 @@ PKG = ROOT / "dspolicy"
 #: the layers, lowest first; a module may import its own layer's package and lower layers only
 LAYERS = [
     {"exceptions", "_version"},
-    {"_io", "_jax", "limits"},
+    {"_io", "_jax", "limits", "_engine"},
     {"data", "_rundir"},
     {"learn", "optim"},
     {"evaluate", "scenes"},
     {"improve", "robot"},
     {"plotting"},
     {"_cliutil"},
-    {"_demo", "_suite", "_export"},
+    {"_demo", "_suite", "_export", "_sweep"},
     {"cli"},
     {"__main__"},
 ]
@@ -46,6 +46,9 @@ DEFERRED = {
     "dspolicy.data.demonstrations": {"scipy.signal": "1 s to import, for smooth() only"},
     "dspolicy._cliutil": {"dspolicy.plotting": "matplotlib"},
     "dspolicy._suite": {"dspolicy.plotting": "matplotlib"},
+    "dspolicy._sweep": {"dspolicy.plotting": "matplotlib"},
+    "dspolicy._engine": {"dask": "the cluster extra: only --jobs N > 1 and --scheduler need it",
+                         "dask.distributed": "the cluster extra", "distributed.scheduler": "the cluster extra"},
     "dspolicy._demo": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",
                        "dspolicy.robot.render": "MuJoCo"},
 }

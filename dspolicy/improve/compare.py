@@ -3,16 +3,36 @@
 ``dspolicy compare`` runs it; the paper's comparison (its method converging
 after 1000 rollouts against 2000 for CMA-ES) is measured this way, not
 assumed (docs/method.md, section 7).
+
+Each (optimizer, seed) pair is one job (:func:`run_job`), a pure function
+of the task, the optimizer and the seed, run by a
+:class:`dspolicy._engine.Engine` (inline, or on Dask workers).  With an
+output folder each job has its own run folder, ``jobs/<entry>-seed<k>``,
+with the improvement run's checkpoint after every update and ``job.json``
+once it has finished: a comparison run again reads the finished jobs back,
+resumes the unfinished ones from their checkpoints, and returns the same
+document (docs/cluster.md).
 """
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
+from .._engine import Engine
+from .._io import from_json, read_json, write_json
+from .._rundir import RunDir
+from .checkpoint import CheckpointError, read_checkpoint
 from .config import EXPLORATION, OPTIMIZERS, ConfigError
-from .run import ImprovementRun
+from .run import RUN_FILES, ImprovementRun, run_identity, run_settings
 
-__all__ = ["parse_entries", "quartiles", "compare"]
+__all__ = ["parse_entries", "quartiles", "compare", "run_job", "job_folder", "JOB_VERSION"]
+
+#: the format of a finished job's job.json
+JOB_VERSION = 1
+#: the files of a job's run folder: an improvement run's and job.json
+JOB_FILES = RUN_FILES + ("job.json",)
 
 
 def parse_entries(spec):
@@ -46,12 +66,88 @@ def quartiles(values):
     return float(med), float(q1), float(q3)
 
 
-def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None):
-    """Run every optimizer of ``entries`` with seeds ``0..seeds-1`` on ``task``, in memory.
+def job_folder(out, label, seed):
+    """The run folder of the job ``(label, seed)`` of a comparison written to ``out``."""
+    return os.path.join(out, "jobs", f"{label}-seed{seed}")
+
+
+def _record(run, res):
+    return {"rollouts_to_success": res["rollouts_to_success"], "final_cost": res["final_cost"],
+            "imitation_ratio": res["imitation_ratio"], "speed_ratio": res["speed_ratio"],
+            "unstable": res["unstable"], "exploration": run.settings["exploration"],
+            "curve": {"rollouts": [r["rollouts"] for r in run.history],
+                      "cost": [r["cost_mean"] for r in run.history]}}
+
+
+def finished_job(folder):
+    """Whether the job folder ``folder`` holds a finished job (its ``job.json``)."""
+    return folder is not None and os.path.isfile(os.path.join(folder, "job.json"))
+
+
+def run_job(task, folder, optimizer, exploration, seed, updates, progress=None):
+    """One (optimizer, seed) job of a comparison; what :func:`compare` keeps of it.
 
     Parameters
     ----------
     task : Task
+        Fitted.
+    folder : str or None
+        The job's run folder (:func:`job_folder`), or None to run in memory.
+        A folder with ``job.json`` is read back (nothing runs); one with a
+        checkpoint is resumed from it (exactly: docs/method.md, section 3.8).
+        A folder whose run was made with another config is refused.
+    optimizer, exploration, seed, updates
+        The overrides of :class:`~dspolicy.improve.run.ImprovementRun`.
+    progress : callable or None
+        The per-update callback of :meth:`ImprovementRun.run` (inline engines only).
+
+    Returns
+    -------
+    dict
+        ``rollouts_to_success``, ``final_cost``, ``imitation_ratio``,
+        ``speed_ratio``, ``unstable``, ``exploration`` and ``curve``
+        (``{"rollouts": [...], "cost": [...]}`` per update).
+    """
+    kw = dict(optimizer=optimizer, exploration=exploration, seed=seed, updates=updates)
+    if folder is None:
+        run = ImprovementRun(task, None, **kw)
+        return _record(run, run.run(progress))
+    settings = run_settings(task, **kw)
+    identity, n_updates = run_identity(task, settings), int(settings["updates"])
+    rd = RunDir(folder, "improve", JOB_FILES, owner="compare", inputs=[task.config["model"]["path"]])
+    with rd.open(resume=True, identity=identity, has_run="checkpoint.json"):
+        path = rd.path("job.json")
+        if os.path.exists(path):
+            doc = read_json(path, expect=dict)
+            if doc.get("version") != JOB_VERSION or doc.get("identity") != identity or "record" not in doc:
+                raise CheckpointError(f"{path}: not a finished job of this comparison (version {JOB_VERSION}, "
+                                      f"config hash {identity[:12]}); use another --out")
+            _same_updates(path, doc.get("updates"), n_updates)
+            return from_json(doc["record"])
+        ck = rd.path("checkpoint.json")
+        if os.path.exists(ck):  # the config hash leaves out optimizer.updates, and the run depends on it
+            _same_updates(ck, read_checkpoint(ck, identity)["updates"], n_updates)
+        run = ImprovementRun(task, rd, **kw).open(resume=True)
+        rec = _record(run, run.run(progress))
+        write_json(path, {"version": JOB_VERSION, "identity": identity, "updates": n_updates, "record": rec},
+                   exact=True)
+    return rec
+
+
+def _same_updates(path, theirs, ours):
+    if theirs != ours:
+        raise CheckpointError(f"{path}: a job with optimizer.updates = {theirs}, and this comparison has {ours} "
+                              f"(the obstacles' growth and the budget depend on it); use another --out")
+
+
+def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None, out=None, engine=None,
+            on_job=None):
+    """Run every optimizer of ``entries`` with seeds ``0..seeds-1`` on ``task``.
+
+    Parameters
+    ----------
+    task : Task
+        Fitted.
     entries : list of (label, optimizer, exploration or None)
         From :func:`parse_entries`.
     seeds : int
@@ -60,9 +156,17 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
         Overrides ``optimizer.updates``.
     progress : callable or None
         ``progress(label, seed, updates)`` returns the per-update callback
-        of that run (see :meth:`ImprovementRun.run`), or None.
+        of that run (see :meth:`ImprovementRun.run`), or None; called for
+        every job before the first runs.  Inline engines only.
     on_entry : callable or None
-        ``on_entry(label, summary)`` after the seeds of one entry.
+        ``on_entry(label, summary)`` for each entry, in order, once all jobs are done.
+    out : str or None
+        The comparison's folder: each job runs in :func:`job_folder`, and
+        finished jobs are read back instead of run again.  None: in memory.
+    engine : Engine or None
+        Where the jobs run (started); None runs them inline.
+    on_job : callable or None
+        ``on_job(key, record, status)`` as each job ends (see :meth:`Engine.run`).
 
     Returns
     -------
@@ -71,23 +175,34 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
         rollouts to success per seed, success rate, median and quartiles,
         final costs, imitation ratios per seed and their median),
         ``unstable_total`` and ``curves`` (label -> per seed
-        ``{"rollouts": [...], "cost": [...]}``).
+        ``{"rollouts": [...], "cost": [...]}``).  The same whatever the engine.
     """
-    if not (isinstance(seeds, int) and seeds >= 1):
+    if not (isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1):
         raise ConfigError(f"seeds: must be an integer >= 1, got {seeds!r}")
-    summary, curves, unstable_total = {}, {}, 0
+    engine = Engine(1) if engine is None else engine
+    if progress is not None and not engine.inline:
+        raise ValueError("compare: per-update progress needs an inline engine")
+    jobs, done = [], {}
     for label, opt, mode in entries:
-        per_seed, finals, curve, ratios, speeds = [], [], [], [], []
         for seed in range(seeds):
-            run = ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed, updates=updates)
-            res = run.run(None if progress is None else progress(label, seed, run.settings["updates"]))
-            per_seed.append(res["rollouts_to_success"])
-            finals.append(res["final_cost"])
-            ratios.append(res["imitation_ratio"])
-            speeds.append(res["speed_ratio"])
-            unstable_total += res["unstable"]
-            curve.append({"rollouts": [r["rollouts"] for r in run.history],
-                          "cost": [r["cost_mean"] for r in run.history]})
+            key, folder = f"{label}-seed{seed}", None if out is None else job_folder(out, label, seed)
+            if finished_job(folder):  # read back here: not sent to a worker
+                done[key] = run_job(task, folder, opt, mode, seed, updates)
+                continue
+            cb = None
+            if progress is not None:
+                cb = progress(label, seed, run_settings(task, updates=updates)["updates"])
+            jobs.append((key, (folder, opt, mode, seed, updates, cb)))
+    ran = engine.run(run_job, jobs, shared=task, on_done=on_job, reused=len(done))
+    records = {**done, **ran}
+    summary, curves, unstable_total = {}, {}, 0
+    for label, opt, _ in entries:
+        recs = [records[f"{label}-seed{seed}"] for seed in range(seeds)]
+        per_seed = [r["rollouts_to_success"] for r in recs]
+        finals = [r["final_cost"] for r in recs]
+        ratios = [r["imitation_ratio"] for r in recs]
+        speeds = [r["speed_ratio"] for r in recs]
+        unstable_total += sum(r["unstable"] for r in recs)
         med, q1, q3 = quartiles(per_seed)
         summary[label] = {"rollouts_to_success": per_seed,
                           "success_rate": float(np.mean([v is not None for v in per_seed])),
@@ -96,8 +211,9 @@ def compare(task, entries, seeds, *, updates=None, progress=None, on_entry=None)
                           "imitation_ratios": ratios,
                           "imitation_ratio_median": quartiles(ratios)[0],
                           "speed_ratios": speeds, "speed_ratio_median": quartiles(speeds)[0],
-                          "exploration": run.settings["exploration"], "optimizer": opt}
-        curves[label] = curve
-        if on_entry is not None:
+                          "exploration": recs[-1]["exploration"], "optimizer": opt}
+        curves[label] = [r["curve"] for r in recs]
+    if on_entry is not None:
+        for label in summary:
             on_entry(label, summary[label])
     return {"seeds": seeds, "optimizers": summary, "unstable_total": unstable_total, "curves": curves}

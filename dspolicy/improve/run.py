@@ -56,8 +56,8 @@ from .checkpoint import CHECKPOINT_VERSION, CheckpointError, check_sizes, read_c
 from .policy import matrix_scale
 from .schema import config_hash
 
-__all__ = ["ImprovementRun", "initial_step_sizes", "imitation_report", "local_report", "stalled", "growth",
-           "RUN_FILES"]
+__all__ = ["ImprovementRun", "run_settings", "run_identity", "initial_step_sizes", "imitation_report", "local_report",
+           "stalled", "growth", "RUN_FILES"]
 
 logger = logging.getLogger(__name__)
 
@@ -197,6 +197,20 @@ def better_mean(best, update, row, theta):
             "update": int(update)}
 
 
+def run_settings(task, *, optimizer=None, exploration=None, seed=None, updates=None):
+    """The resolved ``[optimizer]`` table of a run of ``task`` with these overrides (None: the config's)."""
+    o = task.optimizer_settings()
+    for key, value in (("name", optimizer), ("exploration", exploration), ("seed", seed), ("updates", updates)):
+        if value is not None:
+            o[key] = int(value) if key in ("seed", "updates") else value
+    return o
+
+
+def run_identity(task, settings):
+    """A run's identity: the hash of ``task``'s resolved config with the ``settings`` of :func:`run_settings`."""
+    return config_hash({**task.config, "optimizer": settings})
+
+
 class ImprovementRun:
     """A policy-improvement run of a :class:`~dspolicy.improve.config.Task`.
 
@@ -222,18 +236,10 @@ class ImprovementRun:
         self.out = out.root if isinstance(out, RunDir) else out
         if self.rundir is not None and self.rundir.manifest is None:
             raise ValueError("ImprovementRun: pass a RunDir after RunDir.open(), or a folder")
-        o = task.optimizer_settings()
-        if optimizer is not None:
-            o["name"] = optimizer
-        if exploration is not None:
-            o["exploration"] = exploration
-        if seed is not None:
-            o["seed"] = int(seed)
-        if updates is not None:
-            o["updates"] = int(updates)
-        self.settings = o
+        o = self.settings = run_settings(task, optimizer=optimizer, exploration=exploration, seed=seed,
+                                         updates=updates)
         #: the run's identity: the hash of the resolved config with these settings
-        self.identity = config_hash({**task.config, "optimizer": o})
+        self.identity = run_identity(task, o)
         self.policy = task.make_policy(o["exploration"], o["speed"], o["local_width"])
         self.rollouts = task.make_rollouts(self.policy)
         theta0 = self.policy.theta0

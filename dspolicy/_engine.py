@@ -1,0 +1,278 @@
+"""The engine of sweeps: independent jobs run inline, on a local Dask cluster, or on a running cluster.
+
+One code path from a laptop to a cluster (docs/cluster.md):
+
+- ``jobs=1`` without a scheduler: the jobs run one after another in this
+  process, in their order.  Dask is not needed (nor imported).
+- ``jobs=N``: a ``distributed.LocalCluster`` of N worker processes with one
+  thread each and no dashboard, started for the sweep and closed after it.
+- ``scheduler="tcp://host:8786"``: the workers of a Dask scheduler that is
+  already running (Slurm through dask-jobqueue, Kubernetes, ``dask
+  scheduler`` / ``dask worker`` by hand).  A scheduler that does not answer
+  within ``connect_timeout`` seconds is an :class:`EngineError`.
+
+A job is a module-level function and its arguments; it must be a pure
+function of them (seeds come from the job's identity, never from the order
+in which jobs finish), so that every engine returns the same results, bit
+for bit.  The results come back to this process, keyed by the job's key;
+the callbacks run here too, as each job finishes.
+
+Threads.  Each worker runs one job at a time, and its numerical libraries
+are held to one thread (:data:`THREAD_ENV`, set in the environment of a
+local worker before it starts, that is, before it imports JAX: XLA reads
+``XLA_FLAGS`` once, when its CPU backend starts), so that N workers do not
+fight over the cores.  Workers started elsewhere take their environment
+from whoever starts them (docs/cluster.md).
+
+Per-worker state.  :func:`worker_cache` builds an object once per worker
+process (a simulator, a compiled model) and hands the same object to every
+later job on that worker.
+
+A worker that dies: the scheduler runs its job again on another worker (a
+job resumes from its checkpoint); after ``distributed.scheduler.allowed-failures``
+deaths of the same job the sweep stops with an :class:`EngineError`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+import uuid
+
+from .exceptions import DSPolicyError
+
+__all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "THREAD_ENV", "INSTALL_HINT"]
+
+logger = logging.getLogger(__name__)
+
+#: the environment of a local worker: one thread for XLA's CPU backend (its Eigen pool and its
+#: intra-op pool) and for the BLAS / OpenMP libraries under NumPy and SciPy
+THREAD_ENV = {
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+}
+
+INSTALL_HINT = "parallel jobs need Dask: pip install 'dspolicy[cluster]' (or run with --jobs 1)"
+
+_CACHE = {}
+
+
+class EngineError(DSPolicyError):
+    """The engine cannot run the sweep: Dask missing, no scheduler, a job that killed its workers."""
+
+
+def worker_cache(key, build):
+    """The object ``build()`` returns, built once per worker process and kept for its later jobs.
+
+    Parameters
+    ----------
+    key : hashable
+        What the object is (e.g. ``("panda", scene_hash)``); another key builds another object.
+    build : callable
+        ``build()`` -> the object; called on the first request of ``key`` in this process.
+
+    Examples
+    --------
+    >>> calls = []
+    >>> a = worker_cache(("doctest", 1), lambda: calls.append(1) or [0])
+    >>> b = worker_cache(("doctest", 1), lambda: calls.append(1) or [0])
+    >>> a is b, calls
+    (True, [1])
+    """
+    try:
+        return _CACHE[key]
+    except KeyError:
+        obj = _CACHE[key] = build()
+        return obj
+
+
+class SweepStatus:
+    """What a sweep's progress display shows: jobs done, running, still to do, and the ETA.
+
+    ``done`` counts the jobs finished in this sweep; ``reused`` the jobs found
+    finished before it (not run again, not counted in the ETA).
+    """
+
+    def __init__(self, total, workers, reused=0):
+        self.total, self.workers, self.reused = int(total), int(workers), int(reused)
+        self.done = 0
+        self.t0 = time.perf_counter()
+
+    @property
+    def left(self):
+        return self.total - self.reused - self.done
+
+    @property
+    def running(self):
+        return min(self.left, self.workers)
+
+    @property
+    def elapsed(self):
+        return time.perf_counter() - self.t0
+
+    @property
+    def eta(self):
+        """Seconds to the end, from the mean time per job so far (None before the first job ends)."""
+        if self.done == 0:
+            return None
+        return self.elapsed / self.done * self.left
+
+
+class Engine:
+    """Where a sweep's jobs run (see the module's docstring).
+
+    Parameters
+    ----------
+    jobs : int
+        Local worker processes; 1 runs the jobs inline.  Ignored with ``scheduler``.
+    scheduler : str or None
+        The address of a running Dask scheduler.
+    connect_timeout : float
+        Seconds to wait for ``scheduler`` to answer.
+
+    Use it as a context manager: the local cluster starts on entry and stops on exit.
+    """
+
+    def __init__(self, jobs=1, scheduler=None, *, connect_timeout=10.0):
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+            raise EngineError(f"jobs: must be an integer >= 1, got {jobs!r}")
+        if scheduler is not None and (not isinstance(scheduler, str) or not scheduler.strip()):
+            raise EngineError(f"scheduler: expected an address like tcp://host:8786, got {scheduler!r}")
+        self.jobs, self.scheduler = jobs, None if scheduler is None else scheduler.strip()
+        self.connect_timeout = float(connect_timeout)
+        self.client = self._cluster = None
+
+    @property
+    def inline(self):
+        """Whether the jobs run in this process."""
+        return self.jobs == 1 and self.scheduler is None
+
+    # -- starting and stopping -------------------------------------------------------
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def start(self):
+        """Start the local cluster or connect to the scheduler (nothing for an inline engine)."""
+        if self.inline or self.client is not None:
+            return self
+        try:
+            import dask
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise EngineError(INSTALL_HINT) from None
+        if self.scheduler is not None:
+            try:
+                self.client = Client(self.scheduler, timeout=self.connect_timeout)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise EngineError(f"--scheduler: no Dask scheduler answered at {self.scheduler} within "
+                                  f"{self.connect_timeout:g} s ({type(exc).__name__}: {exc})") from None
+            logger.info("connected to %s: %d workers", self.scheduler, self.workers)
+            return self
+        env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
+        before = {k: os.environ.get(k) for k in env}
+        try:  # the nanny sets the variables in this process around the spawn; put ours back afterwards
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+                self._cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
+                                             dashboard_address=None, silence_logs=logging.ERROR)
+            self.client = Client(self._cluster)
+        finally:
+            for k, v in before.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        logger.info("local Dask cluster: %d workers", self.jobs)
+        return self
+
+    def close(self):
+        """Stop the local cluster, or disconnect from the scheduler."""
+        if self.client is not None:
+            self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self.client = self._cluster = None
+
+    @property
+    def workers(self):
+        """The jobs that can run at once: 1 inline, else the workers' threads."""
+        if self.inline:
+            return 1
+        if self.client is None:
+            return self.jobs
+        return max(1, sum(w["nthreads"] for w in self.client.scheduler_info()["workers"].values()))
+
+    # -- running ---------------------------------------------------------------------
+    def run(self, fn, items, *, shared=None, on_done=None, reused=0):
+        """Run ``fn`` on every item; returns ``{key: result}`` in the order of ``items``.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function (a worker imports it by name).
+        items : sequence of (key, args)
+            ``key`` (a string) names the job; ``args`` is a tuple.
+        shared : object, optional
+            Passed as ``fn``'s first argument to every job; sent once to each
+            worker, not once per job (e.g. a fitted task).
+        on_done : callable, optional
+            ``on_done(key, result, status)`` in this process as each job ends
+            (:class:`SweepStatus`); also ``on_done(None, None, status)`` once
+            before the first job, for the display.
+        reused : int
+            Jobs of the sweep found finished before it (for the display).
+
+        Raises
+        ------
+        EngineError
+            When a job's workers died too often; a job's own error is raised as it is.
+        """
+        items = list(items)
+        status = SweepStatus(len(items) + reused, self.workers, reused)
+        if on_done is not None:
+            on_done(None, None, status)
+        out = {}
+        if self.inline:
+            for key, args in items:
+                out[key] = fn(*args) if shared is None else fn(shared, *args)
+                status.done += 1
+                if on_done is not None:
+                    on_done(key, out[key], status)
+            return out
+        return self._run_dask(fn, items, shared, on_done, status, out)
+
+    def _run_dask(self, fn, items, shared, on_done, status, out):
+        from dask.distributed import as_completed
+
+        try:
+            from distributed.scheduler import KilledWorker
+        except ImportError:  # pragma: no cover - older layouts
+            KilledWorker = RuntimeError
+        token = uuid.uuid4().hex[:8]
+        head = () if shared is None else (self.client.scatter(shared, broadcast=True, hash=False),)
+        futures = {self.client.submit(fn, *head, *args, key=f"{key}-{token}", pure=False): key
+                   for key, args in items}
+        try:
+            for fut in as_completed(list(futures)):
+                key = futures[fut]
+                try:
+                    out[key] = fut.result()
+                except KilledWorker as exc:
+                    raise EngineError(f"job {key}: its worker died while running it, too often to try again "
+                                      f"({exc}); the finished jobs and the checkpoints are kept: run the same "
+                                      f"command again to continue") from None
+                status.done += 1
+                if on_done is not None:
+                    on_done(key, out[key], status)
+        finally:
+            pending = [f for f in futures if not f.done()]
+            if pending:
+                self.client.cancel(pending)
+        return {key: out[key] for key, _ in items}

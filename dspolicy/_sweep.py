@@ -1,0 +1,118 @@
+"""What the sweeps of the command line share: ``--jobs`` / ``--scheduler``, the progress line, ``compare``.
+
+``compare``, ``suite`` and ``benchmark lasa`` run their independent jobs on
+one :class:`dspolicy._engine.Engine` (docs/cluster.md).  Their progress is
+one line in this process: jobs done, running, the ETA.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import sys
+
+from ._cliutil import ArgumentError, check_number, fit_line
+from ._engine import Engine
+from ._io import write_json
+from ._rundir import RunDir
+from .improve import compare
+
+__all__ = ["add_engine_args", "make_engine", "SweepLine", "run_compare", "COMPARE_FILES", "SCHEDULER_ENV"]
+
+logger = logging.getLogger("dspolicy.cli")
+
+COMPARE_FILES = ("compare.json", "compare.png")
+#: the environment variable that gives --scheduler its default
+SCHEDULER_ENV = "DSPOLICY_SCHEDULER"
+LINE = 79
+
+
+def add_engine_args(p, what="jobs"):
+    """``--jobs`` and ``--scheduler`` of a sweep command."""
+    p.add_argument("--jobs", type=int, default=1,
+                   help=f"{what} run at once on a local Dask cluster of this many worker processes; 1 runs "
+                        f"them here, one after another (default: %(default)s)")
+    p.add_argument("--scheduler", default=os.environ.get(SCHEDULER_ENV) or None, metavar="ADDRESS",
+                   help=f"run the {what} on the workers of a running Dask scheduler, e.g. tcp://host:8786 "
+                        f"(default: ${SCHEDULER_ENV}, else none)")
+
+
+def make_engine(args):
+    """The engine of ``--jobs`` / ``--scheduler`` (not started); checks the flags first."""
+    check_number("--jobs", args.jobs, low=1, high=max(1, os.cpu_count() or 1), integer=True)
+    if args.scheduler is not None and args.jobs != 1:
+        raise ArgumentError(f"--jobs {args.jobs} and --scheduler: the scheduler's workers run the jobs; "
+                            f"give one of them")
+    return Engine(args.jobs, args.scheduler, connect_timeout=5.0)
+
+
+def _duration(seconds):
+    s = int(round(seconds))
+    return f"{s // 3600}h{s // 60 % 60:02d}m" if s >= 3600 else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
+
+
+class SweepLine:
+    """The progress of a sweep on stderr: ``compare: 3/10 done (2 before), 2 running, ETA 1m05s``.
+
+    On a terminal one line, redrawn as each job ends; otherwise a line per job.
+    Called as ``on_done(key, result, status)`` by :meth:`dspolicy._engine.Engine.run`.
+    """
+
+    def __init__(self, name, describe=None):
+        self.name, self.describe = name, describe
+        self.tty = sys.stderr.isatty()
+        self.width = min(LINE, shutil.get_terminal_size((80, 24)).columns - 1) if self.tty else LINE
+
+    def __call__(self, key, result, status):
+        eta = "" if status.eta is None or status.left == 0 else f", ETA {_duration(status.eta)}"
+        before = f" ({status.reused} before)" if status.reused else ""
+        line = (f"{self.name}: {status.reused + status.done}/{status.total} done{before}, {status.running} running"
+                f"{eta}, {_duration(status.elapsed)}")
+        if key is not None:
+            line += f"; {key}" + ("" if self.describe is None else f" {self.describe(result)}")
+        line = fit_line(line, self.width)
+        last = status.left == 0
+        if self.tty:
+            print("\r" + line.ljust(self.width), end="\n" if last else "", file=sys.stderr, flush=True)
+        elif key is not None or last:
+            print(line, file=sys.stderr, flush=True)
+
+
+def _describe_job(rec):
+    first = rec["rollouts_to_success"]
+    return f"success at {first}" if first is not None else f"no success, cost {rec['final_cost']:.4g}"
+
+
+def run_compare(args, task, name, entries, out, inputs):
+    """``dspolicy compare``: every (entry, seed) job in its run folder under ``out/jobs``, then compare.json/png.
+
+    A comparison run again with the same command reads its finished jobs
+    back and resumes the others from their checkpoints.
+    """
+    engine = make_engine(args)
+    with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd:
+        task.fit(logger.info)
+        n = len(entries) * args.seeds
+        print(fit_line(f"compare {name}: {len(entries)} optimizers x {args.seeds} seeds = {n} jobs in "
+                       f"{out}/jobs, " + (f"on {args.scheduler}" if args.scheduler else
+                                         f"{args.jobs} at once")), flush=True)
+
+        def on_entry(label, s):
+            med = "none" if s["median"] is None else f"{s['median']:g} (IQR {s['q1']:g}-{s['q3']:g})"
+            ratio = "" if s["imitation_ratio_median"] is None else f", imitation x{s['imitation_ratio_median']:.2f}"
+            if s["speed_ratio_median"] is not None:
+                ratio += f", speed x{s['speed_ratio_median']:.2f}"
+            print(fit_line(f"{label}: success {s['success_rate']:.0%}, rollouts to success {med}, "
+                           f"final cost {s['final_cost_median']:.4g}{ratio}"))
+
+        with engine:
+            doc = compare(task, entries, args.seeds, updates=args.updates, on_entry=on_entry, out=out,
+                          engine=engine, on_job=SweepLine("compare", _describe_job))
+        result = {"task": name, **doc}
+        write_json(rd.path("compare.json"), result)
+        from .plotting import plot_compare
+
+        plot_compare(rd.path("compare.png"), result["curves"])
+    print(f"wrote {out}/compare.json, {out}/compare.png (unstable policies: {result['unstable_total']})")
+    return result

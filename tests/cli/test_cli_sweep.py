@@ -1,0 +1,177 @@
+"""Sweeps on the engine: ``compare`` with per-job run folders, re-runs, kills, a real local Dask cluster.
+
+- a comparison run again reads its finished jobs back (their files untouched) and writes the same
+  compare.json;
+- a comparison killed (SIGKILL) mid-sweep and run again keeps the jobs that had finished and ends
+  with the compare.json of an uninterrupted run;
+- ``--jobs 2`` (a LocalCluster of 2 worker processes, no dashboard) gives the compare.json of
+  ``--jobs 1``, byte for byte;
+- a scheduler that does not answer is a one-line error within seconds; without Dask, ``--jobs 2``
+  is a one-line install hint; a worker that dies mid-job has its job run again elsewhere.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+from cli_helpers import run_cli
+
+from dspolicy import _engine
+from dspolicy._engine import Engine, EngineError
+from dspolicy.data import make_synthetic
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@pytest.fixture(scope="module")
+def sweep_config(tmp_path_factory, small_stable_fit):
+    """A tiny task config (the session's small 2-D StableDS, 3 starts, 100 steps, popsize 4, 6 updates)."""
+    d = tmp_path_factory.mktemp("sweep")
+    small_stable_fit(2, "mse", 3).save(d / "model.json")
+    demos = make_synthetic(n_demos=3, n_steps=60, d=2, seed=1)
+    doc = {"model": {"path": str(d / "model.json")},
+           "task": {"starts": demos.positions[:, 0].tolist(), "dt": 0.01, "n_steps": 100,
+                    "via_points": demos.positions[0, 30:31].tolist()},
+           "cost": {"terminal": 1.0, "via_point": 1.0},
+           "optimizer": {"name": "xnes", "popsize": 4, "updates": 6, "seed": 0}}
+    path = d / "tiny.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _compare(capsys, config, out, *extra):
+    code, stdout, stderr = run_cli(capsys, "-q", "compare", config, "--optimizers", "xnes,cmaes", "--seeds", "2",
+                                   "--out", out, *extra)
+    assert code == 0, stderr
+    return stdout, stderr
+
+
+def _job_files(out):
+    jobs = out / "jobs"
+    return {p.name: (p / "job.json").stat().st_mtime_ns for p in sorted(jobs.iterdir())
+            if (p / "job.json").exists()}
+
+
+def test_compare_run_again_reads_its_finished_jobs_back(capsys, tmp_path, sweep_config):
+    out = tmp_path / "cmp"
+    _, stderr = _compare(capsys, sweep_config, out)
+    first = (out / "compare.json").read_bytes()
+    jobs = _job_files(out)
+    assert sorted(jobs) == ["cmaes-seed0", "cmaes-seed1", "xnes-seed0", "xnes-seed1"]
+    assert "compare: 4/4 done" in stderr
+    for name in jobs:
+        job = json.loads((out / "jobs" / name / "job.json").read_text())
+        hist = (out / "jobs" / name / "checkpoint.json").read_text()
+        assert len(json.loads(hist)["history"]) == len(job["record"]["curve"]["cost"]) == 6
+    _, stderr = _compare(capsys, sweep_config, out)
+    assert _job_files(out) == jobs  # not run again: job.json untouched
+    assert "4/4 done (4 before), 0 running" in stderr
+    assert (out / "compare.json").read_bytes() == first
+
+
+def test_compare_job_of_another_config_is_refused(capsys, tmp_path, sweep_config):
+    out = tmp_path / "cmp"
+    _compare(capsys, sweep_config, out)
+    code, _, stderr = run_cli(capsys, "-q", "compare", sweep_config, "--optimizers", "xnes,cmaes", "--seeds", "2",
+                              "--updates", "5", "--out", out)
+    assert code == 2 and "optimizer.updates = 6, and this comparison has 5" in stderr and "--out" in stderr
+    assert len(stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow  # two CLI processes and an uninterrupted reference
+def test_compare_killed_then_run_again_keeps_finished_jobs_and_its_result(capsys, tmp_path, sweep_config):
+    ref = tmp_path / "ref"
+    _compare(capsys, sweep_config, ref, "--updates", "40")
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "dspolicy.cli", "-q", "compare", str(sweep_config), "--optimizers", "xnes,cmaes",
+           "--seeds", "2", "--updates", "40", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = out / "jobs" / "xnes-seed0" / "job.json"
+    deadline = time.monotonic() + 300
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert first.exists() and not (out / "compare.json").exists(), "the sweep was not killed mid-way"
+    done = _job_files(out)
+    _, stderr = _compare(capsys, sweep_config, out, "--updates", "40")
+    after = _job_files(out)
+    assert {k: after[k] for k in done} == done  # the finished jobs were not run again
+    assert f"({len(done)} before)" in stderr
+    assert (out / "compare.json").read_bytes() == (ref / "compare.json").read_bytes()
+
+
+@pytest.mark.slow  # starts a LocalCluster of 2 worker processes (each imports JAX)
+def test_compare_on_a_local_dask_cluster_gives_the_result_of_jobs_1(capsys, tmp_path, sweep_config):
+    pytest.importorskip("distributed")
+    _compare(capsys, sweep_config, tmp_path / "one", "--jobs", "1")
+    _, stderr = _compare(capsys, sweep_config, tmp_path / "two", "--jobs", "2")
+    assert "compare: 4/4 done" in stderr
+    one, two = (json.loads((tmp_path / n / "compare.json").read_text()) for n in ("one", "two"))
+    assert one == two
+    assert (tmp_path / "one" / "compare.json").read_bytes() == (tmp_path / "two" / "compare.json").read_bytes()
+
+
+def test_a_scheduler_that_does_not_answer_is_a_one_line_error(capsys, tmp_path, sweep_config):
+    pytest.importorskip("distributed")
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    code, _, stderr = run_cli(capsys, "-q", "compare", sweep_config, "--seeds", "1", "--out", tmp_path / "c",
+                              "--scheduler", f"tcp://127.0.0.1:{port}")
+    assert time.monotonic() - t0 < 30
+    assert code == 2
+    assert stderr.strip().splitlines() == [stderr.strip()]
+    assert f"--scheduler: no Dask scheduler answered at tcp://127.0.0.1:{port} within 5 s" in stderr
+
+
+def test_jobs_and_scheduler_together_are_refused(capsys, tmp_path, sweep_config):
+    code, _, stderr = run_cli(capsys, "compare", sweep_config, "--jobs", "2", "--scheduler", "tcp://h:1",
+                              "--out", tmp_path / "c")
+    assert code == 2 and "give one of them" in stderr
+
+
+def test_without_dask_parallel_jobs_give_an_install_hint(monkeypatch):
+    for name in ("dask", "dask.distributed"):
+        monkeypatch.setitem(sys.modules, name, None)  # import dask -> ImportError
+    with pytest.raises(EngineError) as err:
+        Engine(2).start()
+    assert str(err.value) == _engine.INSTALL_HINT and "pip install 'dspolicy[cluster]'" in str(err.value)
+    assert Engine(1).start().run(divmod, [("a", (7, 2))]) == {"a": (3, 1)}  # inline: no Dask needed
+
+
+def _die_once(marker):
+    """A job that kills its worker process the first time it runs."""
+    if not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)
+    return os.getpid()
+
+
+def _thread_env():
+    return {k: os.environ.get(k) for k in _engine.THREAD_ENV}
+
+
+@pytest.mark.slow  # a LocalCluster, and a worker restarted by its nanny
+def test_a_worker_that_dies_has_its_job_run_again_and_workers_hold_one_thread(tmp_path):
+    pytest.importorskip("distributed")
+    before = _thread_env()
+    with Engine(2) as eng:
+        assert _thread_env() == before  # the parent's environment is put back
+        envs = eng.run(_thread_env_job, [(str(i), ()) for i in range(2)])
+        assert all(e == _engine.THREAD_ENV for e in envs.values())
+        pids = eng.run(_die_once, [("die", (str(tmp_path / "marker"),))])
+    assert (tmp_path / "marker").exists() and pids["die"] != os.getpid()
+
+
+def _thread_env_job():
+    return _thread_env()
