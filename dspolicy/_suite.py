@@ -14,6 +14,7 @@ import os
 from ._cliutil import check_number, fit_line
 from ._io import atomic_write, read_json, write_json
 from ._rundir import RunDir
+from ._sweep import add_engine_args, make_engine
 from .exceptions import DSPolicyError
 from .improve.compare import parse_entries
 from .improve.suite import SUITE_VERSION, load_suite, plural, run_suite, suite_markdown, summarize
@@ -39,7 +40,7 @@ def add_suite_parser(sub):
     p.add_argument("--out", default="runs/suite", help="output directory (default: %(default)s)")
     p.add_argument("--resume", action="store_true", help="keep the runs already in --out/suite.json")
     p.add_argument("--no-figure", action="store_true", help="skip suite.png")
-    p.add_argument("--jobs", type=int, default=1, help="tasks run at once, one process each (default: %(default)s)")
+    add_engine_args(p, "tasks")
     return p
 
 
@@ -60,7 +61,7 @@ def cmd_suite(args):
     entries = parse_entries(args.optimizers)
     check_number("--seeds", args.seeds, low=1, integer=True)
     check_number("--updates", args.updates, low=1, integer=True)
-    check_number("--jobs", args.jobs, low=1, high=os.cpu_count() or 1, integer=True)
+    engine = make_engine(args)
     names = None if args.tasks is None else [s.strip() for s in args.tasks.split(",") if s.strip()]
     tasks = load_suite(args.folder, names)
     rd = RunDir(args.out, "suite", SUITE_FILES, inputs=[path for _, path, _ in tasks])
@@ -84,7 +85,7 @@ def cmd_suite(args):
             write_json(rd.path("suite.json"), doc_of(records))
 
         records, figures = run_suite(tasks, entries, args.seeds, updates=args.updates, done=done, on_run=on_run,
-                                     jobs=args.jobs)
+                                     engine=engine)
         doc = doc_of(records)
         write_json(rd.path("suite.json"), doc)
         atomic_write(rd.path("suite.md"), suite_markdown(doc))

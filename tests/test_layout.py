@@ -31,7 +31,8 @@ LAYERS = [
     {"improve", "robot"},
     {"plotting"},
     {"_cliutil"},
-    {"_demo", "_suite", "_export", "_sweep"},
+    {"_sweep"},
+    {"_demo", "_suite", "_export"},
     {"cli"},
     {"__main__"},
 ]

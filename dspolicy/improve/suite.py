@@ -23,13 +23,12 @@ suite that was interrupted continues with the runs it has not done
 
 from __future__ import annotations
 
-import concurrent.futures
 import logging
-import multiprocessing
 import os
 
 import numpy as np
 
+from .._engine import Engine
 from .compare import quartiles
 from .config import ConfigError, load_config, prepare_task
 from .run import ImprovementRun
@@ -71,7 +70,8 @@ def load_suite(folder, names=None):
     return out
 
 
-def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on_run=None, keep_theta=True, jobs=1):
+def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on_run=None, keep_theta=True, jobs=1,
+              engine=None):
     """Run every entry with every seed on every task.
 
     Parameters
@@ -91,9 +91,13 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
         ``on_run(record, records)`` after each run (and each reused record);
         with ``jobs > 1``, when the task's runs are done.
     jobs : int
-        Tasks run in this many worker processes at once (``spawn``ed: JAX is
-        not fork-safe).  The records are the same as a serial run's, in the
-        same order; ``progress`` is not called in the workers.
+        Tasks run in this many worker processes at once (a local Dask
+        cluster, :class:`dspolicy._engine.Engine`; one job per task).  The
+        records are the same as a serial run's, in the same order;
+        ``progress`` is not called in the workers.
+    engine : Engine or None
+        Where the tasks run, instead of ``jobs`` (e.g. on a scheduler); an
+        inline engine runs them here, one after another.
 
     Returns
     -------
@@ -117,11 +121,11 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from None
         prepared.append((name, task, doc))
-    jobs = max(1, min(int(jobs), len(prepared)))
+    engine = Engine(max(1, min(int(jobs), len(prepared)))) if engine is None else engine
     records, figures = [], {}
     work = [(name, doc, entries, seeds, {k[:4]: v for k, v in previous.items() if k[0] == name and k[4] == updates},
              keep_theta, updates) for name, _, doc in prepared]
-    if jobs == 1:
+    if engine.inline:
         for (name, task, _), item in zip(prepared, work):
             recs, figures[name] = _run_task(task, *item[2:], progress=progress, name=name)
             for rec in recs:
@@ -129,15 +133,18 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
                 if on_run is not None:
                     on_run(rec, records)
         return records, figures
-    ctx = multiprocessing.get_context("spawn")  # JAX is not fork-safe
-    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        futures = {pool.submit(_run_task_doc, *item): item[0] for item in work}
-        for fut in concurrent.futures.as_completed(futures):
-            recs, figures[futures[fut]] = fut.result()
-            for rec in recs:
-                records.append(rec)
-                if on_run is not None:
-                    on_run(rec, records)
+
+    def on_done(name, result, status):
+        if name is None:
+            return
+        recs, figures[name] = result
+        for rec in recs:
+            records.append(rec)
+            if on_run is not None:
+                on_run(rec, records)
+
+    with engine:
+        engine.run(_run_task_doc, [(item[0], item) for item in work], on_done=on_done)
     order = {name: i for i, (name, _, _) in enumerate(prepared)}
     records.sort(key=lambda r: order[r["task"]])  # the order of a serial run: by task, entry, seed
     return records, {name: figures[name] for name, _, _ in prepared}

@@ -117,3 +117,18 @@ def test_suite_input_errors(capsys, suite_folder, tmp_path):
     (bad / "via.toml").write_text((bad / "via.toml").read_text().replace("[[-40.0, 38.0]]", "[[-40.0, 38.0, 1.0]]"))
     assert_input_error(capsys, ["suite", bad, "--out", tmp_path / "o6"], "via.toml")
     assert not (tmp_path / "o6" / "suite.json").exists()
+
+
+def test_suite_on_a_local_dask_cluster_gives_the_records_of_jobs_1(capsys, suite_folder, tmp_path):
+    pytest.importorskip("distributed")
+    docs = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"jobs{jobs}"
+        code, stdout, stderr = run_cli(capsys, "suite", suite_folder / "tasks", "--optimizers", "xnes-chart",
+                                       "--seeds", "1", "--updates", "3", "--no-figure", "--jobs", jobs,
+                                       "--out", out)
+        assert code == 0, stderr
+        docs.append(json.loads((out / "suite.json").read_text()))
+    untimed = [[{k: v for k, v in r.items() if k != "seconds"} for r in d["records"]] for d in docs]
+    assert untimed[0] == untimed[1]
+    assert [(r["task"], r["seed"]) for r in docs[1]["records"]] == [("disc", 0), ("via", 0)]
