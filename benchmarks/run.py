@@ -5,7 +5,7 @@ that numbers from a shared, noisy machine stay comparable.
 
     python benchmarks/run.py            # everything
     python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
-                                        # stiffness, panda_bucket, panda_stiffness
+                                        # stiffness, panda_bucket, panda_stiffness, engine
 """
 
 from __future__ import annotations
@@ -136,6 +136,13 @@ def _script(name, module, func="run"):
     return _write(name, getattr(importlib.import_module(module), func)())
 
 
+def _engine_summary(doc):
+    print(f"compare, {doc['jobs']} jobs: --jobs 1 {doc['seconds_jobs1']:.1f} s, --jobs 2 {doc['seconds_jobs2']:.1f} s "
+          f"(cluster start {doc['cluster_start_seconds']:.1f} s): x{doc['speedup_2_workers']:.2f}, "
+          f"load {doc['load_average_1min']:.1f} on {doc['cpus']} cores")
+    return doc
+
+
 BENCHMARKS = {
     "gradient": bench_gradient,
     "rollouts": bench_rollouts,
@@ -150,6 +157,8 @@ BENCHMARKS = {
     "stiffness": lambda: _script("stiffness", "bench_stiffness", "full"),
     # the bucket reach (imitated, improved, new goal) on the simulated Panda (docs/robot.md)
     "panda_bucket": lambda: _script("panda_bucket", "bench_panda_bucket"),
+    # compare's jobs on 2 local Dask workers against 1, in the same run (docs/cluster.md; target x1.7)
+    "engine": lambda: _engine_summary(_script("engine", "bench_engine")),
     # the learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)
     "panda_stiffness": lambda: _script("panda_stiffness", "bench_panda_stiffness"),
 }

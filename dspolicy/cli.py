@@ -44,7 +44,7 @@ from ._export import add_export_parser, cmd_export
 from ._io import atomic_write, write_json
 from ._rundir import RunDir
 from ._suite import add_suite_parser, cmd_suite
-from ._sweep import add_engine_args, run_compare
+from ._sweep import add_engine_args, make_engine, run_compare
 from ._version import __version__
 from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
 from .evaluate import lasa_benchmark, reproduction_settings
@@ -142,6 +142,9 @@ def build_parser():
     b.add_argument("--json", default=None, metavar="PATH", help="write the results as JSON")
     b.add_argument("--markdown", default=None, metavar="PATH", help="write the tables as Markdown")
     b.add_argument("--plot", default=None, metavar="PATH", help="write a PNG grid of all shapes")
+    b.add_argument("--out", default=None, metavar="DIR", help="a run folder per (shape, repetition) fit; the same "
+                   "command run again reads the finished fits back (default: none)")
+    add_engine_args(b, "fits")
 
     p = sub.add_parser("improve", help="improve a DS policy with xNES / CMA-ES / PI^BB on a task")
     p.add_argument("config", nargs="?", help="task config (.toml or .json)")
@@ -336,8 +339,10 @@ def cmd_benchmark_lasa(args):
                        f"{row['fit_seconds']:.1f}s"), flush=True)
 
     kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts)
-    result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
-                    seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot))
+    with make_engine(args) as engine:
+        result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
+                        seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot),
+                        engine=engine, out=args.out)
     doc, kept = result if args.plot else (result, None)
     print()
     print(lb.markdown_table(doc).split("\n\n", 1)[1])

@@ -18,13 +18,20 @@ objective) under this protocol, averaged over the 26 shapes, are
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+import os
 import time
 
 import numpy as np
 
+from .._engine import Engine
+from .._io import from_json, read_json, to_json, write_json
+from .._rundir import RunDir
 from ..data import LASA_SINGLE_PATTERN, load_lasa
-from ..learn import StableDS
+from ..exceptions import DSPolicyError
+from ..learn import StableDS, load_model
 from . import metrics
 
 logger = logging.getLogger(__name__)
@@ -99,8 +106,85 @@ _PER_SHAPE_KEYS = ("rmse_train", "rmse_test", "edot_train", "edot_test", "dtwd_t
                    "sea_train", "sea_test", "converged_fraction", "max_sym_eig", "fit_seconds")
 
 
+JOB_FILES = ("job.json", "model.json")
+#: the format of a (shape, repetition) job's job.json
+JOB_VERSION = 1
+
+
+def job_folder(out, name, rep):
+    """The run folder of repetition ``rep`` of shape ``name`` under ``out``."""
+    return os.path.join(out, f"{name}-rep{rep}")
+
+
+def fit_job(name, objective, n_components, seed, model_kwargs, folder=None):
+    """One (shape, repetition) job: fit the protocol's model, evaluate it; a pure function of its arguments.
+
+    Parameters
+    ----------
+    name : str
+        A LASA shape.
+    objective, n_components, seed, model_kwargs
+        Of :func:`default_model` (``seed`` is its ``random_state``).
+    folder : str or None
+        The job's run folder (:func:`job_folder`): a finished job
+        (``job.json``, ``model.json``) is read back instead of fitted again;
+        one made with other settings is refused.
+
+    Returns
+    -------
+    metrics : dict
+        The per-shape keys of the ``--json`` document (``rmse_train``, ...,
+        ``fit_seconds``), ``K`` and ``eps``.
+    model : StableDS
+    """
+    settings = {"shape": name, "objective": objective, "n_components": n_components, "seed": seed,
+                "model_kwargs": model_kwargs, "protocol": [SUBSAMPLE, TRAIN, TEST, START_INDEX, DT, MAX_STEPS, TOL]}
+    identity = hashlib.sha256(json.dumps(to_json(settings), sort_keys=True).encode()).hexdigest()
+    if folder is None:
+        return _fit_job(name, objective, n_components, seed, model_kwargs)
+    with RunDir(folder, "lasa", JOB_FILES, owner="benchmark").open(resume=True, identity=identity,
+                                                                     has_run="job.json") as rd:
+        path = rd.path("job.json")
+        if os.path.exists(path) and os.path.exists(rd.path("model.json")):
+            doc = read_json(path, expect=dict)
+            if doc.get("version") != JOB_VERSION or doc.get("identity") != identity:
+                raise DSPolicyError(f"{path}: not a job of these benchmark settings; use another --out")
+            return from_json(doc["metrics"]), load_model(rd.path("model.json"))
+        metrics, model = _fit_job(name, objective, n_components, seed, model_kwargs)
+        model.save(rd.path("model.json"))
+        write_json(path, {"version": JOB_VERSION, "identity": identity, "settings": settings, "metrics": metrics},
+                   exact=True)
+    return metrics, model
+
+
+def _fit_job(name, objective, n_components, seed, model_kwargs):
+    train, test = split_shape(name)
+    model = default_model(objective, n_components, seed, **model_kwargs)
+    t0 = time.perf_counter()
+    model.fit(train)
+    seconds = time.perf_counter() - t0
+    res = evaluate_model(model, train, test)
+    metrics = {k: float(res[k]) for k in _PER_SHAPE_KEYS if k != "fit_seconds"}
+    metrics.update(fit_seconds=seconds, K=int(model.n_components_), eps=float(model.eps_))
+    return metrics, model
+
+
+def _shape_row(reps):
+    row = {"K": int(np.median([r["K"] for r in reps]))}
+    for key in _PER_SHAPE_KEYS:
+        vals = [r[key] for r in reps]
+        if key == "converged_fraction":
+            row[key] = float(np.min(vals))
+        elif key == "max_sym_eig":
+            row[key] = float(np.max(vals))
+        else:
+            row[key] = float(np.mean(vals))
+    row["eps"] = float(np.max([r["eps"] for r in reps]))
+    return row
+
+
 def run(shapes=None, *, objective="rmse", n_components=10, repetitions=1, seed=0, model_kwargs=None,
-        progress=None, keep_models=False):
+        progress=None, keep_models=False, engine=None, out=None):
     """Run the protocol and return the ``--json`` document.
 
     Parameters
@@ -117,10 +201,18 @@ def run(shapes=None, *, objective="rmse", n_components=10, repetitions=1, seed=0
     model_kwargs : dict or None
         Further StableDS arguments.
     progress : callable or None
-        Called as ``progress(i, n, name, shape_result)`` after each shape.
+        Called as ``progress(i, n, name, shape_result)`` once the
+        repetitions of shape ``i`` are done.
     keep_models : bool
         Also return ``(name, model, train, test, repro_train, repro_test)``
         tuples of the last repetition, for plotting.
+    engine : dspolicy._engine.Engine or None
+        Where the (shape, repetition) jobs (:func:`fit_job`) run (started);
+        None runs them here, one after another.  The document is the same
+        whatever the engine, but for the fit times.
+    out : str or None
+        A folder for the jobs' run folders (:func:`job_folder`); the
+        finished ones are read back instead of fitted again.
 
     Returns
     -------
@@ -130,39 +222,38 @@ def run(shapes=None, *, objective="rmse", n_components=10, repetitions=1, seed=0
     """
     shapes = list(LASA_SINGLE_PATTERN if shapes is None else shapes)
     model_kwargs = dict(model_kwargs or {})
-    per_shape, kept = {}, []
-    for i, name in enumerate(shapes):
-        train, test = split_shape(name)
-        reps = []
-        for r in range(int(repetitions)):
-            model = default_model(objective, n_components, seed + r, **model_kwargs)
-            t0 = time.perf_counter()
-            model.fit(train)
-            seconds = time.perf_counter() - t0
-            res = evaluate_model(model, train, test)
-            res["fit_seconds"] = seconds
-            res["K"] = model.n_components_
-            res["eps"] = model.eps_
-            reps.append(res)
-        row = {"K": int(np.median([r["K"] for r in reps]))}
-        for key in _PER_SHAPE_KEYS:
-            vals = [r[key] for r in reps]
-            if key == "converged_fraction":
-                row[key] = float(np.min(vals))
-            elif key == "max_sym_eig":
-                row[key] = float(np.max(vals))
-            else:
-                row[key] = float(np.mean(vals))
-        row["eps"] = float(np.max([r["eps"] for r in reps]))
-        per_shape[name] = row
-        if keep_models:
-            kept.append((name, model, train, test, reps[-1]["repro_train"], reps[-1]["repro_test"]))
-        if progress is not None:
-            progress(i, len(shapes), name, row)
+    engine = Engine(1) if engine is None else engine
+    reps = int(repetitions)
+    jobs = [(f"{name}-rep{r}", (name, objective, n_components, seed + r, model_kwargs,
+                                None if out is None else job_folder(out, name, r)))
+            for name in shapes for r in range(reps)]
+    results, rows = {}, {}
+
+    def on_done(key, result, status):
+        if key is None:
+            return
+        results[key] = result
+        while len(rows) < len(shapes):  # the shapes whose repetitions are all done, in order
+            name = shapes[len(rows)]
+            keys = [f"{name}-rep{r}" for r in range(reps)]
+            if not all(k in results for k in keys):
+                break
+            rows[name] = _shape_row([results[k][0] for k in keys])
+            if progress is not None:
+                progress(len(rows) - 1, len(shapes), name, rows[name])
+
+    engine.run(fit_job, jobs, on_done=on_done)
+    per_shape = {name: rows[name] for name in shapes}
+    kept = []
+    if keep_models:
+        for name in shapes:
+            model = results[f"{name}-rep{reps - 1}"][1]
+            train, test = split_shape(name)
+            kept.append((name, model, train, test, _reproduce(model, train)[0], _reproduce(model, test)[0]))
     doc = {
         "protocol": "ds-opt",
         "objective": objective,
-        "settings": {"n_components": n_components, "repetitions": int(repetitions), "seed": seed,
+        "settings": {"n_components": n_components, "repetitions": reps, "seed": seed,
                      "subsample": SUBSAMPLE, "dt": DT, "max_steps": MAX_STEPS, "tol": TOL,
                      "start_sample": START_INDEX + 1, **{k: v for k, v in model_kwargs.items()}},
         "shapes": per_shape,

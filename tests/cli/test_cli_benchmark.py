@@ -56,3 +56,29 @@ def test_benchmark_bad_input_exits_2_with_one_line(capsys, tmp_path):
     out = tmp_path / "lasa.json"
     assert_input_error(capsys, ["benchmark", "lasa", "--shapes", "Angle,Nope", "--json", out], "Nope")
     assert not out.exists()  # the names are checked before any fitting
+
+
+def _untimed(doc):
+    return {k: v for k, v in doc.items() if k not in ("shapes", "summary")}, \
+        {n: {k: v for k, v in r.items() if k != "fit_seconds"} for n, r in doc["shapes"].items()}
+
+
+@pytest.mark.slow  # 4 small fits, twice, one of them on a LocalCluster of 2 workers
+def test_benchmark_lasa_on_the_engine_with_job_folders(capsys, tmp_path):
+    pytest.importorskip("distributed")
+    common = ["benchmark", "lasa", "--shapes", "Sine,Angle", "--repetitions", "2", "-K", "3", "--max-iter", "15"]
+    docs = []
+    for jobs in ("1", "2"):
+        code, stdout, stderr = run_cli(capsys, *common, "--jobs", jobs, "--out", tmp_path / f"jobs{jobs}",
+                                       "--json", tmp_path / f"lasa{jobs}.json")
+        assert code == 0, stderr
+        assert stdout.index("Sine") < stdout.index("Angle")  # the progress lines in the shapes' order
+        docs.append(json.loads((tmp_path / f"lasa{jobs}.json").read_text()))
+    assert _untimed(docs[0]) == _untimed(docs[1])
+    folders = sorted(p.name for p in (tmp_path / "jobs1").iterdir())
+    assert folders == ["Angle-rep0", "Angle-rep1", "Sine-rep0", "Sine-rep1"]
+    mtimes = {f: (tmp_path / "jobs1" / f / "job.json").stat().st_mtime_ns for f in folders}
+    code, _, stderr = run_cli(capsys, *common, "--out", tmp_path / "jobs1", "--json", tmp_path / "again.json")
+    assert code == 0, stderr
+    assert {f: (tmp_path / "jobs1" / f / "job.json").stat().st_mtime_ns for f in folders} == mtimes  # read back
+    assert json.loads((tmp_path / "again.json").read_text()) == docs[0]  # the fit times too: they were read back
