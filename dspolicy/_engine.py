@@ -151,6 +151,15 @@ class Engine:
         return self.jobs == 1 and self.scheduler is None
 
     # -- starting and stopping -------------------------------------------------------
+    def check(self):
+        """Refuse, before any work, an engine that needs Dask where Dask is not installed; returns ``self``."""
+        if not self.inline:
+            try:
+                import dask.distributed  # noqa: F401
+            except ImportError:
+                raise EngineError(INSTALL_HINT) from None
+        return self
+
     def __enter__(self):
         self.start()
         return self

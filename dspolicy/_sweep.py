@@ -44,7 +44,7 @@ def make_engine(args):
     if args.scheduler is not None and args.jobs != 1:
         raise ArgumentError(f"--jobs {args.jobs} and --scheduler: the scheduler's workers run the jobs; "
                             f"give one of them")
-    return Engine(args.jobs, args.scheduler, connect_timeout=5.0)
+    return Engine(args.jobs, args.scheduler, connect_timeout=5.0).check()
 
 
 def _duration(seconds):

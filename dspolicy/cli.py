@@ -552,7 +552,8 @@ def main(argv=None):
         print(f"dspolicy: error: {error_message(exc)}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     except KeyboardInterrupt:
-        hint = "; continue with the same command and --resume" if args.command == "improve" else ""
+        hint = {"improve": "; continue with the same command and --resume",
+                "compare": "; the same command continues it (finished jobs are kept)"}.get(args.command, "")
         print(f"dspolicy: interrupted{hint}", file=sys.stderr)
         return 130
     except (RecursionError, MemoryError) as exc:

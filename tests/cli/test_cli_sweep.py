@@ -66,6 +66,7 @@ def test_compare_run_again_reads_its_finished_jobs_back(capsys, tmp_path, sweep_
     jobs = _job_files(out)
     assert sorted(jobs) == ["cmaes-seed0", "cmaes-seed1", "xnes-seed0", "xnes-seed1"]
     assert "compare: 4/4 done" in stderr
+    assert all(len(line) <= 79 for line in stderr.replace("\r", "\n").splitlines())
     for name in jobs:
         job = json.loads((out / "jobs" / name / "job.json").read_text())
         hist = (out / "jobs" / name / "checkpoint.json").read_text()
@@ -175,3 +176,23 @@ def test_a_worker_that_dies_has_its_job_run_again_and_workers_hold_one_thread(tm
 
 def _thread_env_job():
     return _thread_env()
+
+
+@pytest.mark.slow  # a fresh interpreter
+def test_without_dask_the_command_gives_the_hint_before_any_work(tmp_path, sweep_config):
+    code = ("import sys\nsys.modules['dask'] = sys.modules['dask.distributed'] = None\n"
+            "from dspolicy.cli import main\n"
+            f"sys.exit(main(['compare', {str(sweep_config)!r}, '--jobs', '2', '--out', {str(tmp_path / 'c')!r}]))")
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr == f"dspolicy: error: {_engine.INSTALL_HINT}\n"
+    assert not (tmp_path / "c").exists()  # refused before the fit and the run folder
+
+
+def test_import_dspolicy_imports_no_dask():
+    code = ("import sys\nimport dspolicy, dspolicy.improve, dspolicy.cli\n"
+            "print([m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')])")
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert p.stdout.strip() == "[]", p.stderr
