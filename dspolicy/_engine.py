@@ -216,7 +216,7 @@ class Engine:
             return 1
         if self.client is None:
             return self.jobs
-        return max(1, sum(w["nthreads"] for w in self.client.scheduler_info()["workers"].values()))
+        return max(1, sum(self.client.nthreads().values()))
 
     # -- running ---------------------------------------------------------------------
     def run(self, fn, items, *, shared=None, on_done=None, reused=0):
@@ -244,6 +244,8 @@ class Engine:
             When a job's workers died too often; a job's own error is raised as it is.
         """
         items = list(items)
+        if not self.inline and self.client is None:  # started here, closed by close()
+            self.start()
         status = SweepStatus(len(items) + reused, self.workers, reused)
         if on_done is not None:
             on_done(None, None, status)
