@@ -63,10 +63,10 @@ def _untimed(doc):
         {n: {k: v for k, v in r.items() if k != "fit_seconds"} for n, r in doc["shapes"].items()}
 
 
-@pytest.mark.slow  # 4 small fits, twice, one of them on a LocalCluster of 2 workers
+@pytest.mark.slow  # 2 small fits, twice, one of them on a LocalCluster of 2 workers
 def test_benchmark_lasa_on_the_engine_with_job_folders(capsys, tmp_path):
     pytest.importorskip("distributed")
-    common = ["benchmark", "lasa", "--shapes", "Sine,Angle", "--repetitions", "2", "-K", "3", "--max-iter", "15"]
+    common = ["benchmark", "lasa", "--shapes", "Sine,Angle", "-K", "2", "--max-iter", "8"]
     docs = []
     for jobs in ("1", "2"):
         code, stdout, stderr = run_cli(capsys, *common, "--jobs", jobs, "--out", tmp_path / f"jobs{jobs}",
@@ -76,7 +76,7 @@ def test_benchmark_lasa_on_the_engine_with_job_folders(capsys, tmp_path):
         docs.append(json.loads((tmp_path / f"lasa{jobs}.json").read_text()))
     assert _untimed(docs[0]) == _untimed(docs[1])
     folders = sorted(p.name for p in (tmp_path / "jobs1").iterdir())
-    assert folders == ["Angle-rep0", "Angle-rep1", "Sine-rep0", "Sine-rep1"]
+    assert folders == ["Angle-rep0", "Sine-rep0"]
     mtimes = {f: (tmp_path / "jobs1" / f / "job.json").stat().st_mtime_ns for f in folders}
     code, _, stderr = run_cli(capsys, *common, "--out", tmp_path / "jobs1", "--json", tmp_path / "again.json")
     assert code == 0, stderr

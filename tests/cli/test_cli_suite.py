@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from cli_helpers import assert_input_error, run_cli
 
-from dspolicy.data import Demonstrations, save_csv
+from dspolicy.data import Demonstrations, make_synthetic, save_csv
 from dspolicy.improve.suite import summarize
 
 pytestmark = pytest.mark.slow  # fits two small models and runs 2 x 2 x 2 short improvement runs
@@ -119,16 +119,26 @@ def test_suite_input_errors(capsys, suite_folder, tmp_path):
     assert not (tmp_path / "o6" / "suite.json").exists()
 
 
-def test_suite_on_a_local_dask_cluster_gives_the_records_of_jobs_1(capsys, suite_folder, tmp_path):
+
+def test_suite_on_a_local_dask_cluster_gives_the_records_of_jobs_1(capsys, tmp_path, small_stable_fit):
     pytest.importorskip("distributed")
+    small_stable_fit(2, "mse", 3).save(tmp_path / "model.json")  # a fitted model: the workers only roll out
+    demos = make_synthetic(n_demos=3, n_steps=60, d=2, seed=1)
+    tasks = tmp_path / "tasks"
+    tasks.mkdir()
+    for name, i in (("a", 20), ("b", 40)):
+        (tasks / f"{name}.json").write_text(json.dumps({
+            "model": {"path": str(tmp_path / "model.json")},
+            "task": {"starts": demos.positions[:, 0].tolist(), "dt": 0.01, "n_steps": 100,
+                     "via_points": demos.positions[0, i:i + 1].tolist()},
+            "optimizer": {"popsize": 4}}))
     docs = []
     for jobs in ("1", "2"):
         out = tmp_path / f"jobs{jobs}"
-        code, stdout, stderr = run_cli(capsys, "suite", suite_folder / "tasks", "--optimizers", "xnes-chart",
-                                       "--seeds", "1", "--updates", "3", "--no-figure", "--jobs", jobs,
-                                       "--out", out)
+        code, stdout, stderr = run_cli(capsys, "suite", tasks, "--optimizers", "xnes-chart", "--seeds", "2",
+                                       "--updates", "3", "--no-figure", "--jobs", jobs, "--out", out)
         assert code == 0, stderr
         docs.append(json.loads((out / "suite.json").read_text()))
     untimed = [[{k: v for k, v in r.items() if k != "seconds"} for r in d["records"]] for d in docs]
     assert untimed[0] == untimed[1]
-    assert [(r["task"], r["seed"]) for r in docs[1]["records"]] == [("disc", 0), ("via", 0)]
+    assert [(r["task"], r["seed"]) for r in docs[1]["records"]] == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
