@@ -94,9 +94,9 @@ def run_compare(args, task, name, entries, out, inputs):
     with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd:
         task.fit(logger.info)
         n = len(entries) * args.seeds
-        print(fit_line(f"compare {name}: {len(entries)} optimizers x {args.seeds} seeds = {n} jobs in "
-                       f"{out}/jobs, " + (f"on {args.scheduler}" if args.scheduler else
-                                         f"{args.jobs} at once")), flush=True)
+        where = f"on {args.scheduler}" if args.scheduler else f"{args.jobs} at a time"
+        print(fit_line(f"compare {name}: {n} jobs ({len(entries)} optimizers x {args.seeds} seeds), {where}"),
+              flush=True)
 
         def on_entry(label, s):
             med = "none" if s["median"] is None else f"{s['median']:g} (IQR {s['q1']:g}-{s['q3']:g})"

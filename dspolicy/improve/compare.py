@@ -125,9 +125,10 @@ def run_job(task, folder, optimizer, exploration, seed, updates, progress=None):
             _same_updates(path, doc.get("updates"), n_updates)
             return from_json(doc["record"])
         ck = rd.path("checkpoint.json")
-        if os.path.exists(ck):  # the config hash leaves out optimizer.updates, and the run depends on it
+        resume = os.path.exists(ck)
+        if resume:  # the config hash leaves out optimizer.updates, and the run depends on it
             _same_updates(ck, read_checkpoint(ck, identity)["updates"], n_updates)
-        run = ImprovementRun(task, rd, **kw).open(resume=True)
+        run = ImprovementRun(task, rd, **kw).open(resume=resume)
         rec = _record(run, run.run(progress))
         write_json(path, {"version": JOB_VERSION, "identity": identity, "updates": n_updates, "record": rec},
                    exact=True)
