@@ -24,13 +24,14 @@ PKG = ROOT / "dspolicy"
 #: the layers, lowest first; a module may import its own layer's package and lower layers only
 LAYERS = [
     {"exceptions", "_version"},
-    {"_io", "_jax", "limits"},
+    {"_io", "_jax", "limits", "_engine"},
     {"data", "_rundir"},
     {"learn", "optim"},
     {"evaluate", "scenes"},
     {"improve", "robot"},
     {"plotting"},
     {"_cliutil"},
+    {"_sweep"},
     {"_demo", "_suite", "_export"},
     {"cli"},
     {"__main__"},
@@ -46,6 +47,9 @@ DEFERRED = {
     "dspolicy.data.demonstrations": {"scipy.signal": "1 s to import, for smooth() only"},
     "dspolicy._cliutil": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo"},
     "dspolicy._suite": {"dspolicy.plotting": "matplotlib"},
+    "dspolicy._sweep": {"dspolicy.plotting": "matplotlib"},
+    "dspolicy._engine": {"dask": "the cluster extra: only --jobs N > 1 and --scheduler need it",
+                         "dask.distributed": "the cluster extra", "distributed.scheduler": "the cluster extra"},
     "dspolicy._demo": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",
                        "dspolicy.robot.render": "MuJoCo"},
 }
