@@ -5,7 +5,7 @@ that numbers from a shared, noisy machine stay comparable.
 
     python benchmarks/run.py            # everything
     python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
-                                        # stiffness, panda_bucket, panda_stiffness, engine
+                                        # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine
 """
 
 from __future__ import annotations
