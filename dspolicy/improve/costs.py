@@ -82,8 +82,9 @@ import numpy as np
 
 from .._jax import jnp
 
-__all__ = ["CostWeights", "COMPONENTS", "NORMALIZED_WEIGHTS", "cost_scales", "collision_penalty_default", "reference_costs", "normalize_user_costs",
-           "evaluate_user_costs", "nonfinite_to_inf", "as_points"]
+__all__ = ["CostWeights", "COMPONENTS", "NORMALIZED_WEIGHTS", "cost_scales", "collision_penalty_default",
+           "collision_penalty", "reference_costs", "normalize_user_costs", "evaluate_user_costs", "nonfinite_to_inf",
+           "as_points"]
 
 #: the built-in components, in this order everywhere
 COMPONENTS = ("terminal", "via_point", "acceleration", "velocity", "control", "collision", "imitation")
@@ -162,6 +163,13 @@ class CostWeights:
         return cls(**{**NORMALIZED_WEIGHTS, **kw})
 
     @classmethod
+    def coerce(cls, weights):
+        """``weights`` as CostWeights: an instance as it is, a mapping by :meth:`from_dict`, None the defaults."""
+        if weights is None:
+            return cls()
+        return cls.from_dict(weights) if isinstance(weights, dict) else weights
+
+    @classmethod
     def from_dict(cls, doc):
         """From a mapping; unknown keys raise ValueError naming them."""
         doc = dict(doc or {})
@@ -216,6 +224,13 @@ def collision_penalty_default(starts, goal):
     starts = np.atleast_2d(np.asarray(starts, float))
     scale = float(np.max(np.linalg.norm(starts - np.asarray(goal, float), axis=1)))
     return 1e3 * (scale**2 if scale > 0 else 1.0)
+
+
+def collision_penalty(weights, starts, goal):
+    """The penalty ``C`` of a collision: ``weights.collision_penalty``, else :func:`collision_penalty_default`."""
+    if weights.collision_penalty is not None:
+        return float(weights.collision_penalty)
+    return collision_penalty_default(starts, goal)
 
 
 # --- JAX pieces used by the rollout scan ------------------------------------------

@@ -83,17 +83,12 @@ class ExecutedRollouts(RolloutBase):
     can_grow = False
 
     def __init__(self, policy, starts, executor, dt=0.01, n_steps=500, via_points=None, weights=None, scales=None):
-        if weights is None:
-            weights = CostWeights()
-        elif isinstance(weights, dict):
-            weights = CostWeights.from_dict(weights)
-        self.weights = weights
+        self.weights = weights = CostWeights.coerce(weights)
         super().__init__(policy, starts, dt, n_steps, via_points, scales, imitate=weights.imitation > 0)
         if not callable(executor):
             raise ValueError(f"executor must be callable (models, starts, n_steps, dt), got {executor!r}")
         self.executor = executor
-        self.collision_penalty = (float(weights.collision_penalty) if weights.collision_penalty is not None
-                                  else _costs.collision_penalty_default(self.starts, self.goal))
+        self.collision_penalty = _costs.collision_penalty(weights, self.starts, self.goal)
 
     def weight_vector(self):
         """The weights of the seven built-in components, in order (7,)."""

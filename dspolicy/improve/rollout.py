@@ -489,17 +489,12 @@ class Rollouts(RolloutBase):
 
     def __init__(self, policy, starts, dt=0.01, n_steps=1000, obstacles=(), via_points=None, weights=None,
                  user_costs=None, unroll=DEFAULT_UNROLL, tool_spheres=None, scales=None):
-        if weights is None:
-            weights = CostWeights()
-        elif isinstance(weights, dict):
-            weights = CostWeights.from_dict(weights)
-        self.weights = weights
+        self.weights = weights = CostWeights.coerce(weights)
         super().__init__(policy, starts, dt, n_steps, via_points, scales, imitate=weights.imitation > 0)
         d = policy.d
         self.obstacles = obstacles_from_config(obstacles, d)
         self.tool_spheres = as_tool_spheres(tool_spheres, d)
-        self.collision_penalty = (float(weights.collision_penalty) if weights.collision_penalty is not None
-                                  else _costs.collision_penalty_default(self.starts, self.goal))
+        self.collision_penalty = _costs.collision_penalty(weights, self.starts, self.goal)
         self.user_costs = _costs.normalize_user_costs(user_costs)
         self.unroll = max(1, int(unroll))
         # one (kind, params) pair per obstacle and tool sphere: params = [obstacle params, o_j, r_j]
