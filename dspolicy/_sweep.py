@@ -17,6 +17,7 @@ from ._engine import Engine
 from ._io import write_json
 from ._rundir import RunDir
 from .improve import compare
+from .improve.suite import plural
 
 __all__ = ["add_engine_args", "make_engine", "SweepLine", "run_compare", "COMPARE_FILES", "SCHEDULER_ENV"]
 
@@ -91,11 +92,13 @@ def run_compare(args, task, name, entries, out, inputs):
     back and resumes the others from their checkpoints.
     """
     engine = make_engine(args)
-    with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd:
+    # the engine starts (or connects) before the fit: a scheduler that does not answer is found before any work
+    with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd, engine:
         task.fit(logger.info)
         n = len(entries) * args.seeds
         where = f"on {args.scheduler}" if args.scheduler else f"{args.jobs} at a time"
-        print(fit_line(f"compare {name}: {n} jobs ({len(entries)} optimizers x {args.seeds} seeds), {where}"),
+        print(fit_line(f"compare {name}: {plural(n, 'job')} ({plural(len(entries), 'optimizer')} x "
+                       f"{plural(args.seeds, 'seed')}), {where}"),
               flush=True)
 
         def on_entry(label, s):
@@ -106,9 +109,8 @@ def run_compare(args, task, name, entries, out, inputs):
             print(fit_line(f"{label}: success {s['success_rate']:.0%}, rollouts to success {med}, "
                            f"final cost {s['final_cost_median']:.4g}{ratio}"))
 
-        with engine:
-            doc = compare(task, entries, args.seeds, updates=args.updates, on_entry=on_entry, out=out,
-                          engine=engine, on_job=SweepLine("compare", _describe_job))
+        doc = compare(task, entries, args.seeds, updates=args.updates, on_entry=on_entry, out=out,
+                      engine=engine, on_job=SweepLine("compare", _describe_job))
         result = {"task": name, **doc}
         write_json(rd.path("compare.json"), result)
         from .plotting import plot_compare
