@@ -288,7 +288,7 @@ def attach_arm(task):
     if t["rollouts"] == "panda" and task.executor is None:
         from .robot import ArmExecutor  # MuJoCo
 
-        task.executor = ArmExecutor.from_config(t["arm"], scene="bucket" if t["obstacles"] else "empty")
+        task.executor = ArmExecutor.from_config(t)
     return task
 
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 import uuid
 
@@ -178,11 +179,14 @@ class Engine:
         except ImportError:
             raise EngineError(INSTALL_HINT) from None
         if self.scheduler is not None:
-            try:
-                self.client = Client(self.scheduler, timeout=self.connect_timeout)
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise EngineError(f"--scheduler: no Dask scheduler answered at {self.scheduler} within "
-                                  f"{self.connect_timeout:g} s ({type(exc).__name__}: {exc})") from None
+            self.client = self._connect(Client)
+            try:  # a scheduler without workers would leave every job waiting
+                self.client.wait_for_workers(1, timeout=self.connect_timeout)
+            except (OSError, TimeoutError) as exc:
+                self.client.close()
+                self.client = None
+                raise EngineError(f"--scheduler: the Dask scheduler at {self.scheduler} has no worker after "
+                                  f"{self.connect_timeout:g} s ({type(exc).__name__})") from None
             logger.info("connected to %s: %d workers", self.scheduler, self.workers)
             return self
         env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
@@ -200,6 +204,32 @@ class Engine:
                     os.environ[k] = v
         logger.info("local Dask cluster: %d workers", self.jobs)
         return self
+
+    def _connect(self, Client):
+        """A client of :attr:`scheduler`, within :attr:`connect_timeout` seconds of wall time.
+
+        ``Client(timeout=)`` gives up when nothing answers, but not when a
+        port accepts the connection and never speaks Dask's protocol; the
+        connection is therefore made in a daemon thread, given a hard limit
+        (the thread is left behind if it hangs; the command then exits).
+        """
+        box = {}
+
+        def connect():
+            try:
+                box["client"] = Client(self.scheduler, timeout=self.connect_timeout)
+            except Exception as exc:  # noqa: BLE001 - reported below, whatever it is
+                box["error"] = exc
+
+        thread = threading.Thread(target=connect, daemon=True, name="dspolicy-connect")
+        thread.start()
+        thread.join(self.connect_timeout + 2.0)
+        if "client" in box:
+            return box["client"]
+        exc = box.get("error")
+        why = "no answer" if exc is None else f"{type(exc).__name__}: {exc}"
+        raise EngineError(f"--scheduler: no Dask scheduler answered at {self.scheduler} within "
+                          f"{self.connect_timeout:g} s ({why})")
 
     def close(self):
         """Stop the local cluster, or disconnect from the scheduler."""

@@ -113,7 +113,7 @@ JOB_VERSION = 1
 
 def job_folder(out, name, rep):
     """The run folder of repetition ``rep`` of shape ``name`` under ``out``."""
-    return os.path.join(out, f"{name}-rep{rep}")
+    return os.path.join(os.path.abspath(out), f"{name}-rep{rep}")  # absolute: workers may run elsewhere
 
 
 def fit_job(name, objective, n_components, seed, model_kwargs, folder=None):

@@ -68,7 +68,7 @@ def quartiles(values):
 
 def job_folder(out, label, seed):
     """The run folder of the job ``(label, seed)`` of a comparison written to ``out``."""
-    return os.path.join(out, "jobs", f"{label}-seed{seed}")
+    return os.path.join(os.path.abspath(out), "jobs", f"{label}-seed{seed}")  # absolute: workers run elsewhere
 
 
 def _record(run, res):

@@ -172,6 +172,9 @@ def _check_arm(t):
         t["arm"] = ArmSection().model_dump()
     if t["impedance"] is not None:
         raise ConfigError("task.rollouts: 'panda' does not run the stiffness task (task.impedance) yet; use 'model'")
+    if t["tool_spheres"] is not None:  # kept, so that a model task switches to the arm by one key
+        logger.warning("task.tool_spheres: not used with task.rollouts = 'panda', where the arm's own geometry "
+                       "collides")
     kinds = [o.get("type") for o in t["obstacles"]]
     if any(k != "bucket" for k in kinds) or len(kinds) > 1:
         raise ConfigError(f"task.obstacles: with task.rollouts = 'panda' the obstacles are the arm's scene, which "
@@ -319,6 +322,9 @@ def prepare_task(doc, *, user_costs=None):
 def _prepare(doc, user_costs):
     cfg = resolve_config(doc)
     m, t = cfg["model"], cfg["task"]
+    if user_costs and t["rollouts"] != "model":
+        raise ConfigError(f"user_costs: the arm's rollouts (task.rollouts = {t['rollouts']!r}) have no user cost "
+                          "terms yet; use task.rollouts = 'model'")
     weights = _weights(cfg["cost"])
     demos, model = _model_data(m)
     if model is None:

@@ -66,6 +66,9 @@ def load_suite(folder, names=None):
         doc = load_config(path)
         if not isinstance(doc, dict):
             raise ConfigError(f"{path}: a task config must be a table, got a {type(doc).__name__}")
+        if isinstance(doc.get("task"), dict) and doc["task"].get("rollouts", "model") != "model":
+            raise ConfigError(f"{path}: task.rollouts = {doc['task']['rollouts']!r}: the suite runs model rollouts "
+                              "only; run this task with dspolicy improve or compare")
         out.append((name, path, doc))
     return out
 

@@ -85,7 +85,7 @@ class Task:
     executor : callable or None
         What runs the rollouts with ``task.rollouts = "panda"``
         (:class:`~dspolicy.improve.executed.ExecutedRollouts`), e.g.
-        ``dspolicy.robot.ArmExecutor.from_config(config["task"]["arm"])``; set
+        ``dspolicy.robot.ArmExecutor.from_config(config["task"])``; set
         from a higher layer (the command line does it), since the high level
         does not import the robot.
     """
@@ -302,7 +302,7 @@ class Task:
         if t.get("rollouts", "model") == "panda" and obstacles:
             if self.executor is None:
                 raise ConfigError("task.rollouts = 'panda': no arm attached to the task; set task.executor = "
-                                  "dspolicy.robot.ArmExecutor.from_config(task.config['task']['arm']) (the command "
+                                  "dspolicy.robot.ArmExecutor.from_config(task.config['task']) (the command "
                                   "line does it)")
             return ExecutedRollouts(policy, starts, self.executor, dt=t["dt"], n_steps=self.n_steps,
                                     via_points=self.via_points, weights=self.weights, scales=self.scales)

@@ -110,9 +110,12 @@ class ArmExecutor:
         self.n_rollouts, self.wall = 0, 0.0
 
     @classmethod
-    def from_config(cls, arm, scene="bucket"):
-        """From a resolved ``task.arm`` table (``base``, ``k_p``, ``max_acceleration``)."""
-        return cls(arm["base"], arm["k_p"], arm["max_acceleration"], scene=scene)
+    def from_config(cls, task):
+        """From a resolved ``task`` table: its ``arm`` (``base``, ``k_p``, ``max_acceleration``), and the bucket
+        scene when ``task.obstacles`` holds the bucket, else the empty one (the table alone)."""
+        arm = task["arm"]
+        return cls(arm["base"], arm["k_p"], arm["max_acceleration"],
+                   scene="bucket" if task["obstacles"] else "empty")
 
     @property
     def sim(self):

@@ -135,6 +135,22 @@ def test_a_scheduler_that_does_not_answer_is_a_one_line_error(capsys, tmp_path, 
     assert f"--scheduler: no Dask scheduler answered at tcp://127.0.0.1:{port} within 5 s" in stderr
 
 
+def test_a_port_that_never_speaks_dask_and_a_scheduler_without_workers_are_errors_not_hangs():
+    distributed = pytest.importorskip("distributed")
+    with socket.socket() as s:  # accepts the connection, then says nothing
+        s.bind(("127.0.0.1", 0))
+        s.listen(4)
+        t0 = time.monotonic()
+        with pytest.raises(EngineError, match="no Dask scheduler answered at .* within 2 s"):
+            Engine(scheduler=f"tcp://127.0.0.1:{s.getsockname()[1]}", connect_timeout=2.0).start()
+        assert time.monotonic() - t0 < 10
+    with distributed.LocalCluster(n_workers=0, dashboard_address=None, processes=False, protocol="tcp") as cluster:
+        t0 = time.monotonic()
+        with pytest.raises(EngineError, match="has no worker after 2 s"):
+            Engine(scheduler=cluster.scheduler_address, connect_timeout=2.0).start()
+        assert time.monotonic() - t0 < 15
+
+
 def test_jobs_and_scheduler_together_are_refused(capsys, tmp_path, sweep_config):
     code, _, stderr = run_cli(capsys, "compare", sweep_config, "--jobs", "2", "--scheduler", "tcp://h:1",
                               "--out", tmp_path / "c")

@@ -5,6 +5,7 @@ Without MuJoCo: the arm itself is tested in tests/robot/test_arm_rollouts.py.
 
 from __future__ import annotations
 
+import json
 import os
 
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from dspolicy.improve.config import build_task, prepare_task, resolve_config
 from dspolicy.improve.presets import preset
 from dspolicy.improve.schema import ConfigError, config_hash
+from dspolicy.improve.suite import load_suite
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 BUCKET_MODEL = os.path.join(ROOT, "docs", "bucket", "model.json")
@@ -71,3 +73,12 @@ def test_panda_rollouts_need_an_attached_arm_and_a_3d_model():
     with pytest.raises(ConfigError, match="no arm attached"):
         task.make_rollouts(task.make_policy("paper"))
     assert task.make_rollouts(task.make_policy("paper"), obstacles=False).__class__.__name__ == "Rollouts"
+
+
+def test_user_costs_and_the_suite_refuse_arm_rollouts(tmp_path):
+    doc = tiny_bucket_doc()
+    with pytest.raises(ConfigError, match="user_costs: the arm's rollouts"):
+        prepare_task(doc, user_costs={"height": lambda x, t: x[..., 2]})
+    (tmp_path / "arm.json").write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match="the suite runs model rollouts only"):
+        load_suite(tmp_path)
