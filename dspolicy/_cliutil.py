@@ -23,7 +23,7 @@ from .evaluate import fit_report
 from .exceptions import DSPolicyError
 from .improve.schema import config_differences
 
-__all__ = ["ArgumentError", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
+__all__ = ["ArgumentError", "LiveLine", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
            "add_model_args", "check_model_args",
            "check_output_file", "vector3", "fit_line", "figure",
            "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES", "n_components_type", "ROBOT_INSTALL",
@@ -182,7 +182,27 @@ def _best(row):
     return text
 
 
-class Progress:
+class LiveLine:
+    """A line on stderr that redraws itself on a terminal, at most 79 columns (plain lines otherwise).
+
+    The base of :class:`Progress` and of the sweeps' progress (``dspolicy._sweep.SweepLine``).
+    """
+
+    def __init__(self):
+        self.tty = sys.stderr.isatty()
+        self.width = min(LINE, shutil.get_terminal_size((80, 24)).columns - 1) if self.tty else LINE
+
+    def show(self, line, last, plain):
+        """Draw ``line`` (cut to the width); ``last`` ends it with a newline; ``plain``: whether a
+        non-terminal gets this line (a log needs fewer lines than a live display)."""
+        line = fit_line(line, self.width)
+        if self.tty:  # padded, so that a shorter line clears the longer one before it
+            print("\r" + line.ljust(self.width), end="\n" if last else "", file=sys.stderr, flush=True)
+        elif plain or last:
+            print(line, file=sys.stderr, flush=True)
+
+
+class Progress(LiveLine):
     """A one-line live progress bar on stderr, at most 79 columns (plain lines when not a terminal).
 
     ``[########........] 12/200 cost 3.21 best 2.9 sigma 0.08 unstable 0 4s``: the mean policy's cost,
@@ -191,10 +211,9 @@ class Progress:
     """
 
     def __init__(self, total, label=""):
+        super().__init__()
         self.total, self.label = total, label
-        self.tty = sys.stderr.isatty()
         self.t0 = time.perf_counter()
-        self.width = min(LINE, shutil.get_terminal_size((80, 24)).columns - 1) if self.tty else LINE
 
     def __call__(self, update, total, row):
         bar = 16
@@ -203,11 +222,7 @@ class Progress:
                 f"{_best(row)} sigma {row['sigma']:.2g}"
                 f"{' unstable ' + str(row['unstable']) if row['unstable'] else ''}"
                 f"{' ok' if row.get('success') else ''} {time.perf_counter() - self.t0:.0f}s")
-        line = fit_line(line, self.width)
-        if self.tty:  # padded, so that a shorter line clears the longer one before it
-            print("\r" + line.ljust(self.width), end="" if update < total else "\n", file=sys.stderr, flush=True)
-        elif update == total or update % max(1, total // 10) == 0:
-            print(line, file=sys.stderr, flush=True)
+        self.show(line, last=update >= total, plain=update % max(1, total // 10) == 0)
 
 
 def figure(path, model, demos, traj, title):

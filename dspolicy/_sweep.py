@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
-import sys
 
-from ._cliutil import ArgumentError, check_number, fit_line
+from ._cliutil import ArgumentError, LiveLine, check_number, fit_line
 from ._engine import Engine
 from ._io import write_json
 from ._rundir import RunDir
@@ -26,7 +24,6 @@ logger = logging.getLogger("dspolicy.cli")
 COMPARE_FILES = ("compare.json", "compare.png")
 #: the environment variable that gives --scheduler its default
 SCHEDULER_ENV = "DSPOLICY_SCHEDULER"
-LINE = 79
 
 
 def add_engine_args(p, what="jobs"):
@@ -53,7 +50,7 @@ def _duration(seconds):
     return f"{s // 3600}h{s // 60 % 60:02d}m" if s >= 3600 else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
 
 
-class SweepLine:
+class SweepLine(LiveLine):
     """The progress of a sweep on stderr: ``compare: 3/10 done (2 before), 2 running, ETA 1m05s``.
 
     On a terminal one line, redrawn as each job ends; otherwise a line per job.
@@ -61,9 +58,8 @@ class SweepLine:
     """
 
     def __init__(self, name, describe=None):
+        super().__init__()
         self.name, self.describe = name, describe
-        self.tty = sys.stderr.isatty()
-        self.width = min(LINE, shutil.get_terminal_size((80, 24)).columns - 1) if self.tty else LINE
 
     def __call__(self, key, result, status):
         eta = "" if status.eta is None or status.left == 0 else f", ETA {_duration(status.eta)}"
@@ -72,12 +68,7 @@ class SweepLine:
                 f"{eta}, {_duration(status.elapsed)}")
         if key is not None:
             line += f"; {key}" + ("" if self.describe is None else f" {self.describe(result)}")
-        line = fit_line(line, self.width)
-        last = status.left == 0
-        if self.tty:
-            print("\r" + line.ljust(self.width), end="\n" if last else "", file=sys.stderr, flush=True)
-        elif key is not None or last:
-            print(line, file=sys.stderr, flush=True)
+        self.show(line, last=status.left == 0, plain=key is not None)
 
 
 def _describe_job(rec):
