@@ -301,9 +301,9 @@ def attach_arm(task):
     """
     t = task.config["task"]
     if t["rollouts"] == "panda" and task.executor is None:
-        from .robot import ArmExecutor  # MuJoCo
+        from .robot import ArmExecutor, TrackingExecutor  # MuJoCo
 
-        task.executor = ArmExecutor.from_config(t)
+        task.executor = (TrackingExecutor if t["impedance"] is not None else ArmExecutor).from_config(t)
     return task
 
 

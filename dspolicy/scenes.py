@@ -15,7 +15,7 @@ import numpy as np
 from .data import Demonstrations
 
 __all__ = ["BUCKET", "BUCKET_GOAL", "PANDA_HAND_SPHERES", "PANDA_CARTESIAN_SPEED", "PANDA_CARTESIAN_ACCELERATION",
-           "PANDA_TOOL_SPEED", "BUCKET_TIME_SCALE", "arm_timing", "make_bucket_demos"]
+           "PANDA_TOOL_SPEED", "BUCKET_TIME_SCALE", "PANDA_PLANE", "PANDA_STEP", "arm_timing", "make_bucket_demos"]
 
 #: the bucket of the 3-D obstacle task (Section VI-A): open-topped, on the table (z = 0)
 BUCKET = {"type": "bucket", "center": [0.5, 0.0, 0.0], "radius": 0.15, "height": 0.15, "wall": 0.01,
@@ -43,6 +43,13 @@ PANDA_TOOL_SPEED = 0.4
 #: the time scale that keeps a DS without a speed limit within the joints' limits in the bucket scene
 #: (docs/robot.md: the improved bucket DS without its limit trips them at 0.5)
 BUCKET_TIME_SCALE = 0.2
+#: the simulated arm's control and physics step (s): 1 kHz
+PANDA_STEP = 0.001
+#: Where a 2-D task lies on the simulated arm (``task.arm.plane``, docs/robot.md): the horizontal plane
+#: ``world = origin + u e_u + v e_v`` (m), task u along world y and task v along world x, 0.25 m above the table and
+#: 0.40 m in front of the default base (-0.25, 0, 0), as in benchmarks/bench_panda_stiffness.py (base at the origin,
+#: plane origin (0.40, 0.235, 0.25)); the normal axis (world z) is held at ``k_normal`` (N/m).
+PANDA_PLANE = {"origin": [0.15, 0.235, 0.25], "e_u": [0.0, 1.0, 0.0], "e_v": [1.0, 0.0, 0.0], "k_normal": 1000.0}
 
 
 def arm_timing(max_speed, scene):

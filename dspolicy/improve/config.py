@@ -74,7 +74,7 @@ from ..data import Demonstrations, load_demonstrations
 from ..exceptions import DSPolicyError
 from ..learn import StableDS, load_model, scaled
 from ..limits import GIB, LimitError, check_limit
-from ..scenes import BUCKET, make_bucket_demos
+from ..scenes import BUCKET, PANDA_STEP, make_bucket_demos
 from .costs import COMPONENTS, CostWeights
 from .impedance import (
     check_step,
@@ -82,7 +82,7 @@ from .impedance import (
     parse_forces,
 )
 from .obstacles import as_tool_spheres, check_free, obstacles_from_config
-from .schema import EXPLORATION, OPTIMIZERS, ArmSection, ConfigError, config_hash, validate_config
+from .schema import EXPLORATION, OPTIMIZERS, ArmSection, ConfigError, PlaneSection, config_hash, validate_config
 from .task import Task, _start_bytes
 
 __all__ = ["ConfigError", "OPTIMIZERS", "EXPLORATION", "Task", "build_task", "load_config", "config_hash",
@@ -171,7 +171,7 @@ def _check_arm(t):
     if t["arm"] is None:
         t["arm"] = ArmSection().model_dump()
     if t["impedance"] is not None:
-        raise ConfigError("task.rollouts: 'panda' does not run the stiffness task (task.impedance) yet; use 'model'")
+        _check_arm_impedance(t)
     if t["tool_spheres"] is not None:  # kept, so that a model task switches to the arm by one key
         logger.warning("task.tool_spheres: not used with task.rollouts = 'panda', where the arm's own geometry "
                        "collides")
@@ -182,6 +182,41 @@ def _check_arm(t):
     if kinds and any(v != BUCKET.get(k, v) for k, v in t["obstacles"][0].items()):
         raise ConfigError(f"task.obstacles[0]: with task.rollouts = 'panda' the bucket is the arm's "
                           f"(dspolicy.scenes.BUCKET), got {t['obstacles'][0]}")
+
+
+def _check_arm_impedance(t):
+    """The stiffness task on the arm (docs/robot.md): the target and the stiffness at the arm's own step, a
+    constant force (the arm applies it through ``xfrc_applied``), no feed-forward."""
+    imp = t["impedance"]
+    if t["dt"] != PANDA_STEP:
+        raise ConfigError(f"task.dt: the stiffness task on the arm (task.rollouts = 'panda') runs the policy's target "
+                          f"and stiffness at the arm's {PANDA_STEP:g} s step; got {t['dt']:g}")
+    if imp["feedforward"] != "none":
+        raise ConfigError(f"task.impedance.feedforward: the arm's controller has no feed-forward term here; "
+                          f"got {imp['feedforward']!r}, use 'none' with task.rollouts = 'panda'")
+    items = imp["force"] if isinstance(imp["force"], list) and imp["force"] and isinstance(imp["force"][0], dict) \
+        else [imp["force"]] if isinstance(imp["force"], dict) else []
+    kinds = [e.get("type", "constant") for e in items]
+    if any(k != "constant" for k in kinds):
+        raise ConfigError(f"task.impedance.force: on the arm (task.rollouts = 'panda') only constant forces are "
+                          f"applied; got {kinds}")
+
+
+def _check_arm_plane(t, d):
+    """``task.arm.plane``: filled in with its defaults for a 2-D task on the arm, refused for a 3-D one."""
+    if t["rollouts"] != "panda":
+        return
+    if d == 2 and t["impedance"] is not None:
+        if t["arm"]["plane"] is None:
+            t["arm"]["plane"] = PlaneSection().model_dump()
+    elif d == 2:
+        raise ConfigError("task.rollouts: 'panda' runs a 2-D model only for the stiffness task (task.impedance), "
+                          "on the plane task.arm.plane; the model is 2-D")
+    elif d != 3:
+        raise ConfigError(f"task.rollouts: 'panda' runs a 3-D model (the tool's position), the model is {d}-D")
+    elif t["arm"]["plane"] is not None:
+        raise ConfigError("task.arm.plane: only for a 2-D task; a 3-D task's coordinates are the arm's world "
+                          "coordinates")
 
 
 def _weights(cost):
@@ -265,8 +300,7 @@ def _geometry(t, d, goal, demos, budget):
     """Starts, test starts, via-points, obstacles and the tool model, checked against each other."""
     imp = t["impedance"]
     _check_impedance_geometry(imp, d)
-    if t["rollouts"] == "panda" and d != 3:
-        raise ConfigError(f"task.rollouts: 'panda' runs a 3-D model (the tool's position), the model is {d}-D")
+    _check_arm_plane(t, d)
     starts = _starts(t["starts"], d, demos, "task.starts", budget)
     via = _points(t["via_points"], d, "task.via_points")
     try:

@@ -83,8 +83,8 @@ import numpy as np
 from .._jax import jnp
 
 __all__ = ["CostWeights", "COMPONENTS", "NORMALIZED_WEIGHTS", "cost_scales", "collision_penalty_default",
-           "collision_penalty", "reference_costs", "normalize_user_costs", "evaluate_user_costs", "nonfinite_to_inf",
-           "as_points"]
+           "collision_penalty", "reference_costs", "impedance_reference_costs", "normalize_user_costs",
+           "evaluate_user_costs", "nonfinite_to_inf", "as_points"]
 
 #: the built-in components, in this order everywhere
 COMPONENTS = ("terminal", "via_point", "acceleration", "velocity", "control", "collision", "imitation")
@@ -382,6 +382,46 @@ def reference_costs(traj, xdot, goal, dt, via_points=None, collided=False, colli
     if via_points is not None and len(via_points):
         dist2 = np.sum((traj[None, :, :] - np.asarray(via_points, float)[:, None, :]) ** 2, axis=-1)
         out["via_point"] = float(np.sum(dist2.min(axis=1)))
+    return out
+
+
+def impedance_reference_costs(traj, command, k_p, goal, dt, via_points=None, collided=False, collision_step=-1,
+                              penalty=0.0, reference=None):
+    """The raw components of one impedance rollout (paper (63), :mod:`dspolicy.improve.impedance`) in plain numpy.
+
+    The mass (or tool) velocities are the differences ``v_{t+1} = (x_{t+1} - x_t) / dt`` (exact for the point
+    mass's semi-implicit Euler step), from rest (``v_0 = 0``), zero once stopped.  ``terminal``, ``via_point``,
+    ``velocity``, ``collision`` and ``imitation`` are :func:`reference_costs`' of that trajectory; the others are
+    the impedance task's: ``acceleration`` ``sum_{t=0}^{T-1} |v_{t+1} - v_t| dt`` (the jump from rest counted),
+    ``control`` ``1/2 sum_t |u_t|^2 dt`` with ``u`` the controller's command, ``stiffness`` ``sum_t |K_P(t)| dt``,
+    each over the steps taken.
+
+    Parameters
+    ----------
+    traj : array (T+1, d)
+        Positions, frozen after a stop.
+    command : array (T, d)
+        The controller's command ``u_t`` (the external force excluded).
+    k_p : array (T, d)
+        The stiffness per axis.
+    goal, dt, via_points, collided, collision_step, penalty, reference
+        As in :func:`reference_costs`.
+
+    Returns
+    -------
+    dict name -> float: the keys of :data:`COMPONENTS` and ``"stiffness"``.
+    """
+    traj = np.asarray(traj, float)
+    T = traj.shape[0] - 1
+    n_run = T if not collided else max(int(collision_step), 0)
+    V = np.zeros_like(traj)
+    V[:n_run] = np.diff(traj, axis=0)[:n_run] / dt
+    out = reference_costs(traj, V, goal, dt, via_points, collided, collision_step, penalty, reference)
+    u, k = np.asarray(command, float)[:n_run], np.asarray(k_p, float)[:n_run]
+    if n_run:
+        out["acceleration"] += float(np.linalg.norm(V[0]) * dt)
+    out["control"] = float(0.5 * np.sum(u * u) * dt)
+    out["stiffness"] = float(np.sum(np.linalg.norm(k, axis=1)) * dt)
     return out
 
 

@@ -30,9 +30,10 @@ import numpy as np
 
 from . import costs as _costs
 from .costs import COMPONENTS, CostWeights
+from .impedance import IMPEDANCE_COMPONENTS, ImpedanceRollouts, parse_forces
 from .rollout import RolloutBase, RolloutResult
 
-__all__ = ["ExecutedRollouts", "ExecutedResult", "stop_outcome"]
+__all__ = ["ExecutedRollouts", "ExecutedImpedanceRollouts", "ExecutedResult", "stop_outcome"]
 
 
 @dataclass
@@ -121,11 +122,7 @@ class ExecutedRollouts(RolloutBase):
         cw = self.weight_vector() / self.scales
         for p, row in enumerate(outcomes):
             for s, o in enumerate(row or ()):
-                X, V, collided, t_c = stop_outcome(o, self.dt)
-                ref = self.reference[s] if self.reference.shape[1] else None
-                with np.errstate(all="ignore"):
-                    c = _costs.reference_costs(X, V, self.goal, self.dt, self.via_points, collided, t_c,
-                                               self.collision_penalty, ref)
+                X, collided, t_c, c = self._outcome_costs(o, s)
                 raw[:, p, s] = [c[k] for k in self.components]
                 fin = bool(np.all(np.isfinite(X[-1])) and np.all(np.isfinite(raw[:, p, s])))
                 total = np.sum(cw * np.where(np.isfinite(raw[:, p, s]), raw[:, p, s], 0.0))
@@ -139,6 +136,17 @@ class ExecutedRollouts(RolloutBase):
                 violation[p, s] = collided and not contact[p, s]
         res = self._result(out, theta, A)
         return ExecutedResult(**vars(res), contact=contact, violation=violation, reasons=reasons)
+
+    def _outcome_costs(self, outcome, s):
+        """``(traj, collided, t_c, raw components by name)`` of one executed rollout from start ``s``."""
+        X, V, collided, t_c = stop_outcome(outcome, self.dt)
+        with np.errstate(all="ignore"):
+            c = _costs.reference_costs(X, V, self.goal, self.dt, self.via_points, collided, t_c,
+                                       self.collision_penalty, self._reference(s))
+        return X, collided, t_c, c
+
+    def _reference(self, s):
+        return self.reference[s] if self.reference.shape[1] else None
 
     def trajectories(self, theta_batch, return_velocities=False):
         """The executed trajectories (P, S, T+1, d) (NaN for a sample not run), and the velocities of
@@ -154,3 +162,82 @@ class ExecutedRollouts(RolloutBase):
     def __repr__(self):
         return (f"ExecutedRollouts(S={self.n_starts}, dt={self.dt}, n_steps={self.n_steps}, "
                 f"n_via={self.via_points.shape[0]}, executor={self.executor!r})")
+
+
+class ExecutedImpedanceRollouts(ExecutedRollouts):
+    """The stiffness task (paper (50)-(60), (63)) executed by an executor (the simulated arm).
+
+    Each sample's target ``x_d(t)`` and stiffness ``K_P(t)`` are those of the point-mass rollouts
+    (:meth:`ImpedanceRollouts.desired <dspolicy.improve.impedance.ImpedanceRollouts.desired>`: one definition);
+    ``executor.track(X_d, K, force, dt)`` runs them under the task's constant force and returns, per sample and
+    start, the trajectory ``x`` (T+1, d), the controller's command ``command`` (T, d), ``stop_step`` and
+    ``stop_reason`` (:class:`dspolicy.robot.TrackingExecutor` does, on the arm).  The costs are
+    :func:`~dspolicy.improve.costs.impedance_reference_costs` of what came back, with the components
+    (:data:`~dspolicy.improve.impedance.IMPEDANCE_COMPONENTS`), weights and scales of
+    :class:`~dspolicy.improve.impedance.ImpedanceRollouts`; stops and unstable samples as in
+    :class:`ExecutedRollouts`.
+
+    Parameters
+    ----------
+    policy : DSPolicy
+        A stiffness policy (:func:`~dspolicy.improve.impedance.stiffness_policy`).
+    starts : array (S, d)
+    executor : object with ``track(X_d, K, force, dt)``
+    dt, n_steps : float, int
+    force : array (d,), a constant force table, a list of them, or None
+        Only constant forces (the arm applies one through ``xfrc_applied``).
+    **impedance
+        ``k_bounds``, ``mass``, ``damping``, ``via_points``, ``weights``, ``stiffness_weight``, ``scales`` of
+        :class:`~dspolicy.improve.impedance.ImpedanceRollouts` (``mass`` and ``damping`` shape the point mass's own
+        rollouts, not the executor's).
+    """
+
+    components = IMPEDANCE_COMPONENTS
+
+    def __init__(self, policy, starts, executor, dt=1e-3, n_steps=5000, force=None, **impedance):
+        if not callable(getattr(executor, "track", None)):
+            raise ValueError(f"executor must have a method track(X_d, K, force, dt), got {executor!r}")
+        self.model_rollouts = model = ImpedanceRollouts(policy, starts, dt, n_steps, force=force, **impedance)
+        kinds, params = parse_forces(force, policy.d)
+        if any(k != "constant" for k in kinds):
+            raise ValueError(f"force: the executor applies constant forces only, got {list(kinds)}")
+        #: the constant force (d,), N
+        self.force = np.sum([p[:policy.d] for p in params], axis=0) if params else np.zeros(policy.d)
+        self.stiffness_weight = model.stiffness_weight
+        RolloutBase.__init__(self, policy, model.starts, model.dt, model.n_steps, model.via_points, model.scales)
+        self.weights, self.reference = model.weights, model.reference
+        self.executor = executor
+        self.collision_penalty = _costs.collision_penalty(model.weights, self.starts, self.goal)
+
+    def weight_vector(self):
+        """The weights of :data:`~dspolicy.improve.impedance.IMPEDANCE_COMPONENTS`, in order (8,)."""
+        return self.model_rollouts.weight_vector()
+
+    def execute(self, theta_batch):
+        """Track the target and stiffness of every sample that satisfies (41) from every start: ``(theta, A,
+        outcomes)`` as in :meth:`ExecutedRollouts.execute`."""
+        theta, A, _ = self._thetas(theta_batch)
+        idx = np.flatnonzero(self.policy.is_stable_A(A) & np.all(np.isfinite(theta), axis=1))
+        outcomes = [None] * theta.shape[0]
+        if idx.size:
+            X_d, K = self.model_rollouts.desired(theta[idx])
+            for i, row in zip(idx, self.executor.track(X_d, K, self.force, self.dt)):
+                outcomes[i] = row
+        return theta, A, outcomes
+
+    def _outcome_costs(self, outcome, s):
+        X = np.asarray(outcome["x"], float)
+        t_c = int(outcome["stop_step"])
+        with np.errstate(all="ignore"):
+            c = _costs.impedance_reference_costs(X, outcome["command"], outcome["k_p"], self.goal, self.dt,
+                                                 self.via_points, t_c >= 0, t_c, self.collision_penalty,
+                                                 self._reference(s))
+        return X, t_c >= 0, t_c, c
+
+    def stiffness_profiles(self, theta_batch):
+        """The commanded ``K_P`` per axis (P, S, T, d): the policy's (as the point mass's)."""
+        return self.model_rollouts.stiffness_profiles(theta_batch)
+
+    def __repr__(self):
+        return (f"ExecutedImpedanceRollouts(S={self.n_starts}, dt={self.dt}, n_steps={self.n_steps}, "
+                f"force={self.force.tolist()}, executor={self.executor!r})")

@@ -537,6 +537,12 @@ class ImpedanceRollouts(RolloutBase):
         """``K_P(x_d,t)`` per axis, (P, S, T, d), ``t = 0..T-1``."""
         return self._paths(theta_batch)[3]
 
+    def desired(self, theta_batch):
+        """The target ``x_d`` (P, S, T+1, d) and the stiffness ``K_P`` (P, S, T, d) of each sample and start: what
+        an executor tracks (:class:`~dspolicy.improve.executed.ExecutedImpedanceRollouts`).  Both depend on the
+        policy alone: ``x_d`` is integrated open loop from the start."""
+        return tuple(self._paths(theta_batch)[2:])
+
     def __repr__(self):
         return (f"ImpedanceRollouts(S={self.n_starts}, dt={self.dt}, n_steps={self.n_steps}, "
                 f"k_bounds={self.k_bounds}, mass={self.mass}, damping={self.damping!r}, "

@@ -4,7 +4,7 @@ A task config comes from a TOML file, a JSON file, a Python dict or a
 preset, with the command line's overrides merged in; every one of them goes
 through :func:`validate_config`, which returns the *resolved* config: a
 plain dict with every default filled in (the ``config.json`` of a run, and
-what :func:`config_hash` hashes).
+what :func:`config_hash` hashes, in :mod:`dspolicy.improve.identity`).
 
 The schema is a set of pydantic (v2) models in strict mode with unknown keys
 refused:
@@ -28,7 +28,6 @@ input should be a valid integer, got 10.7``.
 from __future__ import annotations
 
 import difflib
-import hashlib
 import json
 import numbers
 import sys
@@ -40,7 +39,8 @@ from ..data.demonstrations import MAX_ABS_VALUE
 from ..exceptions import DSPolicyError
 from ..learn.stable import OBJECTIVES
 from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
-from ..scenes import PANDA_CARTESIAN_ACCELERATION
+from ..scenes import PANDA_CARTESIAN_ACCELERATION, PANDA_PLANE
+from .identity import config_differences, config_hash
 from .impedance import DAMPING, DEFAULT_MASS, FEEDFORWARD
 from .policy import SPEEDS
 
@@ -342,6 +342,44 @@ def _base(value):
     return p
 
 
+def _vec3(value, what="3 numbers (world x, y, z)"):
+    p = _point(value, what)
+    if len(p) != 3:
+        raise ValueError(f"expected {what}, got {_show(value)}")
+    return p
+
+
+def _axis(value):
+    """A unit vector along a world axis: the controller's stiffness is a diagonal in world axes (docs/robot.md)."""
+    p, norm = _vec3(value), sum(v * v for v in value) ** 0.5
+    if abs(norm - 1.0) > 1e-9 or sorted(abs(v) for v in p) != [0.0, 0.0, 1.0]:
+        raise ValueError(f"must be a unit vector along a world axis (the arm's stiffness is a diagonal in world "
+                         f"axes), got {_show(value)} (norm {norm:.6g})")
+    return p
+
+
+_VEC3 = Annotated[list, PlainValidator(_vec3), WithJsonSchema({"type": "array", "items": _NUMBER, "minItems": 3,
+                                                               "maxItems": 3})]
+_AXIS = Annotated[list, PlainValidator(_axis), WithJsonSchema({"type": "array", "items": _NUMBER, "minItems": 3,
+                                                               "maxItems": 3})]
+
+
+class PlaneSection(_Strict):
+    """``task.arm.plane``: a 2-D task in the arm's world, ``world = origin + u e_u + v e_v`` (m), the normal axis
+    held at ``k_normal`` (N/m); ``e_u``, ``e_v`` along two different world axes."""
+
+    origin: _VEC3 = list(PANDA_PLANE["origin"])
+    e_u: _AXIS = list(PANDA_PLANE["e_u"])
+    e_v: _AXIS = list(PANDA_PLANE["e_v"])
+    k_normal: PositiveFloat = PANDA_PLANE["k_normal"]
+
+    @model_validator(mode="after")
+    def _orthogonal(self):
+        if sum(a * b for a, b in zip(self.e_u, self.e_v)) != 0.0:
+            raise ValueError(f"e_u and e_v must be orthogonal, got e_u {self.e_u}, e_v {self.e_v}")
+        return self
+
+
 class ArmSection(_Strict):
     """``task.arm``: the simulated Panda of ``task.rollouts = "panda"`` (dspolicy.robot.ArmExecutor, docs/robot.md)."""
 
@@ -351,6 +389,9 @@ class ArmSection(_Strict):
     k_p: PositiveFloat = 1000.0
     #: the start ramp's acceleration (m/s^2; None: no ramp), Franka's Cartesian limit by default
     max_acceleration: PositiveFloat | None = PANDA_CARTESIAN_ACCELERATION
+    #: a 2-D task's plane in the world (filled in with the defaults for a 2-D task; None: a 3-D task, whose
+    #: coordinates are the world's)
+    plane: PlaneSection | None = None
 
 
 class TaskSection(_Strict):
@@ -521,52 +562,6 @@ def validate_config(doc):
     except RecursionError:
         raise ConfigError("the config is nested too deeply") from None
     return cfg.model_dump()
-
-
-def config_hash(cfg):
-    """SHA-256 of what decides a run's result: the resolved config without ``optimizer.updates`` and ``limits``.
-
-    A run may be resumed with more updates or other limits; anything else
-    that differs is another run.
-    """
-    fixed = {k: v for k, v in cfg.items() if k != "limits"}
-    fixed["optimizer"] = {k: v for k, v in fixed["optimizer"].items() if k != "updates"}
-    if fixed["model"].get("max_speed", 0) is None:  # no speed limit: the hash of the configs before it existed
-        fixed["model"] = {k: v for k, v in fixed["model"].items() if k != "max_speed"}
-    if fixed.get("task", {}).get("rollouts", "model") == "model":  # the model's rollouts: as before task.rollouts
-        fixed["task"] = {k: v for k, v in fixed["task"].items() if k not in ("rollouts", "arm")}
-    text = json.dumps(fixed, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-def config_differences(old, new):
-    """What makes two resolved configs different runs (:func:`config_hash`), ``["task.n_steps: 300 -> 400", ...]``.
-
-    Keys are dotted paths; ``limits`` and ``optimizer.updates`` are left out, as in the hash.
-    """
-    def flat(doc, prefix=""):
-        if not isinstance(doc, dict):
-            return {prefix[:-1]: doc}
-        out = {}
-        for k, v in doc.items():
-            out.update(flat(v, f"{prefix}{k}."))
-        return out
-
-    a, b = flat(old), flat(new)
-    for doc in (a, b):  # as in the hash: no speed limit is the same as a config from before model.max_speed
-        if doc.get("model.max_speed", 0) is None:
-            del doc["model.max_speed"]
-        if doc.get("task.rollouts", "model") == "model":
-            for k in [k for k in doc if k == "task.rollouts" or k == "task.arm" or k.startswith("task.arm.")]:
-                del doc[k]
-    keys = sorted(k for k in set(a) | set(b) if not (k.startswith("limits.") or k == "optimizer.updates"))
-    missing = object()
-
-    def show(v):
-        return "unset" if v is missing or v is None else json.dumps(v)
-
-    return [f"{k}: {show(a.get(k, missing))} -> {show(b.get(k, missing))}" for k in keys
-            if a.get(k, missing) != b.get(k, missing)]
 
 
 def json_schema():

@@ -19,7 +19,7 @@ from ..learn import StableDS, scaled
 from ..limits import GIB, check_limit
 from ..optim import memory_estimate
 from .costs import cost_scales
-from .executed import ExecutedRollouts
+from .executed import ExecutedImpedanceRollouts, ExecutedRollouts
 from .impedance import ImpedanceRollouts, n_stiffness_params, stiffness_policy
 from .local import feature_centres
 from .policy import DSPolicy, matrix_scale
@@ -292,6 +292,11 @@ class Task:
                                                                      (len(centres), self.d, self.d)),
                                    local_scale=scale)
 
+    def _impedance_settings(self, imp, keys):
+        """The keyword arguments of the impedance rollouts: ``keys`` of ``task.impedance`` and the task's."""
+        return {**{k: imp[k] for k in keys}, "k_bounds": imp["k_bounds"], "via_points": self.via_points,
+                "weights": self.weights, "stiffness_weight": self.stiffness_weight, "scales": self.scales}
+
     def make_rollouts(self, policy, starts=None, obstacles=True):
         """The rollouts of ``policy`` from ``starts`` (default: the training starts); without the task's
         obstacles if ``obstacles`` is False (the policy's own path, for the imitation error).  With
@@ -304,13 +309,14 @@ class Task:
                 raise ConfigError("task.rollouts = 'panda': no arm attached to the task; set task.executor = "
                                   "dspolicy.robot.ArmExecutor.from_config(task.config['task']) (the command "
                                   "line does it)")
+            if imp is not None:
+                return ExecutedImpedanceRollouts(policy, starts, self.executor, dt=t["dt"], n_steps=self.n_steps,
+                                                 **self._impedance_settings(imp, ("force", "mass", "damping")))
             return ExecutedRollouts(policy, starts, self.executor, dt=t["dt"], n_steps=self.n_steps,
                                     via_points=self.via_points, weights=self.weights, scales=self.scales)
         if imp is not None:
-            given = {k: imp[k] for k in ("force", "mass", "damping", "feedforward")}
-            return ImpedanceRollouts(policy, starts, dt=t["dt"], n_steps=self.n_steps, k_bounds=imp["k_bounds"],
-                                     via_points=self.via_points, weights=self.weights,
-                                     stiffness_weight=self.stiffness_weight, scales=self.scales, **given)
+            given = self._impedance_settings(imp, ("force", "mass", "damping", "feedforward"))
+            return ImpedanceRollouts(policy, starts, dt=t["dt"], n_steps=self.n_steps, **given)
         return Rollouts(policy, starts, dt=t["dt"], n_steps=self.n_steps,
                         obstacles=self.obstacles if obstacles else (), via_points=self.via_points, weights=self.weights,
                         user_costs=self.user_costs, tool_spheres=self.tool_spheres, scales=self.scales)

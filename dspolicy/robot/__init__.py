@@ -7,6 +7,7 @@ the ``robot`` extra: ``pip install 'dspolicy[robot]'``.
 ``PandaSim``        scene (floor, table, bucket) + Panda + 1 kHz impedance control
 ``run_ds``          integrate a 3-D DS for x_d and track it; ``run_summary``
 ``ArmExecutor``     rollouts on the arm for the high level (``task.rollouts = "panda"``)
+``TrackingExecutor`` the stiffness task's rollouts on the arm: x_d(t), K_P(t) and a force
 ``controller``      the Cartesian impedance law (paper (50)-(52)), contacts
 ``render_run``      PNG frames and a GIF of a run (``dspolicy.robot.render``)
 """
@@ -22,7 +23,8 @@ except ModuleNotFoundError as exc:
 from .controller import ContactCounter, ImpedanceController, apply_tool_force
 from .panda import BUCKET_CENTER, PandaSim, build_spec, load_panda_spec, panda_asset_dir, run_ds
 from .rollouts import ArmExecutor, arm_rollout, evaluate_population, run_summary
+from .tracking import TrackingExecutor, track, track_population
 
 __all__ = ["PandaSim", "run_ds", "run_summary", "build_spec", "load_panda_spec", "panda_asset_dir",
            "ImpedanceController", "ContactCounter", "apply_tool_force", "BUCKET_CENTER",
-           "ArmExecutor", "arm_rollout", "evaluate_population"]
+           "ArmExecutor", "arm_rollout", "evaluate_population", "TrackingExecutor", "track", "track_population"]

@@ -31,9 +31,10 @@ import numpy as np
 from ..learn import load_model
 from ..learn.field import limit_speed
 from ..scenes import BUCKET as _BUCKET
+from ..scenes import PANDA_STEP
 from .controller import QDOT_MAX, TAU_MAX, ContactCounter, ImpedanceController, apply_tool_force
 
-DT = 0.001
+DT = PANDA_STEP
 TABLE_HEIGHT = 0.75
 BUCKET_CENTER = tuple(_BUCKET["center"])
 BUCKET_RADIUS = _BUCKET["radius"]
@@ -378,6 +379,7 @@ class PandaSim:
         Returns
         -------
         dict with ``t`` (T,), ``x`` (T, 3) tool trajectory, ``x_d`` (T, 3),
+        ``command`` (T, 3) the controller's translational force ``K_P (x_d - x) + K_D (xdot_d - xdot) + F_ff`` (N),
         ``contacts`` (total robot-bucket contact pairs summed over steps),
         ``contact_steps`` (steps with at least one), ``contacts_per_step`` (T,),
         ``contact_bodies`` (robot body name -> contact pairs: which link,
@@ -422,6 +424,8 @@ class PandaSim:
         record_every = max(1, int(record_every))
 
         x = np.zeros((n, 3))
+        cmd = np.zeros((n, 3))
+        F = ctrl.F
         contacts = np.zeros(n, dtype=int)
         frames = []
         qvel = d.qvel
@@ -443,6 +447,7 @@ class PandaSim:
             if i % record_every == 0:
                 frames.append(d.qpos.copy())
             tau = compute(x_d[i], xdot_d[i], k[i], None if ff is None else ff[i])
+            cmd[i] = F[:3]
             if stop_on_torque and not (np.abs(tau) <= TAU_MAX).all():
                 j = int(np.argmax(np.abs(tau) / TAU_MAX))
                 x[i], bad, reason = ctrl.x, i, f"joint {j + 1} torque {abs(tau[j]):.1f} N m beyond the limit {TAU_MAX[j]:g}"
@@ -476,13 +481,14 @@ class PandaSim:
         d.xfrc_applied[:] = 0.0
         stop = bad if bad is not None else touched
         n_done = n if stop is None else stop + 1
-        x, xd_done, contacts = x[:n_done], x_d[:n_done], contacts[:n_done]
+        x, xd_done, contacts, cmd = x[:n_done], x_d[:n_done], contacts[:n_done], cmd[:n_done]
         err = np.linalg.norm(x - xd_done, axis=1)
         return {
             "t": t[:n_done],
             "x": x,
             "x_d": xd_done,
             "k_p": k[:n_done],
+            "command": cmd,
             "contacts": int(contacts.sum()),
             "contact_steps": int(np.count_nonzero(contacts)),
             "contacts_per_step": contacts,

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..scenes import PANDA_CARTESIAN_ACCELERATION
 from .panda import PandaSim, run_ds
+from .tracking import sample_stopped
 
 __all__ = ["arm_rollout", "evaluate_population", "ArmExecutor", "run_summary", "DEFAULT_ARM"]
 
@@ -61,15 +62,7 @@ def arm_rollout(sim, model, x0, n_steps, dt, *, k_p=1000.0, max_acceleration=Non
     res = run_ds(sim, model, x0, duration=n * sim.dt, k_p=k_p, force=force, max_acceleration=max_acceleration,
                  record_every=n, stop_on_contact=True, stop_on_torque=True)
     x = res["x"]
-    stop = res["stop_step"]
-    X = np.empty((int(n_steps) + 1, 3))
-    if stop is None:
-        X[:] = x[::r]
-        t_c = -1
-    else:
-        t_c = -(-int(stop) // r)  # ceil
-        X[:t_c] = x[:stop:r][:t_c]
-        X[t_c:] = x[stop]
+    X, t_c = sample_stopped(x, res["stop_step"], n_steps, r)
     return {"x": X, "stop_step": t_c, "stop_reason": res["stop_reason"], "contacts": res["contacts"],
             "contact_bodies": res["contact_bodies"], "arm_steps": len(x),
             "wall": len(x) * sim.dt / max(res["real_time_factor"], 1e-12)}
