@@ -5,7 +5,8 @@ that numbers from a shared, noisy machine stay comparable.
 
     python benchmarks/run.py            # everything
     python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
-                                        # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine
+                                        # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine,
+                                        # arm_stiffness
 """
 
 from __future__ import annotations
@@ -163,6 +164,8 @@ BENCHMARKS = {
     "engine": lambda: _engine_summary(_script("engine", "bench_engine")),
     # the learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)
     "panda_stiffness": lambda: _script("panda_stiffness", "bench_panda_stiffness"),
+    # the stiffness task learned with rollouts on the simulated Panda, cold and warm (docs/robot.md)
+    "arm_stiffness": lambda: _script("arm_stiffness", "bench_arm_stiffness"),
 }
 
 if __name__ == "__main__":

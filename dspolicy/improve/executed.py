@@ -20,6 +20,12 @@ The costs are :func:`dspolicy.improve.costs.reference_costs` of the executed tra
 (the rollout's ``collided`` is true, so a run counts it and a success excludes it); the result's
 ``contact`` and ``violation`` tell the two apart.  A sample that violates (41) or is not finite is not
 executed: its cost is ``+inf``.
+
+:class:`ExecutedImpedanceRollouts` is the stiffness task (:mod:`dspolicy.improve.impedance`) run the same way:
+the executor (:class:`dspolicy.robot.TrackingExecutor`) tracks each sample's target ``x_d(t)`` and stiffness
+``K_P(t)``, computed by :class:`~dspolicy.improve.impedance.ImpedanceRollouts`, under the task's constant force,
+and the costs are :func:`dspolicy.improve.costs.impedance_reference_costs` of the trajectory and the controller
+command that came back (docs/method.md, section 5).
 """
 
 from __future__ import annotations
