@@ -43,7 +43,8 @@ import uuid
 
 from .exceptions import DSPolicyError
 
-__all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "THREAD_ENV", "INSTALL_HINT"]
+__all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "sim_job", "split_chunks", "THREAD_ENV",
+           "INSTALL_HINT"]
 
 logger = logging.getLogger(__name__)
 
@@ -88,6 +89,34 @@ def worker_cache(key, build):
     except KeyError:
         obj = _CACHE[key] = build()
         return obj
+
+
+def sim_job(key, build, fn, chunk, kw):
+    """One chunk of rollouts on this worker's simulator: ``fn(worker_cache(key, build), chunk, **kw)``.
+
+    The job of :meth:`Engine.map_sim`, a module-level function so that a
+    worker imports it by name.  The simulator is built once per worker
+    process and key; ``fn`` must reset it before each rollout, so that a
+    rollout's result does not depend on the rollouts the worker ran before it.
+    """
+    return fn(worker_cache(key, build), chunk, **kw)
+
+
+def split_chunks(items, n):
+    """``items`` cut into at most ``n`` contiguous chunks of sizes that differ by at most one, in order.
+
+    Examples
+    --------
+    >>> split_chunks(list(range(7)), 3)
+    [[0, 1, 2], [3, 4], [5, 6]]
+    >>> split_chunks([1], 4)
+    [[1]]
+    """
+    items = list(items)
+    n = max(1, min(int(n), len(items)))
+    q, r = divmod(len(items), n)
+    bounds = [i * q + min(i, r) for i in range(n + 1)]
+    return [items[a:b] for a, b in zip(bounds, bounds[1:]) if b > a]
 
 
 class SweepStatus:
@@ -288,6 +317,47 @@ class Engine:
                     on_done(key, out[key], status)
             return out
         return self._run_dask(fn, items, shared, on_done, status, out)
+
+    def map_sim(self, fn, items, *, key, build, chunks=None, **kw):
+        """``fn(sim, chunk, **kw)`` over ``items`` cut into chunks, each a job on a worker's cached simulator.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function ``fn(sim, chunk, **kw)`` -> a list, one result per item of ``chunk``
+            (e.g. :func:`dspolicy.robot.rollouts.rollout_chunk`).
+        items : sequence
+            The work, e.g. the (model, start) pairs of a population, P x S.
+        key : hashable
+            What the simulator is (:func:`worker_cache`): its kind, scene, base, ...
+        build : callable
+            ``build()`` -> the simulator; a picklable module-level callable (a class, a
+            ``functools.partial``), called once per worker process and key.
+        chunks : int or None
+            How many jobs; default twice the workers (a rollout that stops early makes its
+            chunk shorter).  The split is :func:`split_chunks`, a function of the items alone.
+        kw
+            Passed to ``fn``.
+
+        Returns
+        -------
+        list
+            The results of the items, in their order, whatever the engine and the order in which
+            the chunks finished.  Inline, one chunk runs in this process (on this process's cached
+            simulator).
+        """
+        items = list(items)
+        if not items:
+            return []
+        if self.inline:
+            return list(sim_job(key, build, fn, items, kw))
+        n = 2 * self.workers if chunks is None else int(chunks)
+        parts = split_chunks(items, n)
+        done = self.run(sim_job, [(f"chunk{i}", (key, build, fn, part, kw)) for i, part in enumerate(parts)])
+        out = [r for i in range(len(parts)) for r in done[f"chunk{i}"]]
+        if len(out) != len(items):
+            raise EngineError(f"map_sim: {fn.__name__} returned {len(out)} results for {len(items)} items")
+        return out
 
     def _run_dask(self, fn, items, shared, on_done, status, out):
         from dask.distributed import as_completed

@@ -2,7 +2,8 @@
 
 ``compare``, ``suite`` and ``benchmark lasa`` run their independent jobs on
 one :class:`dspolicy._engine.Engine` (docs/cluster.md).  Their progress is
-one line in this process: jobs done, running, the ETA.
+one line in this process: jobs done, running, the ETA.  ``improve`` runs the
+arm's rollouts of each update on one (:func:`arm_engine`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from ._rundir import RunDir
 from .improve import compare
 from .improve.suite import plural
 
-__all__ = ["add_engine_args", "make_engine", "SweepLine", "run_compare", "COMPARE_FILES", "SCHEDULER_ENV"]
+__all__ = ["add_engine_args", "make_engine", "arm_engine", "SweepLine", "run_compare", "COMPARE_FILES", "SCHEDULER_ENV"]
 
 logger = logging.getLogger("dspolicy.cli")
 
@@ -26,14 +27,15 @@ COMPARE_FILES = ("compare.json", "compare.png")
 SCHEDULER_ENV = "DSPOLICY_SCHEDULER"
 
 
-def add_engine_args(p, what="jobs"):
-    """``--jobs`` and ``--scheduler`` of a sweep command."""
+def add_engine_args(p, what="jobs", env=True):
+    """``--jobs`` and ``--scheduler`` of a sweep command; ``env``: ``$DSPOLICY_SCHEDULER`` is the default."""
     p.add_argument("--jobs", type=int, default=1,
                    help=f"{what} run at once on a local Dask cluster of this many worker processes; 1 runs "
                         f"them here, one after another (default: %(default)s)")
-    p.add_argument("--scheduler", default=os.environ.get(SCHEDULER_ENV) or None, metavar="ADDRESS",
+    default = (os.environ.get(SCHEDULER_ENV) or None) if env else None
+    p.add_argument("--scheduler", default=default, metavar="ADDRESS",
                    help=f"run the {what} on the workers of a running Dask scheduler, e.g. tcp://host:8786 "
-                        f"(default: ${SCHEDULER_ENV}, else none)")
+                        f"(default: {f'${SCHEDULER_ENV}, else none' if env else 'none'})")
 
 
 def make_engine(args):
@@ -43,6 +45,22 @@ def make_engine(args):
         raise ArgumentError(f"--jobs {args.jobs} and --scheduler: the scheduler's workers run the jobs; "
                             f"give one of them")
     return Engine(args.jobs, args.scheduler, connect_timeout=5.0).check()
+
+
+def arm_engine(args, task):
+    """``improve``'s engine (not started): ``--jobs`` / ``--scheduler`` checked, and plugged into the task's
+    arm executor (``task.rollouts = "panda"``), which then runs each update's rollouts on it in chunks.
+
+    The kinematic rollouts run here, vectorised; workers are refused for them, with one line.
+    """
+    engine = make_engine(args)
+    if not engine.inline:
+        if not hasattr(task.executor, "engine"):
+            flag = f"--scheduler {args.scheduler}" if args.scheduler else f"--jobs {args.jobs}"
+            raise ArgumentError(f"{flag}: only rollouts on the arm (task.rollouts = 'panda') run on workers; this "
+                                f"task's {task.config['task']['rollouts']!r} rollouts run here, vectorised")
+        task.executor.engine = engine
+    return engine
 
 
 def _duration(seconds):

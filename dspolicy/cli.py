@@ -45,7 +45,7 @@ from ._export import add_export_parser, cmd_export
 from ._io import atomic_write, write_json
 from ._rundir import RunDir
 from ._suite import add_suite_parser, cmd_suite
-from ._sweep import add_engine_args, make_engine, run_compare
+from ._sweep import add_engine_args, arm_engine, make_engine, run_compare
 from ._version import __version__
 from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
 from .evaluate import lasa_benchmark, reproduction_settings
@@ -157,6 +157,7 @@ def build_parser():
     p.add_argument("--seed", type=int, default=None, help="override optimizer.seed")
     p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_engine_args(p, "arm rollouts (task.rollouts = 'panda') of each update,", env=False)
     _add_limit_args(p)
 
     p = sub.add_parser("compare", help="compare optimizers over seeds on a task")
@@ -381,7 +382,8 @@ def cmd_improve(args):
     if args.resume and os.path.exists(checkpoint):
         ck = read_checkpoint(checkpoint, task.config_hash)  # before the fit; the policy is checked after it
         updates = ck["updates"] if args.updates is None else None
-    with rd.open(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json"):
+    engine = arm_engine(args, task).start()  # one engine for the run; a scheduler that does not answer: no folder
+    with engine, rd.open(resume=args.resume, identity=task.config_hash, has_run="checkpoint.json"):
         task.fit(logger.info)
         run = ImprovementRun(task, rd, updates=updates).open(resume=args.resume)
         s = run.settings

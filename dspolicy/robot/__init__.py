@@ -21,8 +21,8 @@ except ModuleNotFoundError as exc:
 
 from .controller import ContactCounter, ImpedanceController, apply_tool_force
 from .panda import BUCKET_CENTER, PandaSim, build_spec, load_panda_spec, panda_asset_dir, run_ds
-from .rollouts import ArmExecutor, arm_rollout, evaluate_population, run_summary
+from .rollouts import ArmExecutor, arm_rollout, evaluate_population, rollout_chunk, run_summary
 
 __all__ = ["PandaSim", "run_ds", "run_summary", "build_spec", "load_panda_spec", "panda_asset_dir",
            "ImpedanceController", "ContactCounter", "apply_tool_force", "BUCKET_CENTER",
-           "ArmExecutor", "arm_rollout", "evaluate_population"]
+           "ArmExecutor", "arm_rollout", "evaluate_population", "rollout_chunk"]

@@ -6,18 +6,22 @@ the task's step, and where and why it stopped: at the first contact between a ro
 the first joint-speed or torque-limit violation (docs/method.md, section 3.3; docs/robot.md).  Nothing here
 knows about policies or costs: :class:`dspolicy.improve.executed.ExecutedRollouts` turns these trajectories into
 the costs of the kinematic rollouts, and a higher layer (the command line) plugs an :class:`ArmExecutor` into
-the task.  One :class:`PandaSim` is built once and reset between rollouts; :func:`evaluate_population` is a
-function of (sim, models, starts) that an engine can call per sample or per chunk.
+the task.  One :class:`PandaSim` is built once and reset between rollouts; :func:`rollout_chunk` is a function
+of (sim, chunk of (model, start) pairs) that an engine runs on its workers (:meth:`dspolicy._engine.Engine.map_sim`,
+each worker building its own simulator once, docs/cluster.md).
 """
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
+from .._engine import Engine
 from ..scenes import PANDA_CARTESIAN_ACCELERATION
 from .panda import PandaSim, run_ds
 
-__all__ = ["arm_rollout", "evaluate_population", "ArmExecutor", "run_summary", "DEFAULT_ARM"]
+__all__ = ["arm_rollout", "rollout_chunk", "evaluate_population", "ArmExecutor", "run_summary", "DEFAULT_ARM"]
 
 #: the arm's settings of a task (``task.arm``): the base of docs/robot.md (every start of the bucket's box in
 #: reach), the stiffness of the transfer runs, and Franka's Cartesian acceleration for the start ramp
@@ -75,11 +79,27 @@ def arm_rollout(sim, model, x0, n_steps, dt, *, k_p=1000.0, max_acceleration=Non
             "wall": len(x) * sim.dt / max(res["real_time_factor"], 1e-12)}
 
 
+def rollout_chunk(sim, chunk, n_steps, dt, **run_kw):
+    """:func:`arm_rollout` of each ``(model, x0)`` pair of ``chunk``, one after the other on ``sim``: a list of
+    its dicts, in the chunk's order.  Each rollout resets ``sim``, so that its result does not depend on the
+    rollouts run before it on the same simulator (what lets an engine cut a population into chunks anyhow)."""
+    return [arm_rollout(sim, m, x0, n_steps, dt, **run_kw) for m, x0 in chunk]
+
+
+def _pairs(models, starts):
+    starts = np.atleast_2d(np.asarray(starts, float))
+    return [(m, x0) for m in models for x0 in starts], len(starts)
+
+
+def _rows(flat, n_starts):
+    return [flat[i:i + n_starts] for i in range(0, len(flat), n_starts)]
+
+
 def evaluate_population(sim, models, starts, n_steps, dt, **run_kw):
     """:func:`arm_rollout` of every model from every start, one after the other on ``sim``: a list (P) of lists
     (S) of its dicts.  ``run_kw``: ``k_p``, ``max_acceleration``, ``force``."""
-    starts = np.atleast_2d(np.asarray(starts, float))
-    return [[arm_rollout(sim, m, x0, n_steps, dt, **run_kw) for x0 in starts] for m in models]
+    pairs, n_starts = _pairs(models, starts)
+    return _rows(rollout_chunk(sim, pairs, n_steps, dt, **run_kw), n_starts)
 
 
 class ArmExecutor:
@@ -96,15 +116,24 @@ class ArmExecutor:
     scene : {"bucket", "empty"}
     force : array (3,) or None
         A constant external force (N) on the tool.
+    engine : dspolicy._engine.Engine or None
+        Where the rollouts run: None (or an inline engine) on this executor's own sim, one after the other;
+        else the population x starts is cut into chunks, each a job of :func:`rollout_chunk` on a worker's
+        :class:`PandaSim`, built once per worker (:meth:`~dspolicy._engine.Engine.map_sim`).  The results are
+        the same, bit for bit.  The engine is started and closed by its owner (one per run, not per update);
+        it may be set after construction.
 
     Calling it, ``executor(models, starts, n_steps, dt)``, is :func:`evaluate_population` on its sim.
     """
 
     def __init__(self, base=DEFAULT_ARM["base"], k_p=DEFAULT_ARM["k_p"],
-                 max_acceleration=DEFAULT_ARM["max_acceleration"], scene="bucket", force=None):
+                 max_acceleration=DEFAULT_ARM["max_acceleration"], scene="bucket", force=None, engine=None):
         self.base = np.asarray(base, float)
         self.scene = scene
         self.run_kw = {"k_p": float(k_p), "max_acceleration": max_acceleration, "force": force}
+        if engine is not None and not isinstance(engine, Engine):
+            raise ValueError(f"engine must be a dspolicy._engine.Engine or None, got {engine!r}")
+        self.engine = engine
         self._sim = None
         #: rollouts executed so far, and their wall time (s)
         self.n_rollouts, self.wall = 0, 0.0
@@ -120,11 +149,27 @@ class ArmExecutor:
     @property
     def sim(self):
         if self._sim is None:
-            self._sim = PandaSim(self.scene, base=self.base)
+            self._sim = self.build()
         return self._sim
 
+    @property
+    def sim_key(self):
+        """What a worker's cached simulator is: the kind, the scene and the base (:func:`worker_cache`)."""
+        return ("panda", self.scene, tuple(float(v) for v in self.base))
+
+    @property
+    def build(self):
+        """A picklable ``build()`` -> this executor's :class:`PandaSim` (sent to the workers)."""
+        return functools.partial(PandaSim, self.scene, base=tuple(float(v) for v in self.base))
+
     def __call__(self, models, starts, n_steps, dt):
-        out = evaluate_population(self.sim, models, starts, n_steps, dt, **self.run_kw)
+        if self.engine is None or self.engine.inline:
+            out = evaluate_population(self.sim, models, starts, n_steps, dt, **self.run_kw)
+        else:
+            pairs, n_starts = _pairs(models, starts)
+            kw = {"n_steps": int(n_steps), "dt": float(dt), **self.run_kw}
+            out = _rows(self.engine.map_sim(rollout_chunk, pairs, key=self.sim_key, build=self.build, **kw),
+                        n_starts)
         self.n_rollouts += sum(len(row) for row in out)
         self.wall += sum(o["wall"] for row in out for o in row)
         return out
