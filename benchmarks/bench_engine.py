@@ -1,16 +1,27 @@
-"""The engine's parallel speed-up: ``compare`` with 2 local Dask workers against 1, in the same run.
+"""The engine's parallel speed-up: ``compare`` inline, on 1 local Dask worker and on 2, in the same run.
 
 The sweep of ``dspolicy compare --preset viapoint --optimizers xnes,cmaes
 --seeds SEEDS --updates UPDATES``: the viapoint preset is fitted once, then
 its (optimizer, seed) jobs run in per-job run folders (checkpoints after
-every update, as the command writes them), once on an inline engine
-(``--jobs 1``, the baseline) and once on a LocalCluster of 2 workers
-(``--jobs 2``).  Each timing counts everything the command would wait for:
-the cluster's start, sending the fitted task, every worker's JIT compile.
-The two documents must be identical (checked); the ratio is
-``seconds(jobs 1) / seconds(jobs 2)`` (target: at least 1.7 on 2 cores).  Also reported: the seconds the
-LocalCluster took to start, and the machine's load (the machine is shared:
-a load above its cores makes the ratio meaningless).
+every update, as the command writes them), on three engines:
+
+- ``inline``: ``--jobs 1``, in this process, whose XLA uses every core;
+- ``1 worker``: a LocalCluster of one worker process (``Engine(1, cluster=True)``), held to one thread
+  (``THREAD_ENV``) -- the baseline of the same engine;
+- ``2 workers``: ``--jobs 2``.
+
+Each timing counts everything the command would wait for, cut into its parts: the cluster's start
+(``start_seconds``), the workers' import of JAX and dspolicy (``import_seconds``, run on every worker
+before the sweep; the command pays it inside its first jobs), and the sweep itself (``sweep_seconds``:
+sending the fitted task, the jobs, every JIT compile).  Also per engine: the CPU seconds of the
+processes that ran the jobs (this process inline, else each worker: a worker held to one thread spends
+at most its wall time), and the seconds XLA spent compiling in them (JAX's compile-time events).  The
+documents must be identical (checked).  Two ratios, not to be confused:
+
+- ``speedup_2_vs_1_worker``: 2 workers against 1 worker, the same engine;
+- ``speedup_2_workers_vs_inline``: ``--jobs 2`` against ``--jobs 1`` (target: at least 1.7 on 2 cores).
+
+The machine's load average is recorded with each timing (a shared machine makes the ratios noisy).
 
     python benchmarks/bench_engine.py     # prints, writes benchmarks/results/engine.json
 """
@@ -36,37 +47,102 @@ SEEDS = 4
 UPDATES = 100
 ENTRIES = "xnes,cmaes"
 
+_COMPILE = {"seconds": 0.0, "n": 0}
 
-def _sweep(task, entries, jobs, root):
-    out = os.path.join(root, f"jobs{jobs}")
+
+def _on_duration(event, seconds, **_):
+    if event.endswith("backend_compile_duration"):
+        _COMPILE["seconds"] += seconds
+        _COMPILE["n"] += 1
+
+
+def _prepare():
+    """On a worker (or here): import what the jobs import, listen to XLA's compile times; (pid, seconds)."""
     t0 = time.perf_counter()
-    with Engine(jobs) as engine:
+    if not _COMPILE.get("listening"):
+        import jax.monitoring
+
+        import dspolicy.improve  # noqa: F401
+
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
+        _COMPILE["listening"] = True
+    return os.getpid(), time.perf_counter() - t0
+
+
+def _stats():
+    """(pid, CPU seconds of this process, XLA compile seconds, compiles) so far."""
+    return os.getpid(), time.process_time(), _COMPILE["seconds"], _COMPILE["n"]
+
+
+def _all_stats(engine):
+    if engine.inline:
+        s = _stats()
+        return {s[0]: s}
+    return engine.client.run(_stats)
+
+
+def _sweep(task, entries, name, jobs, root, cluster=False):
+    out = os.path.join(root, name.replace(" ", "_"))
+    t0 = time.perf_counter()
+    with Engine(jobs, cluster=cluster) as engine:
         started = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        if engine.inline:
+            _prepare()
+        else:
+            engine.client.run(_prepare)
+        imported = time.perf_counter() - t1
+        before = _all_stats(engine)
+        t2 = time.perf_counter()
         doc = compare(task, entries, SEEDS, updates=UPDATES, out=out, engine=engine)
-    return time.perf_counter() - t0, started, doc
+        swept = time.perf_counter() - t2
+        after = _all_stats(engine)
+    total = time.perf_counter() - t0
+    procs = [{"cpu_seconds": after[p][1] - before[p][1], "compile_seconds": after[p][2] - before[p][2],
+              "compiles": after[p][3] - before[p][3], "cpu_per_wall": (after[p][1] - before[p][1]) / swept}
+             for p in sorted(after) if p in before]
+    row = {"engine": name, "workers": 0 if engine.inline else jobs, "seconds": total, "start_seconds": started,
+           "import_seconds": imported, "sweep_seconds": swept, "processes": procs,
+           "load_1min": os.getloadavg()[0]}
+    print(f"  {name}: {total:.1f} s = start {started:.1f} + imports {imported:.1f} + sweep {swept:.1f} s; "
+          + "; ".join(f"CPU {p['cpu_seconds']:.1f} s (x{p['cpu_per_wall']:.2f} wall), compiles "
+                      f"{p['compile_seconds']:.1f} s" for p in procs)
+          + f"; load {row['load_1min']:.1f}", flush=True)
+    return row, doc
 
 
 def run(seeds=SEEDS, updates=UPDATES):
     global SEEDS, UPDATES
     SEEDS, UPDATES = seeds, updates
+    load0 = os.getloadavg()[0]
     task = prepare_task(preset("viapoint"))
     task.fit(lambda *a: None)
     entries = parse_entries(ENTRIES)
+    rows, docs = [], []
     with tempfile.TemporaryDirectory() as root:
-        t2, start2, doc2 = _sweep(task, entries, 2, root)  # first: the parent has compiled nothing yet either way
-        t1, _, doc1 = _sweep(task, entries, 1, root)
-    assert doc1 == doc2, "jobs 1 and jobs 2 gave different comparisons"
+        # the workers first: the parent has compiled nothing of the jobs yet either way
+        for name, jobs, cluster in (("2 workers", 2, False), ("1 worker", 1, True), ("inline", 1, False)):
+            row, doc = _sweep(task, entries, name, jobs, root, cluster)
+            rows.append(row)
+            docs.append(doc)
+    assert docs[0] == docs[1] == docs[2], "the engines gave different comparisons"
+    by = {r["engine"]: r for r in rows}
+    t1, t2, tw = by["inline"]["seconds"], by["2 workers"]["seconds"], by["1 worker"]["seconds"]
     return {"task": "viapoint", "optimizers": ENTRIES, "seeds": SEEDS, "updates": UPDATES,
-            "jobs": len(entries) * SEEDS, "seconds_jobs1": t1, "seconds_jobs2": t2, "speedup_2_workers": t1 / t2,
-            "cluster_start_seconds": start2,
+            "jobs": len(entries) * SEEDS, "engines": rows,
+            "seconds_jobs1": t1, "seconds_jobs2": t2, "seconds_1_worker": tw,
+            "speedup_2_workers_vs_inline": t1 / t2, "speedup_2_vs_1_worker": tw / t2,
+            "speedup_2_workers": t1 / t2,  # the name of earlier results: --jobs 2 against --jobs 1
+            "cluster_start_seconds": by["2 workers"]["start_seconds"],
             "target_speedup": 1.7, "identical": True, "cpus": os.cpu_count(),
-            "load_average_1min": os.getloadavg()[0]}
+            "load_average_1min": os.getloadavg()[0], "load_1min_before": load0}
 
 
 if __name__ == "__main__":
     doc = run()
     doc = {"benchmark": "engine", "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                                               "platform": platform.platform()}, **doc}
-    print(f"compare {doc['jobs']} jobs: jobs 1 {doc['seconds_jobs1']:.1f} s, jobs 2 {doc['seconds_jobs2']:.1f} s, "
-          f"speed-up x{doc['speedup_2_workers']:.2f} (load {doc['load_average_1min']:.1f})")
+    print(f"compare {doc['jobs']} jobs: jobs 1 {doc['seconds_jobs1']:.1f} s, 1 worker {doc['seconds_1_worker']:.1f} s, "
+          f"jobs 2 {doc['seconds_jobs2']:.1f} s: x{doc['speedup_2_workers_vs_inline']:.2f} against inline, "
+          f"x{doc['speedup_2_vs_1_worker']:.2f} against 1 worker (load {doc['load_average_1min']:.1f})")
     write_json(os.path.join(HERE, "results", "engine.json"), doc)

@@ -5,7 +5,8 @@ that numbers from a shared, noisy machine stay comparable.
 
     python benchmarks/run.py            # everything
     python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
-                                        # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine
+                                        # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine,
+                                        # arm_engine
 """
 
 from __future__ import annotations
@@ -137,9 +138,20 @@ def _script(name, module, func="run"):
 
 
 def _engine_summary(doc):
-    print(f"compare, {doc['jobs']} jobs: --jobs 1 {doc['seconds_jobs1']:.1f} s, --jobs 2 {doc['seconds_jobs2']:.1f} s "
-          f"(cluster start {doc['cluster_start_seconds']:.1f} s): x{doc['speedup_2_workers']:.2f}, "
-          f"load {doc['load_average_1min']:.1f} on {doc['cpus']} cores")
+    print(f"compare, {doc['jobs']} jobs: --jobs 1 {doc['seconds_jobs1']:.1f} s, 1 worker {doc['seconds_1_worker']:.1f} s, "
+          f"--jobs 2 {doc['seconds_jobs2']:.1f} s (cluster start {doc['cluster_start_seconds']:.1f} s): "
+          f"x{doc['speedup_2_workers_vs_inline']:.2f} against --jobs 1, x{doc['speedup_2_vs_1_worker']:.2f} against "
+          f"1 worker, load {doc['load_average_1min']:.1f} on {doc['cpus']} cores")
+    return doc
+
+
+def bench_arm_engine():
+    """The arm's rollouts on 1 worker against 2, and improve --jobs 1 against --jobs 2 (docs/cluster.md)."""
+    sys.path.insert(0, HERE)
+    import bench_arm_engine
+
+    doc = _write("arm_engine", bench_arm_engine.run())
+    print(bench_arm_engine.summary(doc))
     return doc
 
 
@@ -159,8 +171,10 @@ BENCHMARKS = {
     "panda_bucket": lambda: _script("panda_bucket", "bench_panda_bucket"),
     # the bucket learned with rollouts on the simulated Panda, warm-started from the sphere model (docs/robot.md)
     "arm_bucket": lambda: _script("arm_bucket", "bench_arm_bucket"),
-    # compare's jobs on 2 local Dask workers against 1, in the same run (docs/cluster.md; target x1.7)
+    # compare's jobs on 2 local Dask workers against 1 and against inline, in the same run (docs/cluster.md; x1.7)
     "engine": lambda: _engine_summary(_script("engine", "bench_engine")),
+    # the arm's rollouts and a short arm learning run on 2 workers against 1 and inline (docs/cluster.md; x1.7)
+    "arm_engine": bench_arm_engine,
     # the learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)
     "panda_stiffness": lambda: _script("panda_stiffness", "bench_panda_stiffness"),
 }

@@ -162,23 +162,27 @@ class Engine:
         The address of a running Dask scheduler.
     connect_timeout : float
         Seconds to wait for ``scheduler`` to answer.
+    cluster : bool
+        A local cluster even for ``jobs=1`` (one worker process): the same engine as ``jobs=N``, to
+        measure 1 worker against N (benchmarks/).  Ignored with ``scheduler``.
 
     Use it as a context manager: the local cluster starts on entry and stops on exit.
     """
 
-    def __init__(self, jobs=1, scheduler=None, *, connect_timeout=10.0):
+    def __init__(self, jobs=1, scheduler=None, *, connect_timeout=10.0, cluster=False):
         if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
             raise EngineError(f"jobs: must be an integer >= 1, got {jobs!r}")
         if scheduler is not None and (not isinstance(scheduler, str) or not scheduler.strip()):
             raise EngineError(f"scheduler: expected an address like tcp://host:8786, got {scheduler!r}")
         self.jobs, self.scheduler = jobs, None if scheduler is None else scheduler.strip()
         self.connect_timeout = float(connect_timeout)
+        self.cluster = bool(cluster)
         self.client = self._cluster = None
 
     @property
     def inline(self):
         """Whether the jobs run in this process."""
-        return self.jobs == 1 and self.scheduler is None
+        return self.jobs == 1 and self.scheduler is None and not self.cluster
 
     # -- starting and stopping -------------------------------------------------------
     def check(self):

@@ -142,16 +142,24 @@ def to_json(value, *, exact=False):
         For a value of another type, an array of a non-numeric dtype, or
         (``exact=True``) a dict key that is not a string.
     """
+    # the exact types first (a float, an int, a str: most of a checkpoint's leaves); the ABCs below are slow
+    kind = type(value)
+    if kind is float:
+        v = _float(value, exact)
+        return {"__float__": v} if isinstance(v, str) else v
+    if kind is int or kind is str or kind is bool or value is None:
+        return value
     if isinstance(value, np.ndarray):
         if value.dtype.kind not in "biuf":
             raise TypeError(f"cannot store arrays of dtype {value.dtype}")
-        if not exact:
-            return to_json(value.tolist())
+        finite = value.dtype.kind != "f" or bool(np.isfinite(value).all())
+        if not exact:  # tolist() gives Python ints, bools and floats: already what the element-wise path gives
+            return value.tolist() if finite else to_json(value.tolist())
         flat = value.ravel().tolist()
-        if value.dtype.kind == "f":
+        if not finite:
             flat = [_float(v, True) for v in flat]
         return {"__ndarray__": flat, "dtype": value.dtype.str, "shape": list(value.shape)}
-    if value is None or isinstance(value, str):
+    if isinstance(value, str):
         return value
     if isinstance(value, (bool, np.bool_)):
         return bool(value)

@@ -553,3 +553,24 @@ def test_state_npz_header_errors_name_the_file(tmp_path):
     del meta["state"]["sigma"]
     msg = _state_error(write(**dict(content, __meta__=np.array(json.dumps(meta)))))
     assert msg.startswith(f"{bad}: ") and "missing fields ['sigma']" in msg
+
+
+@given(st.lists(st.sampled_from([0.0, -1.5, 2.5e-300, 1e300, float("nan"), float("inf"), -float("inf")]),
+                min_size=0, max_size=12), st.booleans())
+def test_to_json_arrays_fast_path_is_the_element_wise_conversion(values, as_matrix):
+    """Whole arrays (finite or not) convert as their elements do, in both modes (oracle: per element here)."""
+    arr = np.array(values, float)
+    if as_matrix and arr.size % 2 == 0 and arr.size:
+        arr = arr.reshape(2, -1)
+
+    def plain(v):
+        return [plain(x) for x in v] if isinstance(v, list) else (v if math.isfinite(v) else None)
+
+    assert to_json(arr) == plain(arr.tolist())
+    tags = {"nan": math.isnan, "inf": lambda v: v == math.inf, "-inf": lambda v: v == -math.inf}
+    exact = to_json(arr, exact=True)
+    assert exact["shape"] == list(arr.shape) and exact["dtype"] == arr.dtype.str
+    for got, v in zip(exact["__ndarray__"], arr.ravel().tolist()):
+        assert (got == v and type(got) is float) if math.isfinite(v) else tags[got](v)
+    assert to_json(np.arange(len(values))) == list(range(len(values)))
+    assert to_json(np.array(values) > 0) == [bool(v > 0) for v in values]

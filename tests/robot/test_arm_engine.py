@@ -43,6 +43,7 @@ def _square_all(sim, chunk, offset=0):
 
 def test_map_sim_inline_runs_one_chunk_on_this_process_cached_sim():
     eng = Engine(1)
+    assert eng.inline and not Engine(1, cluster=True).inline  # a 1-worker cluster, to measure against N workers
     key = ("test-map-sim", os.getpid())
     assert eng.map_sim(_square_all, range(5), key=key, build=list, offset=1) == [1, 2, 5, 10, 17]
     assert eng.map_sim(_square_all, [3], key=key, build=list) == [9]
