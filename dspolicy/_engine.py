@@ -24,6 +24,13 @@ local worker before it starts, that is, before it imports JAX: XLA reads
 fight over the cores.  Workers started elsewhere take their environment
 from whoever starts them (docs/cluster.md).
 
+Threads, measured (docs/cluster.md): :data:`THREAD_ENV` alone does not hold
+XLA to one thread (its CPU runtime still runs a kernel on a pool as large as
+the CPUs the process may use, and dispatches it from another thread); so a
+local worker is also pinned to one CPU of those the command may use, worker
+``i`` to the ``i``-th (:func:`dask_setup`, Dask's preload hook: before the
+worker runs a job, so before XLA sizes its pool).
+
 Per-worker state.  :func:`worker_cache` builds an object once per worker
 process (a simulator, a compiled model) and hands the same object to every
 later job on that worker.
@@ -89,6 +96,36 @@ def worker_cache(key, build):
     except KeyError:
         obj = _CACHE[key] = build()
         return obj
+
+
+def pin_to_one_cpu(index):
+    """Pin every thread of this process to one CPU of those it may use, the ``index``-th (modulo their number).
+
+    Returns the CPU, or None where the platform cannot (no ``os.sched_setaffinity``: the thread limits
+    of :data:`THREAD_ENV` alone then apply).  XLA sizes its CPU thread pool by the CPUs the process may
+    use when its backend starts, so this must run before the first computation.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[int(index) % len(allowed)]
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else [0]:
+        try:
+            os.sched_setaffinity(int(tid), {cpu})
+        except OSError:  # a thread that has just ended
+            pass
+    return cpu
+
+
+def dask_setup(worker):
+    """Dask's preload hook: a local worker of :class:`Engine` (started with ``preload=["dspolicy._engine"]``)
+    pins itself to one CPU, by its name ``0 .. N-1`` (:func:`pin_to_one_cpu`)."""
+    try:
+        index = int(worker.name)
+    except (TypeError, ValueError):
+        return
+    cpu = pin_to_one_cpu(index)
+    logger.debug("worker %s pinned to CPU %s", worker.name, cpu)
 
 
 def sim_job(key, build, fn, chunk, kw):
@@ -227,7 +264,8 @@ class Engine:
         try:  # the nanny sets the variables in this process around the spawn; put ours back afterwards
             with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
                 self._cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs=logging.ERROR)
+                                             dashboard_address=None, silence_logs=logging.ERROR,
+                                             preload=[__name__])  # dask_setup: one CPU per worker
             self.client = Client(self._cluster)
         finally:
             for k, v in before.items():

@@ -113,6 +113,10 @@ def test_two_workers_give_the_inline_rollouts_bit_for_bit_and_keep_their_sims(tm
     ref = inline(models, starts, 40, 0.01)
     assert inline.n_rollouts == 6
     with Engine(2) as eng:
+        if hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2:  # one CPU each, not the same
+            cpus = list(eng.client.run(os.sched_getaffinity, 0).values())
+            assert all(len(c) == 1 for c in cpus) and len(set.union(*cpus)) == 2
+            assert len(os.sched_getaffinity(0)) >= 2  # the command's process is not pinned
         arm = ArmExecutor(BASE, max_acceleration=13.0, scene="bucket", engine=eng)
         _same(arm(models, starts, 40, 0.01), ref)
         _same(arm(models[::-1], starts, 40, 0.01), ref[::-1])  # the order of the samples, whatever the chunks
