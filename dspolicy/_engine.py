@@ -24,6 +24,13 @@ local worker before it starts, that is, before it imports JAX: XLA reads
 fight over the cores.  Workers started elsewhere take their environment
 from whoever starts them (docs/cluster.md).
 
+Threads, measured (docs/cluster.md): :data:`THREAD_ENV` alone does not hold
+XLA to one thread (its CPU runtime still runs a kernel on a pool as large as
+the CPUs the process may use, and dispatches it from another thread); so a
+local worker is also pinned to one CPU of those the command may use, worker
+``i`` to the ``i``-th (:func:`dask_setup`, Dask's preload hook: before the
+worker runs a job, so before XLA sizes its pool).
+
 Per-worker state.  :func:`worker_cache` builds an object once per worker
 process (a simulator, a compiled model) and hands the same object to every
 later job on that worker.
@@ -43,7 +50,8 @@ import uuid
 
 from .exceptions import DSPolicyError
 
-__all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "THREAD_ENV", "INSTALL_HINT"]
+__all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "sim_job", "split_chunks", "THREAD_ENV",
+           "INSTALL_HINT"]
 
 logger = logging.getLogger(__name__)
 
@@ -90,6 +98,64 @@ def worker_cache(key, build):
         return obj
 
 
+def pin_to_one_cpu(index):
+    """Pin every thread of this process to one CPU of those it may use, the ``index``-th (modulo their number).
+
+    Returns the CPU, or None where the platform cannot (no ``os.sched_setaffinity``: the thread limits
+    of :data:`THREAD_ENV` alone then apply).  XLA sizes its CPU thread pool by the CPUs the process may
+    use when its backend starts, so this must run before the first computation.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[int(index) % len(allowed)]
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else [0]:
+        try:
+            os.sched_setaffinity(int(tid), {cpu})
+        except OSError:  # a thread that has just ended
+            pass
+    return cpu
+
+
+def dask_setup(worker):
+    """Dask's preload hook: a local worker of :class:`Engine` (started with ``preload=["dspolicy._engine"]``)
+    pins itself to one CPU, by its name ``0 .. N-1`` (:func:`pin_to_one_cpu`)."""
+    try:
+        index = int(worker.name)
+    except (TypeError, ValueError):
+        return
+    cpu = pin_to_one_cpu(index)
+    logger.debug("worker %s pinned to CPU %s", worker.name, cpu)
+
+
+def sim_job(key, build, fn, chunk, kw):
+    """One chunk of rollouts on this worker's simulator: ``fn(worker_cache(key, build), chunk, **kw)``.
+
+    The job of :meth:`Engine.map_sim`, a module-level function so that a
+    worker imports it by name.  The simulator is built once per worker
+    process and key; ``fn`` must reset it before each rollout, so that a
+    rollout's result does not depend on the rollouts the worker ran before it.
+    """
+    return fn(worker_cache(key, build), chunk, **kw)
+
+
+def split_chunks(items, n):
+    """``items`` cut into at most ``n`` contiguous chunks of sizes that differ by at most one, in order.
+
+    Examples
+    --------
+    >>> split_chunks(list(range(7)), 3)
+    [[0, 1, 2], [3, 4], [5, 6]]
+    >>> split_chunks([1], 4)
+    [[1]]
+    """
+    items = list(items)
+    n = max(1, min(int(n), len(items)))
+    q, r = divmod(len(items), n)
+    bounds = [i * q + min(i, r) for i in range(n + 1)]
+    return [items[a:b] for a, b in zip(bounds, bounds[1:]) if b > a]
+
+
 class SweepStatus:
     """What a sweep's progress display shows: jobs done, running, still to do, and the ETA.
 
@@ -133,23 +199,27 @@ class Engine:
         The address of a running Dask scheduler.
     connect_timeout : float
         Seconds to wait for ``scheduler`` to answer.
+    cluster : bool
+        A local cluster even for ``jobs=1`` (one worker process): the same engine as ``jobs=N``, to
+        measure 1 worker against N (benchmarks/).  Ignored with ``scheduler``.
 
     Use it as a context manager: the local cluster starts on entry and stops on exit.
     """
 
-    def __init__(self, jobs=1, scheduler=None, *, connect_timeout=10.0):
+    def __init__(self, jobs=1, scheduler=None, *, connect_timeout=10.0, cluster=False):
         if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
             raise EngineError(f"jobs: must be an integer >= 1, got {jobs!r}")
         if scheduler is not None and (not isinstance(scheduler, str) or not scheduler.strip()):
             raise EngineError(f"scheduler: expected an address like tcp://host:8786, got {scheduler!r}")
         self.jobs, self.scheduler = jobs, None if scheduler is None else scheduler.strip()
         self.connect_timeout = float(connect_timeout)
+        self.cluster = bool(cluster)
         self.client = self._cluster = None
 
     @property
     def inline(self):
         """Whether the jobs run in this process."""
-        return self.jobs == 1 and self.scheduler is None
+        return self.jobs == 1 and self.scheduler is None and not self.cluster
 
     # -- starting and stopping -------------------------------------------------------
     def check(self):
@@ -194,7 +264,8 @@ class Engine:
         try:  # the nanny sets the variables in this process around the spawn; put ours back afterwards
             with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
                 self._cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs=logging.ERROR)
+                                             dashboard_address=None, silence_logs=logging.ERROR,
+                                             preload=[__name__])  # dask_setup: one CPU per worker
             self.client = Client(self._cluster)
         finally:
             for k, v in before.items():
@@ -288,6 +359,47 @@ class Engine:
                     on_done(key, out[key], status)
             return out
         return self._run_dask(fn, items, shared, on_done, status, out)
+
+    def map_sim(self, fn, items, *, key, build, chunks=None, **kw):
+        """``fn(sim, chunk, **kw)`` over ``items`` cut into chunks, each a job on a worker's cached simulator.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function ``fn(sim, chunk, **kw)`` -> a list, one result per item of ``chunk``
+            (e.g. :func:`dspolicy.robot.rollouts.rollout_chunk`).
+        items : sequence
+            The work, e.g. the (model, start) pairs of a population, P x S.
+        key : hashable
+            What the simulator is (:func:`worker_cache`): its kind, scene, base, ...
+        build : callable
+            ``build()`` -> the simulator; a picklable module-level callable (a class, a
+            ``functools.partial``), called once per worker process and key.
+        chunks : int or None
+            How many jobs; default twice the workers (a rollout that stops early makes its
+            chunk shorter).  The split is :func:`split_chunks`, a function of the items alone.
+        kw
+            Passed to ``fn``.
+
+        Returns
+        -------
+        list
+            The results of the items, in their order, whatever the engine and the order in which
+            the chunks finished.  Inline, one chunk runs in this process (on this process's cached
+            simulator).
+        """
+        items = list(items)
+        if not items:
+            return []
+        if self.inline:
+            return list(sim_job(key, build, fn, items, kw))
+        n = 2 * self.workers if chunks is None else int(chunks)
+        parts = split_chunks(items, n)
+        done = self.run(sim_job, [(f"chunk{i}", (key, build, fn, part, kw)) for i, part in enumerate(parts)])
+        out = [r for i in range(len(parts)) for r in done[f"chunk{i}"]]
+        if len(out) != len(items):
+            raise EngineError(f"map_sim: {fn.__name__} returned {len(out)} results for {len(items)} items")
+        return out
 
     def _run_dask(self, fn, items, shared, on_done, status, out):
         from dask.distributed import as_completed
