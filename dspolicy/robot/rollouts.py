@@ -13,13 +13,11 @@ each worker building its own simulator once, docs/cluster.md).
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
-from .._engine import Engine
 from ..scenes import PANDA_CARTESIAN_ACCELERATION
-from .panda import PandaSim, run_ds
+from .executor import SimExecutor, rows
+from .panda import run_ds
 from .tracking import sample_stopped
 
 __all__ = ["arm_rollout", "rollout_chunk", "evaluate_population", "ArmExecutor", "run_summary", "DEFAULT_ARM"]
@@ -84,18 +82,14 @@ def _pairs(models, starts):
     return [(m, x0) for m in models for x0 in starts], len(starts)
 
 
-def _rows(flat, n_starts):
-    return [flat[i:i + n_starts] for i in range(0, len(flat), n_starts)]
-
-
 def evaluate_population(sim, models, starts, n_steps, dt, **run_kw):
     """:func:`arm_rollout` of every model from every start, one after the other on ``sim``: a list (P) of lists
     (S) of its dicts.  ``run_kw``: ``k_p``, ``max_acceleration``, ``force``."""
     pairs, n_starts = _pairs(models, starts)
-    return _rows(rollout_chunk(sim, pairs, n_steps, dt, **run_kw), n_starts)
+    return rows(rollout_chunk(sim, pairs, n_steps, dt, **run_kw), n_starts)
 
 
-class ArmExecutor:
+class ArmExecutor(SimExecutor):
     """The arm as a rollout executor of the high level: one :class:`PandaSim`, built on first use, reused.
 
     Parameters
@@ -110,26 +104,16 @@ class ArmExecutor:
     force : array (3,) or None
         A constant external force (N) on the tool.
     engine : dspolicy._engine.Engine or None
-        Where the rollouts run: None (or an inline engine) on this executor's own sim, one after the other;
-        else the population x starts is cut into chunks, each a job of :func:`rollout_chunk` on a worker's
-        :class:`PandaSim`, built once per worker (:meth:`~dspolicy._engine.Engine.map_sim`).  The results are
-        the same, bit for bit.  The engine is started and closed by its owner (one per run, not per update);
-        it may be set after construction.
+        Where the rollouts run (:class:`~dspolicy.robot.executor.SimExecutor`): the population x starts is cut
+        into chunks, each a job of :func:`rollout_chunk`; the results are the same, bit for bit.
 
     Calling it, ``executor(models, starts, n_steps, dt)``, is :func:`evaluate_population` on its sim.
     """
 
     def __init__(self, base=DEFAULT_ARM["base"], k_p=DEFAULT_ARM["k_p"],
                  max_acceleration=DEFAULT_ARM["max_acceleration"], scene="bucket", force=None, engine=None):
-        self.base = np.asarray(base, float)
-        self.scene = scene
+        super().__init__(base, scene, engine)
         self.run_kw = {"k_p": float(k_p), "max_acceleration": max_acceleration, "force": force}
-        if engine is not None and not isinstance(engine, Engine):
-            raise ValueError(f"engine must be a dspolicy._engine.Engine or None, got {engine!r}")
-        self.engine = engine
-        self._sim = None
-        #: rollouts executed so far, and their wall time (s)
-        self.n_rollouts, self.wall = 0, 0.0
 
     @classmethod
     def from_config(cls, task):
@@ -139,33 +123,9 @@ class ArmExecutor:
         return cls(arm["base"], arm["k_p"], arm["max_acceleration"],
                    scene="bucket" if task["obstacles"] else "empty")
 
-    @property
-    def sim(self):
-        if self._sim is None:
-            self._sim = self.build()
-        return self._sim
-
-    @property
-    def sim_key(self):
-        """What a worker's cached simulator is: the kind, the scene and the base (:func:`worker_cache`)."""
-        return ("panda", self.scene, tuple(float(v) for v in self.base))
-
-    @property
-    def build(self):
-        """A picklable ``build()`` -> this executor's :class:`PandaSim` (sent to the workers)."""
-        return functools.partial(PandaSim, self.scene, base=tuple(float(v) for v in self.base))
-
     def __call__(self, models, starts, n_steps, dt):
-        if self.engine is None or self.engine.inline:
-            out = evaluate_population(self.sim, models, starts, n_steps, dt, **self.run_kw)
-        else:
-            pairs, n_starts = _pairs(models, starts)
-            kw = {"n_steps": int(n_steps), "dt": float(dt), **self.run_kw}
-            out = _rows(self.engine.map_sim(rollout_chunk, pairs, key=self.sim_key, build=self.build, **kw),
-                        n_starts)
-        self.n_rollouts += sum(len(row) for row in out)
-        self.wall += sum(o["wall"] for row in out for o in row)
-        return out
+        pairs, n_starts = _pairs(models, starts)
+        return rows(self.map(rollout_chunk, pairs, n_steps=int(n_steps), dt=float(dt), **self.run_kw), n_starts)
 
 
 def run_summary(res, x0, via_points=()):

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .panda import PandaSim
+from ..scenes import PANDA_STEP
+from .executor import SimExecutor, rows
 
-__all__ = ["track", "track_population", "plane_frame", "to_world", "to_task", "stiffness_to_world", "sample_stopped",
-           "TrackingExecutor"]
+__all__ = ["track", "track_chunk", "track_population", "plane_frame", "to_world", "to_task", "stiffness_to_world",
+           "sample_stopped", "TrackingExecutor"]
 
 
 def sample_stopped(x, stop, n_steps, r):
@@ -105,6 +106,24 @@ def track(sim, x_d, k_p, force=None):
             "wall": n * sim.dt / max(res["real_time_factor"], 1e-12)}
 
 
+def track_chunk(sim, chunk, force=None):
+    """:func:`track` of each ``(x_d, k_p)`` pair of ``chunk`` (world arrays (T+1, 3), (T, 3)), one after the other on
+    ``sim``: a list of its dicts, in order.  Each resets ``sim``, so an engine may cut a population anyhow
+    (:meth:`dspolicy._engine.Engine.map_sim`)."""
+    return [track(sim, x_d, k_p, force) for x_d, k_p in chunk]
+
+
+def _check_population(X_d, K):
+    X_d, K = np.asarray(X_d, float), np.asarray(K, float)
+    if X_d.ndim != 4 or K.shape != X_d.shape[:2] + (X_d.shape[2] - 1, 3):
+        raise ValueError(f"X_d must be (P, S, T+1, 3) and K (P, S, T, 3), got {X_d.shape} and {K.shape}")
+    return X_d, K
+
+
+def _pairs(X_d, K):
+    return [(X_d[p, s], K[p, s]) for p in range(X_d.shape[0]) for s in range(X_d.shape[1])]
+
+
 def track_population(sim, X_d, K, force=None):
     """:func:`track` of every sample from every start, one after the other on ``sim``.
 
@@ -121,10 +140,8 @@ def track_population(sim, X_d, K, force=None):
     -------
     list (P) of lists (S) of :func:`track`'s dicts.
     """
-    X_d, K = np.asarray(X_d, float), np.asarray(K, float)
-    if X_d.ndim != 4 or K.shape != X_d.shape[:2] + (X_d.shape[2] - 1, 3):
-        raise ValueError(f"X_d must be (P, S, T+1, 3) and K (P, S, T, 3), got {X_d.shape} and {K.shape}")
-    return [[track(sim, X_d[p, s], K[p, s], force) for s in range(X_d.shape[1])] for p in range(X_d.shape[0])]
+    X_d, K = _check_population(X_d, K)
+    return rows(track_chunk(sim, _pairs(X_d, K), force), X_d.shape[1])
 
 
 # --- the task's coordinates -------------------------------------------------------------------------
@@ -168,7 +185,7 @@ def stiffness_to_world(k, E, k_normal=None):
     return out
 
 
-class TrackingExecutor:
+class TrackingExecutor(SimExecutor):
     """The arm as the executor of the stiffness task (``task.rollouts = "panda"`` with ``task.impedance``).
 
     Parameters
@@ -180,33 +197,26 @@ class TrackingExecutor:
     d : int
         The task's dimension.
     scene : {"empty", "bucket"}
+    engine : dspolicy._engine.Engine or None
+        Where the rollouts run (:class:`~dspolicy.robot.executor.SimExecutor`): in chunks of :func:`track_chunk`
+        on the engine's workers; the results are the same, bit for bit.
 
     :meth:`track` takes the task's arrays and returns trajectories in the task's coordinates; one :class:`PandaSim`,
     built on first use, runs them all.
     """
 
-    def __init__(self, base, plane=None, d=3, scene="empty"):
-        self.base = np.asarray(base, float)
+    def __init__(self, base, plane=None, d=3, scene="empty", engine=None):
+        super().__init__(base, scene, engine)
         self.plane = plane
         self.d = int(d)
         self.origin, self.E = plane_frame(plane, self.d)
         self.k_normal = None if plane is None else float(plane["k_normal"])
-        self.scene = scene
-        self._sim = None
-        #: rollouts executed so far, and their wall time (s)
-        self.n_rollouts, self.wall = 0, 0.0
 
     @classmethod
     def from_config(cls, task):
         """From a resolved ``task`` table: ``arm.base`` and ``arm.plane`` (a 2-D task has one), the empty scene."""
         plane = task["arm"]["plane"]
         return cls(task["arm"]["base"], plane, 2 if plane is not None else 3)
-
-    @property
-    def sim(self):
-        if self._sim is None:
-            self._sim = PandaSim(self.scene, base=self.base)
-        return self._sim
 
     def track(self, X_d, K, force, dt):
         """The samples' targets ``X_d`` (P, S, T+1, d) and stiffness ``K`` (P, S, T, d) under ``force`` (d,), in the
@@ -216,18 +226,16 @@ class TrackingExecutor:
         task's coordinates (``x_world`` (T+1, 3), ``command_world`` (T, 3) as the arm ran them) and ``k_p``, the
         task's ``K`` (T, d).
         """
-        if abs(float(dt) - self.sim.dt) > 1e-12:
-            raise ValueError(f"dt must be the arm's step {self.sim.dt:g} s, got {dt!r}")
+        if abs(float(dt) - PANDA_STEP) > 1e-12:
+            raise ValueError(f"dt must be the arm's step {PANDA_STEP:g} s, got {dt!r}")
         X_d, K = np.asarray(X_d, float), np.asarray(K, float)
         f = None if force is None else to_world(force, 0.0, self.E)
-        out = track_population(self.sim, to_world(X_d, self.origin, self.E),
-                               stiffness_to_world(K, self.E, self.k_normal), f)
+        Xw, Kw = _check_population(to_world(X_d, self.origin, self.E), stiffness_to_world(K, self.E, self.k_normal))
+        out = rows(self.map(track_chunk, _pairs(Xw, Kw), force=f), X_d.shape[1])
         for p, row in enumerate(out):
             for s, o in enumerate(row):
                 o["x_world"], o["command_world"] = o["x"], o["command"]
                 o["x"], o["command"], o["k_p"] = to_task(o["x"], self.origin, self.E), o["command"] @ self.E, K[p, s]
-                self.n_rollouts += 1
-                self.wall += o["wall"]
         return out
 
     def __repr__(self):

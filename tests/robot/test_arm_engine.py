@@ -55,7 +55,7 @@ def test_map_sim_inline_runs_one_chunk_on_this_process_cached_sim():
 
 mujoco = pytest.importorskip("mujoco", reason="mujoco is not installed (the robot simulation needs it)")
 try:
-    from dspolicy.robot import ArmExecutor, rollout_chunk
+    from dspolicy.robot import ArmExecutor, TrackingExecutor, rollout_chunk
     from dspolicy.robot.panda import panda_asset_dir
 
     panda_asset_dir()
@@ -65,6 +65,7 @@ except ImportError as exc:  # gymnasium-robotics (the Panda model) missing
 from dspolicy.cli import main  # noqa: E402
 from dspolicy.improve import DSPolicy  # noqa: E402
 from dspolicy.improve.presets import preset  # noqa: E402
+from dspolicy.scenes import PANDA_PLANE  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 BUCKET_MODEL = os.path.join(ROOT, "docs", "bucket", "model.json")
@@ -132,8 +133,33 @@ def test_two_workers_give_the_inline_rollouts_bit_for_bit_and_keep_their_sims(tm
         pairs = [(m, x0) for m in models for x0 in starts]
         again = eng.map_sim(_die_once, pairs, key=arm.sim_key, build=arm.build, marker=str(tmp_path / "died"),
                             chunks=2)
+        # the stiffness task's executor on the same workers: the tracked trajectories of the inline executor
+        X_d, K = _targets()
+        plane = PANDA_PLANE
+        tracked = TrackingExecutor(BASE, plane, d=2, engine=eng).track(X_d, K, [0.0, 8.0], 0.001)
     assert (tmp_path / "died").exists()
     _same([again], [[o for row in inline(models, starts, 30, 0.01) for o in row]])
+    alone = TrackingExecutor(BASE, plane, d=2)
+    ref_tracked = alone.track(X_d, K, [0.0, 8.0], 0.001)
+    assert alone.n_rollouts == 4 and len(tracked) == 2 and all(len(row) == 2 for row in tracked)
+    for row, ref_row in zip(tracked, ref_tracked):
+        for o, r in zip(row, ref_row):
+            for k in ("x", "command", "x_world", "k_p"):
+                np.testing.assert_array_equal(o[k], r[k])
+            assert o["stop_step"] == r["stop_step"] and o["stop_reason"] == r["stop_reason"]
+
+
+def _targets(T=40):
+    """Two samples x two starts of straight targets on the plane (task coordinates, m) and their stiffness."""
+    s = np.linspace(0.0, 1.0, T + 1)[:, None]
+    X_d = np.empty((2, 2, T + 1, 2))
+    K = np.empty((2, 2, T, 2))
+    for p in range(2):
+        for j in range(2):
+            a = np.array([0.01 * j, -0.01 * p])
+            X_d[p, j] = a + s * np.array([0.01, 0.005 * (p + 1)])
+            K[p, j] = np.array([800.0 + 300 * p, 1200.0 + 100 * j])
+    return X_d, K
 
 
 def _config(tmp_path, updates=2):
