@@ -18,7 +18,14 @@
 ``restart_finals``     the final means of the restarts so far
 ``best_mean``          the best mean so far, ``{theta, success, cost, update}``,
                        or null
+``stopped``            why the run stopped before its budget (the optimizer's
+                       stop criteria, a stall without restarts left), or null;
+                       the update's stop or restart is decided before its
+                       checkpoint is written (version 5)
 =====================  ========================================================
+
+Version 4 (no ``stopped``; the checkpoint was written before the update's
+stop or restart was decided) still loads: the resumed run decides it first.
 
 :func:`read_checkpoint` checks everything that does not need the fitted
 model, so that a resume is refused before the fit, with the file and the
@@ -34,11 +41,14 @@ from .._io import atomic_write, from_json, read_json
 from ..exceptions import DSPolicyError
 from ..optim import Optimizer, state_from_dict
 
-__all__ = ["CHECKPOINT_VERSION", "CheckpointError", "read_checkpoint", "check_sizes", "write_history_csv"]
+__all__ = ["CHECKPOINT_VERSION", "READABLE_VERSIONS", "CheckpointError", "read_checkpoint", "check_sizes", "write_history_csv"]
 
 #: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only);
-#: 3: and the final means of the restarts so far; 4: and the best mean so far
-CHECKPOINT_VERSION = 4
+#: 3: and the final means of the restarts so far; 4: and the best mean so far; 5: and the run's stop, with
+#: the update's stop or restart decided before its checkpoint
+CHECKPOINT_VERSION = 5
+#: the versions read_checkpoint reads
+READABLE_VERSIONS = (4, 5)
 
 
 class CheckpointError(DSPolicyError):
@@ -66,7 +76,9 @@ def read_checkpoint(path, identity):
         ``optimizer`` (an Optimizer), ``history`` (list of rows), ``counts``
         ``(n_rollouts, n_unstable, seconds)``, ``first_success``,
         ``snapshots`` (dict or None), ``policy_hash``, ``restart_finals``,
-        ``best_mean`` and ``updates`` (the run's ``optimizer.updates``).
+        ``best_mean``, ``updates`` (the run's ``optimizer.updates``), ``stopped``
+        (None or the reason) and ``decided`` (False for version 4: the last
+        update's stop or restart is still to be decided).
 
     Raises
     ------
@@ -78,9 +90,10 @@ def read_checkpoint(path, identity):
         raise CheckpointError(f"{path}: cannot read the checkpoint: {exc.strerror or exc}") from None
     if not isinstance(doc, dict):
         raise CheckpointError(f"{path}: not a checkpoint (expected a JSON object)")
-    if doc.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {doc.get('version')!r}, this dspolicy reads version "
-                              f"{CHECKPOINT_VERSION}; start a new run with another --out")
+    version = doc.get("version")
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        raise CheckpointError(f"{path}: checkpoint version {version!r}, this dspolicy reads versions "
+                              f"{', '.join(map(str, READABLE_VERSIONS))}; start a new run with another --out")
     missing = [k for k in ("config_hash", "policy_hash") if k not in doc]
     if missing:
         raise CheckpointError(f"{path}: missing field {missing[0]!r}; the file is damaged")
@@ -101,6 +114,9 @@ def read_checkpoint(path, identity):
             _check_best_mean(best)
         if first is not None:
             _count(doc, "first_success")
+        stopped = doc["stopped"] if version >= 5 else None
+        if stopped is not None and not isinstance(stopped, str):
+            raise ValueError(f"stopped: expected null or a reason, got {str(stopped)[:40]}")
         if snapshots is not None and (not isinstance(snapshots, dict)
                                       or not all(isinstance(v, list) for v in snapshots.values())):
             raise ValueError(f"snapshots: expected an object of parameter lists, got {str(snapshots)[:40]}")
@@ -120,7 +136,7 @@ def read_checkpoint(path, identity):
                               f"is damaged")
     return {"optimizer": optimizer, "history": history, "counts": counts, "first_success": first, "updates": updates,
             "snapshots": snapshots, "policy_hash": doc["policy_hash"], "restart_finals": finals,
-            "best_mean": best}
+            "best_mean": best, "stopped": stopped, "decided": version >= 5}
 
 
 def _check_best_mean(best):

@@ -197,6 +197,11 @@ def better_mean(best, update, row, theta):
             "update": int(update)}
 
 
+def _reasons(stop):
+    """An optimizer's stop criteria (:meth:`Optimizer.stop`) as text: ``"tolx=1e-12, stagnation=50"``."""
+    return ", ".join(f"{k}={v}" for k, v in stop.items())
+
+
 def run_settings(task, *, optimizer=None, exploration=None, seed=None, updates=None):
     """The resolved ``[optimizer]`` table of a run of ``task`` with these overrides (None: the config's)."""
     o = task.optimizer_settings()
@@ -250,6 +255,9 @@ class ImprovementRun:
         self.restart_finals = []
         #: the best mean so far: {"theta", "success", "cost", "update"} (see better_mean), or None
         self.best_mean = None
+        #: why the run stopped before its budget (the optimizer's stop criteria, a stall), or None;
+        #: in the checkpoint, so that a resumed run stops where a fresh one does
+        self.stopped = None
         #: the result's policy, set by finish() (choose_result)
         self.final_theta = None
         self.via_tol, self.goal_tol = task.tolerances()
@@ -276,6 +284,21 @@ class ImprovementRun:
     def _stalled(self):
         """Whether the current restart stalls: the optimizer's stop criteria, or a mean that stopped improving."""
         return bool(self.optimizer.stop()) or stalled(self.history, self.restarts)
+
+    def _decide(self):
+        """After an update: why the run stops (a string), or None to go on, restarting (IPOP) on a stall.
+
+        A function of the run's state; the loop writes its outcome (:attr:`stopped`, the restart) in
+        the same checkpoint as the update, so that no interruption falls between them.
+        """
+        if self.first_success is None and self._stalled():
+            if self.restarts >= int(self.settings.get("restarts", 0)):
+                return f"stopped without success: {_reasons(self.optimizer.stop()) or 'stalled'}"
+            self._restart()
+            return None
+        if self.optimizer.stop():
+            return f"stopped: {_reasons(self.optimizer.stop())}"
+        return None
 
     # -- bookkeeping --------------------------------------------------------------
     def _success(self, res, i=0):
@@ -347,7 +370,7 @@ class ImprovementRun:
                "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
                "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots,
                "restart_finals": [c.tolist() for c in self.restart_finals],
-               "best_mean": to_json(self.best_mean, exact=True)}
+               "best_mean": to_json(self.best_mean, exact=True), "stopped": self.stopped}
         write_json(p["checkpoint.json"], doc, indent=None)
         write_history_csv(p["history.csv"], self.history)
 
@@ -375,7 +398,12 @@ class ImprovementRun:
         self.optimizer, self.history = optimizer, history
         self.n_rollouts, self.n_unstable, self.seconds = counts
         self.first_success, self.snapshots = first, snapshots
-        logger.info("resuming %s after update %d", self.out, len(self.history))
+        self.stopped = ck["stopped"]
+        if not ck["decided"] and any(r.get("restart", 0) == self.restarts for r in history):
+            # version 4 wrote the update's checkpoint before its stop or restart: decide now, as the run did
+            self.stopped = self._decide()
+        logger.info("resuming %s after update %d%s", self.out, len(self.history),
+                    "" if self.stopped is None else f" (it had {self.stopped})")
         return True
 
     # -- the loop -----------------------------------------------------------------
@@ -396,7 +424,7 @@ class ImprovementRun:
         updates, budget = int(self.settings["updates"]), self.budget
         best = min([np.inf if r["cost_best"] is None else r["cost_best"] for r in self.history], default=np.inf)
         for update in range(len(self.history) + 1, updates + 1):
-            if self.n_rollouts + self.optimizer.popsize > budget:
+            if self.stopped is not None or self.n_rollouts + self.optimizer.popsize > budget:
                 break
             t0 = time.perf_counter()
             X = self.optimizer.ask()
@@ -421,17 +449,12 @@ class ImprovementRun:
                 self.first_success = self.n_rollouts
             self.seconds += time.perf_counter() - t0
             self.history.append(row)
+            self.stopped = self._decide()  # the stop, or a restart, goes into this update's checkpoint
             self._checkpoint()
             if progress is not None:
                 progress(update, updates, row)
-            if self.first_success is None and self._stalled():
-                if self.restarts >= int(self.settings.get("restarts", 0)):
-                    logger.info("optimizer stopped without success: %s", self.optimizer.stop() or "stalled")
-                    break
-                self._restart()
-            elif self.optimizer.stop():
-                logger.info("optimizer stopped: %s", self.optimizer.stop())
-                break
+            if self.stopped is not None:
+                logger.info("optimizer %s", self.stopped)
         return self.finish()
 
     @property
@@ -445,7 +468,6 @@ class ImprovementRun:
         self.optimizer = self._new_optimizer(self.restarts)
         logger.info("restart %d after %d rollouts: popsize %d", self.restarts, self.n_rollouts,
                     self.optimizer.popsize)
-        self._checkpoint()
 
     def choose_result(self):
         """The result's policy and its update (``optimizer.result``): the best mean seen, or

@@ -15,6 +15,7 @@ from improve_support import hand_model, saved_hand_model, small_config
 
 from dspolicy.evaluate.imitation import N_POINTS, arc_length_resample, imitation_error, path_error
 from dspolicy.improve import CostWeights, Rollouts, build_task
+from dspolicy.improve.checkpoint import CHECKPOINT_VERSION
 from dspolicy.improve.costs import COMPONENTS, cost_scales, reference_costs
 from dspolicy.improve.impedance import ImpedanceRollouts, stiffness_policy
 from dspolicy.improve.policy import DSPolicy
@@ -239,6 +240,72 @@ def test_resume_across_a_restart_is_exact(stalling_task, tmp_path):
         assert res[k] == full_res[k], k
     doc = json.loads((tmp_path / "r" / "result.json").read_text())
     assert doc["imitation_error"] is None  # a saved model without its demonstrations
+
+
+class _Killed(Exception):
+    pass
+
+
+def _killed_at(n):
+    def progress(update, total, row):
+        if update == n:  # after the update's checkpoint, before anything else: what kill -9 leaves
+            raise _Killed()
+
+    return progress
+
+
+def _stall_task(tmp_path_factory, restarts):
+    doc = small_config(saved_hand_model(tmp_path_factory.mktemp("stop")), via_points=[[1.6, -0.9]],
+                       success={"via_point_tol_abs": 1e-4, "goal_tol_abs": 0.05})
+    doc["optimizer"].update(sigma0=1e-9, popsize=4, updates=8 * STALL_UPDATES, restarts=restarts, local_width=0.0)
+    return build_task(doc)
+
+
+def _without_seconds(path):
+    return {k: v for k, v in json.loads(path.read_text()).items() if k != "seconds"}
+
+
+@pytest.mark.parametrize("restarts, old_format", [(0, False), (0, True), (1, False)])
+def test_a_run_killed_at_its_stop_or_restart_resumes_to_the_fresh_result(tmp_path_factory, tmp_path, restarts,
+                                                                          old_format):
+    """Killed right after the update at which the run stalls (restarts=0: it stops; 1: it restarts), before
+    result.json: the resumed run stops (or restarts) where the fresh one did, and ends with its result.
+    ``old_format``: the checkpoint rewritten as version 4 (no ``stopped``), which the resume decides again."""
+    task = _stall_task(tmp_path_factory, restarts)
+    fresh = ImprovementRun(task, str(tmp_path / "fresh"))
+    fresh.run()
+    at = 2 * STALL_UPDATES  # the first update at which the stall test can tell
+    assert fresh.history[at - 1]["restart"] == 0 and len(fresh.history) > at - 1
+    if restarts == 0:
+        assert len(fresh.history) == at and fresh.stopped.startswith("stopped without success")
+    else:
+        assert fresh.history[at]["restart"] == 1 and fresh.restarts == 1
+    killed = ImprovementRun(task, str(tmp_path / "killed"))
+    with pytest.raises(_Killed):
+        killed.run(_killed_at(at))
+    killed.close()
+    assert not (tmp_path / "killed" / "result.json").exists()
+    ck = tmp_path / "killed" / "checkpoint.json"
+    doc = json.loads(ck.read_text())
+    assert doc["version"] == CHECKPOINT_VERSION and (doc["stopped"] is None) == (restarts == 1)
+    if old_format:
+        ck.write_text(json.dumps({**{k: v for k, v in doc.items() if k != "stopped"}, "version": 4}))
+    run = ImprovementRun(task, str(tmp_path / "killed"))
+    assert run.resume()
+    run.run()
+    run.close()
+    assert run.history == fresh.history
+    assert _without_seconds(tmp_path / "killed" / "result.json") == _without_seconds(tmp_path / "fresh" / "result.json")
+    assert (tmp_path / "killed" / "history.csv").read_text() == (tmp_path / "fresh" / "history.csv").read_text()
+
+
+def test_a_checkpoint_with_a_bad_stop_is_refused(tmp_path_factory, tmp_path):
+    task = _stall_task(tmp_path_factory, 0)
+    ImprovementRun(task, str(tmp_path / "r"), updates=2).run()
+    ck = tmp_path / "r" / "checkpoint.json"
+    ck.write_text(json.dumps({**json.loads(ck.read_text()), "stopped": 3}))
+    with pytest.raises(ValueError, match="stopped: expected null or a reason"):
+        ImprovementRun(task, str(tmp_path / "r"), updates=2).resume()
 
 
 def test_a_rollout_that_skips_part_of_the_path_pays_for_it():
