@@ -32,7 +32,7 @@ import os
 from ._io import read_json, write_json
 from .exceptions import DSPolicyError
 
-__all__ = ["RunDir", "RunDirError", "MANIFEST", "LOCK", "MANIFEST_VERSION"]
+__all__ = ["RunDir", "RunDirError", "MANIFEST", "LOCK", "MANIFEST_VERSION", "read_job"]
 
 MANIFEST = ".dspolicy-run.json"
 LOCK = ".dspolicy-lock"
@@ -45,6 +45,36 @@ class RunDirError(DSPolicyError):
 
 class IdentityError(RunDirError):
     """A resume whose run identity (its config hash) is not the folder's run's."""
+
+
+def read_job(path, version, identity, fields=(), what="a finished job of this sweep", error=RunDirError):
+    """The ``job.json`` document of a sweep's job folder, checked: its version, its identity and its fields.
+
+    Parameters
+    ----------
+    path : str
+        The job's ``job.json``.
+    version : int
+        The format the caller writes.
+    identity : str
+        The job's identity (a config or settings hash) the document must hold.
+    fields : sequence of str
+        Keys the document must have.
+    what : str
+        What it should be, for the message (``"a finished job of this compare"``).
+    error : type
+        The exception raised (a :class:`~dspolicy.exceptions.DSPolicyError`).
+
+    Raises
+    ------
+    error
+        Naming the file, the version and the identity expected, and ``use another --out``.
+    """
+    doc = read_json(path)
+    if not isinstance(doc, dict) or doc.get("version") != version or doc.get("identity") != identity \
+            or any(k not in doc for k in fields):
+        raise error(f"{path}: not {what} (version {version}, identity {identity[:12]}); use another --out")
+    return doc
 
 
 def _same_file(a, b):

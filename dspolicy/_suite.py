@@ -17,6 +17,7 @@ from ._rundir import RunDir
 from ._sweep import add_engine_args, make_engine
 from .exceptions import DSPolicyError
 from .improve.compare import parse_entries
+from .improve.config import ConfigError
 from .improve.suite import SUITE_VERSION, load_suite, plural, run_suite, suite_markdown, summarize
 
 __all__ = ["add_suite_parser", "cmd_suite", "SUITE_FILES"]
@@ -57,13 +58,28 @@ def _earlier_records(rd):
     return doc["records"]
 
 
+def _configured_scheduler(tasks):
+    """The ``run.scheduler`` the suite's task configs name (None: none); two different ones are refused."""
+    named = {}
+    for _, path, doc in tasks:
+        run = doc.get("run")
+        if isinstance(run, dict) and run.get("scheduler") is not None:
+            named.setdefault(run["scheduler"], path)
+    if len(named) > 1:
+        (a, pa), (b, pb) = list(named.items())[:2]
+        raise ConfigError(f"run.scheduler: {pa} names {a!r} and {pb} {b!r}; a suite runs on one scheduler "
+                          f"(give --scheduler)")
+    return next(iter(named), None)
+
+
 def cmd_suite(args):
     entries = parse_entries(args.optimizers)
     check_number("--seeds", args.seeds, low=1, integer=True)
     check_number("--updates", args.updates, low=1, integer=True)
-    engine = make_engine(args)
     names = None if args.tasks is None else [s.strip() for s in args.tasks.split(",") if s.strip()]
     tasks = load_suite(args.folder, names)
+    engine = make_engine(args, None if args.scheduler is not None or args.jobs is not None
+                         else _configured_scheduler(tasks))
     rd = RunDir(args.out, "suite", SUITE_FILES, inputs=[path for _, path, _ in tasks])
     with rd.open(resume=args.resume, has_run="suite.json"):
         done = _earlier_records(rd) if args.resume else []
@@ -85,7 +101,7 @@ def cmd_suite(args):
             write_json(rd.path("suite.json"), doc_of(records))
 
         records, figures = run_suite(tasks, entries, args.seeds, updates=args.updates, done=done, on_run=on_run,
-                                     engine=engine)
+                                     engine=engine, out=args.out)
         doc = doc_of(records)
         write_json(rd.path("suite.json"), doc)
         atomic_write(rd.path("suite.md"), suite_markdown(doc))

@@ -17,7 +17,7 @@ from ._rundir import RunDir
 from .improve import compare
 from .improve.suite import plural
 
-__all__ = ["add_engine_args", "make_engine", "SweepLine", "run_compare", "COMPARE_FILES", "SCHEDULER_ENV"]
+__all__ = ["add_engine_args", "make_engine", "scheduler_of", "SweepLine", "run_compare", "COMPARE_FILES", "SCHEDULER_ENV"]
 
 logger = logging.getLogger("dspolicy.cli")
 
@@ -28,21 +28,42 @@ SCHEDULER_ENV = "DSPOLICY_SCHEDULER"
 
 def add_engine_args(p, what="jobs"):
     """``--jobs`` and ``--scheduler`` of a sweep command."""
-    p.add_argument("--jobs", type=int, default=1,
+    p.add_argument("--jobs", type=int, default=None,
                    help=f"{what} run at once on a local Dask cluster of this many worker processes; 1 runs "
-                        f"them here, one after another (default: %(default)s)")
-    p.add_argument("--scheduler", default=os.environ.get(SCHEDULER_ENV) or None, metavar="ADDRESS",
+                        f"them here, one after another (default: 1, or the scheduler of the config or "
+                        f"${SCHEDULER_ENV} when one is set)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help=f"run the {what} on the workers of a running Dask scheduler, e.g. tcp://host:8786 "
-                        f"(default: ${SCHEDULER_ENV}, else none)")
+                        f"(default: the config's run.scheduler, else ${SCHEDULER_ENV}, else none)")
 
 
-def make_engine(args):
-    """The engine of ``--jobs`` / ``--scheduler`` (not started); checks the flags first."""
+def scheduler_of(args, configured=None):
+    """The scheduler a sweep uses: ``--scheduler``, else the config's ``run.scheduler``, else $DSPOLICY_SCHEDULER.
+
+    The most specific wins: the command line names this command, the config
+    this task, the environment the whole session.  An explicit ``--jobs N``
+    (1 included: run here) wins over a scheduler of the config or the
+    environment; with ``--scheduler``, ``--jobs`` above 1 is refused
+    (:func:`make_engine`).  Returns None for none.
+    """
+    if args.scheduler is not None:
+        return args.scheduler
+    if args.jobs is not None:
+        return None
+    return configured or os.environ.get(SCHEDULER_ENV) or None
+
+
+def make_engine(args, configured=None):
+    """The engine of ``--jobs`` / ``--scheduler`` (not started); checks the flags first.
+
+    ``configured``: the config's ``run.scheduler`` (None: none), see :func:`scheduler_of`.
+    """
     check_number("--jobs", args.jobs, low=1, high=max(1, os.cpu_count() or 1), integer=True)
-    if args.scheduler is not None and args.jobs != 1:
+    jobs = 1 if args.jobs is None else args.jobs
+    if args.scheduler is not None and jobs != 1:
         raise ArgumentError(f"--jobs {args.jobs} and --scheduler: the scheduler's workers run the jobs; "
                             f"give one of them")
-    return Engine(args.jobs, args.scheduler, connect_timeout=5.0).check()
+    return Engine(jobs, scheduler_of(args, configured), connect_timeout=5.0).check()
 
 
 def _duration(seconds):
@@ -82,12 +103,12 @@ def run_compare(args, task, name, entries, out, inputs):
     A comparison run again with the same command reads its finished jobs
     back and resumes the others from their checkpoints.
     """
-    engine = make_engine(args)
+    engine = make_engine(args, task.config["run"]["scheduler"])
     # the engine starts (or connects) before the fit: a scheduler that does not answer is found before any work
     with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd, engine:
         task.fit(logger.info)
         n = len(entries) * args.seeds
-        where = f"on {args.scheduler}" if args.scheduler else f"{args.jobs} at a time"
+        where = f"on {engine.scheduler}" if engine.scheduler else f"{engine.jobs} at a time"
         print(fit_line(f"compare {name}: {plural(n, 'job')} ({plural(len(entries), 'optimizer')} x "
                        f"{plural(args.seeds, 'seed')}), {where}"),
               flush=True)

@@ -27,8 +27,8 @@ import time
 import numpy as np
 
 from .._engine import Engine
-from .._io import from_json, read_json, to_json, write_json
-from .._rundir import RunDir
+from .._io import from_json, to_json, write_json
+from .._rundir import RunDir, read_job
 from ..data import LASA_SINGLE_PATTERN, load_lasa
 from ..exceptions import DSPolicyError
 from ..learn import StableDS, load_model
@@ -146,9 +146,8 @@ def fit_job(name, objective, n_components, seed, model_kwargs, folder=None):
                                                                      has_run="job.json") as rd:
         path = rd.path("job.json")
         if os.path.exists(path) and os.path.exists(rd.path("model.json")):
-            doc = read_json(path, expect=dict)
-            if doc.get("version") != JOB_VERSION or doc.get("identity") != identity:
-                raise DSPolicyError(f"{path}: not a job of these benchmark settings; use another --out")
+            doc = read_job(path, JOB_VERSION, identity, ("metrics",), "a job of these benchmark settings",
+                           error=DSPolicyError)
             return from_json(doc["metrics"]), load_model(rd.path("model.json"))
         metrics, model = _fit_job(name, objective, n_components, seed, model_kwargs)
         model.save(rd.path("model.json"))

@@ -21,8 +21,8 @@ import os
 import numpy as np
 
 from .._engine import Engine
-from .._io import from_json, read_json, write_json
-from .._rundir import RunDir
+from .._io import from_json, write_json
+from .._rundir import RunDir, read_job
 from .checkpoint import CheckpointError, read_checkpoint
 from .config import EXPLORATION, OPTIMIZERS, ConfigError
 from .run import RUN_FILES, ImprovementRun, run_identity, run_settings
@@ -66,9 +66,11 @@ def quartiles(values):
     return float(med), float(q1), float(q3)
 
 
-def job_folder(out, label, seed):
-    """The run folder of the job ``(label, seed)`` of a comparison written to ``out``."""
-    return os.path.join(os.path.abspath(out), "jobs", f"{label}-seed{seed}")  # absolute: workers run elsewhere
+def job_folder(out, label, seed, task=None, tag=None):
+    """The run folder of the job ``(label, seed)`` of a comparison written to ``out``: ``out/jobs/<label>-seed<k>``;
+    of the suite's task ``task``, ``out/jobs/<task>/<label>-seed<k>-<tag>``."""
+    where = (os.path.abspath(out), "jobs") + (() if task is None else (task,))  # absolute: workers run elsewhere
+    return os.path.join(*where, f"{label}-seed{seed}" + ("" if tag is None else f"-{tag}"))
 
 
 def _record(run, res):
@@ -84,8 +86,8 @@ def finished_job(folder):
     return folder is not None and os.path.isfile(os.path.join(folder, "job.json"))
 
 
-def run_job(task, folder, optimizer, exploration, seed, updates, progress=None):
-    """One (optimizer, seed) job of a comparison; what :func:`compare` keeps of it.
+def run_job(task, folder, optimizer, exploration, seed, updates, progress=None, *, record=_record, owner="compare"):
+    """One (optimizer, seed) job of a comparison (or of the suite); what :func:`compare` keeps of it.
 
     Parameters
     ----------
@@ -99,29 +101,32 @@ def run_job(task, folder, optimizer, exploration, seed, updates, progress=None):
     optimizer, exploration, seed, updates
         The overrides of :class:`~dspolicy.improve.run.ImprovementRun`.
     progress : callable or None
-        The per-update callback of :meth:`ImprovementRun.run` (inline engines only).
+        The per-update callback of :meth:`ImprovementRun.run`.
+    record : callable
+        ``record(run, result)``: what the job keeps (in ``job.json``) of the
+        finished run and its result; by default compare's record (below).
+    owner : str
+        Who runs the job folder (its :class:`~dspolicy._rundir.RunDir` owner).
 
     Returns
     -------
     dict
         ``rollouts_to_success``, ``final_cost``, ``imitation_ratio``,
         ``speed_ratio``, ``unstable``, ``exploration`` and ``curve``
-        (``{"rollouts": [...], "cost": [...]}`` per update).
+        (``{"rollouts": [...], "cost": [...]}`` per update); or what ``record`` returns.
     """
     kw = dict(optimizer=optimizer, exploration=exploration, seed=seed, updates=updates)
     if folder is None:
         run = ImprovementRun(task, None, **kw)
-        return _record(run, run.run(progress))
+        return record(run, run.run(progress))
     settings = run_settings(task, **kw)
     identity, n_updates = run_identity(task, settings), int(settings["updates"])
-    rd = RunDir(folder, "improve", JOB_FILES, owner="compare", inputs=[task.config["model"]["path"]])
+    rd = RunDir(folder, "improve", JOB_FILES, owner=owner, inputs=[task.config["model"]["path"]])
     with rd.open(resume=True, identity=identity, has_run="checkpoint.json"):
         path = rd.path("job.json")
         if os.path.exists(path):
-            doc = read_json(path, expect=dict)
-            if doc.get("version") != JOB_VERSION or doc.get("identity") != identity or "record" not in doc:
-                raise CheckpointError(f"{path}: not a finished job of this comparison (version {JOB_VERSION}, "
-                                      f"config hash {identity[:12]}); use another --out")
+            doc = read_job(path, JOB_VERSION, identity, ("record",), f"a finished job of this {'comparison' if owner == 'compare' else owner}",
+                           error=CheckpointError)
             _same_updates(path, doc.get("updates"), n_updates)
             return from_json(doc["record"])
         ck = rd.path("checkpoint.json")
@@ -129,7 +134,7 @@ def run_job(task, folder, optimizer, exploration, seed, updates, progress=None):
         if resume:  # the config hash leaves out optimizer.updates, and the run depends on it
             _same_updates(ck, read_checkpoint(ck, identity)["updates"], n_updates)
         run = ImprovementRun(task, rd, **kw).open(resume=resume)
-        rec = _record(run, run.run(progress))
+        rec = record(run, run.run(progress))
         write_json(path, {"version": JOB_VERSION, "identity": identity, "updates": n_updates, "record": rec},
                    exact=True)
     return rec

@@ -1,6 +1,6 @@
 r"""Policy-improvement tasks: the configuration schema and its validation, and :class:`Task`.
 
-A task config (TOML or JSON) has four tables::
+A task config (TOML or JSON) has these tables::
 
     [model]                     # the DS to improve
     source = "lasa:Sine"        # data to fit a StableDS on (lasa:NAME, synthetic,
@@ -48,6 +48,9 @@ A task config (TOML or JSON) has four tables::
     [limits]                    # optional: raise the size limits of dspolicy.limits
     memory_gib = 4
     rollout_steps = 1e10
+
+    [run]                       # optional: where the sweeps run (not part of the run's hash)
+    scheduler = "tcp://head:8786"   # a Dask scheduler for compare and suite (docs/cluster.md)
 
 The types, defaults and unknown keys are checked by the schema of
 :mod:`dspolicy.improve.schema` (the one validation path for TOML, JSON,

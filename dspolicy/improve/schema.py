@@ -46,7 +46,9 @@ from .policy import SPEEDS
 
 __all__ = ["ConfigError", "validate_config", "config_hash", "config_differences", "json_schema", "SECTIONS"]
 
-SECTIONS = ("model", "task", "cost", "optimizer", "limits")
+SECTIONS = ("model", "task", "cost", "optimizer", "limits", "run")
+#: the sections that do not change a run's result: left out of its hash (config_hash)
+RESULT_FREE = ("limits", "run")
 #: the names of optimizer.name (dspolicy.optim) and optimizer.exploration (dspolicy.improve.policy)
 OPTIMIZERS = ("xnes", "cmaes", "pibb")
 EXPLORATION = ("paper", "chart")
@@ -423,6 +425,23 @@ class LimitsSection(_Strict):
     rollout_steps: PositiveFloat = float(ROLLOUT_STEPS)
 
 
+def _address(value):
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise ValueError(f"expected the address of a Dask scheduler, like tcp://host:8786, or none, got {_show(value)}")
+    return value.strip()
+
+
+class RunSection(_Strict):
+    """``[run]``: where the sweeps run their jobs; nothing here changes a result (not in the config hash)."""
+
+    #: the address of a running Dask scheduler for ``compare`` and ``suite`` (docs/cluster.md); ``--scheduler``
+    #: wins over it, and it over $DSPOLICY_SCHEDULER
+    scheduler: Annotated[Any, PlainValidator(_address),
+                         WithJsonSchema({"anyOf": [{"type": "string", "minLength": 1}, {"type": "null"}]})] = None
+
+
 class TaskConfig(_Strict):
     """A whole task config."""
 
@@ -431,6 +450,7 @@ class TaskConfig(_Strict):
     cost: CostSection = CostSection()
     optimizer: OptimizerSection = OptimizerSection()
     limits: LimitsSection = LimitsSection()
+    run: RunSection = RunSection()
 
 
 # --- the validation path ----------------------------------------------------------------------
@@ -524,12 +544,13 @@ def validate_config(doc):
 
 
 def config_hash(cfg):
-    """SHA-256 of what decides a run's result: the resolved config without ``optimizer.updates`` and ``limits``.
+    """SHA-256 of what decides a run's result: the resolved config without ``optimizer.updates``, ``limits`` and
+    ``run`` (:data:`RESULT_FREE`).
 
-    A run may be resumed with more updates or other limits; anything else
-    that differs is another run.
+    A run may be resumed with more updates, other limits or another
+    scheduler; anything else that differs is another run.
     """
-    fixed = {k: v for k, v in cfg.items() if k != "limits"}
+    fixed = {k: v for k, v in cfg.items() if k not in RESULT_FREE}
     fixed["optimizer"] = {k: v for k, v in fixed["optimizer"].items() if k != "updates"}
     if fixed["model"].get("max_speed", 0) is None:  # no speed limit: the hash of the configs before it existed
         fixed["model"] = {k: v for k, v in fixed["model"].items() if k != "max_speed"}
@@ -542,7 +563,7 @@ def config_hash(cfg):
 def config_differences(old, new):
     """What makes two resolved configs different runs (:func:`config_hash`), ``["task.n_steps: 300 -> 400", ...]``.
 
-    Keys are dotted paths; ``limits`` and ``optimizer.updates`` are left out, as in the hash.
+    Keys are dotted paths; ``limits``, ``run`` and ``optimizer.updates`` are left out, as in the hash.
     """
     def flat(doc, prefix=""):
         if not isinstance(doc, dict):
@@ -559,7 +580,7 @@ def config_differences(old, new):
         if doc.get("task.rollouts", "model") == "model":
             for k in [k for k in doc if k == "task.rollouts" or k == "task.arm" or k.startswith("task.arm.")]:
                 del doc[k]
-    keys = sorted(k for k in set(a) | set(b) if not (k.startswith("limits.") or k == "optimizer.updates"))
+    keys = sorted(k for k in set(a) | set(b) if not (k.split(".")[0] in RESULT_FREE or k == "optimizer.updates"))
     missing = object()
 
     def show(v):

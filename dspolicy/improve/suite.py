@@ -29,9 +29,9 @@ import os
 import numpy as np
 
 from .._engine import Engine
-from .compare import quartiles
+from .compare import job_folder, quartiles, run_job
 from .config import ConfigError, load_config, prepare_task
-from .run import ImprovementRun
+from .run import ImprovementRun, run_identity, run_settings
 
 __all__ = ["load_suite", "run_suite", "summarize", "suite_markdown", "SUITE_VERSION"]
 
@@ -74,7 +74,7 @@ def load_suite(folder, names=None):
 
 
 def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on_run=None, keep_theta=True, jobs=1,
-              engine=None):
+              engine=None, out=None):
     """Run every entry with every seed on every task.
 
     Parameters
@@ -101,6 +101,13 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
     engine : Engine or None
         Where the tasks run, instead of ``jobs`` (e.g. on a scheduler); an
         inline engine runs them here, one after another.
+    out : str or None
+        The suite's folder: each (task, entry, seed) run is a job of
+        :func:`dspolicy.improve.compare.run_job` in its own folder,
+        ``out/jobs/<task>/<entry>-seed<k>-u<updates>-<identity>`` (its checkpoint
+        after every update, ``job.json`` once finished), so a suite run again
+        reads its finished runs back and resumes the others from their
+        checkpoints; a changed task or other ``updates`` gets new folders.  None: in memory.
 
     Returns
     -------
@@ -127,7 +134,7 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
     engine = Engine(max(1, min(int(jobs), len(prepared)))) if engine is None else engine
     records, figures = [], {}
     work = [(name, doc, entries, seeds, {k[:4]: v for k, v in previous.items() if k[0] == name and k[4] == updates},
-             keep_theta, updates) for name, _, doc in prepared]
+             keep_theta, updates, out) for name, _, doc in prepared]
     if engine.inline:
         for (name, task, _), item in zip(prepared, work):
             recs, figures[name] = _run_task(task, *item[2:], progress=progress, name=name)
@@ -153,33 +160,42 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
     return records, {name: figures[name] for name, _, _ in prepared}
 
 
-def _run_task_doc(name, doc, entries, seeds, previous, keep_theta, updates):
+def _run_task_doc(name, doc, entries, seeds, previous, keep_theta, updates, out):
     """:func:`_run_task` of a config document (in a worker process)."""
-    return _run_task(prepare_task(doc), entries, seeds, previous, keep_theta, updates, name=name)
+    return _run_task(prepare_task(doc), entries, seeds, previous, keep_theta, updates, out, name=name)
 
 
-def _run_task(task, entries, seeds, previous, keep_theta, updates, *, progress=None, name):
-    """Fit ``task`` and run every entry and seed on it: ``(records, figure data)``."""
+def _job_record(run, res):
+    """What a suite job keeps of its run (``job.json``; :func:`dspolicy.improve.compare.run_job`'s ``record``)."""
+    return {"identity": run.identity, "exploration": run.settings["exploration"], "speed": run.settings["speed"],
+            **{k: res[k] for k in RECORD_KEYS}, "theta": run.final_theta.tolist()}
+
+
+def _run_task(task, entries, seeds, previous, keep_theta, updates, out=None, *, progress=None, name):
+    """Fit ``task`` and run every entry and seed on it (each a job of ``run_job``): ``(records, figure data)``."""
     task.fit(logger.info)
     records, first = [], None
     for label, opt, mode in entries:
         for seed in range(seeds):
-            run = ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed)
-            key = (name, label, seed, run.identity)
+            settings = run_settings(task, optimizer=opt, exploration=mode, seed=seed)
+            identity = run_identity(task, settings)
+            key = (name, label, seed, identity)
             if key in previous:
                 rec = previous[key]
             else:
-                cb = None if progress is None else progress(name, label, seed, run.settings["updates"])
-                res = run.run(cb)
-                rec = {"task": name, "optimizer": label, "seed": seed, "identity": run.identity,
-                       "updates_override": updates, "exploration": run.settings["exploration"],
-                       "speed": run.settings["speed"],
-                       **{k: res[k] for k in RECORD_KEYS}}
-                if keep_theta:
-                    rec["theta"] = run.final_theta.tolist()
+                cb = None if progress is None else progress(name, label, seed, settings["updates"])
+                # a changed task, or other updates, is another job, in another folder (the old one is kept)
+                tag = f"u{settings['updates']}-{identity[:10]}"
+                folder = None if out is None else job_folder(out, label, seed, task=name, tag=tag)
+                job = run_job(task, folder, opt, mode, seed, None, cb, record=_job_record, owner="suite")
+                rec = {"task": name, "optimizer": label, "seed": seed, "identity": identity,
+                       "updates_override": updates, **{k: v for k, v in job.items() if k != "identity"}}
+                if not keep_theta:
+                    del rec["theta"]
             records.append(rec)
             if first is None and "theta" in rec:
-                first = (run, np.asarray(rec["theta"], float))
+                first = (ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed),
+                         np.asarray(rec["theta"], float))
     return records, (_figure_data(task, *first) if first is not None else None)
 
 

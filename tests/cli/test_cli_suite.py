@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -11,6 +16,8 @@ from cli_helpers import assert_input_error, run_cli
 
 from dspolicy.data import Demonstrations, make_synthetic, save_csv
 from dspolicy.improve.suite import summarize
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 pytestmark = pytest.mark.slow  # fits two small models and runs 2 x 2 x 2 short improvement runs
 
@@ -142,3 +149,63 @@ def test_suite_on_a_local_dask_cluster_gives_the_records_of_jobs_1(capsys, tmp_p
     untimed = [[{k: v for k, v in r.items() if k != "seconds"} for r in d["records"]] for d in docs]
     assert untimed[0] == untimed[1]
     assert [(r["task"], r["seed"]) for r in docs[1]["records"]] == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
+
+
+def _tiny_tasks(tmp_path, small_stable_fit):
+    """Two tasks on a saved small 2-D model (no fit in the suite): via-points at two places, popsize 4."""
+    small_stable_fit(2, "mse", 3).save(tmp_path / "model.json")  # a fitted model: the workers only roll out
+    demos = make_synthetic(n_demos=3, n_steps=60, d=2, seed=1)
+    tasks = tmp_path / "tasks"
+    tasks.mkdir()
+    for name, i in (("a", 20), ("b", 40)):
+        (tasks / f"{name}.json").write_text(json.dumps({
+            "model": {"path": str(tmp_path / "model.json")},
+            "task": {"starts": demos.positions[:, 0].tolist(), "dt": 0.01, "n_steps": 100,
+                     "via_points": demos.positions[0, i:i + 1].tolist()},
+            "optimizer": {"popsize": 4}}))
+    return tasks
+
+
+def _untimed(path):
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in json.loads(path.read_text())["records"]]
+
+
+def _finished_jobs(out):
+    return {str(p.relative_to(out)): p.stat().st_mtime_ns for p in sorted((out / "jobs").rglob("job.json"))}
+
+
+def test_suite_killed_then_run_again_keeps_its_finished_jobs_and_resumes_the_others(capsys, tmp_path,
+                                                                                     small_stable_fit):
+    """Each (task, optimizer, seed) run has its job folder: after SIGKILL mid-suite, the same command (with
+    --resume) reads the finished jobs back untouched, resumes the rest, and writes the uninterrupted records."""
+    tasks = _tiny_tasks(tmp_path, small_stable_fit)
+    args = ["suite", str(tasks), "--optimizers", "xnes-chart,cmaes", "--seeds", "2", "--updates", "30",
+            "--no-figure"]
+    code, _, stderr = run_cli(capsys, *args, "--out", tmp_path / "ref")
+    assert code == 0, stderr
+    jobs = sorted(p.parent.relative_to(tmp_path / "ref" / "jobs") for p in (tmp_path / "ref" / "jobs").rglob("job.json"))
+    assert [(p.parts[0], p.parts[1].split("-u30-")[0]) for p in jobs] == [
+        (t, f"{o}-seed{s}") for t in ("a", "b") for o in ("cmaes", "xnes-chart") for s in (0, 1)]
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, "-m", "dspolicy.cli", "-q", *args, "--out", str(out)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and time.monotonic() < deadline:
+        if (out / "jobs").is_dir() and len(list((out / "jobs").rglob("job.json"))) >= 1 \
+                and len(list((out / "jobs").rglob("checkpoint.json"))) >= 2:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = _finished_jobs(out)
+    assert 1 <= len(done) < 8 and not (out / "suite.md").exists(), "the suite was not killed mid-way"
+    unfinished = [p for p in (out / "jobs").rglob("checkpoint.json") if not (p.parent / "job.json").exists()]
+    code, _, stderr = run_cli(capsys, *args, "--out", out, "--resume")
+    assert code == 0, stderr
+    after = _finished_jobs(out)
+    assert {k: after[k] for k in done} == done and len(after) == 8  # the finished jobs were not run again
+    assert _untimed(out / "suite.json") == _untimed(tmp_path / "ref" / "suite.json")
+    for ck in unfinished:  # the unfinished ones went on from their checkpoints to the reference's end
+        ref = tmp_path / "ref" / ck.relative_to(out)
+        assert ck.parent.joinpath("history.csv").read_text() == ref.parent.joinpath("history.csv").read_text()

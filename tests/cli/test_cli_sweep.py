@@ -19,12 +19,14 @@ import socket
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import pytest
 from cli_helpers import run_cli
 
 from dspolicy import _engine
 from dspolicy._engine import Engine, EngineError
+from dspolicy._sweep import SCHEDULER_ENV, scheduler_of
 from dspolicy.data import make_synthetic
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -149,6 +151,44 @@ def test_a_port_that_never_speaks_dask_and_a_scheduler_without_workers_are_error
         with pytest.raises(EngineError, match="has no worker after 2 s"):
             Engine(scheduler=cluster.scheduler_address, connect_timeout=2.0).start()
         assert time.monotonic() - t0 < 15
+
+
+def test_the_scheduler_comes_from_the_flag_then_the_config_then_the_environment(monkeypatch):
+    def args(**kw):
+        return SimpleNamespace(**{"scheduler": None, "jobs": None, **kw})
+
+    monkeypatch.setenv(SCHEDULER_ENV, "tcp://env:1")
+    assert scheduler_of(args(), "tcp://config:1") == "tcp://config:1"
+    assert scheduler_of(args(scheduler="tcp://flag:1"), "tcp://config:1") == "tcp://flag:1"
+    assert scheduler_of(args(), None) == "tcp://env:1"
+    assert scheduler_of(args(jobs=1), "tcp://config:1") is None  # an explicit --jobs runs here or locally
+    assert scheduler_of(args(jobs=2), None) is None
+    monkeypatch.delenv(SCHEDULER_ENV)
+    assert scheduler_of(args(), None) is None
+
+
+def test_the_configs_scheduler_is_used_and_is_not_part_of_the_runs_identity(capsys, tmp_path, sweep_config,
+                                                                            monkeypatch):
+    """run.scheduler: compare connects to it (over $DSPOLICY_SCHEDULER); a compare made without it is the
+    same run: its job folders are read back by the config that names a scheduler (run here with --jobs 1)."""
+    pytest.importorskip("distributed")
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    doc = json.loads(sweep_config.read_text())
+    doc["run"] = {"scheduler": f"tcp://127.0.0.1:{port}"}
+    config = tmp_path / "tiny.json"  # same name as sweep_config: the same task name in compare.json
+    config.write_text(json.dumps(doc))
+    monkeypatch.setenv(SCHEDULER_ENV, "tcp://127.0.0.1:1")
+    code, _, stderr = run_cli(capsys, "-q", "compare", config, "--seeds", "1", "--out", tmp_path / "c")
+    assert code == 2 and f"no Dask scheduler answered at tcp://127.0.0.1:{port} within 5 s" in stderr
+    monkeypatch.delenv(SCHEDULER_ENV)
+    out = tmp_path / "cmp"
+    _compare(capsys, sweep_config, out)
+    first, jobs = (out / "compare.json").read_bytes(), _job_files(out)
+    _, stderr = _compare(capsys, config, out, "--jobs", "1")
+    assert "4/4 done (4 before)" in stderr and _job_files(out) == jobs
+    assert (out / "compare.json").read_bytes() == first
 
 
 def test_jobs_and_scheduler_together_are_refused(capsys, tmp_path, sweep_config):

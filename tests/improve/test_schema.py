@@ -59,10 +59,11 @@ def test_presets_and_examples_satisfy_the_published_schema(name):
     ("task", {"n_steps": True}), ("optimizer", {"popsize": "10"}), ("optimizer", {"popsize": 10.7}),
     ("model", {"n_components": 2.5}), ("cost", {"terminal": True}), ("task", {"dt": "0.01"}),
     ("optimizer", {"name": "adam"}), ("task", {"via_points": [[1.0, "x"]]}), ("model", {"extra": 1}),
+    ("run", {"scheduler": 8786}), ("run", {"scheduler": ""}), ("run", {"jobs": 2}),
 ])
 def test_published_schema_and_validator_both_refuse(section, change):
     doc = copy.deepcopy(preset("viapoint"))
-    doc[section].update(change)
+    doc.setdefault(section, {}).update(change)
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(doc, json_schema())
     with pytest.raises(ConfigError, match=f"{section}.{next(iter(change))}"):
@@ -71,7 +72,8 @@ def test_published_schema_and_validator_both_refuse(section, change):
 
 def test_resolved_config_has_every_field_and_a_stable_hash():
     cfg = validate_config({"model": {"source": "lasa:Sine"}})
-    assert set(cfg) == {"model", "task", "cost", "optimizer", "limits"}
+    assert set(cfg) == {"model", "task", "cost", "optimizer", "limits", "run"}
+    assert cfg["run"] == {"scheduler": None}
     assert cfg["optimizer"] == {"name": "xnes", "exploration": "chart", "sigma0": 0.1, "sigma0_stiffness": 0.5,
                                 "popsize": 10, "updates": 200, "seed": 0, "restarts": 4,
                                 "obstacle_growth": 0.1, "result": "best", "speed": "imitated",
@@ -83,8 +85,9 @@ def test_resolved_config_has_every_field_and_a_stable_hash():
     explicit = validate_config({"model": {"source": "lasa:Sine", "n_components": 5}, "task": {"dt": 0.01}})
     assert config_hash(cfg) == config_hash(explicit)
     more = validate_config({"model": {"source": "lasa:Sine"}, "optimizer": {"updates": 500},
-                            "limits": {"memory_gib": 16}})
-    assert config_hash(more) == config_hash(cfg)
+                            "limits": {"memory_gib": 16}, "run": {"scheduler": " tcp://head:8786 "}})
+    assert more["run"]["scheduler"] == "tcp://head:8786"
+    assert config_hash(more) == config_hash(cfg)  # nor is the scheduler
     for change in ({"task": {"n_steps": 999}}, {"optimizer": {"seed": 1}}, {"cost": {"terminal": 2.0}},
                    {"task": {"via_points": [[1.0, 2.0]]}}, {"optimizer": {"result": "final"}},
                    {"optimizer": {"speed": "free"}}):
@@ -179,6 +182,7 @@ def test_n_components_errors_say_what_is_allowed(value, message):
 def test_config_differences_name_what_makes_another_run():
     base = validate_config({"model": {"source": "lasa:Sine"}})
     other = validate_config({"model": {"source": "lasa:Sine"}, "task": {"n_steps": 700},
-                             "optimizer": {"updates": 5, "speed": "free"}, "limits": {"memory_gib": 8}})
+                             "optimizer": {"updates": 5, "speed": "free"}, "limits": {"memory_gib": 8},
+                             "run": {"scheduler": "tcp://head:8786"}})
     assert config_differences(base, other) == ['optimizer.speed: "imitated" -> "free"', "task.n_steps: unset -> 700"]
     assert config_differences(base, base) == []
