@@ -24,6 +24,11 @@ local worker before it starts, that is, before it imports JAX: XLA reads
 fight over the cores.  Workers started elsewhere take their environment
 from whoever starts them (docs/cluster.md).
 
+Progress and cancelling.  A job reports its updates with
+:func:`dspolicy._jobs.job_update`; the counts reach :class:`SweepStatus`
+(inline directly, from workers as Dask events).  Cancelled futures (Ctrl-C,
+or the sweep's end) stop their running jobs at their next update.
+
 Per-worker state.  :func:`worker_cache` builds an object once per worker
 process (a simulator, a compiled model) and hands the same object to every
 later job on that worker.
@@ -41,6 +46,7 @@ import threading
 import time
 import uuid
 
+from . import _jobs
 from .exceptions import DSPolicyError
 
 __all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "THREAD_ENV", "INSTALL_HINT"]
@@ -101,6 +107,14 @@ class SweepStatus:
         self.total, self.workers, self.reused = int(total), int(workers), int(reused)
         self.done = 0
         self.t0 = time.perf_counter()
+        #: key -> (updates done, updates in all) of the running jobs that reported (dspolicy._jobs.job_update)
+        self.updates = {}
+
+    @property
+    def running_updates(self):
+        """``(done, total)``: the updates of the running jobs that reported, summed; ``(0, 0)`` if none did."""
+        counts = list(self.updates.values())  # a copy: a Dask event may add one meanwhile
+        return sum(c[0] for c in counts), sum(c[1] for c in counts)
 
     @property
     def left(self):
@@ -116,10 +130,12 @@ class SweepStatus:
 
     @property
     def eta(self):
-        """Seconds to the end, from the mean time per job so far (None before the first job ends)."""
-        if self.done == 0:
+        """Seconds to the end, from the mean time per job so far, the running jobs counted by their updates done
+        (None before any job ends or reports)."""
+        work = self.done + sum(d / t for d, t in list(self.updates.values()) if t > 0)
+        if work <= 0:
             return None
-        return self.elapsed / self.done * self.left
+        return self.elapsed / work * max(0.0, self.total - self.reused - work)
 
 
 class Engine:
@@ -263,8 +279,10 @@ class Engine:
             worker, not once per job (e.g. a fitted task).
         on_done : callable, optional
             ``on_done(key, result, status)`` in this process as each job ends
-            (:class:`SweepStatus`); also ``on_done(None, None, status)`` once
-            before the first job, for the display.
+            (:class:`SweepStatus`); also ``on_done(None, None, status)``
+            before the first job and, for the display, at most every
+            :data:`dspolicy._jobs.REPORT_EVERY` seconds while the running jobs
+            report their updates (:func:`dspolicy._jobs.job_update`).
         reused : int
             Jobs of the sweep found finished before it (for the display).
 
@@ -282,7 +300,9 @@ class Engine:
         out = {}
         if self.inline:
             for key, args in items:
-                out[key] = fn(*args) if shared is None else fn(shared, *args)
+                with _jobs.running(_InlineHook(key, status, on_done)):
+                    out[key] = fn(*args) if shared is None else fn(shared, *args)
+                status.updates.pop(key, None)
                 status.done += 1
                 if on_done is not None:
                     on_done(key, out[key], status)
@@ -297,23 +317,73 @@ class Engine:
         except ImportError:  # pragma: no cover - older layouts
             KilledWorker = RuntimeError
         token = uuid.uuid4().hex[:8]
-        head = () if shared is None else (self.client.scatter(shared, broadcast=True, hash=False),)
-        futures = {self.client.submit(fn, *head, *args, key=f"{key}-{token}", pure=False): key
-                   for key, args in items}
+        topic = f"dspolicy-{token}"  # the running jobs' updates (dspolicy._jobs), as Dask events
+
+        def on_event(event):
+            key, done, total = event[1][:3]
+            if key not in out:
+                status.updates[key] = (done, total)
+
         try:
-            for fut in as_completed(list(futures)):
-                key = futures[fut]
-                try:
-                    out[key] = fut.result()
-                except KilledWorker as exc:
-                    raise EngineError(f"job {key}: its worker died while running it, too often to try again "
-                                      f"({exc}); the finished jobs and the checkpoints are kept: run the same "
-                                      f"command again to continue") from None
-                status.done += 1
-                if on_done is not None:
-                    on_done(key, out[key], status)
-        finally:
+            self.client.subscribe_topic(topic, on_event)
+        except AttributeError:  # pragma: no cover - a Dask without events: the line shows jobs only
+            pass
+        head = () if shared is None else (self.client.scatter(shared, broadcast=True, hash=False),)
+        futures = {self.client.submit(_jobs.in_worker, fn, topic, key, *head, *args, key=f"{key}-{token}",
+                                      pure=False): key
+                   for key, args in items}
+        order = {key: i for i, (key, _) in enumerate(items)}
+        try:
+            ac = as_completed(list(futures))
+            while not ac.is_empty():
+                batch = ac.next_batch(block=False) or _next_within(ac, _jobs.REPORT_EVERY)
+                if not batch:  # no job ended: redraw the line with the updates reported meanwhile
+                    if on_done is not None and status.updates:
+                        on_done(None, None, status)
+                    continue
+                for fut in sorted(batch, key=lambda f: order[futures[f]]):
+                    key = futures[fut]
+                    try:
+                        out[key] = fut.result()
+                    except KilledWorker as exc:
+                        raise EngineError(f"job {key}: its worker died while running it, too often to try again "
+                                          f"({exc}); the finished jobs and the checkpoints are kept: run the same "
+                                          f"command again to continue") from None
+                    status.updates.pop(key, None)
+                    status.done += 1
+                    if on_done is not None:
+                        on_done(key, out[key], status)
+        finally:  # also on Ctrl-C: a cancelled job stops at its next update (dspolicy._jobs)
             pending = [f for f in futures if not f.done()]
             if pending:
                 self.client.cancel(pending)
+            try:
+                self.client.unsubscribe_topic(topic)
+            except (AttributeError, ValueError):  # pragma: no cover
+                pass
         return {key: out[key] for key, _ in items}
+
+
+def _next_within(ac, seconds):
+    """The futures of ``as_completed`` ``ac`` that end within ``seconds`` (at least one if any does), else []."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if ac.has_ready():
+            return ac.next_batch(block=False)
+        time.sleep(0.05)
+    return []
+
+
+class _InlineHook:
+    """The :func:`dspolicy._jobs.job_update` hook of an inline job: its count for the line, redrawn at most every
+    :data:`dspolicy._jobs.REPORT_EVERY` seconds."""
+
+    def __init__(self, key, status, on_done):
+        self.key, self.status, self.on_done, self.last = key, status, on_done, time.monotonic()
+
+    def __call__(self, done, total):
+        self.status.updates[self.key] = (done, total)
+        now = time.monotonic()
+        if self.on_done is not None and now - self.last >= _jobs.REPORT_EVERY:
+            self.last = now
+            self.on_done(None, None, self.status)

@@ -14,7 +14,7 @@ import os
 from ._cliutil import check_number, fit_line
 from ._io import atomic_write, read_json, write_json
 from ._rundir import RunDir
-from ._sweep import add_engine_args, make_engine
+from ._sweep import SweepLine, add_engine_args, make_engine
 from .exceptions import DSPolicyError
 from .improve.compare import parse_entries
 from .improve.config import ConfigError
@@ -101,7 +101,7 @@ def cmd_suite(args):
             write_json(rd.path("suite.json"), doc_of(records))
 
         records, figures = run_suite(tasks, entries, args.seeds, updates=args.updates, done=done, on_run=on_run,
-                                     engine=engine, out=args.out)
+                                     engine=engine, out=args.out, on_job=SweepLine("suite"))
         doc = doc_of(records)
         write_json(rd.path("suite.json"), doc)
         atomic_write(rd.path("suite.md"), suite_markdown(doc))

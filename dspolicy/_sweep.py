@@ -72,10 +72,11 @@ def _duration(seconds):
 
 
 class SweepLine(LiveLine):
-    """The progress of a sweep on stderr: ``compare: 3/10 done (2 before), 2 running, ETA 1m05s``.
+    """The progress of a sweep on stderr: ``compare: 3/10 done (2 before), 2 running (130/400 updates), ETA 1m05s``.
 
-    On a terminal one line, redrawn as each job ends; otherwise a line per job.
-    Called as ``on_done(key, result, status)`` by :meth:`dspolicy._engine.Engine.run`.
+    On a terminal one line, redrawn as each job ends and as the running jobs
+    report their updates; otherwise a line per job.  Called as
+    ``on_done(key, result, status)`` by :meth:`dspolicy._engine.Engine.run`.
     """
 
     def __init__(self, name, describe=None):
@@ -85,8 +86,10 @@ class SweepLine(LiveLine):
     def __call__(self, key, result, status):
         eta = "" if status.eta is None or status.left == 0 else f", ETA {_duration(status.eta)}"
         before = f" ({status.reused} before)" if status.reused else ""
+        upd, of = status.running_updates
+        updates = f" ({upd}/{of} updates)" if of else ""
         line = (f"{self.name}: {status.reused + status.done}/{status.total} done{before}, {status.running} running"
-                f"{eta}, {_duration(status.elapsed)}")
+                f"{updates}{eta}, {_duration(status.elapsed)}")
         if key is not None:
             line += f"; {key}" + ("" if self.describe is None else f" {self.describe(result)}")
         self.show(line, last=status.left == 0, plain=key is not None)

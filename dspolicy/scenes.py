@@ -15,7 +15,7 @@ import numpy as np
 from .data import Demonstrations
 
 __all__ = ["BUCKET", "BUCKET_GOAL", "PANDA_HAND_SPHERES", "PANDA_CARTESIAN_SPEED", "PANDA_CARTESIAN_ACCELERATION",
-           "PANDA_TOOL_SPEED", "BUCKET_TIME_SCALE", "arm_timing", "make_bucket_demos"]
+           "PANDA_TOOL_SPEED", "BUCKET_TIME_SCALE", "DEFAULT_ARM", "arm_timing", "make_bucket_demos"]
 
 #: the bucket of the 3-D obstacle task (Section VI-A): open-topped, on the table (z = 0)
 BUCKET = {"type": "bucket", "center": [0.5, 0.0, 0.0], "radius": 0.15, "height": 0.15, "wall": 0.01,
@@ -40,6 +40,10 @@ PANDA_CARTESIAN_ACCELERATION = 13.0
 #: the peak joint speed over its limit grows about in proportion to the tool speed, 0.44 at 0.25 m/s and 0.92
 #: at 0.5 m/s from the benchmark's starts, so 0.4 m/s keeps a margin of about a quarter on every joint.
 PANDA_TOOL_SPEED = 0.4
+#: the arm's settings of a task (``task.arm``, :class:`dspolicy.improve.schema.ArmSection`, and the defaults of
+#: :class:`dspolicy.robot.ArmExecutor`): the base of docs/robot.md (every start of the bucket's box in reach),
+#: the stiffness of the transfer runs (N/m), and Franka's Cartesian acceleration for the start ramp
+DEFAULT_ARM = {"base": [-0.25, 0.0, 0.0], "k_p": 1000.0, "max_acceleration": PANDA_CARTESIAN_ACCELERATION}
 #: the time scale that keeps a DS without a speed limit within the joints' limits in the bucket scene
 #: (docs/robot.md: the improved bucket DS without its limit trips them at 0.5)
 BUCKET_TIME_SCALE = 0.2

@@ -23,7 +23,7 @@ PKG = ROOT / "dspolicy"
 
 #: the layers, lowest first; a module may import its own layer's package and lower layers only
 LAYERS = [
-    {"exceptions", "_version"},
+    {"exceptions", "_version", "_jobs"},
     {"_io", "_jax", "limits", "_engine"},
     {"data", "_rundir"},
     {"learn", "optim"},
@@ -48,6 +48,8 @@ DEFERRED = {
     "dspolicy._cliutil": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo"},
     "dspolicy._suite": {"dspolicy.plotting": "matplotlib"},
     "dspolicy._sweep": {"dspolicy.plotting": "matplotlib"},
+    "dspolicy._jobs": {"distributed": "the cluster extra, in a Dask worker only",
+                       "distributed.worker": "the cluster extra, in a Dask worker only"},
     "dspolicy._engine": {"dask": "the cluster extra: only --jobs N > 1 and --scheduler need it",
                          "dask.distributed": "the cluster extra", "distributed.scheduler": "the cluster extra"},
     "dspolicy._demo": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",

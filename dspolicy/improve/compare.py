@@ -22,6 +22,7 @@ import numpy as np
 
 from .._engine import Engine
 from .._io import from_json, write_json
+from .._jobs import job_update
 from .._rundir import RunDir, read_job
 from .checkpoint import CheckpointError, read_checkpoint
 from .config import EXPLORATION, OPTIMIZERS, ConfigError
@@ -116,6 +117,13 @@ def run_job(task, folder, optimizer, exploration, seed, updates, progress=None, 
         (``{"rollouts": [...], "cost": [...]}`` per update); or what ``record`` returns.
     """
     kw = dict(optimizer=optimizer, exploration=exploration, seed=seed, updates=updates)
+    given = progress
+
+    def progress(update, total, row):  # the sweep's line counts the updates (and a cancelled job stops here)
+        job_update(update, total)
+        if given is not None:
+            given(update, total, row)
+
     if folder is None:
         run = ImprovementRun(task, None, **kw)
         return record(run, run.run(progress))

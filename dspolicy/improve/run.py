@@ -197,6 +197,23 @@ def better_mean(best, update, row, theta):
             "update": int(update)}
 
 
+def decide(run):
+    """After an update of ``run`` (an :class:`ImprovementRun`): why it stops (a string), or None to go on,
+    restarting it (IPOP) on a stall.
+
+    A function of the run's state; the loop writes its outcome (``run.stopped``, the restart) in the
+    same checkpoint as the update, so that no interruption falls between them (docs/method.md, section 3.8).
+    """
+    if run.first_success is None and run._stalled():
+        if run.restarts >= int(run.settings.get("restarts", 0)):
+            return f"stopped without success: {_reasons(run.optimizer.stop()) or 'stalled'}"
+        run._restart()
+        return None
+    if run.optimizer.stop():
+        return f"stopped: {_reasons(run.optimizer.stop())}"
+    return None
+
+
 def _reasons(stop):
     """An optimizer's stop criteria (:meth:`Optimizer.stop`) as text: ``"tolx=1e-12, stagnation=50"``."""
     return ", ".join(f"{k}={v}" for k, v in stop.items())
@@ -284,21 +301,6 @@ class ImprovementRun:
     def _stalled(self):
         """Whether the current restart stalls: the optimizer's stop criteria, or a mean that stopped improving."""
         return bool(self.optimizer.stop()) or stalled(self.history, self.restarts)
-
-    def _decide(self):
-        """After an update: why the run stops (a string), or None to go on, restarting (IPOP) on a stall.
-
-        A function of the run's state; the loop writes its outcome (:attr:`stopped`, the restart) in
-        the same checkpoint as the update, so that no interruption falls between them.
-        """
-        if self.first_success is None and self._stalled():
-            if self.restarts >= int(self.settings.get("restarts", 0)):
-                return f"stopped without success: {_reasons(self.optimizer.stop()) or 'stalled'}"
-            self._restart()
-            return None
-        if self.optimizer.stop():
-            return f"stopped: {_reasons(self.optimizer.stop())}"
-        return None
 
     # -- bookkeeping --------------------------------------------------------------
     def _success(self, res, i=0):
@@ -401,7 +403,7 @@ class ImprovementRun:
         self.stopped = ck["stopped"]
         if not ck["decided"] and any(r.get("restart", 0) == self.restarts for r in history):
             # version 4 wrote the update's checkpoint before its stop or restart: decide now, as the run did
-            self.stopped = self._decide()
+            self.stopped = decide(self)
         logger.info("resuming %s after update %d%s", self.out, len(self.history),
                     "" if self.stopped is None else f" (it had {self.stopped})")
         return True
@@ -449,7 +451,7 @@ class ImprovementRun:
                 self.first_success = self.n_rollouts
             self.seconds += time.perf_counter() - t0
             self.history.append(row)
-            self.stopped = self._decide()  # the stop, or a restart, goes into this update's checkpoint
+            self.stopped = decide(self)  # the stop, or a restart, goes into this update's checkpoint
             self._checkpoint()
             if progress is not None:
                 progress(update, updates, row)

@@ -40,7 +40,7 @@ from ..data.demonstrations import MAX_ABS_VALUE
 from ..exceptions import DSPolicyError
 from ..learn.stable import OBJECTIVES
 from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
-from ..scenes import PANDA_CARTESIAN_ACCELERATION
+from ..scenes import DEFAULT_ARM
 from .impedance import DAMPING, DEFAULT_MASS, FEEDFORWARD
 from .policy import SPEEDS
 
@@ -347,12 +347,12 @@ def _base(value):
 class ArmSection(_Strict):
     """``task.arm``: the simulated Panda of ``task.rollouts = "panda"`` (dspolicy.robot.ArmExecutor, docs/robot.md)."""
 
-    #: the robot base, world (task) coordinates, on the table (z = 0)
-    base: Annotated[list, PlainValidator(_base), WithJsonSchema(_POINT)] = [-0.25, 0.0, 0.0]
+    #: the robot base, world (task) coordinates, on the table (z = 0); the defaults: dspolicy.scenes.DEFAULT_ARM
+    base: Annotated[list, PlainValidator(_base), WithJsonSchema(_POINT)] = list(DEFAULT_ARM["base"])
     #: the controller's translational stiffness (N/m)
-    k_p: PositiveFloat = 1000.0
+    k_p: PositiveFloat = DEFAULT_ARM["k_p"]
     #: the start ramp's acceleration (m/s^2; None: no ramp), Franka's Cartesian limit by default
-    max_acceleration: PositiveFloat | None = PANDA_CARTESIAN_ACCELERATION
+    max_acceleration: PositiveFloat | None = DEFAULT_ARM["max_acceleration"]
 
 
 class TaskSection(_Strict):
@@ -426,18 +426,15 @@ class LimitsSection(_Strict):
 
 
 def _address(value):
-    if value is None:
-        return None
-    if not isinstance(value, str) or not value.strip():
+    if value is not None and (not isinstance(value, str) or not value.strip()):
         raise ValueError(f"expected the address of a Dask scheduler, like tcp://host:8786, or none, got {_show(value)}")
-    return value.strip()
+    return None if value is None else value.strip()
 
 
 class RunSection(_Strict):
     """``[run]``: where the sweeps run their jobs; nothing here changes a result (not in the config hash)."""
 
-    #: the address of a running Dask scheduler for ``compare`` and ``suite`` (docs/cluster.md); ``--scheduler``
-    #: wins over it, and it over $DSPOLICY_SCHEDULER
+    #: a running Dask scheduler for compare and suite (docs/cluster.md); --scheduler wins, $DSPOLICY_SCHEDULER loses
     scheduler: Annotated[Any, PlainValidator(_address),
                          WithJsonSchema({"anyOf": [{"type": "string", "minLength": 1}, {"type": "null"}]})] = None
 

@@ -29,6 +29,7 @@ import os
 import numpy as np
 
 from .._engine import Engine
+from .._jobs import part
 from .compare import job_folder, quartiles, run_job
 from .config import ConfigError, load_config, prepare_task
 from .run import ImprovementRun, run_identity, run_settings
@@ -74,7 +75,7 @@ def load_suite(folder, names=None):
 
 
 def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on_run=None, keep_theta=True, jobs=1,
-              engine=None, out=None):
+              engine=None, out=None, on_job=None):
     """Run every entry with every seed on every task.
 
     Parameters
@@ -108,6 +109,10 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
         after every update, ``job.json`` once finished), so a suite run again
         reads its finished runs back and resumes the others from their
         checkpoints; a changed task or other ``updates`` gets new folders.  None: in memory.
+    on_job : callable or None
+        ``on_job(task name, (records, figure), status)`` as each task's job
+        ends, and ``on_job(None, None, status)`` for the progress display
+        (:meth:`dspolicy._engine.Engine.run`).
 
     Returns
     -------
@@ -135,29 +140,32 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
     records, figures = [], {}
     work = [(name, doc, entries, seeds, {k[:4]: v for k, v in previous.items() if k[0] == name and k[4] == updates},
              keep_theta, updates, out) for name, _, doc in prepared]
-    if engine.inline:
-        for (name, task, _), item in zip(prepared, work):
-            recs, figures[name] = _run_task(task, *item[2:], progress=progress, name=name)
+    if engine.inline:  # the prepared tasks, fitted here
+        fn, items = _run_task_here, [(name, (task, name, progress, *item[2:]))
+                                     for (name, task, _), item in zip(prepared, work)]
+    else:
+        fn, items = _run_task_doc, [(item[0], item) for item in work]
+
+    def on_done(name, result, status):
+        if name is not None:
+            recs, figures[name] = result
             for rec in recs:
                 records.append(rec)
                 if on_run is not None:
                     on_run(rec, records)
-        return records, figures
-
-    def on_done(name, result, status):
-        if name is None:
-            return
-        recs, figures[name] = result
-        for rec in recs:
-            records.append(rec)
-            if on_run is not None:
-                on_run(rec, records)
+        if on_job is not None:
+            on_job(name, result, status)
 
     with engine:
-        engine.run(_run_task_doc, [(item[0], item) for item in work], on_done=on_done)
+        engine.run(fn, items, on_done=on_done)
     order = {name: i for i, (name, _, _) in enumerate(prepared)}
     records.sort(key=lambda r: order[r["task"]])  # the order of a serial run: by task, entry, seed
     return records, {name: figures[name] for name, _, _ in prepared}
+
+
+def _run_task_here(task, name, progress, *args):
+    """:func:`_run_task` of a prepared task (an inline engine)."""
+    return _run_task(task, *args, progress=progress, name=name)
 
 
 def _run_task_doc(name, doc, entries, seeds, previous, keep_theta, updates, out):
@@ -175,27 +183,28 @@ def _run_task(task, entries, seeds, previous, keep_theta, updates, out=None, *, 
     """Fit ``task`` and run every entry and seed on it (each a job of ``run_job``): ``(records, figure data)``."""
     task.fit(logger.info)
     records, first = [], None
-    for label, opt, mode in entries:
-        for seed in range(seeds):
-            settings = run_settings(task, optimizer=opt, exploration=mode, seed=seed)
-            identity = run_identity(task, settings)
-            key = (name, label, seed, identity)
-            if key in previous:
-                rec = previous[key]
-            else:
-                cb = None if progress is None else progress(name, label, seed, settings["updates"])
-                # a changed task, or other updates, is another job, in another folder (the old one is kept)
-                tag = f"u{settings['updates']}-{identity[:10]}"
-                folder = None if out is None else job_folder(out, label, seed, task=name, tag=tag)
+    runs = [(label, opt, mode, seed) for label, opt, mode in entries for seed in range(seeds)]
+    for i, (label, opt, mode, seed) in enumerate(runs):
+        settings = run_settings(task, optimizer=opt, exploration=mode, seed=seed)
+        identity = run_identity(task, settings)
+        key = (name, label, seed, identity)
+        if key in previous:
+            rec = previous[key]
+        else:
+            cb = None if progress is None else progress(name, label, seed, settings["updates"])
+            # a changed task, or other updates, is another job, in another folder (the old one is kept)
+            tag = f"u{settings['updates']}-{identity[:10]}"
+            folder = None if out is None else job_folder(out, label, seed, task=name, tag=tag)
+            with part(i, len(runs)):  # the sweep's line: the task's updates over all its runs
                 job = run_job(task, folder, opt, mode, seed, None, cb, record=_job_record, owner="suite")
-                rec = {"task": name, "optimizer": label, "seed": seed, "identity": identity,
-                       "updates_override": updates, **{k: v for k, v in job.items() if k != "identity"}}
-                if not keep_theta:
-                    del rec["theta"]
-            records.append(rec)
-            if first is None and "theta" in rec:
-                first = (ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed),
-                         np.asarray(rec["theta"], float))
+            rec = {"task": name, "optimizer": label, "seed": seed, "identity": identity,
+                   "updates_override": updates, **{k: v for k, v in job.items() if k != "identity"}}
+            if not keep_theta:
+                del rec["theta"]
+        records.append(rec)
+        if first is None and "theta" in rec:
+            first = (ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed),
+                     np.asarray(rec["theta"], float))
     return records, (_figure_data(task, *first) if first is not None else None)
 
 

@@ -14,14 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..scenes import PANDA_CARTESIAN_ACCELERATION
+from ..scenes import DEFAULT_ARM  # the arm's settings of a task (task.arm): one home, shared with the schema
 from .panda import PandaSim, run_ds
 
 __all__ = ["arm_rollout", "evaluate_population", "ArmExecutor", "run_summary", "DEFAULT_ARM"]
-
-#: the arm's settings of a task (``task.arm``): the base of docs/robot.md (every start of the bucket's box in
-#: reach), the stiffness of the transfer runs, and Franka's Cartesian acceleration for the start ramp
-DEFAULT_ARM = {"base": [-0.25, 0.0, 0.0], "k_p": 1000.0, "max_acceleration": PANDA_CARTESIAN_ACCELERATION}
 
 
 def _ratio(sim, dt):

@@ -24,9 +24,10 @@ from types import SimpleNamespace
 import pytest
 from cli_helpers import run_cli
 
-from dspolicy import _engine
+from dspolicy import _engine, _jobs
 from dspolicy._engine import Engine, EngineError
-from dspolicy._sweep import SCHEDULER_ENV, scheduler_of
+from dspolicy._jobs import job_update
+from dspolicy._sweep import SCHEDULER_ENV, SweepLine, scheduler_of
 from dspolicy.data import make_synthetic
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -252,3 +253,66 @@ def test_import_dspolicy_imports_no_dask():
     env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert p.stdout.strip() == "[]", p.stderr
+
+
+# --- per-update progress and cancelled jobs (dspolicy._jobs) ---------------------------------------------------------
+
+def _counting_job(path, n, pause):
+    """``n`` updates of ``pause`` seconds, each written to ``path`` and reported; returns the updates done."""
+    for i in range(1, n + 1):
+        time.sleep(pause)
+        with open(path, "w") as f:
+            f.write(str(i))
+        job_update(i, n)
+    return n
+
+
+def test_inline_jobs_report_their_updates_to_the_line(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(_jobs, "REPORT_EVERY", 0.0)
+    seen = []
+
+    def on_done(key, result, status):
+        seen.append((key, status.running_updates, status.eta))
+
+    out = Engine(1).run(_counting_job, [(k, (str(tmp_path / k), 4, 0.0)) for k in ("a", "b")], on_done=on_done)
+    assert out == {"a": 4, "b": 4}
+    ticks = [s for s in seen if s[0] is None]
+    assert ticks[0] == (None, (0, 0), None)  # before the first job
+    assert [t[1] for t in ticks[1:]] == [(1, 4), (2, 4), (3, 4), (4, 4)] * 2
+    assert all(t[2] is not None for t in ticks[1:])
+    assert [s[0] for s in seen if s[0] is not None] == ["a", "b"]
+    status = _engine.SweepStatus(3, 1)
+    status.t0 -= 10.0
+    status.updates = {"a": (50, 100)}
+    assert status.eta == pytest.approx(10.0 / 0.5 * 2.5, rel=0.01)  # half a job in 10 s: 2.5 jobs left
+    line = SweepLine("compare")
+    line.tty, line.width = False, 79
+    line("a", None, status)
+    assert "compare: 0/3 done, 1 running (50/100 updates), ETA 50s, 10s; a" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # a LocalCluster of 2 workers
+def test_worker_jobs_report_updates_and_stop_when_the_sweep_is_interrupted(tmp_path):
+    pytest.importorskip("distributed")
+    seen = []
+
+    def interrupt(key, result, status):
+        seen.append(status.running_updates)
+        if status.running_updates[0] > 0:
+            raise KeyboardInterrupt
+
+    paths = [tmp_path / f"job{i}" for i in range(2)]
+    with Engine(2) as eng:
+        assert eng.run(_counting_job, [("quick", (str(tmp_path / "quick"), 3, 0.0))]) == {"quick": 3}
+        with pytest.raises(KeyboardInterrupt):
+            eng.run(_counting_job, [(f"j{i}", (str(p), 400, 0.05)) for i, p in enumerate(paths)],
+                    on_done=interrupt)
+        assert seen[-1][0] > 0 and seen[-1][1] in (400, 800)  # the workers' updates reached the line
+        time.sleep(2.0)
+        counts = [int(p.read_text()) if p.exists() else 0 for p in paths]
+        time.sleep(1.0)
+        assert [int(p.read_text()) if p.exists() else 0 for p in paths] == counts  # both stopped
+        assert max(counts) < 200, counts  # long before their end (400 updates, 20 s)
+        t0 = time.monotonic()  # and the workers are free for the next sweep
+        assert eng.run(_counting_job, [("after", (str(tmp_path / "after"), 3, 0.0))]) == {"after": 3}
+        assert time.monotonic() - t0 < 10

@@ -82,3 +82,13 @@ def test_user_costs_and_the_suite_refuse_arm_rollouts(tmp_path):
     (tmp_path / "arm.json").write_text(json.dumps(doc))
     with pytest.raises(ConfigError, match="the suite runs model rollouts only"):
         load_suite(tmp_path)
+
+
+def test_the_arms_defaults_have_one_home():
+    """task.arm's defaults are dspolicy.scenes.DEFAULT_ARM, which the arm executor's defaults also take."""
+    from dspolicy.scenes import DEFAULT_ARM
+
+    doc = tiny_bucket_doc()
+    doc["task"].pop("arm", None)
+    assert resolve_config(doc)["task"]["arm"] == DEFAULT_ARM == {"base": [-0.25, 0.0, 0.0], "k_p": 1000.0,
+                                                                 "max_acceleration": 13.0}
