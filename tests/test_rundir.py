@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from dspolicy._rundir import LOCK, MANIFEST, RunDir, RunDirError
+from dspolicy._rundir import LOCK, MANIFEST, RunDir, RunDirError, read_job
 
 FILES = ("model.json", "metrics.json")
 
@@ -159,3 +159,15 @@ def test_a_failure_in_a_folder_the_run_created_leaves_nothing(tmp_path):
     (bad / MANIFEST).write_text("[1, 2]")
     with pytest.raises(RunDirError, match="not a dspolicy run manifest"):
         RunDir(bad, "fit", FILES).open()
+
+
+def test_read_job_checks_the_version_the_identity_and_the_fields(tmp_path):
+    path = tmp_path / "job.json"
+    good = {"version": 1, "identity": "ab" * 32, "record": {"x": 1}}
+    path.write_text(json.dumps(good))
+    assert read_job(str(path), 1, "ab" * 32, ("record",)) == good
+    for bad in ({**good, "version": 2}, {**good, "identity": "cd" * 32}, {"version": 1, "identity": "ab" * 32}, [1]):
+        path.write_text(json.dumps(bad))
+        with pytest.raises(RunDirError, match=r"job.json: not a finished job of this sweep \(version 1, identity "
+                                              r"abababababab\); use another --out"):
+            read_job(str(path), 1, "ab" * 32, ("record",))
