@@ -316,3 +316,15 @@ def test_worker_jobs_report_updates_and_stop_when_the_sweep_is_interrupted(tmp_p
         t0 = time.monotonic()  # and the workers are free for the next sweep
         assert eng.run(_counting_job, [("after", (str(tmp_path / "after"), 3, 0.0))]) == {"after": 3}
         assert time.monotonic() - t0 < 10
+
+
+def test_a_suite_whose_tasks_name_two_schedulers_is_refused_before_any_work(capsys, tmp_path, sweep_config):
+    tasks = tmp_path / "tasks"
+    tasks.mkdir()
+    doc = json.loads(sweep_config.read_text())
+    for name, port in (("a", 1), ("b", 2)):
+        (tasks / f"{name}.json").write_text(json.dumps({**doc, "run": {"scheduler": f"tcp://127.0.0.1:{port}"}}))
+    code, _, stderr = run_cli(capsys, "suite", tasks, "--out", tmp_path / "s")
+    assert code == 2 and "run.scheduler:" in stderr and "a suite runs on one scheduler" in stderr
+    assert str(tasks / "a.json") in stderr and "'tcp://127.0.0.1:2'" in stderr
+    assert not (tmp_path / "s").exists()
