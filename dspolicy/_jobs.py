@@ -23,7 +23,7 @@ from __future__ import annotations
 import threading
 import time
 
-__all__ = ["job_update", "running", "part", "in_worker", "JobCancelled", "REPORT_EVERY"]
+__all__ = ["job_update", "running", "in_worker", "JobCancelled", "REPORT_EVERY"]
 
 #: the least time in seconds between two reports of one job from a worker
 REPORT_EVERY = 0.5
@@ -61,15 +61,6 @@ class running:
     def __exit__(self, *exc):
         _CURRENT.hook = self.before
         return False
-
-
-class part(running):
-    """``with part(i, n):`` -- a job made of ``n`` runs (the suite's task) reports run ``i``'s ``(done, total)``
-    as ``(i total + done, n total)`` of the whole."""
-
-    def __init__(self, i, n):
-        outer = getattr(_CURRENT, "hook", None)
-        super().__init__(None if outer is None else (lambda done, total: outer(i * total + done, n * total)))
 
 
 def in_worker(fn, topic, key, *args):

@@ -41,7 +41,7 @@ def add_suite_parser(sub):
     p.add_argument("--out", default="runs/suite", help="output directory (default: %(default)s)")
     p.add_argument("--resume", action="store_true", help="keep the runs already in --out/suite.json")
     p.add_argument("--no-figure", action="store_true", help="skip suite.png")
-    add_engine_args(p, "tasks")
+    add_engine_args(p, "fits and runs")
     return p
 
 
@@ -56,6 +56,10 @@ def _earlier_records(rd):
         if isinstance(rec, dict):
             rec.setdefault("updates_override", doc.get("updates"))
     return doc["records"]
+
+
+def _describe_run(rec):
+    return f"success at {rec['rollouts_to_success']}" if rec["success"] else f"no success, cost {rec['final_cost']:.4g}"
 
 
 def _configured_scheduler(tasks):
@@ -101,7 +105,7 @@ def cmd_suite(args):
             write_json(rd.path("suite.json"), doc_of(records))
 
         records, figures = run_suite(tasks, entries, args.seeds, updates=args.updates, done=done, on_run=on_run,
-                                     engine=engine, out=args.out, on_job=SweepLine("suite"))
+                                     engine=engine, out=args.out, on_job=SweepLine("suite", _describe_run))
         doc = doc_of(records)
         write_json(rd.path("suite.json"), doc)
         atomic_write(rd.path("suite.md"), suite_markdown(doc))

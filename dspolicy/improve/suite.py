@@ -29,7 +29,6 @@ import os
 import numpy as np
 
 from .._engine import Engine
-from .._jobs import part
 from .compare import job_folder, quartiles, run_job
 from .config import ConfigError, load_config, prepare_task
 from .run import ImprovementRun, run_identity, run_settings
@@ -92,15 +91,16 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
     progress : callable or None
         ``progress(task, label, seed, updates)`` returns the per-update callback.
     on_run : callable or None
-        ``on_run(record, records)`` after each run (and each reused record);
-        with ``jobs > 1``, when the task's runs are done.
+        ``on_run(record, records)`` for each reused record, then after each
+        run as it ends.
     jobs : int
-        Tasks run in this many worker processes at once (a local Dask
-        cluster, :class:`dspolicy._engine.Engine`; one job per task).  The
-        records are the same as a serial run's, in the same order;
-        ``progress`` is not called in the workers.
+        Jobs run in this many worker processes at once (a local Dask
+        cluster, :class:`dspolicy._engine.Engine`): first one fit per task,
+        then one job per (task, entry, seed) run.  The records are the same
+        as a serial run's, in the same order; ``progress`` is not called in
+        the workers.
     engine : Engine or None
-        Where the tasks run, instead of ``jobs`` (e.g. on a scheduler); an
+        Where the jobs run, instead of ``jobs`` (e.g. on a scheduler); an
         inline engine runs them here, one after another.
     out : str or None
         The suite's folder: each (task, entry, seed) run is a job of
@@ -110,9 +110,9 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
         reads its finished runs back and resumes the others from their
         checkpoints; a changed task or other ``updates`` gets new folders.  None: in memory.
     on_job : callable or None
-        ``on_job(task name, (records, figure), status)`` as each task's job
-        ends, and ``on_job(None, None, status)`` for the progress display
-        (:meth:`dspolicy._engine.Engine.run`).
+        ``on_job(key, record, status)`` as each run ends (``key``:
+        ``"<task>/<entry>-seed<k>"``), and ``on_job(None, None, status)`` for
+        the progress display (:meth:`dspolicy._engine.Engine.run`).
 
     Returns
     -------
@@ -136,41 +136,56 @@ def run_suite(tasks, entries, seeds, *, updates=None, done=(), progress=None, on
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from None
         prepared.append((name, task, doc))
-    engine = Engine(max(1, min(int(jobs), len(prepared)))) if engine is None else engine
-    records, figures = [], {}
-    work = [(name, doc, entries, seeds, {k[:4]: v for k, v in previous.items() if k[0] == name and k[4] == updates},
-             keep_theta, updates, out) for name, _, doc in prepared]
-    if engine.inline:  # the prepared tasks, fitted here
-        fn, items = _run_task_here, [(name, (task, name, progress, *item[2:]))
-                                     for (name, task, _), item in zip(prepared, work)]
-    else:
-        fn, items = _run_task_doc, [(item[0], item) for item in work]
+    n_runs = len(prepared) * len(entries) * seeds
+    engine = Engine(max(1, min(int(jobs), n_runs))) if engine is None else engine
+    records, jobs_, rank = [], [], {}
+    with engine:
+        # the fits first, one job per task; the fitted tasks come back here (the figures) and go to every worker
+        fitted = engine.run(_fit_task, [(name, (task,)) for name, task, _ in prepared])
+        for name, _, _ in prepared:
+            task = fitted[name]
+            for label, opt, mode in entries:
+                for seed in range(seeds):
+                    rank[(name, label, seed)] = len(rank)
+                    settings = run_settings(task, optimizer=opt, exploration=mode, seed=seed)
+                    identity = run_identity(task, settings)
+                    rec = previous.get((name, label, seed, identity, updates))
+                    if rec is not None:
+                        records.append(rec)
+                        if on_run is not None:
+                            on_run(rec, records)
+                        continue
+                    cb = None
+                    if progress is not None and engine.inline:
+                        cb = progress(name, label, seed, settings["updates"])
+                    jobs_.append((f"{name}/{label}-seed{seed}",
+                                  (name, label, opt, mode, seed, identity, updates, keep_theta, out, cb)))
 
-    def on_done(name, result, status):
-        if name is not None:
-            recs, figures[name] = result
-            for rec in recs:
+        def on_done(key, rec, status):
+            if key is not None:
                 records.append(rec)
                 if on_run is not None:
                     on_run(rec, records)
-        if on_job is not None:
-            on_job(name, result, status)
+            if on_job is not None:
+                on_job(key, rec, status)
 
-    with engine:
-        engine.run(fn, items, on_done=on_done)
-    order = {name: i for i, (name, _, _) in enumerate(prepared)}
-    records.sort(key=lambda r: order[r["task"]])  # the order of a serial run: by task, entry, seed
-    return records, {name: figures[name] for name, _, _ in prepared}
+        engine.run(_run_job, jobs_, shared=fitted, on_done=on_done, reused=len(records))
+    records.sort(key=lambda r: rank[(r["task"], r["optimizer"], r["seed"])])  # a serial run's order
+    figures = {}
+    for name, _, _ in prepared:
+        first = next((r for r in records if r["task"] == name and "theta" in r), None)
+        if first is None:
+            figures[name] = None
+            continue
+        label, opt, mode = next(e for e in entries if e[0] == first["optimizer"])
+        run = ImprovementRun(fitted[name], None, optimizer=opt, exploration=mode, seed=first["seed"])
+        figures[name] = _figure_data(fitted[name], run, np.asarray(first["theta"], float))
+    return records, figures
 
 
-def _run_task_here(task, name, progress, *args):
-    """:func:`_run_task` of a prepared task (an inline engine)."""
-    return _run_task(task, *args, progress=progress, name=name)
-
-
-def _run_task_doc(name, doc, entries, seeds, previous, keep_theta, updates, out):
-    """:func:`_run_task` of a config document (in a worker process)."""
-    return _run_task(prepare_task(doc), entries, seeds, previous, keep_theta, updates, out, name=name)
+def _fit_task(task):
+    """A suite's task, fitted (a job: in a worker, a copy of the task)."""
+    return task.fit(logger.info)
 
 
 def _job_record(run, res):
@@ -179,33 +194,21 @@ def _job_record(run, res):
             **{k: res[k] for k in RECORD_KEYS}, "theta": run.final_theta.tolist()}
 
 
-def _run_task(task, entries, seeds, previous, keep_theta, updates, out=None, *, progress=None, name):
-    """Fit ``task`` and run every entry and seed on it (each a job of ``run_job``): ``(records, figure data)``."""
-    task.fit(logger.info)
-    records, first = [], None
-    runs = [(label, opt, mode, seed) for label, opt, mode in entries for seed in range(seeds)]
-    for i, (label, opt, mode, seed) in enumerate(runs):
-        settings = run_settings(task, optimizer=opt, exploration=mode, seed=seed)
-        identity = run_identity(task, settings)
-        key = (name, label, seed, identity)
-        if key in previous:
-            rec = previous[key]
-        else:
-            cb = None if progress is None else progress(name, label, seed, settings["updates"])
-            # a changed task, or other updates, is another job, in another folder (the old one is kept)
-            tag = f"u{settings['updates']}-{identity[:10]}"
-            folder = None if out is None else job_folder(out, label, seed, task=name, tag=tag)
-            with part(i, len(runs)):  # the sweep's line: the task's updates over all its runs
-                job = run_job(task, folder, opt, mode, seed, None, cb, record=_job_record, owner="suite")
-            rec = {"task": name, "optimizer": label, "seed": seed, "identity": identity,
-                   "updates_override": updates, **{k: v for k, v in job.items() if k != "identity"}}
-            if not keep_theta:
-                del rec["theta"]
-        records.append(rec)
-        if first is None and "theta" in rec:
-            first = (ImprovementRun(task, None, optimizer=opt, exploration=mode, seed=seed),
-                     np.asarray(rec["theta"], float))
-    return records, (_figure_data(task, *first) if first is not None else None)
+def _run_job(tasks, name, label, opt, mode, seed, identity, updates, keep_theta, out, progress):
+    """One (task, entry, seed) run of a suite, a job of :func:`dspolicy.improve.compare.run_job`: its record.
+
+    ``tasks``: name -> fitted task (the engine's shared argument).
+    """
+    task = tasks[name]
+    # a changed task, or other updates, is another job, in another folder (the old one is kept)
+    tag = f"u{run_settings(task)['updates']}-{identity[:10]}"
+    folder = None if out is None else job_folder(out, label, seed, task=name, tag=tag)
+    job = run_job(task, folder, opt, mode, seed, None, progress, record=_job_record, owner="suite")
+    rec = {"task": name, "optimizer": label, "seed": seed, "identity": identity, "updates_override": updates,
+           **{k: v for k, v in job.items() if k != "identity"}}
+    if not keep_theta:
+        del rec["theta"]
+    return rec
 
 
 def _figure_data(task, run, theta):
