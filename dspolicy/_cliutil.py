@@ -192,6 +192,12 @@ class LiveLine:
         self.tty = sys.stderr.isatty()
         self.width = min(LINE, shutil.get_terminal_size((80, 24)).columns - 1) if self.tty else LINE
 
+    def clear(self):
+        """Blank the line on a terminal, so that a line printed next (on stdout) starts clean; the next
+        :meth:`show` draws it again."""
+        if self.tty:
+            print("\r" + " " * self.width + "\r", end="", file=sys.stderr, flush=True)
+
     def show(self, line, last, plain):
         """Draw ``line`` (cut to the width); ``last`` ends it with a newline; ``plain``: whether a
         non-terminal gets this line (a log needs fewer lines than a live display)."""

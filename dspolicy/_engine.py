@@ -131,9 +131,9 @@ class SweepStatus:
     @property
     def eta(self):
         """Seconds to the end, from the mean time per job so far, the running jobs counted by their updates done
-        (None before any job ends or reports)."""
+        (None until a twentieth of a job is done: the first updates also pay for the start and the compiles)."""
         work = self.done + sum(d / t for d, t in list(self.updates.values()) if t > 0)
-        if work <= 0:
+        if work < 0.05:
             return None
         return self.elapsed / work * max(0.0, self.total - self.reused - work)
 

@@ -97,15 +97,18 @@ def cmd_suite(args):
                     "seeds": args.seeds, "updates": args.updates, "records": records,
                     "summary": summarize(records, entries)}
 
+        line = SweepLine("suite", _describe_run)
+
         def on_run(rec, records):
             ratio = "-" if rec["imitation_ratio"] is None else f"{rec['imitation_ratio']:.2f}"
             first = rec["rollouts_to_success"] if rec["success"] else "-"
+            line.clear()  # the live line on stderr, redrawn after this one
             print(fit_line(f"[{len(records)}/{n_runs}] {rec['task']} {rec['optimizer']} s{rec['seed']}: "
-                           f"{'success' if rec['success'] else 'FAILED'} ({first}), imitation x{ratio}"))
+                           f"{'success' if rec['success'] else 'FAILED'} ({first}), imitation x{ratio}"), flush=True)
             write_json(rd.path("suite.json"), doc_of(records))
 
         records, figures = run_suite(tasks, entries, args.seeds, updates=args.updates, done=done, on_run=on_run,
-                                     engine=engine, out=args.out, on_job=SweepLine("suite", _describe_run))
+                                     engine=engine, out=args.out, on_job=line)
         doc = doc_of(records)
         write_json(rd.path("suite.json"), doc)
         atomic_write(rd.path("suite.md"), suite_markdown(doc))

@@ -8,7 +8,7 @@ import os
 
 import pytest
 
-from dspolicy._cliutil import ArgumentError, Progress, check_number, check_output_file, fit_line, vector3
+from dspolicy._cliutil import ArgumentError, LiveLine, Progress, check_number, check_output_file, fit_line, vector3
 
 
 @pytest.mark.parametrize("flag, value, kw, needle", [
@@ -81,3 +81,14 @@ def test_progress_shows_the_best_mean_and_the_growth(monkeypatch):
     first, second = err.getvalue().splitlines()
     assert "cost 1.5 best 2.5 growing 25% sigma" in first
     assert "cost 1.5 best 0.75 sigma" in second and "growing" not in second
+
+
+def test_a_live_line_clears_itself_on_a_terminal_only(capsys):
+    line = LiveLine()
+    line.tty, line.width = True, 20
+    line.show("suite: 1/4 done", last=False, plain=False)
+    line.clear()
+    assert capsys.readouterr().err == "\r" + "suite: 1/4 done".ljust(20) + "\r" + " " * 20 + "\r"
+    line.tty = False
+    line.clear()
+    assert capsys.readouterr().err == ""
