@@ -18,7 +18,8 @@ from ._rundir import RunDir
 from .improve import compare
 from .improve.suite import plural
 
-__all__ = ["add_engine_args", "make_engine", "arm_engine", "SweepLine", "run_compare", "COMPARE_FILES", "SCHEDULER_ENV"]
+__all__ = ["add_engine_args", "make_engine", "scheduler_of", "arm_engine", "SweepLine", "run_compare", "COMPARE_FILES",
+           "SCHEDULER_ENV"]
 
 logger = logging.getLogger("dspolicy.cli")
 
@@ -27,35 +28,59 @@ COMPARE_FILES = ("compare.json", "compare.png")
 SCHEDULER_ENV = "DSPOLICY_SCHEDULER"
 
 
-def add_engine_args(p, what="jobs", env=True):
-    """``--jobs`` and ``--scheduler`` of a sweep command; ``env``: ``$DSPOLICY_SCHEDULER`` is the default."""
-    p.add_argument("--jobs", type=int, default=1,
+def add_engine_args(p, what="jobs"):
+    """``--jobs`` and ``--scheduler`` of a sweep command."""
+    p.add_argument("--jobs", type=int, default=None,
                    help=f"{what} run at once on a local Dask cluster of this many worker processes; 1 runs "
-                        f"them here, one after another (default: %(default)s)")
-    default = (os.environ.get(SCHEDULER_ENV) or None) if env else None
-    p.add_argument("--scheduler", default=default, metavar="ADDRESS",
+                        f"them here, one after another (default: 1, or the scheduler of the config or "
+                        f"${SCHEDULER_ENV} when one is set)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help=f"run the {what} on the workers of a running Dask scheduler, e.g. tcp://host:8786 "
-                        f"(default: {f'${SCHEDULER_ENV}, else none' if env else 'none'})")
+                        f"(default: the config's run.scheduler, else ${SCHEDULER_ENV}, else none)")
 
 
-def make_engine(args):
-    """The engine of ``--jobs`` / ``--scheduler`` (not started); checks the flags first."""
+def scheduler_of(args, configured=None, env=True):
+    """The scheduler a sweep uses: ``--scheduler``, else the config's ``run.scheduler``, else $DSPOLICY_SCHEDULER.
+
+    The most specific wins: the command line names this command, the config
+    this task, the environment the whole session.  An explicit ``--jobs N``
+    (1 included: run here) wins over a scheduler of the config or the
+    environment; with ``--scheduler``, ``--jobs`` above 1 is refused
+    (:func:`make_engine`).  ``env=False``: the environment is not read.  Returns None for none.
+    """
+    if args.scheduler is not None:
+        return args.scheduler
+    if args.jobs is not None:
+        return None
+    return configured or (os.environ.get(SCHEDULER_ENV) if env else None) or None
+
+
+def make_engine(args, configured=None, env=True):
+    """The engine of ``--jobs`` / ``--scheduler`` (not started); checks the flags first.
+
+    ``configured``: the config's ``run.scheduler`` (None: none); ``env``: whether $DSPOLICY_SCHEDULER counts;
+    see :func:`scheduler_of`.
+    """
     check_number("--jobs", args.jobs, low=1, high=max(1, os.cpu_count() or 1), integer=True)
-    if args.scheduler is not None and args.jobs != 1:
+    jobs = 1 if args.jobs is None else args.jobs
+    if args.scheduler is not None and jobs != 1:
         raise ArgumentError(f"--jobs {args.jobs} and --scheduler: the scheduler's workers run the jobs; "
                             f"give one of them")
-    return Engine(args.jobs, args.scheduler, connect_timeout=5.0).check()
+    return Engine(jobs, scheduler_of(args, configured, env), connect_timeout=5.0).check()
 
 
 def arm_engine(args, task):
     """``improve``'s engine (not started): ``--jobs`` / ``--scheduler`` checked, and plugged into the task's
     arm executor (``task.rollouts = "panda"``), which then runs each update's rollouts on it in chunks.
 
-    The kinematic rollouts run here, vectorised; workers are refused for them, with one line.
+    The kinematic rollouts run here, vectorised: workers are refused for them, with one line, and neither the
+    config's ``run.scheduler`` nor $DSPOLICY_SCHEDULER applies to them (a session's scheduler does not make every
+    kinematic ``improve`` fail).
     """
-    engine = make_engine(args)
+    arm = hasattr(task.executor, "engine")
+    engine = make_engine(args, (task.config.get("run") or {}).get("scheduler") if arm else None, env=arm)
     if not engine.inline:
-        if not hasattr(task.executor, "engine"):
+        if not arm:
             flag = f"--scheduler {args.scheduler}" if args.scheduler else f"--jobs {args.jobs}"
             raise ArgumentError(f"{flag}: only rollouts on the arm (task.rollouts = 'panda') run on workers; this "
                                 f"task's {task.config['task']['rollouts']!r} rollouts run here, vectorised")
@@ -69,10 +94,11 @@ def _duration(seconds):
 
 
 class SweepLine(LiveLine):
-    """The progress of a sweep on stderr: ``compare: 3/10 done (2 before), 2 running, ETA 1m05s``.
+    """The progress of a sweep on stderr: ``compare: 3/10 done (2 before), 2 running (130/400 updates), ETA 1m05s``.
 
-    On a terminal one line, redrawn as each job ends; otherwise a line per job.
-    Called as ``on_done(key, result, status)`` by :meth:`dspolicy._engine.Engine.run`.
+    On a terminal one line, redrawn as each job ends and as the running jobs
+    report their updates; otherwise a line per job.  Called as
+    ``on_done(key, result, status)`` by :meth:`dspolicy._engine.Engine.run`.
     """
 
     def __init__(self, name, describe=None):
@@ -82,8 +108,10 @@ class SweepLine(LiveLine):
     def __call__(self, key, result, status):
         eta = "" if status.eta is None or status.left == 0 else f", ETA {_duration(status.eta)}"
         before = f" ({status.reused} before)" if status.reused else ""
+        upd, of = status.running_updates
+        updates = f" ({upd}/{of} updates)" if of else ""
         line = (f"{self.name}: {status.reused + status.done}/{status.total} done{before}, {status.running} running"
-                f"{eta}, {_duration(status.elapsed)}")
+                f"{updates}{eta}, {_duration(status.elapsed)}")
         if key is not None:
             line += f"; {key}" + ("" if self.describe is None else f" {self.describe(result)}")
         self.show(line, last=status.left == 0, plain=key is not None)
@@ -100,12 +128,12 @@ def run_compare(args, task, name, entries, out, inputs):
     A comparison run again with the same command reads its finished jobs
     back and resumes the others from their checkpoints.
     """
-    engine = make_engine(args)
+    engine = make_engine(args, task.config["run"]["scheduler"])
     # the engine starts (or connects) before the fit: a scheduler that does not answer is found before any work
     with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd, engine:
         task.fit(logger.info)
         n = len(entries) * args.seeds
-        where = f"on {args.scheduler}" if args.scheduler else f"{args.jobs} at a time"
+        where = f"on {engine.scheduler}" if engine.scheduler else f"{engine.jobs} at a time"
         print(fit_line(f"compare {name}: {plural(n, 'job')} ({plural(len(entries), 'optimizer')} x "
                        f"{plural(args.seeds, 'seed')}), {where}"),
               flush=True)

@@ -157,7 +157,7 @@ def build_parser():
     p.add_argument("--seed", type=int, default=None, help="override optimizer.seed")
     p.add_argument("--updates", type=int, default=None, help="override optimizer.updates")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    add_engine_args(p, "arm rollouts (task.rollouts = 'panda') of each update,", env=False)
+    add_engine_args(p, "arm rollouts (task.rollouts = 'panda') of each update,")
     _add_limit_args(p)
 
     p = sub.add_parser("compare", help="compare optimizers over seeds on a task")

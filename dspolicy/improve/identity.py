@@ -10,16 +10,21 @@ from __future__ import annotations
 import hashlib
 import json
 
-__all__ = ["config_hash", "config_differences"]
+__all__ = ["config_hash", "config_differences", "RESULT_FREE"]
+
+#: the sections of a config that change no result: left out of the hash (a run resumes with other limits or
+#: another scheduler)
+RESULT_FREE = ("limits", "run")
 
 
 def config_hash(cfg):
-    """SHA-256 of what decides a run's result: the resolved config without ``optimizer.updates`` and ``limits``.
+    """SHA-256 of what decides a run's result: the resolved config without ``optimizer.updates``, ``limits`` and
+    ``run`` (:data:`RESULT_FREE`).
 
-    A run may be resumed with more updates or other limits; anything else
-    that differs is another run.
+    A run may be resumed with more updates, other limits or another
+    scheduler; anything else that differs is another run.
     """
-    fixed = {k: v for k, v in cfg.items() if k != "limits"}
+    fixed = {k: v for k, v in cfg.items() if k not in RESULT_FREE}
     fixed["optimizer"] = {k: v for k, v in fixed["optimizer"].items() if k != "updates"}
     if fixed["model"].get("max_speed", 0) is None:  # no speed limit: the hash of the configs before it existed
         fixed["model"] = {k: v for k, v in fixed["model"].items() if k != "max_speed"}
@@ -34,7 +39,7 @@ def config_hash(cfg):
 def config_differences(old, new):
     """What makes two resolved configs different runs (:func:`config_hash`), ``["task.n_steps: 300 -> 400", ...]``.
 
-    Keys are dotted paths; ``limits`` and ``optimizer.updates`` are left out, as in the hash.
+    Keys are dotted paths; ``limits``, ``run`` and ``optimizer.updates`` are left out, as in the hash.
     """
     def flat(doc, prefix=""):
         if not isinstance(doc, dict):
@@ -53,7 +58,7 @@ def config_differences(old, new):
                 del doc[k]
         if doc.get("task.arm.plane", 0) is None:
             del doc["task.arm.plane"]
-    keys = sorted(k for k in set(a) | set(b) if not (k.startswith("limits.") or k == "optimizer.updates"))
+    keys = sorted(k for k in set(a) | set(b) if not (k.split(".")[0] in RESULT_FREE or k == "optimizer.updates"))
     missing = object()
 
     def show(v):

@@ -39,14 +39,14 @@ from ..data.demonstrations import MAX_ABS_VALUE
 from ..exceptions import DSPolicyError
 from ..learn.stable import OBJECTIVES
 from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
-from ..scenes import PANDA_CARTESIAN_ACCELERATION, PANDA_PLANE
+from ..scenes import DEFAULT_ARM, PANDA_PLANE
 from .identity import config_differences, config_hash
 from .impedance import DAMPING, DEFAULT_MASS, FEEDFORWARD
 from .policy import SPEEDS
 
 __all__ = ["ConfigError", "validate_config", "config_hash", "config_differences", "json_schema", "SECTIONS"]
 
-SECTIONS = ("model", "task", "cost", "optimizer", "limits")
+SECTIONS = ("model", "task", "cost", "optimizer", "limits", "run")
 #: the names of optimizer.name (dspolicy.optim) and optimizer.exploration (dspolicy.improve.policy)
 OPTIMIZERS = ("xnes", "cmaes", "pibb")
 EXPLORATION = ("paper", "chart")
@@ -383,12 +383,12 @@ class PlaneSection(_Strict):
 class ArmSection(_Strict):
     """``task.arm``: the simulated Panda of ``task.rollouts = "panda"`` (dspolicy.robot.ArmExecutor, docs/robot.md)."""
 
-    #: the robot base, world (task) coordinates, on the table (z = 0)
-    base: Annotated[list, PlainValidator(_base), WithJsonSchema(_POINT)] = [-0.25, 0.0, 0.0]
+    #: the robot base, world (task) coordinates, on the table (z = 0); the defaults: dspolicy.scenes.DEFAULT_ARM
+    base: Annotated[list, PlainValidator(_base), WithJsonSchema(_POINT)] = list(DEFAULT_ARM["base"])
     #: the controller's translational stiffness (N/m)
-    k_p: PositiveFloat = 1000.0
+    k_p: PositiveFloat = DEFAULT_ARM["k_p"]
     #: the start ramp's acceleration (m/s^2; None: no ramp), Franka's Cartesian limit by default
-    max_acceleration: PositiveFloat | None = PANDA_CARTESIAN_ACCELERATION
+    max_acceleration: PositiveFloat | None = DEFAULT_ARM["max_acceleration"]
     #: a 2-D task's plane in the world (filled in with the defaults for a 2-D task; None: a 3-D task, whose
     #: coordinates are the world's)
     plane: PlaneSection | None = None
@@ -464,6 +464,20 @@ class LimitsSection(_Strict):
     rollout_steps: PositiveFloat = float(ROLLOUT_STEPS)
 
 
+def _address(value):
+    if value is not None and (not isinstance(value, str) or not value.strip()):
+        raise ValueError(f"expected the address of a Dask scheduler, like tcp://host:8786, or none, got {_show(value)}")
+    return None if value is None else value.strip()
+
+
+class RunSection(_Strict):
+    """``[run]``: where the sweeps run their jobs; nothing here changes a result (not in the config hash)."""
+
+    #: a running Dask scheduler for compare and suite (docs/cluster.md); --scheduler wins, $DSPOLICY_SCHEDULER loses
+    scheduler: Annotated[Any, PlainValidator(_address),
+                         WithJsonSchema({"anyOf": [{"type": "string", "minLength": 1}, {"type": "null"}]})] = None
+
+
 class TaskConfig(_Strict):
     """A whole task config."""
 
@@ -472,6 +486,7 @@ class TaskConfig(_Strict):
     cost: CostSection = CostSection()
     optimizer: OptimizerSection = OptimizerSection()
     limits: LimitsSection = LimitsSection()
+    run: RunSection = RunSection()
 
 
 # --- the validation path ----------------------------------------------------------------------

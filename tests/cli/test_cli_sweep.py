@@ -19,12 +19,15 @@ import socket
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import pytest
 from cli_helpers import run_cli
 
-from dspolicy import _engine
+from dspolicy import _engine, _jobs
 from dspolicy._engine import Engine, EngineError
+from dspolicy._jobs import job_update
+from dspolicy._sweep import SCHEDULER_ENV, SweepLine, scheduler_of
 from dspolicy.data import make_synthetic
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -151,6 +154,44 @@ def test_a_port_that_never_speaks_dask_and_a_scheduler_without_workers_are_error
         assert time.monotonic() - t0 < 15
 
 
+def test_the_scheduler_comes_from_the_flag_then_the_config_then_the_environment(monkeypatch):
+    def args(**kw):
+        return SimpleNamespace(**{"scheduler": None, "jobs": None, **kw})
+
+    monkeypatch.setenv(SCHEDULER_ENV, "tcp://env:1")
+    assert scheduler_of(args(), "tcp://config:1") == "tcp://config:1"
+    assert scheduler_of(args(scheduler="tcp://flag:1"), "tcp://config:1") == "tcp://flag:1"
+    assert scheduler_of(args(), None) == "tcp://env:1"
+    assert scheduler_of(args(jobs=1), "tcp://config:1") is None  # an explicit --jobs runs here or locally
+    assert scheduler_of(args(jobs=2), None) is None
+    monkeypatch.delenv(SCHEDULER_ENV)
+    assert scheduler_of(args(), None) is None
+
+
+def test_the_configs_scheduler_is_used_and_is_not_part_of_the_runs_identity(capsys, tmp_path, sweep_config,
+                                                                            monkeypatch):
+    """run.scheduler: compare connects to it (over $DSPOLICY_SCHEDULER); a compare made without it is the
+    same run: its job folders are read back by the config that names a scheduler (run here with --jobs 1)."""
+    pytest.importorskip("distributed")
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    doc = json.loads(sweep_config.read_text())
+    doc["run"] = {"scheduler": f"tcp://127.0.0.1:{port}"}
+    config = tmp_path / "tiny.json"  # same name as sweep_config: the same task name in compare.json
+    config.write_text(json.dumps(doc))
+    monkeypatch.setenv(SCHEDULER_ENV, "tcp://127.0.0.1:1")
+    code, _, stderr = run_cli(capsys, "-q", "compare", config, "--seeds", "1", "--out", tmp_path / "c")
+    assert code == 2 and f"no Dask scheduler answered at tcp://127.0.0.1:{port} within 5 s" in stderr
+    monkeypatch.delenv(SCHEDULER_ENV)
+    out = tmp_path / "cmp"
+    _compare(capsys, sweep_config, out)
+    first, jobs = (out / "compare.json").read_bytes(), _job_files(out)
+    _, stderr = _compare(capsys, config, out, "--jobs", "1")
+    assert "4/4 done (4 before)" in stderr and _job_files(out) == jobs
+    assert (out / "compare.json").read_bytes() == first
+
+
 def test_jobs_and_scheduler_together_are_refused(capsys, tmp_path, sweep_config):
     code, _, stderr = run_cli(capsys, "compare", sweep_config, "--jobs", "2", "--scheduler", "tcp://h:1",
                               "--out", tmp_path / "c")
@@ -212,3 +253,78 @@ def test_import_dspolicy_imports_no_dask():
     env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert p.stdout.strip() == "[]", p.stderr
+
+
+# --- per-update progress and cancelled jobs (dspolicy._jobs) ---------------------------------------------------------
+
+def _counting_job(path, n, pause):
+    """``n`` updates of ``pause`` seconds, each written to ``path`` and reported; returns the updates done."""
+    for i in range(1, n + 1):
+        time.sleep(pause)
+        with open(path, "w") as f:
+            f.write(str(i))
+        job_update(i, n)
+    return n
+
+
+def test_inline_jobs_report_their_updates_to_the_line(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(_jobs, "REPORT_EVERY", 0.0)
+    seen = []
+
+    def on_done(key, result, status):
+        seen.append((key, status.running_updates, status.eta))
+
+    out = Engine(1).run(_counting_job, [(k, (str(tmp_path / k), 4, 0.0)) for k in ("a", "b")], on_done=on_done)
+    assert out == {"a": 4, "b": 4}
+    ticks = [s for s in seen if s[0] is None]
+    assert ticks[0] == (None, (0, 0), None)  # before the first job
+    assert [t[1] for t in ticks[1:]] == [(1, 4), (2, 4), (3, 4), (4, 4)] * 2
+    assert all(t[2] is not None for t in ticks[1:])
+    assert [s[0] for s in seen if s[0] is not None] == ["a", "b"]
+    status = _engine.SweepStatus(3, 1)
+    status.t0 -= 10.0
+    status.updates = {"a": (50, 100)}
+    assert status.eta == pytest.approx(10.0 / 0.5 * 2.5, rel=0.01)  # half a job in 10 s: 2.5 jobs left
+    line = SweepLine("compare")
+    line.tty, line.width = False, 79
+    line("a", None, status)
+    assert "compare: 0/3 done, 1 running (50/100 updates), ETA 50s, 10s; a" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # a LocalCluster of 2 workers
+def test_worker_jobs_report_updates_and_stop_when_the_sweep_is_interrupted(tmp_path):
+    pytest.importorskip("distributed")
+    seen = []
+
+    def interrupt(key, result, status):
+        seen.append(status.running_updates)
+        if status.running_updates[0] > 0:
+            raise KeyboardInterrupt
+
+    paths = [tmp_path / f"job{i}" for i in range(2)]
+    with Engine(2) as eng:
+        assert eng.run(_counting_job, [("quick", (str(tmp_path / "quick"), 3, 0.0))]) == {"quick": 3}
+        with pytest.raises(KeyboardInterrupt):
+            eng.run(_counting_job, [(f"j{i}", (str(p), 400, 0.05)) for i, p in enumerate(paths)],
+                    on_done=interrupt)
+        assert seen[-1][0] > 0 and seen[-1][1] in (400, 800)  # the workers' updates reached the line
+        time.sleep(2.0)
+        counts = [int(p.read_text()) if p.exists() else 0 for p in paths]
+        time.sleep(1.0)
+        assert [int(p.read_text()) if p.exists() else 0 for p in paths] == counts  # both stopped
+        assert max(counts) < 200, counts  # long before their end (400 updates, 20 s)
+        t0 = time.monotonic()  # and the workers are free for the next sweep
+        assert eng.run(_counting_job, [("after", (str(tmp_path / "after"), 3, 0.0))]) == {"after": 3}
+        assert time.monotonic() - t0 < 10
+
+
+def test_a_suite_whose_tasks_name_two_schedulers_is_refused_before_any_work(capsys, tmp_path, sweep_config):
+    tasks = tmp_path / "tasks"
+    tasks.mkdir()
+    doc = json.loads(sweep_config.read_text())
+    for name, port in (("a", 1), ("b", 2)):
+        (tasks / f"{name}.json").write_text(json.dumps({**doc, "run": {"scheduler": f"tcp://127.0.0.1:{port}"}}))
+    code, _, stderr = run_cli(capsys, "suite", tasks, "--out", tmp_path / "s")
+    assert code == 2 and "run.scheduler:" in stderr and "a suite runs on one scheduler" in stderr
+    assert str(tasks / "a.json") in stderr and "'tcp://127.0.0.1:2'" in stderr
+    assert not (tmp_path / "s").exists()

@@ -135,3 +135,12 @@ def test_the_arm_refuses_what_it_cannot_run_of_the_stiffness_task():
     doc["task"]["impedance"]["force"] = {"type": "sine", "amplitude": [0.0, 8.0], "frequency": 1.0}
     with pytest.raises(ConfigError, match=r"task\.impedance\.force: on the arm .*constant.*\['sine'\]"):
         resolve_config(doc)
+
+def test_the_arms_defaults_have_one_home():
+    """task.arm's defaults are dspolicy.scenes.DEFAULT_ARM, which the arm executor's defaults also take."""
+    from dspolicy.scenes import DEFAULT_ARM
+
+    doc = tiny_bucket_doc()
+    doc["task"].pop("arm", None)
+    assert resolve_config(doc)["task"]["arm"] == DEFAULT_ARM == {"base": [-0.25, 0.0, 0.0], "k_p": 1000.0,
+                                                                 "max_acceleration": 13.0}
