@@ -36,12 +36,14 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 
-from .._io import atomic_write, from_json, read_json
+from .._io import atomic_write, from_json, read_json, to_json
 from ..exceptions import DSPolicyError
 from ..optim import Optimizer, state_from_dict
 
-__all__ = ["CHECKPOINT_VERSION", "READABLE_VERSIONS", "CheckpointError", "read_checkpoint", "check_sizes", "write_history_csv"]
+__all__ = ["CHECKPOINT_VERSION", "READABLE_VERSIONS", "CheckpointError", "read_checkpoint", "check_sizes", "write_history_csv",
+           "HistoryText"]
 
 #: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only);
 #: 3: and the final means of the restarts so far; 4: and the best mean so far; 5: and the run's stop, with
@@ -183,3 +185,52 @@ def write_history_csv(path, history):
     for row in history:
         w.writerow(row)
     atomic_write(path, buf.getvalue())
+
+
+class HistoryText:
+    """The text of ``checkpoint.json`` and ``history.csv`` after every update, each history row encoded once.
+
+    A run's history only grows (rows are appended, never changed), so re-encoding all of it after every update,
+    as :func:`write_history_csv` and :func:`~dspolicy._io.write_json` do, made the checkpoints the larger part of
+    a short job's time (quadratic in the updates).  The text is the same, byte for byte (a test checks it).  A
+    history that is not the one seen last (a resumed run's), or that shrank, is encoded afresh.
+    """
+
+    _SENTINEL = "\x00history\x00"
+
+    def __init__(self):
+        self._of, self._json, self._csv, self._keys, self._header = None, [], [], None, ""
+
+    def _sync(self, history):
+        if self._of is not history or len(history) < len(self._json):
+            self._of, self._json, self._csv, self._keys = history, [], [], None
+
+    def checkpoint(self, doc, history):
+        """The text of :func:`~dspolicy._io.write_json` ``(doc with "history": history, indent=None, exact)``."""
+        self._sync(history)
+        for row in history[len(self._json):]:
+            self._json.append(json.dumps(to_json(row, exact=True), allow_nan=False))
+        text = json.dumps(to_json({**doc, "history": self._SENTINEL}, exact=True), allow_nan=False)
+        marker = json.dumps(self._SENTINEL)
+        if text.count(marker) != 1:
+            raise ValueError("the checkpoint holds the history's placeholder text elsewhere")
+        return text.replace(marker, "[" + ", ".join(self._json) + "]") + "\n"
+
+    def csv(self, history):
+        """The text :func:`write_history_csv` writes for ``history`` (empty for no rows)."""
+        self._sync(history)
+        if not history:
+            return ""
+        keys = list(history[0])
+        for row in history:
+            keys += [k for k in row if k not in keys]
+        if keys != self._keys:  # a new column: every row again
+            self._keys, self._csv = keys, []
+            buf = io.StringIO(newline="")
+            csv.DictWriter(buf, fieldnames=keys).writeheader()
+            self._header = buf.getvalue()
+        for row in history[len(self._csv):]:
+            buf = io.StringIO(newline="")
+            csv.DictWriter(buf, fieldnames=keys).writerow(row)
+            self._csv.append(buf.getvalue())
+        return self._header + "".join(self._csv)

@@ -47,12 +47,12 @@ import time
 
 import numpy as np
 
-from .._io import to_json, write_json
+from .._io import atomic_write, to_json, write_json
 from .._rundir import RunDir
 from ..evaluate.imitation import imitation_error, peak_speed
 from ..limits import GIB
 from ..optim import make_optimizer, state_to_dict
-from .checkpoint import CHECKPOINT_VERSION, CheckpointError, check_sizes, read_checkpoint, write_history_csv
+from .checkpoint import CHECKPOINT_VERSION, CheckpointError, HistoryText, check_sizes, read_checkpoint
 from .policy import matrix_scale
 from .schema import config_hash
 
@@ -279,6 +279,7 @@ class ImprovementRun:
         self.final_theta = None
         self.via_tol, self.goal_tol = task.tolerances()
         self.history = []
+        self._text = HistoryText()  # the checkpoint's text, each history row encoded once
         self.n_rollouts = 0
         self.n_unstable = 0
         self.first_success = None
@@ -368,13 +369,14 @@ class ImprovementRun:
         doc = {"version": CHECKPOINT_VERSION, "config_hash": self.identity, "policy_hash": self.policy_hash,
                "settings": self.settings,
                "optimizer_state": state_to_dict(self.optimizer.get_state()),
-               "history": to_json(self.history, exact=True),  # inf costs restore as inf
+               "history": None,  # the rows, lossless (inf costs restore as inf), each encoded once
                "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
                "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots,
                "restart_finals": [c.tolist() for c in self.restart_finals],
                "best_mean": to_json(self.best_mean, exact=True), "stopped": self.stopped}
-        write_json(p["checkpoint.json"], doc, indent=None)
-        write_history_csv(p["history.csv"], self.history)
+        atomic_write(p["checkpoint.json"], self._text.checkpoint(doc, self.history))
+        if self.history:
+            atomic_write(p["history.csv"], self._text.csv(self.history))
 
     def resume(self):
         """Open the run folder and load its checkpoint; returns False if there is none (see :meth:`open`)."""

@@ -142,5 +142,5 @@ def test_the_arms_defaults_have_one_home():
 
     doc = tiny_bucket_doc()
     doc["task"].pop("arm", None)
-    assert resolve_config(doc)["task"]["arm"] == DEFAULT_ARM == {"base": [-0.25, 0.0, 0.0], "k_p": 1000.0,
-                                                                 "max_acceleration": 13.0}
+    assert resolve_config(doc)["task"]["arm"] == {**DEFAULT_ARM, "plane": None}  # a 3-D task: no plane
+    assert DEFAULT_ARM == {"base": [-0.25, 0.0, 0.0], "k_p": 1000.0, "max_acceleration": 13.0}
