@@ -5,7 +5,7 @@ that numbers from a shared, noisy machine stay comparable.
 
     python benchmarks/run.py            # everything
     python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
-                                        # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine
+                                        # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine, scale
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ def bench_gradient():
 
     from dspolicy._jax import jnp
     from dspolicy.evaluate.lasa_benchmark import split_shape
-    from dspolicy.learn import stable
+    from dspolicy.learn import objective, stable
 
     train, _ = split_shape("Sine")
     X, Xdot = train.stacked()
@@ -52,18 +52,18 @@ def bench_gradient():
     z, zdot = X / scale, Xdot / scale
     K, d, eps, min_std = 10, 2, 1e-3, 0.05
     init = stable._initial_params(z, zdot, K, eps, min_std, "mse", 0)
-    layout = stable._layout(init)
-    theta = stable._flatten(init)
+    layout = objective.layout(init)
+    theta = objective.flatten(init)
     zj, zdj = jnp.asarray(z), jnp.asarray(zdot)
 
     def exact(t):
-        v, g = stable._value_and_grad(t, zj, zdj, eps, min_std, "mse", d, layout)
+        v, g = objective.value_and_grad(t, zj, zdj, eps, min_std, "mse", d, layout)
         return float(v), np.asarray(g)
 
     def numpy_objective(t):
-        p = {k: np.asarray(v) for k, v in stable._unflatten(t, layout).items()}
+        p = {k: np.asarray(v) for k, v in objective.unflatten(t, layout).items()}
         log_priors, mu, prec, A, _ = (np.asarray(a) if a is not None else None
-                                      for a in stable.unpack(p, d, eps, min_std))
+                                      for a in objective.unpack(p, d, eps, min_std))
         y = np.einsum("kij,nkj->nki", prec, z[:, None, :] - mu[None])
         logp = (log_priors - 0.5 * np.sum(y * y, axis=-1)
                 + np.sum(np.log(np.diagonal(prec, axis1=1, axis2=2)), axis=1))
@@ -161,6 +161,8 @@ BENCHMARKS = {
     "arm_bucket": lambda: _script("arm_bucket", "bench_arm_bucket"),
     # compare's jobs on 2 local Dask workers against 1, in the same run (docs/cluster.md; target x1.7)
     "engine": lambda: _engine_summary(_script("engine", "bench_engine")),
+    # StableDS on long demonstrations (7000 and 100,000 samples) against today's path (issue 13, docs/benchmarks.md)
+    "scale": lambda: print(__import__("bench_scale").markdown(_script("scale", "bench_scale"))),
     # the learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)
     "panda_stiffness": lambda: _script("panda_stiffness", "bench_panda_stiffness"),
 }

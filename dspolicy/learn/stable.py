@@ -31,13 +31,16 @@ from functools import partial
 
 import numpy as np
 import scipy.optimize
+from threadpoolctl import threadpool_limits
 
 from .._jax import jax, jnp
 from ..exceptions import ModelFileError
 from . import field, stability
+from . import objective as obj
 from .fitdata import as_fit_data, demo_positions, resolve_n_components, resolve_seed, rms_radius
 from .gmm import GMM
 from .mixture import MixtureDS
+from .objective import CHOL_FLOOR, packed_from_cov, unpack
 
 __all__ = ["StableDS", "OBJECTIVES", "unpack"]
 
@@ -45,136 +48,8 @@ logger = logging.getLogger(__name__)
 
 OBJECTIVES = ("mse", "likelihood", "rmse")
 
-#: floor on the standard deviations of Q_k (velocity noise), in scaled units
-CHOL_FLOOR = 1e-3
-
-
-# --- the parameters -----------------------------------------------------------
-
-#: bounds that keep every S_k^xx and Q_k well conditioned, for any parameter
-#: values: standard deviations at most ``floor + exp(RAW_MAX)`` and the
-#: correlation factors ``M`` in (-M_MAX, M_MAX)
-RAW_MAX = 5.0
-M_MAX = 10.0
-
-
-def _prec_from_packed(v, d, floor):
-    """Precision factors ``P = D (I + M)`` from packed parameters (..., d(d+1)/2).
-
-    ``S = (P^T P)^-1``.  ``D`` is diagonal with entries
-    ``1 / (floor + exp(min(raw, RAW_MAX)))``, so the standard deviations stay
-    above about ``floor`` (components cannot collapse onto a point) and
-    below ``floor + exp(RAW_MAX)``; ``M`` is strictly lower triangular with
-    entries ``M_MAX tanh(m / M_MAX)``.  Any finite parameters give a
-    well-conditioned positive definite ``S``.
-    """
-    Pm = stability.tril_from_packed(v, d, jnp)
-    raw = jnp.minimum(jnp.diagonal(Pm, axis1=-2, axis2=-1), RAW_MAX)
-    D = 1.0 / (floor + jnp.exp(raw))
-    M = M_MAX * jnp.tanh(jnp.tril(Pm, k=-1) / M_MAX)
-    return D[..., :, None] * (jnp.eye(d) + M)
-
-
-def _packed_from_cov(S, floor):
-    """Inverse of :func:`_prec_from_packed` for covariances ``S`` (K, d, d)."""
-    d = S.shape[-1]
-    P = field.precision_factors(S)
-    idx = np.arange(d)
-    D = P[..., idx, idx]
-    raw = np.log(np.maximum(1.0 / D - floor, 1e-12))
-    M = np.tril(P / D[..., :, None], k=-1)
-    m = M_MAX * np.arctanh(np.clip(M / M_MAX, -0.999, 0.999))
-    out = np.array(m)
-    out[..., idx, idx] = np.minimum(raw, RAW_MAX)
-    rows, cols = np.tril_indices(d)
-    return out[..., rows, cols]
-
-
-def unpack(params, d, eps, min_std):
-    """Model arrays from a parameter tree (scaled, goal-centred coordinates).
-
-    ``params`` is a dict with ``logits`` (K,), ``mu`` (K, d), ``P`` and ``R``
-    (K, d(d+1)/2: packed precision factors of S^xx and of Q), ``L``
-    (K, d(d+1)/2) and ``N`` (K, d(d-1)/2).  Returns
-    ``log_priors, mu, prec_S, A, prec_Q`` (``prec_Q`` is None without ``R``).
-    """
-    log_priors = jax.nn.log_softmax(params["logits"])
-    prec_S = _prec_from_packed(params["P"], d, min_std)
-    A = stability.A_from_chart(params["L"], params["N"], eps, jnp)
-    prec_Q = _prec_from_packed(params["R"], d, CHOL_FLOOR) if "R" in params else None
-    return log_priors, params["mu"], prec_S, A, prec_Q
-
-
 _unpack_jit = jax.jit(unpack, static_argnames=("d",))
 _weights_jit = jax.jit(partial(field.weights, xp=jnp))
-
-
-def _velocity_error(params, z, zdot, d, eps, min_std):
-    log_priors, mu, prec_S, A, _ = unpack(params, d, eps, min_std)
-    v = field.field(z, field.WeightParams(log_priors, mu, prec_S), A, xp=jnp)  # b = 0: the goal is z = 0
-    return jnp.sum((v - zdot) ** 2, axis=1), jnp.mean(jnp.sum(zdot**2, axis=1))
-
-
-def _mse_loss(params, z, zdot, d, eps, min_std):
-    """Mean squared velocity error, normalised by the mean squared speed."""
-    err2, speed2 = _velocity_error(params, z, zdot, d, eps, min_std)
-    return jnp.mean(err2) / speed2
-
-
-def _rmse_loss(params, z, zdot, d, eps, min_std):
-    """Mean over points of the per-point RMS velocity error (the LASA ``rmse`` metric).
-
-    An L1-type loss: points that (41) cannot fit (motion away from the goal)
-    weigh in linearly, not quadratically.  Smoothed at 1e-3 of the RMS speed
-    so that the gradient exists where the error is zero.
-    """
-    err2, speed2 = _velocity_error(params, z, zdot, d, eps, min_std)
-    return jnp.mean(jnp.sqrt(err2 / d + 1e-6 * speed2)) / jnp.sqrt(speed2)
-
-
-def _nll_loss(params, z, zdot, d, eps, min_std):
-    log_priors, mu, prec_S, A, prec_Q = unpack(params, d, eps, min_std)
-    logp_x = field.component_log_density(z, field.WeightParams(log_priors, mu, prec_S), jnp)  # (n, K)
-    resid = zdot[:, None, :] - field.stacked_matvec(A, z)  # zdot - A_k z, (n, K, d)
-    y = jnp.einsum("kij,nkj->nki", prec_Q, resid)
-    log_det = jnp.sum(jnp.log(jnp.diagonal(prec_Q, axis1=1, axis2=2)), axis=1)
-    logp_v = -0.5 * jnp.sum(y * y, axis=-1) + log_det[None] - 0.5 * d * field.LOG_2PI
-    return -jnp.mean(jax.scipy.special.logsumexp(logp_x + logp_v, axis=1))
-
-
-_LOSSES = {"mse": _mse_loss, "likelihood": _nll_loss, "rmse": _rmse_loss}
-
-
-@partial(jax.jit, static_argnames=("objective", "d", "layout"))
-def _value_and_grad(theta, z, zdot, eps, min_std, objective, d, layout):
-    """Objective and exact gradient at the flat vector ``theta``.
-
-    ``layout`` is the static ``((key, shape), ...)`` of the parameter tree;
-    unflattening happens inside the compiled function.  Compiled once per
-    (objective, K, d, number of samples).
-    """
-
-    def loss(t):
-        return _LOSSES[objective](_unflatten(t, layout), z, zdot, d, eps, min_std)
-
-    return jax.value_and_grad(loss)(theta)
-
-
-def _layout(tree):
-    return tuple((k, tuple(np.shape(tree[k]))) for k in sorted(tree))
-
-
-def _flatten(tree):
-    return np.concatenate([np.asarray(tree[k], float).ravel() for k in sorted(tree)])
-
-
-def _unflatten(theta, layout):
-    out, i = {}, 0
-    for key, shape in layout:
-        size = int(np.prod(shape))
-        out[key] = theta[i:i + size].reshape(shape)
-        i += size
-    return out
 
 
 # --- initialisation -------------------------------------------------------------
@@ -207,25 +82,31 @@ def _initial_params(z, zdot, K, eps, min_std, objective, seed):
     params = {
         "logits": np.log(priors),
         "mu": mu,
-        "P": _packed_from_cov(S, min_std),
+        "P": packed_from_cov(S, min_std),
         "L": L,
         "N": N,
     }
     if objective == "likelihood":
         A_s = stability.A_from_chart(L, N, eps)
         Q = _residual_covariances(Wn, A_s, z, zdot) + (4 * CHOL_FLOOR) ** 2 * np.eye(d)
-        params["R"] = _packed_from_cov(Q, CHOL_FLOOR)
+        params["R"] = packed_from_cov(Q, CHOL_FLOOR)
     return {k: np.asarray(v, float) for k, v in params.items()}
 
 
-def _residual_covariances(w, A, z, zdot):
+def _residual_covariances(w, A, z, zdot, batch=obj.BATCH):
     """Weighted covariance of each component's residual ``zdot - A_k z``.
 
     ``w`` (n, K) responsibilities, ``A`` (K, d, d), ``z, zdot`` (n, d);
-    returns (K, d, d): ``sum_n w_nk r_nk r_nk^T / sum_n w_nk``.
+    returns (K, d, d): ``sum_n w_nk r_nk r_nk^T / sum_n w_nk``, summed over
+    batches of ``batch`` samples (the largest array is (batch, K, d)).
     """
-    resid = zdot[:, None, :] - np.einsum("kij,nj->nki", A, z)
-    return np.einsum("nk,nki,nkj->kij", w, resid, resid) / (w.sum(0)[:, None, None] + 1e-12)
+    K, d = A.shape[0], z.shape[1]
+    acc = np.zeros((K, d, d))
+    for i in range(0, z.shape[0], batch):
+        resid = zdot[i:i + batch, None, :] - np.einsum("kij,nj->nki", A, z[i:i + batch])  # (n, K, d)
+        R = np.swapaxes(resid, 0, 1)  # (K, n, d)
+        acc += np.swapaxes(R * w[i:i + batch].T[:, :, None], 1, 2) @ R
+    return acc / (w.sum(0)[:, None, None] + 1e-12)
 
 
 def _neighbourhood(starts, X, radii=(0.05, 0.1)):
@@ -234,6 +115,24 @@ def _neighbourhood(starts, X, radii=(0.05, 0.1)):
     extent = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0))) or 1.0
     offsets = extent * np.vstack([r * s * np.eye(d) for r in radii for s in (1.0, -1.0)])
     return np.vstack([starts, (starts[:, None, :] + offsets[None]).reshape(-1, d)])
+
+
+def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE):
+    """The objective's value and exact gradient on the samples ``z, zdot`` (N, d).
+
+    Returns ``evaluate(theta, eps, min_std, objective, d, layout) -> (value, grad)``:
+    :func:`~dspolicy.learn.objective.value_and_grad` for ``N <= above``
+    (all samples at once), else
+    :func:`~dspolicy.learn.objective.value_and_grad_batched` in batches of
+    ``batch`` samples (memory flat in N).
+    """
+    if z.shape[0] <= above:
+        args = (jnp.asarray(z), jnp.asarray(zdot))
+        return lambda theta, *rest: obj.value_and_grad(theta, *args, *rest)
+    zb, mask = obj.batches(z, batch)
+    args = (jnp.asarray(zb), jnp.asarray(obj.batches(zdot, batch)[0]), jnp.asarray(mask),
+            float(obj.mean_speed2(zdot, np)))
+    return lambda theta, *rest: obj.value_and_grad_batched(theta, *args, *rest)
 
 
 # --- the estimator ------------------------------------------------------------
@@ -271,6 +170,17 @@ class StableDS(MixtureDS):
         L-BFGS iterations per restart.
     max_components : int
         Largest K tried by BIC.
+    max_samples : int or None
+        For long demonstrations (docs/method.md, section 2.5, "Long
+        demonstrations").  None (the default): every stage uses all samples.
+        An int ``M``: when there are ``N > M`` samples, the initialisations,
+        the BIC and the restarts' L-BFGS run on every ``ceil(N / M)``-th
+        sample, and the winner is then refined on all samples for
+        ``polish_iter`` iterations; ``objective_value_`` is the objective
+        on all samples.
+    polish_iter : int >= 0
+        L-BFGS iterations on all samples after the subsampled restarts (only
+        with ``max_samples``).
     convergence : dict or None
         If given, e.g. ``{"dt": 0.01, "n_steps": 3000, "tol": 0.1}``, the
         fit checks that Euler reproductions from every demonstration's start
@@ -311,7 +221,8 @@ class StableDS(MixtureDS):
     """
 
     def __init__(self, n_components=5, *, objective="mse", eps=1e-3, min_std=0.05, n_restarts=2,
-                 max_iter=400, max_components=10, convergence=None, random_state=0, max_speed=None):
+                 max_iter=400, max_components=10, max_samples=None, polish_iter=50, convergence=None,
+                 random_state=0, max_speed=None):
         self.n_components = n_components
         self.objective = objective
         self.eps = eps
@@ -319,6 +230,8 @@ class StableDS(MixtureDS):
         self.n_restarts = n_restarts
         self.max_iter = max_iter
         self.max_components = max_components
+        self.max_samples = max_samples
+        self.polish_iter = polish_iter
         self.convergence = convergence
         self.random_state = random_state
         self.max_speed = max_speed
@@ -353,6 +266,11 @@ class StableDS(MixtureDS):
             raise ValueError(f"min_std must be a positive number, got {self.min_std}")
         if int(self.max_iter) < 1:
             raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
+        if self.max_samples is not None and (isinstance(self.max_samples, bool) or int(self.max_samples) < 10
+                                             or int(self.max_samples) != self.max_samples):
+            raise ValueError(f"max_samples must be None or an integer >= 10, got {self.max_samples!r}")
+        if isinstance(self.polish_iter, bool) or int(self.polish_iter) < 0 or int(self.polish_iter) != self.polish_iter:
+            raise ValueError(f"polish_iter must be an integer >= 0, got {self.polish_iter!r}")
         if self.convergence is not None:
             unknown = set(self.convergence) - {"dt", "n_steps", "tol", "start_index"}
             if unknown:
@@ -373,6 +291,13 @@ class StableDS(MixtureDS):
         self
         """
         self._validate()
+        # one BLAS thread: the fit's BLAS calls (L-BFGS-B's vectors, EM's D x D blocks) are far too small to
+        # share, and a threaded BLAS spends more time waking its threads than computing (the fit of
+        # docs/benchmarks.md, "Long demonstrations", runs 2x faster without them, with the same result)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._fit(X, Xdot, attractor)
+
+    def _fit(self, X, Xdot, attractor):
         t0 = time.perf_counter()
         starts_all = demo_positions(X)
         X, Xdot, attractor = as_fit_data(X, Xdot, attractor)
@@ -381,18 +306,25 @@ class StableDS(MixtureDS):
         z = (X - attractor) / scale
         zdot = Xdot / scale
         seed0 = resolve_seed(self.random_state)
-        K = resolve_n_components(self.n_components, np.hstack([z, zdot]), self.max_components, seed0)
-        zj, zdotj = jnp.asarray(z), jnp.asarray(zdot)
+        full = _evaluator(z, zdot)
+        stride = 1 if self.max_samples is None else -(-z.shape[0] // int(self.max_samples))
+        zs, zdots = z[::stride], zdot[::stride]  # every stride-th sample: each demonstration evenly
+        coarse = full if stride == 1 else _evaluator(zs, zdots)
+        K = resolve_n_components(self.n_components, np.hstack([zs, zdots]), self.max_components, seed0)
 
         best, restarts, n_iter = None, [], 0
         eps = float(self.eps)
         for r in range(max(1, int(self.n_restarts))):
-            init = _initial_params(z, zdot, K, eps, self.min_std, self.objective, seed0 + 7919 * r)
-            value, params, nit = self._minimize(init, zj, zdotj, eps, d)
+            init = _initial_params(zs, zdots, K, eps, self.min_std, self.objective, seed0 + 7919 * r)
+            value, params, nit = self._minimize(init, coarse, eps, d, self.max_iter)
             restarts.append(value)
             n_iter += nit
             if best is None or value < best[0]:
                 best = (value, params)
+        n_polish = 0
+        if stride > 1:  # the winner, refined on all samples
+            best = self._minimize(best[1], full, eps, d, self.polish_iter)[:2]
+            n_polish += self.polish_iter
         tried = [eps]
         self.eps_ = eps
         self._set_from_params(best[1], d, scale, attractor, z, zdot)
@@ -405,34 +337,42 @@ class StableDS(MixtureDS):
                 eps *= 4.0
                 tried.append(eps)
                 logger.info("reproductions too slow to converge; raising the margin to eps=%.3g", eps)
-                value, params, nit = self._minimize(best[1], zj, zdotj, eps, d)
+                value, params, nit = self._minimize(best[1], coarse, eps, d, self.max_iter)
                 n_iter += nit
+                if stride > 1:
+                    value, params, _ = self._minimize(params, full, eps, d, self.polish_iter)
+                    n_polish += self.polish_iter
                 best = (value, params)
                 self.eps_ = eps
                 self._set_from_params(params, d, scale, attractor, z, zdot)
         self.objective_value_ = best[0]
         self.fit_info_ = {"K": K, "seconds": time.perf_counter() - t0, "n_iter": n_iter,
-                          "restarts": restarts, "eps": tried, "scale": scale, "seed": seed0}
+                          "restarts": restarts, "eps": tried, "scale": scale, "seed": seed0,
+                          "n_samples": int(z.shape[0]), "stride": stride, "n_polish": n_polish}
         self.seed_ = seed0
         self._validate_fitted()  # the chart guarantees (41); checked, not assumed
         return self
 
-    def _minimize(self, init, zj, zdotj, eps, d):
-        layout = _layout(init)
+    def _minimize(self, init, evaluate, eps, d, max_iter):
+        """L-BFGS from the parameter tree ``init`` on the samples of ``evaluate`` (:func:`_evaluator`);
+        ``max_iter = 0`` only evaluates.  Returns ``(objective, parameter tree, iterations)``."""
+        layout = obj.layout(init)
 
         def fun(t):
-            v, g = _value_and_grad(t, zj, zdotj, eps, self.min_std, self.objective, d, layout)
+            v, g = evaluate(t, eps, self.min_std, self.objective, d, layout)
             v = float(v)
             g = np.array(g, dtype=float)  # a copy: scipy must not hold JAX's buffer
             if not (np.isfinite(v) and np.all(np.isfinite(g))):
                 return 1e30, np.zeros_like(g)
             return v, g
 
-        res = scipy.optimize.minimize(fun, _flatten(init), jac=True, method="L-BFGS-B",
-                                      options={"maxiter": int(self.max_iter), "gtol": 1e-9,
-                                               "ftol": 1e-12})
+        theta = obj.flatten(init)
+        if int(max_iter) == 0:
+            return fun(theta)[0], init, 0
+        res = scipy.optimize.minimize(fun, theta, jac=True, method="L-BFGS-B",
+                                      options={"maxiter": int(max_iter), "gtol": 1e-9, "ftol": 1e-12})
         logger.debug("objective %.6g after %d iterations (%s)", res.fun, res.nit, res.message)
-        return float(res.fun), _unflatten(res.x, layout), int(res.nit)
+        return float(res.fun), obj.unflatten(res.x, layout), int(res.nit)
 
     def _reproductions_converge(self, starts, conv):
         model = self if self.max_speed is None else self.with_max_speed(None)  # the fit ignores the limit

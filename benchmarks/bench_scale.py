@@ -1,0 +1,155 @@
+"""Fits that scale to long demonstrations (issue 13): time, memory and accuracy of ``StableDS`` against N.
+
+Data:
+
+- ``gshape7000``: LASA GShape, all 7 demonstrations at full length (7 x 1000 = 7000 samples).
+- ``gshape100k``: the same 7 demonstrations resampled by linear interpolation (positions and velocities,
+  ``np.interp`` on each coordinate) onto a time grid 14.3x finer, 14286 samples per demonstration,
+  100,002 in all: the density of a 2.4 kHz recording of the same motions (a 1 kHz recording of motions
+  2.4x slower).  Nothing is invented between the samples but straight lines.
+
+Rows, each fit in a fresh subprocess (so that its compilation is counted and its peak memory is its own):
+
+- ``baseline``: today's default path (all samples at every stage) with the BLAS thread pool as the machine
+  gives it, i.e. the fit as it was before issue 13 (the process's ``threadpool_limits`` is replaced by a
+  no-op for this row only);
+- ``default``: the default path as it is now (one BLAS thread inside the fit; same iterates);
+- ``subsampled``: ``max_samples=M, polish_iter=0``: the fit of every ``ceil(N / M)``-th sample alone,
+  evaluated on all samples (the "subsampled fit" of the issue);
+- ``scaled``: ``max_samples=M`` with the default ``polish_iter = 50`` on all samples.
+
+Reported per row: fit seconds, L-BFGS iterations, the objective on all samples, the train rmse (the LASA
+metric, ``dspolicy.evaluate.metrics.rmse``, on all samples, in mm/s), the peak of Python's allocations
+during the fit (``tracemalloc``: NumPy's arrays) and the growth of the process's peak resident memory
+(``ru_maxrss``, which also sees XLA's buffers), and ``os.getloadavg()`` at the start and end.  Ratios are
+against ``baseline`` of the same case, measured in the same run: the machine is shared.
+
+    python benchmarks/bench_scale.py          # prints, writes benchmarks/results/scale.json
+    python benchmarks/run.py scale            # the same, through make bench
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+#: (case, K, rows) in the order they run; M = max_samples of the scaled rows
+CASES = [
+    ("gshape7000", 5, ("baseline", "default", "subsampled", "scaled")),
+    ("gshape7000", 20, ("baseline", "default", "subsampled", "scaled")),
+    ("gshape7000", 40, ("baseline", "default", "subsampled", "scaled")),
+    ("gshape100k", 20, ("baseline", "subsampled", "scaled")),
+]
+MAX_SAMPLES = 2000
+TARGETS = {("gshape7000", 40): 4.0, ("gshape100k", 20): 10.0}
+UPSAMPLE = 14286
+
+
+def data(case):
+    """``(X, Xdot)`` arrays (n_demos, n_steps, d) of a case (see the module docstring)."""
+    from dspolicy.data import load_lasa
+
+    demos = load_lasa("GShape")
+    P, V = np.asarray(demos.positions, float), np.asarray(demos.velocities, float)
+    if case == "gshape7000":
+        return P, V
+    t = np.arange(P.shape[1])
+    tt = np.linspace(0, t[-1], UPSAMPLE)
+    up = [np.stack([np.stack([np.interp(tt, t, A[i, :, j]) for j in range(A.shape[2])], axis=1)
+                    for i in range(A.shape[0])]) for A in (P, V)]
+    return up[0], up[1]
+
+
+def _child(case, K, row):
+    """One fit, in this (fresh) process; prints one JSON line."""
+    import contextlib
+    import resource
+    import time
+    import tracemalloc
+
+    from dspolicy.evaluate.metrics import rmse
+    from dspolicy.learn import stable
+
+    X, Xdot = data(case)
+    kwargs = {"subsampled": {"max_samples": MAX_SAMPLES, "polish_iter": 0},
+              "scaled": {"max_samples": MAX_SAMPLES}}.get(row, {})
+    if row == "baseline":
+        stable.threadpool_limits = lambda **_: contextlib.nullcontext()
+    load0 = os.getloadavg()[0]
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    model = stable.StableDS(K, **kwargs).fit(X, Xdot)
+    seconds = time.perf_counter() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    Xs, Vs = X.reshape(-1, X.shape[-1]), Xdot.reshape(-1, X.shape[-1])
+    stab = model.check_stability()
+    print(json.dumps({
+        "case": case, "K": K, "row": row, "n_samples": int(Xs.shape[0]), "kwargs": kwargs,
+        "seconds": seconds, "n_iter": model.fit_info_["n_iter"], "n_polish": model.fit_info_["n_polish"],
+        "stride": model.fit_info_["stride"], "objective": float(model.objective_value_),
+        "rmse_train": float(rmse(model.predict(Xs), Vs)), "stable": bool(stab.stable),
+        "max_sym_eig": float(stab.max_sym_eig), "tracemalloc_peak_mb": peak / 2**20,
+        "maxrss_growth_mb": (rss1 - rss0) / 1024, "load_start": load0, "load_end": os.getloadavg()[0]}))
+
+
+def run(cases=CASES):
+    rows = []
+    for case, K, names in cases:
+        base = None
+        for name in names:
+            p = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", case, str(K), name],
+                               capture_output=True, text=True, cwd=ROOT,
+                               env={**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")})
+            if p.returncode != 0:
+                raise RuntimeError(f"{case} K={K} {name} failed:\n{p.stderr[-3000:]}")
+            r = json.loads(p.stdout.strip().splitlines()[-1])
+            if name == "baseline":
+                base = r
+            r["speedup"] = base["seconds"] / r["seconds"] if base else None
+            r["rmse_vs_baseline"] = r["rmse_train"] / base["rmse_train"] if base else None
+            target = TARGETS.get((case, K))
+            r["target_seconds"] = target
+            rows.append(r)
+            print(f"  {case:10s} K={K:2d} {name:10s} n={r['n_samples']:6d} {r['seconds']:6.2f} s "
+                  f"(x{r['speedup'] or 0:.1f}) it {r['n_iter']}+{r['n_polish']} obj {r['objective']:.5f} "
+                  f"rmse {r['rmse_train']:.3f} rss +{r['maxrss_growth_mb']:.0f} MB "
+                  f"py {r['tracemalloc_peak_mb']:.0f} MB load {r['load_start']:.1f}-{r['load_end']:.1f}",
+                  flush=True)
+    return {"max_samples": MAX_SAMPLES, "upsample_steps_per_demo": UPSAMPLE, "rows": rows,
+            "cpus": os.cpu_count()}
+
+
+def markdown(doc):
+    """The table of docs/benchmarks.md from a result document."""
+    lines = ["| data | N | K | fit | seconds | vs baseline | iterations | objective | rmse train | "
+             "RSS growth MB | NumPy peak MB | load |", "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in doc["rows"]:
+        it = f"{r['n_iter']}" + (f" + {r['n_polish']}" if r["n_polish"] else "")
+        lines.append(f"| {r['case']} | {r['n_samples']} | {r['K']} | {r['row']} | {r['seconds']:.2f} | "
+                     f"x{r['speedup']:.1f} | {it} | {r['objective']:.5f} | {r['rmse_train']:.3f} | "
+                     f"{r['maxrss_growth_mb']:.0f} | {r['tracemalloc_peak_mb']:.0f} | "
+                     f"{r['load_start']:.1f}-{r['load_end']:.1f} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        _child(sys.argv[2], int(sys.argv[3]), sys.argv[4])
+    else:
+        from dspolicy._io import write_json
+
+        doc = {"benchmark": "scale", **run()}
+        write_json(os.path.join(HERE, "results", "scale.json"), doc)
+        print(markdown(doc))

@@ -1,0 +1,139 @@
+"""Fits of long demonstrations (issue 13): the batched objective, ``max_samples``; docs/method.md, section 2.5.
+
+The oracle of the batched objective is today's all-at-once objective
+(``objective.value_and_grad``); the oracle of a fitted model's objective is
+the mean squared velocity error computed here from ``predict``; stability is
+judged with ``eigvalsh``; memory is read off XLA's compiled buffers, not timed.
+"""
+
+import numpy as np
+import pytest
+
+from dspolicy import StableDS
+from dspolicy._jax import jnp
+from dspolicy.learn import objective as obj
+from dspolicy.learn import stable
+
+D = 2
+
+
+def spiral(n, seed=0):
+    """Samples of a noisy stable spiral towards 0: positions and velocities (n, 2)."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 6.0, n)
+    x = np.stack([np.exp(-0.4 * t) * np.cos(2 * t), np.exp(-0.4 * t) * np.sin(2 * t)], axis=1)
+    v = np.gradient(x, t, axis=0)
+    return x + 0.01 * rng.normal(size=x.shape), v + 0.01 * rng.normal(size=v.shape)
+
+
+def random_params(objective, K, seed):
+    """A random parameter vector (around an initialisation) and its layout."""
+    z, zdot = spiral(400, seed)
+    init = stable._initial_params(z, zdot, K, 1e-3, 0.05, objective, seed)
+    layout = obj.layout(init)
+    theta = obj.flatten(init)
+    return theta + 0.3 * np.random.default_rng(seed).normal(size=theta.size), layout
+
+
+@pytest.mark.parametrize("objective", ["mse", "rmse", "likelihood"])
+def test_batched_value_and_gradient_match_todays_path(objective):
+    K, n, batch = 4, 1000, 96  # 11 batches, the last one padded
+    theta, layout = random_params(objective, K, seed=3)
+    rng = np.random.default_rng(7)
+    z = rng.normal(size=(n, D))
+    zdot = -0.8 * z + 0.3 * rng.normal(size=(n, D))
+    v_ref, g_ref = obj.value_and_grad(jnp.asarray(theta), jnp.asarray(z), jnp.asarray(zdot), 1e-3, 0.05,
+                                      objective, D, layout)
+    v, g = stable._evaluator(z, zdot, batch=batch, above=batch)(jnp.asarray(theta), 1e-3, 0.05, objective, D,
+                                                                layout)
+    g_ref, g = np.asarray(g_ref), np.asarray(g)
+    assert abs(float(v) - float(v_ref)) <= 1e-9 * abs(float(v_ref))
+    np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-9 * np.max(np.abs(g_ref)))
+    assert np.max(np.abs(g_ref)) > 0
+
+
+def test_padding_contributes_nothing():
+    theta, layout = random_params("mse", 3, seed=1)
+    z, zdot = spiral(250, seed=2)
+    zb, mask = obj.batches(z, 64)
+    zdb, _ = obj.batches(zdot, 64)
+    assert zb.shape == (4, 64, D) and mask.sum() == 250 and mask[-1, -6:].sum() == 0
+    np.testing.assert_array_equal(zb.reshape(-1, D)[:250], z)
+    speed2 = float(np.mean(np.sum(zdot**2, axis=1)))
+    args = (jnp.asarray(theta),)
+    v1, g1 = obj.value_and_grad_batched(*args, zb, zdb, mask, speed2, 1e-3, 0.05, "mse", D, layout)
+    zb2, zdb2 = zb.copy(), zdb.copy()
+    zb2[-1, -6:] = 5.0  # other (finite) padding: the same value and gradient
+    zdb2[-1, -6:] = -3.0
+    v2, g2 = obj.value_and_grad_batched(*args, zb2, zdb2, mask, speed2, 1e-3, 0.05, "mse", D, layout)
+    assert float(v1) == float(v2)
+    np.testing.assert_array_equal(np.asarray(g1), np.asarray(g2))
+
+
+def test_batched_memory_is_flat_in_the_number_of_samples():
+    theta, layout = random_params("mse", 5, seed=0)
+    th = jnp.asarray(theta)
+    plain, batched = [], []
+    for n_batches in (2, 8, 32):
+        n = 256 * n_batches
+        Z = jnp.zeros((n, D))
+        plain.append(obj.value_and_grad.lower(th, Z, Z, 1e-3, 0.05, "mse", D, layout).compile()
+                     .memory_analysis().temp_size_in_bytes)
+        zb, m = jnp.zeros((n_batches, 256, D)), jnp.ones((n_batches, 256))
+        batched.append(obj.value_and_grad_batched.lower(th, zb, zb, m, 1.0, 1e-3, 0.05, "mse", D, layout).compile()
+                       .memory_analysis().temp_size_in_bytes)
+    assert batched[0] == batched[1] == batched[2]  # flat: the scan holds one batch
+    assert plain[2] > 8 * plain[0]  # today's path grows with N (the oracle that the measure sees N at all)
+
+
+def test_residual_covariances_in_batches_match_the_formula():
+    rng = np.random.default_rng(4)
+    n, K = 1000, 3
+    z, zdot = rng.normal(size=(n, D)), rng.normal(size=(n, D))
+    w = rng.dirichlet(np.ones(K), size=n)
+    A = rng.normal(size=(K, D, D))
+    expected = np.stack([sum(w[i, k] * np.outer(zdot[i] - A[k] @ z[i], zdot[i] - A[k] @ z[i]) for i in range(n))
+                         / w[:, k].sum() for k in range(K)])
+    np.testing.assert_allclose(stable._residual_covariances(w, A, z, zdot, batch=77), expected, rtol=1e-10)
+
+
+def long_demos():
+    """Three demonstrations of 3000 samples (9000 in all, above BATCH_ABOVE)."""
+    parts = [spiral(3000, seed) for seed in range(3)]
+    return np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts])
+
+
+def test_max_samples_fit_is_stable_and_reports_the_objective_on_all_samples():
+    X, Xdot = long_demos()
+    kw = dict(n_components=4, n_restarts=1, max_iter=60, max_samples=900, random_state=0)
+    coarse = StableDS(polish_iter=0, **kw).fit(X, Xdot)
+    polished = StableDS(polish_iter=20, **kw).fit(X, Xdot)
+    Xs, Vs = X.reshape(-1, D), Xdot.reshape(-1, D)
+    for m in (coarse, polished):
+        assert m.fit_info_["stride"] == 10 and m.fit_info_["n_samples"] == 9000
+        lam = np.max(np.linalg.eigvalsh(m.A_ + np.swapaxes(m.A_, 1, 2)))
+        assert lam <= -1e-3 + 1e-10 * (1 + np.abs(m.A_).max())
+        np.testing.assert_allclose(m.b_, -np.einsum("kij,j->ki", m.A_, m.attractor_), atol=1e-12)
+        # the objective (mse) on all 9000 samples, from predict: scaling cancels in the ratio
+        mse = np.mean(np.sum((m.predict(Xs) - Vs) ** 2, axis=1)) / np.mean(np.sum(Vs**2, axis=1))
+        assert m.objective_value_ == pytest.approx(mse, rel=1e-9)
+    assert polished.fit_info_["n_polish"] == 20
+    assert polished.objective_value_ <= coarse.objective_value_  # the refinement starts from the coarse fit
+
+
+def test_max_samples_at_or_above_n_is_todays_fit():
+    X, Xdot = spiral(600)
+    kw = dict(n_components=3, n_restarts=1, max_iter=40, random_state=0)
+    a = StableDS(**kw).fit(X, Xdot)
+    b = StableDS(max_samples=600, **kw).fit(X, Xdot)
+    assert b.fit_info_["stride"] == 1 and b.fit_info_["n_polish"] == 0
+    assert a.objective_value_ == b.objective_value_
+    np.testing.assert_array_equal(a.A_, b.A_)
+
+
+@pytest.mark.parametrize("field,value", [("max_samples", 5), ("max_samples", 2.5), ("max_samples", True),
+                                         ("polish_iter", -1), ("polish_iter", 1.5)])
+def test_bad_settings_are_refused_by_name(field, value):
+    X, Xdot = spiral(50)
+    with pytest.raises(ValueError, match=field):
+        StableDS(**{field: value}).fit(X, Xdot)
