@@ -60,14 +60,28 @@ def component_log_densities(X, priors, means, covariances):
     logp : array, shape (n, K)
     """
     X = np.atleast_2d(X)
-    D = X.shape[1]
+    n, D = X.shape
+    K = means.shape[0]
     L = np.linalg.cholesky(covariances)  # (K, D, D)
-    diff = X[None, :, :] - means[:, None, :]  # (K, n, D)
-    Y = np.linalg.solve(L, np.swapaxes(diff, 1, 2))  # (K, D, n)
+    P = np.linalg.inv(L)  # lower-triangular precision factors: Sigma_k^-1 = P_k^T P_k
+    # P_k (x_n - mu_k) for all n and k as one matrix product, (n, K, D); the (K, n, D) triangular
+    # solve it replaces was 4x slower at K = 40 (docs/benchmarks.md, "Long demonstrations")
+    Y = (X @ P.reshape(K * D, D).T).reshape(n, K, D) - np.einsum("kij,kj->ki", P, means)[None]
     log_det = np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
     with np.errstate(divide="ignore"):
         log_priors = np.log(priors)
-    return (log_priors[:, None] - 0.5 * np.sum(Y * Y, axis=1) - log_det[:, None] - 0.5 * D * LOG_2PI).T
+    return log_priors[None, :] - 0.5 * np.einsum("nkd,nkd->nk", Y, Y) - log_det[None, :] - 0.5 * D * LOG_2PI
+
+
+def _logsumexp_rows(a):
+    """``log sum_k exp(a_nk)`` (n, K) -> (n,), shifted by the row's largest finite entry (rows of -inf give -inf).
+
+    scipy's logsumexp, without its generality, at half the cost on the (n, K) arrays of EM.
+    """
+    m = np.max(a, axis=1, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        return (m + np.log(np.sum(np.exp(a - m), axis=1, keepdims=True)))[:, 0]
 
 
 def n_parameters(n_components, n_features):
@@ -161,14 +175,14 @@ class GMM:
         for it in range(1, self.max_iter + 1):
             priors, means, covs = _m_step(X, resp, self.reg_covar)
             logp = component_log_densities(X, priors, means, covs)
-            log_norm = logsumexp(logp, axis=1)
+            log_norm = _logsumexp_rows(logp)
             ll = float(np.mean(log_norm))
             resp = np.exp(logp - log_norm[:, None])
             if abs(ll - ll_old) < self.tol:
                 break
             ll_old = ll
         priors, means, covs = _m_step(X, resp, self.reg_covar)
-        ll = float(np.mean(logsumexp(component_log_densities(X, priors, means, covs), axis=1)))
+        ll = float(np.mean(_logsumexp_rows(component_log_densities(X, priors, means, covs))))
         return priors, means, covs, ll, it
 
     def score_samples(self, X):
