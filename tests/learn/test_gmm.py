@@ -302,3 +302,14 @@ def test_zero_components_raises():
 def test_bad_rank_raises():
     with pytest.raises(ValueError, match="shape"):
         GMM(n_components=1).fit(np.zeros(5))
+
+
+def test_row_logsumexp_matches_scipy_with_zero_priors():
+    """EM's row log-sum-exp against scipy's, on large, small and -inf (zero-prior) entries."""
+    from scipy.special import logsumexp
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(scale=300.0, size=(200, 6))
+    a[:, 2] = -np.inf  # a component with prior 0
+    a[5, :5] = -np.inf  # a row with one finite entry
+    np.testing.assert_allclose(gmm_module._logsumexp_rows(a), logsumexp(a, axis=1), rtol=1e-14, atol=1e-12)
