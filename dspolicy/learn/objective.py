@@ -14,7 +14,7 @@ a constant of the data (:func:`point_terms`, :func:`normaliser`)::
 
 with ``ms = mean_n |zdot_n|^2``.  :func:`value_and_grad` evaluates all samples
 at once (the arrays it builds are (N, K, d)).  :func:`value_and_grad_batched`
-evaluates the same sum in batches of ``B`` samples, a scan whose body takes
+evaluates the same sum in batches of ``B`` samples, a loop whose body takes
 the value and gradient of one batch and adds them up: the gradient of a sum
 is the sum of the gradients, so it is the same exact gradient (to the
 round-off of the summation order), and the largest array it builds is
@@ -192,7 +192,7 @@ def batches(a, size=BATCH):
 
 
 @partial(jax.jit, static_argnames=("objective", "d", "layout"))
-def value_and_grad_batched(theta, zb, zdotb, mask, speed2, eps, min_std, objective, d, layout):
+def value_and_grad_batched(theta, zb, zdotb, mask, n_real, speed2, eps, min_std, objective, d, layout):
     """:func:`value_and_grad` evaluated in batches: the same value and exact gradient, memory flat in N.
 
     Parameters
@@ -202,6 +202,10 @@ def value_and_grad_batched(theta, zb, zdotb, mask, speed2, eps, min_std, objecti
         The samples in batches (:func:`batches`).
     mask : array (n_batches, B)
         1 for a real sample, 0 for padding.
+    n_real : int
+        The batches evaluated, the first ``n_real`` (a traced value: buffers
+        of one shape serve samples of any size up to ``n_batches B`` with one
+        compilation); the mask of the others must be 0.
     speed2 : float
         ``ms`` of all real samples (:func:`mean_speed2`).
     eps, min_std, objective, d, layout
@@ -213,10 +217,10 @@ def value_and_grad_batched(theta, zb, zdotb, mask, speed2, eps, min_std, objecti
 
     Notes
     -----
-    A ``lax.scan`` over the batches whose body takes the value and the
-    gradient of ``sum_n mask_n t_n`` over one batch; nothing is
-    differentiated through the scan, so only the running sums cross from one
-    batch to the next, and the largest intermediate is (B, K, d).
+    A loop over the batches whose body takes the value and the gradient of
+    ``sum_n mask_n t_n`` over one batch; nothing is differentiated through
+    the loop, so only the running sums cross from one batch to the next, and
+    the largest intermediate is (B, K, d).
     """
 
     def batch_sum(t, z, zdot, m):
@@ -224,11 +228,11 @@ def value_and_grad_batched(theta, zb, zdotb, mask, speed2, eps, min_std, objecti
 
     vg = jax.value_and_grad(batch_sum)
 
-    def body(carry, xs):
-        v, g = vg(theta, *xs)
-        return (carry[0] + v, carry[1] + g), None
+    def body(i, carry):
+        v, g = vg(theta, zb[i], zdotb[i], mask[i])
+        return carry[0] + v, carry[1] + g
 
-    (v, g), _ = jax.lax.scan(body, (jnp.zeros(()), jnp.zeros_like(theta)), (zb, zdotb, mask))
+    v, g = jax.lax.fori_loop(0, n_real, body, (jnp.zeros(()), jnp.zeros_like(theta)))
     c = jnp.sum(mask) * normaliser(objective, speed2)
     return v / c, g / c
 

@@ -117,21 +117,29 @@ def _neighbourhood(starts, X, radii=(0.05, 0.1)):
     return np.vstack([starts, (starts[:, None, :] + offsets[None]).reshape(-1, d)])
 
 
-def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE):
+def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE, n_batches=None):
     """The objective's value and exact gradient on the samples ``z, zdot`` (N, d).
 
     Returns ``evaluate(theta, eps, min_std, objective, d, layout) -> (value, grad)``:
     :func:`~dspolicy.learn.objective.value_and_grad` for ``N <= above``
     (all samples at once), else
     :func:`~dspolicy.learn.objective.value_and_grad_batched` in batches of
-    ``batch`` samples (memory flat in N).
+    ``batch`` samples (memory flat in N).  ``n_batches``: batched, in buffers
+    of that many batches (the first ``ceil(N / batch)`` of them used), so
+    that samples of different sizes share one compilation.
     """
-    if z.shape[0] <= above:
+    if n_batches is None and z.shape[0] <= above:
         args = (jnp.asarray(z), jnp.asarray(zdot))
         return lambda theta, *rest: obj.value_and_grad(theta, *args, *rest)
     zb, mask = obj.batches(z, batch)
-    args = (jnp.asarray(zb), jnp.asarray(obj.batches(zdot, batch)[0]), jnp.asarray(mask),
-            float(obj.mean_speed2(zdot, np)))
+    zdb = obj.batches(zdot, batch)[0]
+    n_real = zb.shape[0]
+    if n_batches is not None and n_batches > n_real:  # the unused batches: copies of a sample, masked out
+        extra = n_batches - n_real
+        zb = np.concatenate([zb, np.broadcast_to(zb[:1], (extra,) + zb.shape[1:])])
+        zdb = np.concatenate([zdb, np.broadcast_to(zdb[:1], (extra,) + zdb.shape[1:])])
+        mask = np.concatenate([mask, np.zeros((extra, batch))])
+    args = (jnp.asarray(zb), jnp.asarray(zdb), jnp.asarray(mask), n_real, float(obj.mean_speed2(zdot, np)))
     return lambda theta, *rest: obj.value_and_grad_batched(theta, *args, *rest)
 
 
@@ -306,10 +314,14 @@ class StableDS(MixtureDS):
         z = (X - attractor) / scale
         zdot = Xdot / scale
         seed0 = resolve_seed(self.random_state)
-        full = _evaluator(z, zdot)
         stride = 1 if self.max_samples is None else -(-z.shape[0] // int(self.max_samples))
         zs, zdots = z[::stride], zdot[::stride]  # every stride-th sample: each demonstration evenly
-        coarse = full if stride == 1 else _evaluator(zs, zdots)
+        if stride == 1:
+            full = coarse = _evaluator(z, zdot)
+        else:  # both stages in batches of the subsample's size, in buffers of one shape: one compilation for both
+            B = zs.shape[0]
+            n_b = -(-z.shape[0] // B)
+            full, coarse = (_evaluator(a, b, batch=B, n_batches=n_b) for a, b in ((z, zdot), (zs, zdots)))
         K = resolve_n_components(self.n_components, np.hstack([zs, zdots]), self.max_components, seed0)
 
         best, restarts, n_iter = None, [], 0

@@ -44,12 +44,14 @@ def test_batched_value_and_gradient_match_todays_path(objective):
     zdot = -0.8 * z + 0.3 * rng.normal(size=(n, D))
     v_ref, g_ref = obj.value_and_grad(jnp.asarray(theta), jnp.asarray(z), jnp.asarray(zdot), 1e-3, 0.05,
                                       objective, D, layout)
-    v, g = stable._evaluator(z, zdot, batch=batch, above=batch)(jnp.asarray(theta), 1e-3, 0.05, objective, D,
-                                                                layout)
-    g_ref, g = np.asarray(g_ref), np.asarray(g)
-    assert abs(float(v) - float(v_ref)) <= 1e-9 * abs(float(v_ref))
-    np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-9 * np.max(np.abs(g_ref)))
+    g_ref = np.asarray(g_ref)
     assert np.max(np.abs(g_ref)) > 0
+    # in 11 batches, and in a buffer of 15 batches of which the first 11 are used (the shared shape of max_samples)
+    for evaluate in (stable._evaluator(z, zdot, batch=batch, above=batch),
+                     stable._evaluator(z, zdot, batch=batch, n_batches=15)):
+        v, g = evaluate(jnp.asarray(theta), 1e-3, 0.05, objective, D, layout)
+        assert abs(float(v) - float(v_ref)) <= 1e-9 * abs(float(v_ref))
+        np.testing.assert_allclose(np.asarray(g), g_ref, rtol=0, atol=1e-9 * np.max(np.abs(g_ref)))
 
 
 def test_padding_contributes_nothing():
@@ -61,11 +63,11 @@ def test_padding_contributes_nothing():
     np.testing.assert_array_equal(zb.reshape(-1, D)[:250], z)
     speed2 = float(np.mean(np.sum(zdot**2, axis=1)))
     args = (jnp.asarray(theta),)
-    v1, g1 = obj.value_and_grad_batched(*args, zb, zdb, mask, speed2, 1e-3, 0.05, "mse", D, layout)
+    v1, g1 = obj.value_and_grad_batched(*args, zb, zdb, mask, 4, speed2, 1e-3, 0.05, "mse", D, layout)
     zb2, zdb2 = zb.copy(), zdb.copy()
     zb2[-1, -6:] = 5.0  # other (finite) padding: the same value and gradient
     zdb2[-1, -6:] = -3.0
-    v2, g2 = obj.value_and_grad_batched(*args, zb2, zdb2, mask, speed2, 1e-3, 0.05, "mse", D, layout)
+    v2, g2 = obj.value_and_grad_batched(*args, zb2, zdb2, mask, 4, speed2, 1e-3, 0.05, "mse", D, layout)
     assert float(v1) == float(v2)
     np.testing.assert_array_equal(np.asarray(g1), np.asarray(g2))
 
@@ -80,8 +82,8 @@ def test_batched_memory_is_flat_in_the_number_of_samples():
         plain.append(obj.value_and_grad.lower(th, Z, Z, 1e-3, 0.05, "mse", D, layout).compile()
                      .memory_analysis().temp_size_in_bytes)
         zb, m = jnp.zeros((n_batches, 256, D)), jnp.ones((n_batches, 256))
-        batched.append(obj.value_and_grad_batched.lower(th, zb, zb, m, 1.0, 1e-3, 0.05, "mse", D, layout).compile()
-                       .memory_analysis().temp_size_in_bytes)
+        lowered = obj.value_and_grad_batched.lower(th, zb, zb, m, n_batches, 1.0, 1e-3, 0.05, "mse", D, layout)
+        batched.append(lowered.compile().memory_analysis().temp_size_in_bytes)
     assert batched[0] == batched[1] == batched[2]  # flat: the scan holds one batch
     assert plain[2] > 8 * plain[0]  # today's path grows with N (the oracle that the measure sees N at all)
 
