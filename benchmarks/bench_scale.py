@@ -18,6 +18,9 @@ Rows, each fit in a fresh subprocess (so that its compilation is counted and its
   evaluated on all samples (the "subsampled fit" of the issue);
 - ``scaled``: ``max_samples=M`` with the default ``polish_iter = 50`` on all samples.
 
+For ``subsampled`` and ``scaled`` the same fit runs a second time in the same process (``warm_seconds``):
+JAX has compiled the objective for these shapes by then, as in a session that fits many models of one size.
+
 Reported per row: fit seconds, L-BFGS iterations, the objective on all samples, the train rmse (the LASA
 metric, ``dspolicy.evaluate.metrics.rmse``, on all samples, in mm/s), the peak of Python's allocations
 during the fit (``tracemalloc``: NumPy's arrays) and the growth of the process's peak resident memory
@@ -93,11 +96,16 @@ def _child(case, K, row):
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    warm = None
+    if row in ("subsampled", "scaled"):  # the same fit again in this process: compiled, so without JAX's compilation
+        t0 = time.perf_counter()
+        stable.StableDS(K, **kwargs).fit(X, Xdot)
+        warm = time.perf_counter() - t0
     Xs, Vs = X.reshape(-1, X.shape[-1]), Xdot.reshape(-1, X.shape[-1])
     stab = model.check_stability()
     print(json.dumps({
         "case": case, "K": K, "row": row, "n_samples": int(Xs.shape[0]), "kwargs": kwargs,
-        "seconds": seconds, "n_iter": model.fit_info_["n_iter"], "n_polish": model.fit_info_["n_polish"],
+        "seconds": seconds, "warm_seconds": warm, "n_iter": model.fit_info_["n_iter"], "n_polish": model.fit_info_["n_polish"],
         "stride": model.fit_info_["stride"], "objective": float(model.objective_value_),
         "rmse_train": float(rmse(model.predict(Xs), Vs)), "stable": bool(stab.stable),
         "max_sym_eig": float(stab.max_sym_eig), "tracemalloc_peak_mb": peak / 2**20,
@@ -133,12 +141,12 @@ def run(cases=CASES):
 
 def markdown(doc):
     """The table of docs/benchmarks.md from a result document."""
-    lines = ["| data | N | K | fit | seconds | vs baseline | iterations | objective | rmse train | "
-             "RSS growth MB | NumPy peak MB | load |", "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| data | N | K | fit | seconds | vs baseline | compiled: seconds | iterations | objective | rmse train | "
+             "RSS growth MB | NumPy peak MB | load |", "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in doc["rows"]:
         it = f"{r['n_iter']}" + (f" + {r['n_polish']}" if r["n_polish"] else "")
         lines.append(f"| {r['case']} | {r['n_samples']} | {r['K']} | {r['row']} | {r['seconds']:.2f} | "
-                     f"x{r['speedup']:.1f} | {it} | {r['objective']:.5f} | {r['rmse_train']:.3f} | "
+                     f"x{r['speedup']:.1f} | {'' if r.get('warm_seconds') is None else format(r['warm_seconds'], '.2f')} | {it} | {r['objective']:.5f} | {r['rmse_train']:.3f} | "
                      f"{r['maxrss_growth_mb']:.0f} | {r['tracemalloc_peak_mb']:.0f} | "
                      f"{r['load_start']:.1f}-{r['load_end']:.1f} |")
     return "\n".join(lines)
