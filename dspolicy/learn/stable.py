@@ -223,7 +223,9 @@ class StableDS(MixtureDS):
         Final objective (normalised, in the scaled coordinates).
     fit_info_ : dict
         ``K``, ``seconds``, ``n_iter``, ``restarts`` (objective per restart),
-        ``eps`` (the margins tried), ``scale``, ``seed``.
+        ``eps`` (the margins tried), ``scale``, ``seed``, ``n_samples``,
+        ``stride`` (of the subsample; 1 without ``max_samples``) and
+        ``n_polish`` (the refinement's iteration budget used).
     seed_ : int
         The seed the fit used.
     """
