@@ -306,9 +306,10 @@ class Task:
         imp = self.impedance
         if t.get("rollouts", "model") == "panda" and obstacles:
             if self.executor is None:
-                raise ConfigError("task.rollouts = 'panda': no arm attached to the task; set task.executor = "
-                                  "dspolicy.robot.ArmExecutor.from_config(task.config['task']) (the command "
-                                  "line does it)")
+                kind = "TrackingExecutor" if imp is not None else "ArmExecutor"
+                raise ConfigError(f"task.rollouts = 'panda': no arm attached to the task; set task.executor = "
+                                  f"dspolicy.robot.{kind}.from_config(task.config['task']) (the command "
+                                  f"line does it)")
             if imp is not None:
                 return ExecutedImpedanceRollouts(policy, starts, self.executor, dt=t["dt"], n_steps=self.n_steps,
                                                  **self._impedance_settings(imp, ("force", "mass", "damping")))

@@ -26,6 +26,7 @@ the margin ``eps`` (in 1/s) means the same thing in both.
 from __future__ import annotations
 
 import logging
+import numbers
 import time
 from functools import partial
 
@@ -144,6 +145,13 @@ def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE, n_batches=None):
 
 
 # --- the estimator ------------------------------------------------------------
+
+
+def _is_int(v, low):
+    """Whether ``v`` is a whole number >= ``low`` (an int, or a float with no fraction; not a bool, NaN or inf)."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not np.isfinite(v):
+        return False
+    return float(v) == int(v) and int(v) >= low
 
 class StableDS(MixtureDS):
     """GMR dynamical system fitted under the stability constraint (41).
@@ -276,10 +284,9 @@ class StableDS(MixtureDS):
             raise ValueError(f"min_std must be a positive number, got {self.min_std}")
         if int(self.max_iter) < 1:
             raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
-        if self.max_samples is not None and (isinstance(self.max_samples, bool) or int(self.max_samples) < 10
-                                             or int(self.max_samples) != self.max_samples):
+        if self.max_samples is not None and not _is_int(self.max_samples, 10):
             raise ValueError(f"max_samples must be None or an integer >= 10, got {self.max_samples!r}")
-        if isinstance(self.polish_iter, bool) or int(self.polish_iter) < 0 or int(self.polish_iter) != self.polish_iter:
+        if not _is_int(self.polish_iter, 0):
             raise ValueError(f"polish_iter must be an integer >= 0, got {self.polish_iter!r}")
         if self.convergence is not None:
             unknown = set(self.convergence) - {"dt", "n_steps", "tol", "start_index"}

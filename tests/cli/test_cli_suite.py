@@ -129,16 +129,7 @@ def test_suite_input_errors(capsys, suite_folder, tmp_path):
 
 def test_suite_on_a_local_dask_cluster_gives_the_records_of_jobs_1(capsys, tmp_path, small_stable_fit):
     pytest.importorskip("distributed")
-    small_stable_fit(2, "mse", 3).save(tmp_path / "model.json")  # a fitted model: the workers only roll out
-    demos = make_synthetic(n_demos=3, n_steps=60, d=2, seed=1)
-    tasks = tmp_path / "tasks"
-    tasks.mkdir()
-    for name, i in (("a", 20), ("b", 40)):
-        (tasks / f"{name}.json").write_text(json.dumps({
-            "model": {"path": str(tmp_path / "model.json")},
-            "task": {"starts": demos.positions[:, 0].tolist(), "dt": 0.01, "n_steps": 100,
-                     "via_points": demos.positions[0, i:i + 1].tolist()},
-            "optimizer": {"popsize": 4}}))
+    tasks = _tiny_tasks(tmp_path, small_stable_fit)
     docs = []
     for jobs in ("1", "2"):
         out = tmp_path / f"jobs{jobs}"
@@ -146,8 +137,7 @@ def test_suite_on_a_local_dask_cluster_gives_the_records_of_jobs_1(capsys, tmp_p
                                        "--updates", "3", "--no-figure", "--jobs", jobs, "--out", out)
         assert code == 0, stderr
         docs.append(json.loads((out / "suite.json").read_text()))
-    untimed = [[{k: v for k, v in r.items() if k != "seconds"} for r in d["records"]] for d in docs]
-    assert untimed[0] == untimed[1]
+    assert _untimed(tmp_path / "jobs1" / "suite.json") == _untimed(tmp_path / "jobs2" / "suite.json")
     assert [(r["task"], r["seed"]) for r in docs[1]["records"]] == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
 
 

@@ -134,6 +134,8 @@ def test_max_samples_at_or_above_n_is_todays_fit():
 
 
 @pytest.mark.parametrize("field,value", [("max_samples", 5), ("max_samples", 2.5), ("max_samples", True),
+                                         ("max_samples", float("inf")), ("max_samples", float("nan")),
+                                         ("max_samples", "abc"), ("polish_iter", float("inf")),
                                          ("polish_iter", -1), ("polish_iter", 1.5)])
 def test_bad_settings_are_refused_by_name(field, value):
     X, Xdot = spiral(50)
