@@ -10,6 +10,10 @@ every update, as the command writes them), on three engines:
   (``THREAD_ENV``) -- the baseline of the same engine;
 - ``2 workers``: ``--jobs 2``.
 
+Two sweeps, each on the three engines: that one (``SEEDS`` seeds of two optimizers, 8 jobs), and a larger
+one (:data:`LARGE`, 3 optimizers x 10 seeds, 30 jobs), where the engine's fixed cost weighs less.  The
+top-level ratios are the larger sweep's; ``small`` and ``large`` hold both.
+
 Each timing counts everything the command would wait for, cut into its parts: the cluster's start
 (``start_seconds``), the workers' import of JAX and dspolicy (``import_seconds``, run on every worker
 before the sweep; the command pays it inside its first jobs), and the sweep itself (``sweep_seconds``:
@@ -46,6 +50,9 @@ from dspolicy.improve.config import prepare_task  # noqa: E402
 SEEDS = 4
 UPDATES = 100
 ENTRIES = "xnes,cmaes"
+#: the second, larger sweep of the same run: the issue's "20-seed comparison" scale, where the engine's fixed
+#: cost (the cluster's start, each worker's imports and compiles, some 4-5 s) is a smaller part
+LARGE = {"entries": "xnes,cmaes,pibb", "seeds": 10}
 
 _COMPILE = {"seconds": 0.0, "n": 0}
 
@@ -81,8 +88,9 @@ def _all_stats(engine):
     return engine.client.run(_stats)
 
 
-def _sweep(task, entries, name, jobs, root, cluster=False):
-    out = os.path.join(root, name.replace(" ", "_"))
+def _sweep(task, entries, name, jobs, root, cluster=False, seeds=None):
+    seeds = SEEDS if seeds is None else seeds
+    out = os.path.join(root, f"{name.replace(' ', '_')}-{len(entries)}x{seeds}")
     t0 = time.perf_counter()
     with Engine(jobs, cluster=cluster) as engine:
         started = time.perf_counter() - t0
@@ -94,7 +102,7 @@ def _sweep(task, entries, name, jobs, root, cluster=False):
         imported = time.perf_counter() - t1
         before = _all_stats(engine)
         t2 = time.perf_counter()
-        doc = compare(task, entries, SEEDS, updates=UPDATES, out=out, engine=engine)
+        doc = compare(task, entries, seeds, updates=UPDATES, out=out, engine=engine)
         swept = time.perf_counter() - t2
         after = _all_stats(engine)
     total = time.perf_counter() - t0
@@ -111,30 +119,39 @@ def _sweep(task, entries, name, jobs, root, cluster=False):
     return row, doc
 
 
-def run(seeds=SEEDS, updates=UPDATES):
+def _measure(task, entries_text, seeds, root):
+    """The sweep of ``entries_text`` x ``seeds`` on the three engines: its rows and ratios (a dict)."""
+    entries = parse_entries(entries_text)
+    rows, docs = [], []
+    # the workers first: the parent has compiled nothing of the jobs yet either way
+    for name, jobs, cluster in (("2 workers", 2, False), ("1 worker", 1, True), ("inline", 1, False)):
+        row, doc = _sweep(task, entries, name, jobs, root, cluster, seeds)
+        rows.append(row)
+        docs.append(doc)
+    assert docs[0] == docs[1] == docs[2], "the engines gave different comparisons"
+    by = {r["engine"]: r for r in rows}
+    t1, t2, tw = by["inline"]["seconds"], by["2 workers"]["seconds"], by["1 worker"]["seconds"]
+    return {"optimizers": entries_text, "seeds": seeds, "jobs": len(entries) * seeds, "engines": rows,
+            "seconds_jobs1": t1, "seconds_jobs2": t2, "seconds_1_worker": tw,
+            "speedup_2_workers_vs_inline": t1 / t2, "speedup_2_vs_1_worker": tw / t2,
+            "cluster_start_seconds": by["2 workers"]["start_seconds"], "identical": True}
+
+
+def run(seeds=SEEDS, updates=UPDATES, large=True):
+    """Both sweeps (the small one, and :data:`LARGE` unless ``large`` is False); the top-level ratios are the
+    large sweep's when it ran."""
     global SEEDS, UPDATES
     SEEDS, UPDATES = seeds, updates
     load0 = os.getloadavg()[0]
     task = prepare_task(preset("viapoint"))
     task.fit(lambda *a: None)
-    entries = parse_entries(ENTRIES)
-    rows, docs = [], []
     with tempfile.TemporaryDirectory() as root:
-        # the workers first: the parent has compiled nothing of the jobs yet either way
-        for name, jobs, cluster in (("2 workers", 2, False), ("1 worker", 1, True), ("inline", 1, False)):
-            row, doc = _sweep(task, entries, name, jobs, root, cluster)
-            rows.append(row)
-            docs.append(doc)
-    assert docs[0] == docs[1] == docs[2], "the engines gave different comparisons"
-    by = {r["engine"]: r for r in rows}
-    t1, t2, tw = by["inline"]["seconds"], by["2 workers"]["seconds"], by["1 worker"]["seconds"]
-    return {"task": "viapoint", "optimizers": ENTRIES, "seeds": SEEDS, "updates": UPDATES,
-            "jobs": len(entries) * SEEDS, "engines": rows,
-            "seconds_jobs1": t1, "seconds_jobs2": t2, "seconds_1_worker": tw,
-            "speedup_2_workers_vs_inline": t1 / t2, "speedup_2_vs_1_worker": tw / t2,
-            "speedup_2_workers": t1 / t2,  # the name of earlier results: --jobs 2 against --jobs 1
-            "cluster_start_seconds": by["2 workers"]["start_seconds"],
-            "target_speedup": 1.7, "identical": True, "cpus": os.cpu_count(),
+        small = _measure(task, ENTRIES, SEEDS, root)
+        big = _measure(task, LARGE["entries"], LARGE["seeds"], root) if large else None
+    head = big or small
+    return {"task": "viapoint", "updates": UPDATES, **head, "small": small, "large": big,
+            "speedup_2_workers": head["speedup_2_workers_vs_inline"],  # the name of earlier results
+            "target_speedup": 1.7, "cpus": os.cpu_count(),
             "load_average_1min": os.getloadavg()[0], "load_1min_before": load0}
 
 
@@ -142,6 +159,7 @@ if __name__ == "__main__":
     doc = run()
     doc = {"benchmark": "engine", "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                                               "platform": platform.platform()}, **doc}
+    print(f"compare {doc['small']['jobs']} jobs: x{doc['small']['speedup_2_workers_vs_inline']:.2f} against inline")
     print(f"compare {doc['jobs']} jobs: jobs 1 {doc['seconds_jobs1']:.1f} s, 1 worker {doc['seconds_1_worker']:.1f} s, "
           f"jobs 2 {doc['seconds_jobs2']:.1f} s: x{doc['speedup_2_workers_vs_inline']:.2f} against inline, "
           f"x{doc['speedup_2_vs_1_worker']:.2f} against 1 worker (load {doc['load_average_1min']:.1f})")

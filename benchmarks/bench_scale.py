@@ -11,8 +11,8 @@ Data:
 Rows, each fit in a fresh subprocess (so that its compilation is counted and its peak memory is its own):
 
 - ``baseline``: today's default path (all samples at every stage) with the BLAS thread pool as the machine
-  gives it, i.e. the fit as it was before issue 13 (the process's ``threadpool_limits`` is replaced by a
-  no-op for this row only);
+  gives it (the process's ``threadpool_limits`` is replaced by a no-op for this row only).  It is not the
+  code before issue 13: it already has the faster E-step, and above 8192 samples the batched objective;
 - ``default``: the default path as it is now (one BLAS thread inside the fit; same iterates);
 - ``subsampled``: ``max_samples=M, polish_iter=0``: the fit of every ``ceil(N / M)``-th sample alone,
   evaluated on all samples (the "subsampled fit" of the issue);

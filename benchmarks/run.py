@@ -138,6 +138,12 @@ def _script(name, module, func="run"):
 
 
 def _engine_summary(doc):
+    small = doc.get("small")
+    if small and doc.get("large"):
+        print(f"compare, {small['jobs']} jobs: --jobs 1 {small['seconds_jobs1']:.1f} s, 1 worker "
+              f"{small['seconds_1_worker']:.1f} s, --jobs 2 {small['seconds_jobs2']:.1f} s: "
+              f"x{small['speedup_2_workers_vs_inline']:.2f} against --jobs 1, x{small['speedup_2_vs_1_worker']:.2f} "
+              f"against 1 worker")
     print(f"compare, {doc['jobs']} jobs: --jobs 1 {doc['seconds_jobs1']:.1f} s, 1 worker {doc['seconds_1_worker']:.1f} s, "
           f"--jobs 2 {doc['seconds_jobs2']:.1f} s (cluster start {doc['cluster_start_seconds']:.1f} s): "
           f"x{doc['speedup_2_workers_vs_inline']:.2f} against --jobs 1, x{doc['speedup_2_vs_1_worker']:.2f} against "
