@@ -23,9 +23,9 @@ except ModuleNotFoundError as exc:
 from .controller import ContactCounter, ImpedanceController, apply_tool_force
 from .panda import BUCKET_CENTER, PandaSim, build_spec, load_panda_spec, panda_asset_dir, run_ds
 from .rollouts import ArmExecutor, arm_rollout, evaluate_population, rollout_chunk, run_summary
-from .tracking import TrackingExecutor, track, track_population
+from .tracking import TrackingExecutor, track, track_chunk, track_population
 
 __all__ = ["PandaSim", "run_ds", "run_summary", "build_spec", "load_panda_spec", "panda_asset_dir",
            "ImpedanceController", "ContactCounter", "apply_tool_force", "BUCKET_CENTER",
            "ArmExecutor", "arm_rollout", "evaluate_population", "rollout_chunk",
-           "TrackingExecutor", "track", "track_population"]
+           "TrackingExecutor", "track", "track_chunk", "track_population"]
