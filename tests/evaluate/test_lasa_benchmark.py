@@ -8,7 +8,7 @@ docs/method.md 2.2), whose protocol reproductions (forward Euler at
 
 The slow test is a regression of the benchmark on two shapes, with the
 benchmark's settings.  Reference values (``dspolicy benchmark lasa``,
-docs/benchmarks.md): Sine 1.48 / 2.57 and Worm 1.27 / 2.08 (train / test
+docs/benchmarks.md): Sine 1.49 / 2.59 and Worm 1.25 / 2.04 (train / test
 rmse, mm/s).  The bounds allow 30% for other seeds, BLAS and JAX versions;
 the published SEDS mean over all shapes is 3.58 / 6.34.
 """
