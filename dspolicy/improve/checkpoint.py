@@ -172,13 +172,19 @@ def check_sizes(path, ck, n_params):
                               f"{n_params}; the file is damaged")
 
 
+def _columns(history):
+    """The CSV columns of ``history``: the first row's keys, then each key first seen in a later row."""
+    keys = list(history[0])
+    for row in history:
+        keys += [k for k in row if k not in keys]
+    return keys
+
+
 def write_history_csv(path, history):
     """Write ``history`` (rows of dicts; a key first seen in a later row becomes a later column) to ``path``."""
     if not history:
         return
-    keys = list(history[0])
-    for row in history:
-        keys += [k for k in row if k not in keys]
+    keys = _columns(history)
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=keys)
     w.writeheader()
@@ -221,9 +227,7 @@ class HistoryText:
         self._sync(history)
         if not history:
             return ""
-        keys = list(history[0])
-        for row in history:
-            keys += [k for k in row if k not in keys]
+        keys = _columns(history)
         if keys != self._keys:  # a new column: every row again
             self._keys, self._csv = keys, []
             buf = io.StringIO(newline="")
