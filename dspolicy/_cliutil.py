@@ -50,6 +50,9 @@ def add_model_args(p, n_components, default_objective="mse", default_restarts=2,
                    help="fit objective (default: %(default)s)")
     p.add_argument("-K", "--K", "--n-components", dest="K", type=n_components, default=None,
                    help="number of Gaussians, or 'bic' (default: bic for fit, 10 for benchmark)")
+    p.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
+                   help="Lyapunov function of the stability condition: |x - x_g|^2, or (x - x_g)^T P (x - x_g) with P "
+                        "fitted too (docs/method.md, section 2.11; default: %(default)s)")
     p.add_argument("--eps", type=float, default=1e-3, help="stability margin in 1/s (default: %(default)s)")
     p.add_argument("--min-std", type=float, default=0.05,
                    help="floor on component widths, fraction of the data's RMS radius (default: %(default)s)")
@@ -260,8 +263,9 @@ def fit_to_dir(demos, model, rd, title):
 def summary_line(m):
     """Two lines on a fit, from its ``metrics.json``."""
     s = m["stability"]
+    At = "A~" if s.get("lyapunov") == "learned" else "A"  # under a learned P: A~ = R A R^-1 (method.md, 2.11)
     return (f"{m['model']} K={m['n_components']} d={m['n_dims']}: rmse {m['rmse']:.3g}, edot {m['edot']:.3g}, "
-            f"converged {m['converged_fraction']:.0%},\n  max eig(A+A^T) {s['max_sym_eig']:.3g} "
+            f"converged {m['converged_fraction']:.0%},\n  max eig({At}+{At}^T) {s['max_sym_eig']:.3g} "
             f"({'stable' if s['stable'] else 'NOT stable'}), fit {m['fit_seconds']:.2f} s")
 
 

@@ -252,8 +252,9 @@ def _make_model(args, kind="stable"):
     K = "bic" if args.K is None else args.K
     if kind == "gmr":
         return GMRDS(K, random_state=args.seed, max_speed=getattr(args, "max_speed", None))
-    return StableDS(K, objective=args.objective, eps=args.eps, min_std=args.min_std, n_restarts=args.restarts,
-                    max_iter=args.max_iter, random_state=args.seed, max_speed=getattr(args, "max_speed", None))
+    return StableDS(K, objective=args.objective, lyapunov=args.lyapunov, eps=args.eps, min_std=args.min_std,
+                    n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed,
+                    max_speed=getattr(args, "max_speed", None))
 
 
 def _task_doc(args):
@@ -331,8 +332,8 @@ def cmd_benchmark_lasa(args):
             load_lasa(s)  # validates the name before any fitting
     K = 10 if args.K is None else args.K
     n = len(shapes or LASA_SINGLE_PATTERN)
-    print(f"LASA benchmark (ds-opt protocol): {n} shapes, objective={args.objective}, K={K}, "
-          f"repetitions={args.repetitions}")
+    print(f"LASA benchmark (ds-opt protocol): {n} shapes, K={K}, repetitions={args.repetitions}")
+    print(f"  objective={args.objective}, lyapunov={args.lyapunov}")
 
     def progress(i, total, name, row):
         print(fit_line(f"[{i + 1:2d}/{total}] {name:14.14s} K={row['K']:2d} rmse {row['rmse_train']:5.2f}/"
@@ -340,7 +341,8 @@ def cmd_benchmark_lasa(args):
                        f"conv {row['converged_fraction']:.2f} eig {row['max_sym_eig']:.2g} "
                        f"{row['fit_seconds']:.1f}s"), flush=True)
 
-    kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts)
+    kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts,
+                  lyapunov=args.lyapunov)
     with make_engine(args) as engine:
         result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
                         seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot),

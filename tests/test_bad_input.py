@@ -735,7 +735,7 @@ def _model_variants(ws):
     return {"list": [doc], "no_A": {k: v for k, v in doc.items() if k != "A"},
             "A_shape": {**doc, "A": np.zeros((K, d + 1, d)).tolist()},
             "A_nan": {**doc, "A": np.full((K, d, d), np.nan).tolist()},
-            "priors": {**doc, "priors": [1.0] * K}, "version": {**doc, "format_version": 3},
+            "priors": {**doc, "priors": [1.0] * K}, "version": {**doc, "format_version": 4},
             "class": {**doc, "class": "Pickle"}, "n_dims_bool": {**doc, "n_dims": True},
             "covariance": {**doc, "covariances_x": (-np.ones((K, d, d))).tolist()},
             "no_state": {k: v for k, v in doc.items() if k != "state"},
@@ -743,7 +743,7 @@ def _model_variants(ws):
 
 
 MODEL_FILES = [("list", "not a dspolicy model file"), ("no_A", "missing field 'A'"), ("A_shape", "'A' has shape"),
-               ("A_nan", "'A' contains NaN"), ("priors", "priors"), ("version", "format_version 3"),
+               ("A_nan", "'A' contains NaN"), ("priors", "priors"), ("version", "format_version 4"),
                ("class", "'Pickle'"), ("n_dims_bool", "'n_dims' must be an integer"),
                ("covariance", "positive definite"), ("no_state", "'state'"), ("format", "not a dspolicy model")]
 

@@ -1,4 +1,5 @@
-"""docs/improvement.md shows what ``dspolicy suite`` wrote in docs/suite: its tables, from its records."""
+"""The docs show what the commands wrote: docs/improvement.md the tables of ``dspolicy suite`` (docs/suite),
+docs/benchmarks.md the LASA summaries of benchmarks/results."""
 
 from __future__ import annotations
 
@@ -29,3 +30,13 @@ def test_improvement_md_holds_the_suite_tables():
     md = (ROOT / "docs" / "improvement.md").read_text()
     assert suite_markdown(doc) in md
     assert (SUITE / "suite.md").read_text() == suite_markdown(doc)
+
+
+def test_benchmarks_md_holds_the_lasa_summary_tables_of_the_results_files():
+    """Every LASA summary in docs/benchmarks.md is the library's table of a committed results file."""
+    from dspolicy.evaluate.lasa_benchmark import markdown_table
+
+    md = (ROOT / "docs" / "benchmarks.md").read_text()
+    for name in ("lasa", "lasa_mse", "lasa_learned", "lasa_mse_learned", "lasa_likelihood", "lasa_likelihood_learned"):
+        doc = json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())
+        assert markdown_table(doc).split("\n\n", 1)[1] in md, name

@@ -137,8 +137,9 @@ def fit_job(name, objective, n_components, seed, model_kwargs, folder=None):
         ``fit_seconds``), ``K`` and ``eps``.
     model : StableDS
     """
+    kept = {k: v for k, v in model_kwargs.items() if not (k == "lyapunov" and v == "identity")}  # as before it
     settings = {"shape": name, "objective": objective, "n_components": n_components, "seed": seed,
-                "model_kwargs": model_kwargs, "protocol": [SUBSAMPLE, TRAIN, TEST, START_INDEX, DT, MAX_STEPS, TOL]}
+                "model_kwargs": kept, "protocol": [SUBSAMPLE, TRAIN, TEST, START_INDEX, DT, MAX_STEPS, TOL]}
     identity = hashlib.sha256(json.dumps(to_json(settings), sort_keys=True).encode()).hexdigest()
     if folder is None:
         return _fit_job(name, objective, n_components, seed, model_kwargs)
@@ -286,9 +287,14 @@ def summarize(per_shape):
 
 
 def markdown_table(doc):
-    """The per-shape and summary tables of a ``run`` document, as Markdown."""
+    """The per-shape and summary tables of a ``run`` document, as Markdown.
+
+    With a learned Lyapunov function the eigenvalue column is that of ``A~_k + A~_k^T``,
+    ``A~_k = R A_k R^-1``, ``R^T R = P`` (docs/method.md, section 2.11).
+    """
+    At = "A~" if doc.get("settings", {}).get("lyapunov", "identity") == "learned" else "A"
     lines = ["| shape | K | rmse train | rmse test | edot train | edot test | DTWD train | DTWD test "
-             "| converged | max eig(A+A^T) | fit s |",
+             f"| converged | max eig({At}+{At}^T) | fit s |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, r in doc["shapes"].items():
         lines.append(
@@ -310,7 +316,7 @@ def markdown_table(doc):
         f"| DTWD test (mean) | {s['dtwd_test_mean']:.0f} | {p['dtwd_test']:.0f} "
         f"| {100 * (s['dtwd_test_mean'] / p['dtwd_test'] - 1):+.0f}% |",
         f"| converged fraction (worst shape) | {s['converged_fraction_min']:.2f} | | |",
-        f"| max eig(A_k + A_k^T) (worst shape) | {s['max_sym_eig_max']:.3g} | | |",
+        f"| max eig({At}_k + {At}_k^T) (worst shape) | {s['max_sym_eig_max']:.3g} | | |",
         f"| fit seconds (median) | {s['fit_seconds_median']:.2f} | | |",
     ]
     return "\n".join(lines)

@@ -49,6 +49,11 @@ tolerance are those of :mod:`dspolicy.learn.stability`:
 ``lambda_max(A_k + A_k^T) <= -eps``, i.e. ``sym(A_k) <= -(eps/2) I`` with
 ``sym(A) = (A + A^T)/2``.
 
+With a learned Lyapunov function ``P = R^T R`` (docs/method.md, section
+2.11) ``theta`` encodes ``A~_k = R A_k R^-1`` (:meth:`DSPolicy.to_At`), on
+which both modes, the repair and the projection work as above; (41) on the
+``A~_k`` is ``A_k^T P + P A_k <= -eps P``: every policy is stable under ``V``.
+
 Plugging in an ask/tell optimizer (samples ``xi_i = mu + sigma B s_i``), with
 the rollouts of :mod:`dspolicy.improve.rollout` (``DSPolicy.from_model(model)``
 builds the policy of a fitted model; here a two-component one from arrays):
@@ -121,9 +126,7 @@ def shape_noise(A_base, D, eps, active):
 
     Returns
     -------
-    A : array (P, K, d, d)
-        ``A_base + W + eta E``.
-    eta : array (P, K)
+    A : array (P, K, d, d), ``A_base + W + eta E``; eta : array (P, K)
     """
     E, W = stability.sym(D), stability.skew(D)
     M = -(stability.sym(A_base) + 0.5 * eps * np.eye(A_base.shape[-1]))
@@ -189,6 +192,8 @@ class DSPolicy:
         ``zeta_s``: the gate at which one has half the weight at its centre.
     max_speed : float > 0 or None
         Speed limit of every policy's field, after the speed law (docs/method.md, section 2.8).
+    lyapunov_matrix : array (d, d) or None
+        ``P`` of a learned Lyapunov function (section 2.11; None: the identity).
 
     Attributes
     ----------
@@ -199,12 +204,10 @@ class DSPolicy:
         ``K d^2``, the entries of ``theta`` that define the ``A_k``.
     n_motion : int
         ``n_A + J``: the matrices and the gates.
-    n_extra : int
-    n_params : int
-        ``m = n_motion + n_extra``.
-    theta0 : array (m,)
-        The parameters of the initial model.
-    A0 : array (K, d, d)
+    n_extra, n_params : int
+        ``n_params = m = n_motion + n_extra``.
+    theta0 : array (m,), A0 : array (K, d, d)
+        The parameters and the matrices of the initial model.
     speed_A : array (K_s, d, d) or None
         The matrices whose field sets the speed (the model's ``A0`` with
         ``speed = "imitated"``, else None).
@@ -212,7 +215,7 @@ class DSPolicy:
 
     def __init__(self, priors, means_x, covariances_x, A, attractor, *, mode="paper", eps=1e-3, speed="free",
                  speed_A=None, n_extra=0, extra0=None, mean_slack=None, source=None, local_means=None,
-                 local_covariances=None, local_scale=1.0, max_speed=None):
+                 local_covariances=None, local_scale=1.0, max_speed=None, lyapunov_matrix=None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if speed not in SPEEDS:
@@ -231,8 +234,8 @@ class DSPolicy:
                              f"covariances_x {self.covariances_x.shape}, A {A.shape}")
         if self.attractor.shape != (d,):
             raise ValueError(f"attractor has shape {self.attractor.shape}, expected ({d},)")
-        self.mode = mode
-        self.eps = eps
+        self.mode, self.eps = mode, eps
+        self.lyapunov_matrix = stability.check_lyapunov(lyapunov_matrix, d, "lyapunov_matrix")
         self.mean_slack = 0.1 * eps if mean_slack is None else float(mean_slack)
         if local_means is None and local_covariances is not None:
             raise ValueError("local_covariances is given without local_means")
@@ -241,8 +244,9 @@ class DSPolicy:
         local = None
         if local_means is not None:
             # the local matrices start at the mixture of stable ones; the model's own go through the mode's map
+            At = feasible_A(self.eps, self.mean_slack, stability.to_lyapunov(A, self.lyapunov_matrix))
             local = local_arrays(self.priors, self.means_x, self.covariances_x,
-                                 feasible_A(self.eps, self.mean_slack, A), local_means, local_covariances)
+                                 stability.from_lyapunov(At, self.lyapunov_matrix), local_means, local_covariances)
             A = np.concatenate([A, local["A"]])
             self.priors = np.concatenate([self.priors, local["priors"]])
             self.means_x = np.concatenate([self.means_x, local["means"]])
@@ -264,7 +268,8 @@ class DSPolicy:
             raise ValueError(f"extra0 has shape {extra0.shape}, expected ({self.n_extra},)")
         self.n_L = stability.n_chart_params(self.d)[0]
         if mode == "paper":
-            motion0 = self.project_mean(np.concatenate([A.reshape(-1), np.zeros(self.n_local + self.n_extra)]))
+            At = stability.to_lyapunov(A, self.lyapunov_matrix)
+            motion0 = self.project_mean(np.concatenate([At.reshape(-1), np.zeros(self.n_local + self.n_extra)]))
             motion0 = motion0[: self.n_motion]
         else:
             motion0 = self.from_A(A)[0, : self.n_motion]
@@ -277,9 +282,10 @@ class DSPolicy:
             K0 = self.K_model
             S = self.A0[:K0].copy() if speed_A is None else np.array(speed_A, float)
             if (S.ndim != 3 or not 1 <= S.shape[0] <= K0 or S.shape[1:] != (d, d)
-                    or not np.all(stability.component_holds(S, 0.0))):
+                    or not np.all(stability.component_holds(S, 0.0, self.lyapunov_matrix))):
                 raise ValueError(f"speed_A must be 1 to {K0} matrices ({d}, {d}) (for the first components) with "
-                                 f"A_k + A_k^T negative definite, got shape {S.shape}")
+                                 f"A_k + A_k^T negative definite (A_k^T P + P A_k under a learned P), got shape "
+                                 f"{S.shape}")
             self.speed_A = S  # the model's components alone set the speed, with their own weights
         elif speed_A is not None:
             raise ValueError("speed_A is given, but speed is 'free'; use speed='imitated'")
@@ -316,7 +322,8 @@ class DSPolicy:
                              "speed='free' would change its field: use speed='imitated'")
         return cls(model.priors_, model.means_x_, model.covariances_x_, model.A_, model.attractor_,
                    mode=mode, eps=eps, speed=speed, speed_A=speed_A, source=model,
-                   **{"max_speed": model.max_speed, **kwargs})
+                   **{"max_speed": model.max_speed, "lyapunov_matrix": getattr(model, "lyapunov_matrix_", None),
+                      **kwargs})
 
     # -- parameter maps -------------------------------------------------------
     def _as_batch(self, theta):
@@ -341,8 +348,12 @@ class DSPolicy:
 
         Returns
         -------
-        A : array (P, K, d, d)
+        A : array (P, K, d, d), ``R^-1 A~_k R`` of :meth:`to_At`
         """
+        return stability.from_lyapunov(self.to_At(theta), self.lyapunov_matrix)
+
+    def to_At(self, theta):
+        """The matrices ``A~_k`` that ``theta`` (P, m) or (m,) encodes, (P, K, d, d) (``A_k`` for ``P = I``)."""
         theta = self._as_batch(theta)
         P, K, d = theta.shape[0], self.K, self.d
         motion = theta[:, : self.n_A]
@@ -355,10 +366,10 @@ class DSPolicy:
     def from_A(self, A, extra=None, gates=None):
         """Parameter vectors of system matrices ``A`` (P, K, d, d) -> (P, m).
 
-        In ``"chart"`` mode ``A`` is first projected onto (41).  ``gates``
-        (P, J) or (J,): the local components' ``zeta_j`` (default 0).
+        In ``"chart"`` mode ``A~ = R A R^-1`` is first projected onto (41).
+        ``gates`` (P, J) or (J,): the local components' ``zeta_j`` (default 0).
         """
-        A = np.asarray(A, float)
+        A = stability.to_lyapunov(A, self.lyapunov_matrix)
         if A.ndim == 3:
             A = A[None]
         P = A.shape[0]
@@ -413,29 +424,21 @@ class DSPolicy:
 
     # -- stability ------------------------------------------------------------
     def max_sym_eig(self, theta):
-        """``max_k lambda_max(A_k + A_k^T)`` per policy, (P, m) -> (P,); NaN if not finite."""
-        return np.max(stability.sym_eig_max(self.to_A(theta)), axis=-1)
+        """``max_k lambda_max(A~_k + A~_k^T)`` per policy, (P, m) -> (P,); NaN if not finite."""
+        return np.max(stability.sym_eig_max(self.to_At(theta)), axis=-1)
 
     def is_stable(self, theta):
-        """Condition (41) for each policy (:func:`dspolicy.learn.stability.holds`).
+        """Condition (41) for each policy (:func:`dspolicy.learn.stability.holds`), (P, m) or (m,) -> bool (P,).
 
         ``b_k = -A_k x_g`` holds by construction.  Non-finite parameters are
         unstable.
-
-        Parameters
-        ----------
-        theta : array (P, m) or (m,)
-
-        Returns
-        -------
-        stable : bool array (P,)
         """
         theta = self._as_batch(theta)
         return self.is_stable_A(self.to_A(theta)) & np.all(np.isfinite(theta), axis=1)
 
     def is_stable_A(self, A):
-        """:meth:`is_stable` for system matrices ``A`` (P, K, d, d) -> bool (P,)."""
-        return stability.holds(A, self.eps)
+        """:meth:`is_stable` for system matrices ``A`` (P, K, d, d) -> bool (P,), under the policy's ``P``."""
+        return stability.holds(A, self.eps, self.lyapunov_matrix)
 
     def project_mean(self, mean):
         """Project a search mean (m,) onto (41), -> (m,).
@@ -454,7 +457,7 @@ class DSPolicy:
             raise ValueError("mean contains NaN or inf")
         if self.mode == "chart":
             return mean
-        mean[: self.n_A] = feasible_A(self.eps, self.mean_slack, self.to_A(mean)[0]).reshape(-1)
+        mean[: self.n_A] = feasible_A(self.eps, self.mean_slack, self.to_At(mean)[0]).reshape(-1)
         return mean
 
     def repair(self, mean, samples):
@@ -526,11 +529,11 @@ def repair_samples(policy, mean, samples):
         return out, {"shaped_fraction": 0.0, "shaped_component_fraction": 0.0, "eta_mean": 1.0,
                      "eta_min": 1.0, "eta": np.ones((P, K)), "mean_projected": False,
                      "n_nonfinite": int(np.sum(~finite))}
-    A_mean = policy.to_A(mean)[0]
+    A_mean = policy.to_At(mean)[0]  # in the Lyapunov coordinates, where theta lives
     base_mean = policy.project_mean(mean)
     mean_projected = bool(np.any(base_mean != mean))
-    A_base = policy.to_A(base_mean)[0]
-    A_s = policy.to_A(np.where(finite[:, None], samples, mean))
+    A_base = policy.to_At(base_mean)[0]
+    A_s = policy.to_At(np.where(finite[:, None], samples, mean))
     A_rep, eta = shape_noise(A_base, A_s - A_mean, policy.eps, finite)
     shaped = eta < 1.0
     unchanged = ~np.any(shaped, axis=1) & finite & (not mean_projected)
@@ -585,4 +588,4 @@ def policy_model(policy, theta):
     return StableDS.from_arrays(priors[keep] / np.sum(priors[keep]), policy.means_x[keep], policy.covariances_x[keep],
                                 policy.to_A(theta)[0][keep], policy.attractor,
                                 velocity_covariances=None if Q is None else Q[keep], speed_A=policy.speed_A,
-                                fit_info=info, eps=policy.eps, **params)
+                                lyapunov_matrix=policy.lyapunov_matrix, fit_info=info, eps=policy.eps, **params)

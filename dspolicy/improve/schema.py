@@ -37,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationErr
 
 from ..data.demonstrations import MAX_ABS_VALUE
 from ..exceptions import DSPolicyError
-from ..learn.stable import OBJECTIVES
+from ..learn.stable import LYAPUNOVS, OBJECTIVES
 from ..limits import GIB, MEMORY_BYTES, ROLLOUT_STEPS
 from ..scenes import DEFAULT_ARM, PANDA_PLANE
 from .identity import config_differences, config_hash
@@ -279,6 +279,7 @@ class ModelSection(_Strict):
     n_components: Annotated[Any, PlainValidator(_n_components),
                             WithJsonSchema({"anyOf": [{"type": "integer", "minimum": 1}, {"const": "bic"}]})] = 5
     objective: Literal[OBJECTIVES] = "mse"
+    lyapunov: Literal[LYAPUNOVS] = "identity"  # docs/method.md, section 2.11
     subsample: PositiveInt = 1
     demos: Annotated[Any, PlainValidator(_demos),
                      WithJsonSchema({"anyOf": [{"type": "integer", "minimum": 0},

@@ -16,6 +16,7 @@ Three formats (:data:`FORMATS`):
         Sigma: [M M K]         the covariances, column-major: Sigma(:) of the M x M x K array
         A: [M M K]             the matrices A_k, column-major: A(:) of the M x M x K array
         attractor: [M]         x_g
+        P: [M M]               only for a learned Lyapunov function (docs/method.md, 2.11): its P, column-major
 
     Column-major (MATLAB's ``X(:)``, NumPy's ``order="F"``): the first index
     runs fastest, so ``Mu = [mu_1; mu_2; ...]`` and ``A = [A_1(:); A_2(:); ...]``
@@ -32,10 +33,12 @@ Three formats (:data:`FORMATS`):
     ds-opt's ``save_lpvDS_to_Mat`` writes and its ``lpv_ds(x, ds_gmm, A_k,
     b_k)`` reads: ``name``; ``ds_gmm``, a struct with ``Mu`` (M x K),
     ``Sigma`` (M x M x K), ``Priors`` (1 x K); ``A_k`` (M x M x K); ``b_k``
-    (M x K); ``att`` (M x 1); ``constr_type = 0`` (the field is
-    ``sum_k gamma_k(x) (A_k x + b_k)`` in the data's coordinates); ``P_est =
-    I`` (the Lyapunov function ``|x - x_g|^2`` of (41)).  Free biases are
-    fine here.
+    (M x K); ``att`` (M x 1); ``constr_type`` and ``P_est``: ``0`` and ``I``
+    for the Lyapunov function ``|x - x_g|^2`` of (41), ``1`` (ds-opt's
+    ``A_k^T P + P A_k < 0`` with ``P`` learned) and the model's ``P`` for a
+    learned one (docs/method.md, section 2.11).  The field is
+    ``sum_k gamma_k(x) (A_k x + b_k)`` in the data's coordinates either way.
+    Free biases are fine here.
 
 ``"json"``
     dspolicy's own model file (:mod:`dspolicy.learn.modelio`), which keeps
@@ -137,6 +140,8 @@ def lpvds_yaml(model, name="dspolicy-model", drop_speed_law=False, drop_max_spee
         f"A: {_yaml_list(np.moveaxis(A, 0, -1))}",
         f"attractor: {_yaml_list(xg)}",
     ]
+    if model.lyapunov_matrix_ is not None:  # not read by the lpvDS library, which needs only the field
+        lines.append(f"P: {_yaml_list(model.lyapunov_matrix_)}")
     return "\n".join(lines) + "\n"
 
 
@@ -158,8 +163,8 @@ def ds_opt_mat(model, name="dspolicy-model", drop_speed_law=False, drop_max_spee
         "A_k": np.moveaxis(model.A_, 0, -1),
         "b_k": model.b_.T,
         "att": model.attractor_[:, None],
-        "constr_type": 0.0,
-        "P_est": np.eye(d),
+        "constr_type": 0.0 if model.lyapunov_matrix_ is None else 1.0,
+        "P_est": np.eye(d) if model.lyapunov_matrix_ is None else model.lyapunov_matrix_,
     }
     buf = io.BytesIO()
     scipy.io.savemat(buf, doc, format="5", oned_as="column")

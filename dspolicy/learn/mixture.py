@@ -103,7 +103,9 @@ class MixtureDS(Estimator):
 
     ``priors_`` (K,), ``means_x_`` (K, d), ``covariances_x_`` (K, d, d),
     ``A_`` (K, d, d), ``b_`` (K, d), ``attractor_`` (d,),
-    ``velocity_covariances_`` (K, d, d); ``speed_A_`` (K_s, d, d), ``K_s <= K``, or None.
+    ``velocity_covariances_`` (K, d, d); ``speed_A_`` (K_s, d, d), ``K_s <= K``, or None;
+    ``lyapunov_matrix_`` (d, d) or None: ``P`` of the model's Lyapunov function
+    ``(x - x_g)^T P (x - x_g)`` (None: ``1/2 |x - x_g|^2``; docs/method.md, section 2.11).
 
     With ``speed_A_ = S`` the field keeps the speed of
     ``f_s(x) = sum_{k < K_s} w'_k(x) S_k (x - x_g)``, ``w'`` the weights of the
@@ -133,7 +135,7 @@ class MixtureDS(Estimator):
 
     # -- the fitted arrays ------------------------------------------------------
     def _set_fitted(self, priors, means_x, covariances_x, A, attractor, *, b=None, velocity_covariances=None,
-                    speed_A=None):
+                    speed_A=None, lyapunov_matrix=None):
         """The one place where the fitted arrays are set (copies, float)."""
         means_x = np.array(means_x, float)
         covariances_x = np.array(covariances_x, float)
@@ -155,6 +157,7 @@ class MixtureDS(Estimator):
         self.attractor_ = attractor
         self.velocity_covariances_ = np.array(velocity_covariances, float)
         self.speed_A_ = None if speed_A is None else np.array(speed_A, float)
+        self.lyapunov_matrix_ = stability.check_lyapunov(lyapunov_matrix, d, "lyapunov_matrix")
         shapes = {"priors": (self.priors_.shape, (K,)), "covariances_x": (self.covariances_x_.shape, (K, d, d)),
                   "A": (self.A_.shape, (K, d, d)), "b": (self.b_.shape, (K, d)),
                   "attractor": (self.attractor_.shape, (d,)),
@@ -169,7 +172,7 @@ class MixtureDS(Estimator):
 
     @classmethod
     def from_arrays(cls, priors, means_x, covariances_x, A, attractor, *, b=None, velocity_covariances=None,
-                    speed_A=None, fit_info=None, **params):
+                    speed_A=None, lyapunov_matrix=None, fit_info=None, **params):
         """A fitted model from its arrays, without fitting.
 
         Parameters
@@ -188,6 +191,8 @@ class MixtureDS(Estimator):
         speed_A : array (K_s, d, d) or None, ``K_s <= K``
             ``S_k``: the field keeps the speed of ``sum_{k < K_s} w'_k S_k (x - x_g)``
             (see :class:`MixtureDS`); None: the plain GMR field.
+        lyapunov_matrix : array (d, d) or None
+            ``P > 0`` of the Lyapunov function ``(x - x_g)^T P (x - x_g)`` (section 2.11); None: (41)'s.
         fit_info : dict or None
             Kept as ``fit_info_`` (where the arrays came from).
         **params
@@ -200,7 +205,8 @@ class MixtureDS(Estimator):
         params.setdefault("n_components", int(np.shape(priors)[0]))
         model = cls(**params)
         model._set_fitted(priors, means_x, covariances_x, A, attractor, b=b,
-                          velocity_covariances=velocity_covariances, speed_A=speed_A)
+                          velocity_covariances=velocity_covariances, speed_A=speed_A,
+                          lyapunov_matrix=lyapunov_matrix)
         if fit_info is not None:
             model.fit_info_ = dict(fit_info)
         model._validate_fitted()
@@ -214,7 +220,8 @@ class MixtureDS(Estimator):
         ``b_k = -A_k x_g`` unless ``b`` is given.
         """
         self._check_fitted()
-        names = ("priors", "means_x", "covariances_x", "A", "attractor", "b", "velocity_covariances", "speed_A")
+        names = ("priors", "means_x", "covariances_x", "A", "attractor", "b", "velocity_covariances", "speed_A",
+                 "lyapunov_matrix")
         unknown = sorted(set(changes) - set(names))
         if unknown:
             raise TypeError(f"with_arrays: unknown array(s) {unknown}; expected {list(names)}")
@@ -349,6 +356,8 @@ class MixtureDS(Estimator):
     def check_stability(self, eps=None):
         """Report the stability condition (41); see :class:`~dspolicy.learn.stability.StabilityReport`.
 
+        Under the model's own Lyapunov function (``lyapunov_matrix_``; docs/method.md, section 2.11).
+
         With ``speed_A_`` the report covers its matrices too (with
         ``b = -S_k x_g``): the speed-keeping field is stable when both are
         (docs/method.md, section 3.10).
@@ -359,7 +368,7 @@ class MixtureDS(Estimator):
         if self.speed_A_ is not None:
             A = np.concatenate([A, self.speed_A_])
             b = np.concatenate([b, -np.einsum("kij,j->ki", self.speed_A_, self.attractor_)])
-        return stability.report(A, b, self.attractor_, eps)
+        return stability.report(A, b, self.attractor_, eps, self.lyapunov_matrix_)
 
     # -- persistence --------------------------------------------------------
     def save(self, path):
@@ -397,7 +406,7 @@ class MixtureDS(Estimator):
                 Q = conditional_of_joint(state["means"], state["covariances"])[2]
             model._set_fitted(arrays["priors"], arrays["means_x"], arrays["covariances_x"], arrays["A"],
                               arrays["attractor"], b=arrays["b"], velocity_covariances=Q,
-                              speed_A=arrays.get("speed_A"))
+                              speed_A=arrays.get("speed_A"), lyapunov_matrix=arrays.get("lyapunov_matrix"))
             model._read_extra_state(state)
         except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as exc:
             raise ModelFileError(f"bad 'state' section: {exc}") from None

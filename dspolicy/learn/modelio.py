@@ -1,16 +1,17 @@
 """Saving and loading fitted dynamical systems as JSON (no pickle); docs/method.md, section 2.7.
 
-File layout, format version 2::
+File layout, format version 3::
 
     {
       "format": "dspolicy-model",
-      "format_version": 2,
+      "format_version": 3,
       "class": "StableDS" | "GMRDS",
       "params": {...constructor arguments...},   (with "max_speed": v_max or null, section 2.8)
       "n_dims": d, "n_components": K,
       "priors": [K], "means_x": [K][d], "covariances_x": [K][d][d],
       "A": [K][d][d], "b": [K][d], "attractor": [d],
       "speed_A": [K_s][d][d],            (optional, K_s <= K: a field that keeps a speed)
+      "lyapunov_matrix": [d][d],         (optional: P of a learned Lyapunov function, section 2.11)
       "state": {"velocity_covariances": [K][d][d],
                 "means": [K][2d], "covariances": [K][2d][2d], ...class-specific...}
     }
@@ -20,9 +21,12 @@ weights and the local linear systems) and, where present, ``speed_A``: the
 matrices of the field whose speed it keeps (docs/method.md, section 3.10),
 with the weights of the first ``K_s`` components alone (``K_s < K`` after
 local components, section 3.11).
-Version 2 added ``speed_A``, and only a model with ``speed_A`` is written as
-version 2: a reader of version 1 refuses it rather than drop its speed, and
-reads every other model as before; the joint GMM over ``[x; xdot]`` in
+Version 2 added ``speed_A``, version 3 ``lyapunov_matrix`` (the matrix ``P`` of the
+model's Lyapunov function ``(x - x_g)^T P (x - x_g)``, docs/method.md,
+section 2.11), and a file gets the lowest version that holds it: a model
+with ``lyapunov_matrix`` is written as version 3, else one with ``speed_A`` as
+version 2, else version 1, so that an older reader refuses what it cannot
+hold rather than drop it, and reads every other model as before; the joint GMM over ``[x; xdot]`` in
 ``state`` gives the velocity covariances ``Q_k`` (its Schur complements).
 Loading checks the version, every shape, finiteness, positive definite
 covariances, and then hands the arrays to the class, which checks what is
@@ -43,14 +47,15 @@ import numpy as np
 from .._io import read_json, write_json
 from ..exceptions import FileFormatError, ModelFileError
 from .field import check_max_speed
+from .stability import check_lyapunov
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "register", "model_classes", "model_to_dict", "model_from_dict",
            "save_model", "load_model"]
 
 FORMAT = "dspolicy-model"
-FORMAT_VERSION = 2
-#: the versions this reader accepts (1: before ``speed_A``)
-READ_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+#: the versions this reader accepts (1: before ``speed_A``; 2: before ``lyapunov_matrix``)
+READ_VERSIONS = (1, 2, 3)
 
 _CLASSES: dict[str, type] = {}
 
@@ -66,12 +71,19 @@ def model_classes():
     return dict(_CLASSES)
 
 
+def _version(model):
+    """The lowest format version that holds ``model`` (readable by older readers)."""
+    if model.lyapunov_matrix_ is not None:
+        return 3
+    return 2 if model.speed_A_ is not None else 1
+
+
 def model_to_dict(model):
     """The JSON-able dictionary of a fitted model."""
     model._check_fitted()
     return {
         "format": FORMAT,
-        "format_version": FORMAT_VERSION if model.speed_A_ is not None else 1,  # readable by older readers
+        "format_version": _version(model),
         "class": type(model).__name__,
         "params": model.get_params(),
         "n_dims": model.n_dims_,
@@ -83,6 +95,7 @@ def model_to_dict(model):
         "b": model.b_.tolist(),
         "attractor": model.attractor_.tolist(),
         **({} if model.speed_A_ is None else {"speed_A": model.speed_A_.tolist()}),
+        **({} if model.lyapunov_matrix_ is None else {"lyapunov_matrix": model.lyapunov_matrix_.tolist()}),
         "state": model._extra_state(),
     }
 
@@ -176,6 +189,14 @@ def model_from_dict(doc, where="model"):
             raise ModelFileError(f"{where}: field 'speed_A' has {K_s} matrices; expected 1 to {K} (the first "
                                  f"components, which set the speed)")
         arrays["speed_A"] = _array(doc, "speed_A", (K_s, d, d), where)
+    if "lyapunov_matrix" in doc:
+        if version < 3:
+            raise ModelFileError(f"{where}: field 'lyapunov_matrix' needs format_version 3, got {version}")
+        arrays["lyapunov_matrix"] = _array(doc, "lyapunov_matrix", (d, d), where)
+        try:
+            check_lyapunov(arrays["lyapunov_matrix"], d, "field 'lyapunov_matrix'")
+        except ValueError as exc:
+            raise ModelFileError(f"{where}: {exc}") from None
     params = doc.get("params", {})
     if not isinstance(params, dict):
         raise ModelFileError(f"{where}: 'params' must be an object")

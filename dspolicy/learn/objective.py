@@ -87,12 +87,19 @@ def unpack(params, d, eps, min_std):
 
     ``params`` is a dict with ``logits`` (K,), ``mu`` (K, d), ``P`` and ``R``
     (K, d(d+1)/2: packed precision factors of S^xx and of Q), ``L``
-    (K, d(d+1)/2) and ``N`` (K, d(d-1)/2).  Returns
+    (K, d(d+1)/2) and ``N`` (K, d(d-1)/2), and, for a learned Lyapunov
+    function (docs/method.md, section 2.11), ``U`` (d(d+1)/2,): the packed
+    factor ``R_V`` of ``P_V = R_V^T R_V``
+    (:func:`~dspolicy.learn.stability.lyapunov_from_packed`); the chart then
+    gives ``A~_k`` and ``A_k = R_V^-1 A~_k R_V``.  Returns
     ``log_priors, mu, prec_S, A, prec_Q`` (``prec_Q`` is None without ``R``).
     """
     log_priors = jax.nn.log_softmax(params["logits"])
     prec_S = _prec_from_packed(params["P"], d, min_std)
     A = stability.A_from_chart(params["L"], params["N"], eps, jnp)
+    if "U" in params:
+        R_V = stability.lyapunov_from_packed(params["U"], d, jnp)
+        A = jnp.linalg.inv(R_V) @ A @ R_V
     prec_Q = _prec_from_packed(params["R"], d, CHOL_FLOOR) if "R" in params else None
     return log_priors, params["mu"], prec_S, A, prec_Q
 

@@ -19,7 +19,14 @@ stable at ``x_g`` if, for every component ``k``,
   triangular and ``N`` strictly upper triangular, so ``A + A^T = -2 L L^T -
   eps I <= -eps I`` for any ``L`` and ``N``;
 - :func:`project` -- the Frobenius-nearest matrix whose symmetric part is at
-  most ``-(eps/2 + slack) I``, and :func:`strictly_inside`.
+  most ``-(eps/2 + slack) I``, and :func:`strictly_inside`;
+- the learned quadratic Lyapunov function (P-QLF, section 2.11)
+  ``V(x) = (x - x_g)^T P (x - x_g)``, ``P = R^T R > 0``: in the coordinates
+  ``y = R (x - x_g)`` the field's matrices are ``A~_k = R A_k R^-1``
+  (:func:`to_lyapunov`, :func:`from_lyapunov`), and (41) on the ``A~_k`` is
+  ``A_k^T P + P A_k <= -eps P``.  Every test above takes ``P`` (None: the
+  identity, ``V = 1/2 |x - x_g|^2``, bit for bit as before);
+  :func:`lyapunov_from_packed` is the bounded factor the fit searches.
 
 Shapes: ``A`` is (..., K, d, d) where a function reads a whole model, and
 (..., d, d) where it reads one matrix.  All NumPy, except
@@ -35,12 +42,17 @@ import numpy as np
 
 __all__ = ["ROUNDOFF", "StabilityReport", "sym", "skew", "sym_eig_max", "tolerance", "holds", "component_holds",
            "bias_residual", "bias_tied", "report", "strictly_inside", "project", "A_from_chart", "chart_from_A",
-           "n_chart_params", "tril_from_packed", "triu1_from_packed"]
+           "n_chart_params", "tril_from_packed", "triu1_from_packed", "lyapunov_factor", "to_lyapunov",
+           "from_lyapunov", "check_lyapunov", "lyapunov_from_packed", "LYAP_LOG_MAX", "LYAP_M_MAX"]
 
 #: relative round-off tolerance of the test: ``tol(A) = ROUNDOFF (1 + max |A|)``
 ROUNDOFF = 1e-9
 #: relative threshold of :func:`strictly_inside`
 STRICT = 1e-12
+#: bounds of the learned Lyapunov factor (:func:`lyapunov_from_packed`): log of its diagonal entries in
+#: (-LYAP_LOG_MAX, LYAP_LOG_MAX) before centring, off-diagonal ratios in (-LYAP_M_MAX, LYAP_M_MAX)
+LYAP_LOG_MAX = 3.0
+LYAP_M_MAX = 3.0
 
 
 def sym(A):
@@ -53,9 +65,13 @@ def skew(A):
     return 0.5 * (A - np.swapaxes(A, -1, -2))
 
 
-def sym_eig_max(A):
-    """``lambda_max(A + A^T)`` of each matrix, (..., d, d) -> (...); NaN where ``A`` is not finite."""
-    A = np.asarray(A, float)
+def sym_eig_max(A, P=None):
+    """``lambda_max(A + A^T)`` of each matrix, (..., d, d) -> (...); NaN where ``A`` is not finite.
+
+    With ``P`` (d, d): of ``A~ + A~^T``, ``A~ = R A R^-1`` (:func:`to_lyapunov`), i.e. the largest
+    generalised eigenvalue of ``(A^T P + P A, P)``.
+    """
+    A = to_lyapunov(A, P)
     out = np.full(A.shape[:-2], np.nan)
     ok = np.all(np.isfinite(A), axis=(-2, -1))
     if np.any(ok):
@@ -73,21 +89,25 @@ def tolerance(A):
     return ROUNDOFF * (1.0 + np.max(np.where(np.isfinite(A), np.abs(A), 0.0), axis=(-3, -2, -1)))
 
 
-def component_holds(A, eps):
+def component_holds(A, eps, P=None):
     """The eigenvalue part of (41) per component, (..., K, d, d) -> bool (..., K).
 
     ``lambda_max(A_k + A_k^T) <= -eps + tol(A)`` and ``< 0``, with the
-    tolerance of the whole model; False where ``A_k`` is not finite.
+    tolerance of the whole model; False where ``A_k`` is not finite.  With
+    ``P``: the same test on ``A~_k = R A_k R^-1`` (:func:`to_lyapunov`), i.e.
+    ``A_k^T P + P A_k <= -eps P``.
     """
+    A = to_lyapunov(A, P)
     lam = sym_eig_max(A)
     tol = tolerance(A)[..., None]
     with np.errstate(invalid="ignore"):
         return (lam <= -float(eps) + tol) & (lam < 0.0)
 
 
-def holds(A, eps):
-    """The eigenvalue part of (41) for every component of each model, (..., K, d, d) -> bool (...)."""
-    return np.all(component_holds(A, eps), axis=-1)
+def holds(A, eps, P=None):
+    """The eigenvalue part of (41) for every component of each model, (..., K, d, d) -> bool (...);
+    ``P`` as in :func:`component_holds`."""
+    return np.all(component_holds(A, eps, P), axis=-1)
 
 
 def bias_residual(A, b, goal):
@@ -108,7 +128,8 @@ class StabilityReport:
     Attributes
     ----------
     max_sym_eig : float
-        Largest eigenvalue of ``A_k + A_k^T`` over all components ``k``.
+        Largest eigenvalue of ``A_k + A_k^T`` over all components ``k``
+        (of ``A~_k + A~_k^T``, ``A~_k = R A_k R^-1``, under a learned ``P``).
     max_bias_residual : float
         Largest ``|b_k + A_k x_g|`` over all components.
     eps : float
@@ -116,23 +137,29 @@ class StabilityReport:
     stable : bool
         Whether both parts of (41) hold (with the margin, up to the
         round-off tolerance :func:`tolerance`).
+    lyapunov : {"identity", "learned"}
+        The Lyapunov function of the test: ``1/2 |x - x_g|^2`` or the model's
+        own ``(x - x_g)^T P (x - x_g)``.
     """
 
     max_sym_eig: float
     max_bias_residual: float
     eps: float
     stable: bool
+    lyapunov: str = "identity"
 
     def as_dict(self):
         return asdict(self)
 
 
-def report(A, b, goal, eps=0.0):
-    """Evaluate both parts of (41) for a model: ``A`` (K, d, d), ``b`` (K, d), ``goal`` (d,)."""
+def report(A, b, goal, eps=0.0, P=None):
+    """Evaluate both parts of (41) for a model: ``A`` (K, d, d), ``b`` (K, d), ``goal`` (d,);
+    ``P`` (d, d) or None: the Lyapunov function's matrix (None: the identity)."""
     A = np.asarray(A, float)
     goal = np.asarray(goal, float)
-    return StabilityReport(float(np.max(sym_eig_max(A))), bias_residual(A, b, goal), float(eps),
-                           bool(holds(A, eps) and bias_tied(A, b, goal)))
+    return StabilityReport(float(np.max(sym_eig_max(A, P))), bias_residual(A, b, goal), float(eps),
+                           bool(holds(A, eps, P) and bias_tied(A, b, goal)),
+                           "identity" if P is None else "learned")
 
 
 def strictly_inside(A, eps):
@@ -233,3 +260,74 @@ def chart_from_A(A, eps, slack=1e-9):
     rows, cols = np.tril_indices(d)
     urows, ucols = np.triu_indices(d, k=1)
     return Lm[..., rows, cols], skew(A)[..., urows, ucols]
+
+
+# --- the learned quadratic Lyapunov function (P-QLF), docs/method.md, section 2.11 ---------------
+
+def check_lyapunov(P, d, what="lyapunov"):
+    """``P`` as a symmetric positive definite (d, d) float array, or None; ValueError naming ``what`` otherwise."""
+    if P is None:
+        return None
+    P = np.array(P, float)
+    if P.shape != (d, d) or not np.all(np.isfinite(P)):
+        raise ValueError(f"{what} must be a finite ({d}, {d}) matrix, got shape {P.shape}")
+    if np.max(np.abs(P - P.T)) > 1e-9 * (1.0 + np.max(np.abs(P))):
+        raise ValueError(f"{what} must be symmetric (max |P - P^T| = {np.max(np.abs(P - P.T)):.3g})")
+    P = sym(P)
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        raise ValueError(f"{what} must be positive definite (smallest eigenvalue "
+                         f"{np.linalg.eigvalsh(P)[0]:.3g})") from None
+    return P
+
+
+def lyapunov_factor(P):
+    """The upper-triangular ``R`` with ``R^T R = P`` (d, d), from the Cholesky factor of ``P``.
+
+    Any factor ``R' = Q R`` (``Q`` orthogonal) gives ``A~' = Q A~ Q^T``, with
+    the same symmetric eigenvalues: the tests do not depend on the choice.
+    """
+    return np.linalg.cholesky(np.asarray(P, float)).T
+
+
+def to_lyapunov(A, P):
+    """``A~ = R A R^-1`` (..., d, d): the matrices in the coordinates ``y = R (x - x_g)``, ``R^T R = P``.
+
+    With ``P = None`` (the identity) ``A`` itself, as a float array.  ``A~_k``
+    satisfies (41) with margin ``eps`` exactly when
+    ``A_k^T P + P A_k <= -eps P``: ``R^-T (A^T P + P A) R^-1 = A~^T + A~``.
+    """
+    A = np.asarray(A, float)
+    if P is None:
+        return A
+    R = lyapunov_factor(P)
+    with np.errstate(all="ignore"):
+        return R @ A @ np.linalg.inv(R)
+
+
+def from_lyapunov(At, P):
+    """Inverse of :func:`to_lyapunov`: ``A = R^-1 A~ R`` (..., d, d)."""
+    At = np.asarray(At, float)
+    if P is None:
+        return At
+    R = lyapunov_factor(P)
+    with np.errstate(all="ignore"):
+        return np.linalg.inv(R) @ At @ R
+
+
+def lyapunov_from_packed(v, d, xp=np):
+    """The bounded Lyapunov factor the fit searches: packed (..., d(d+1)/2) -> ``R`` (..., d, d), ``det R = 1``.
+
+    ``R = D (I + M)``, lower triangular: ``D = diag(exp(r_i - mean(r)))``
+    with ``r_i = LYAP_LOG_MAX tanh(raw_i / LYAP_LOG_MAX)``, and ``M`` strictly
+    lower triangular with entries ``LYAP_M_MAX tanh(m_ij / LYAP_M_MAX)``.
+    ``R`` is invertible for any finite parameters, so ``P = R^T R`` is
+    positive definite, with ``det P = 1`` (``V``'s scale is arbitrary) and a
+    bounded condition number; ``v = 0`` gives ``R = I``.
+    """
+    Rm = tril_from_packed(v, d, xp)
+    r = LYAP_LOG_MAX * xp.tanh(xp.diagonal(Rm, axis1=-2, axis2=-1) / LYAP_LOG_MAX)
+    D = xp.exp(r - xp.mean(r, axis=-1, keepdims=True))
+    M = LYAP_M_MAX * xp.tanh(xp.tril(Rm, k=-1) / LYAP_M_MAX)
+    return D[..., :, None] * (xp.eye(d) + M)

@@ -43,11 +43,14 @@ from .gmm import GMM
 from .mixture import MixtureDS
 from .objective import CHOL_FLOOR, packed_from_cov, unpack
 
-__all__ = ["StableDS", "OBJECTIVES", "unpack"]
+__all__ = ["StableDS", "OBJECTIVES", "LYAPUNOVS", "unpack"]
 
 logger = logging.getLogger(__name__)
 
 OBJECTIVES = ("mse", "likelihood", "rmse")
+#: the Lyapunov function of the fit: ``1/2 |x - x_g|^2`` (condition (41)), or a learned
+#: ``(x - x_g)^T P (x - x_g)`` (docs/method.md, section 2.11)
+LYAPUNOVS = ("identity", "learned")
 
 _unpack_jit = jax.jit(unpack, static_argnames=("d",))
 _weights_jit = jax.jit(partial(field.weights, xp=jnp))
@@ -66,11 +69,15 @@ def _least_squares_A(W, z, zdot, ridge=1e-6):
     return coef.reshape(K, d, d).transpose(0, 2, 1)
 
 
-def _initial_params(z, zdot, K, eps, min_std, objective, seed):
+def _initial_params(z, zdot, K, eps, min_std, objective, seed, lyapunov="identity"):
     """Initial chart parameters from EM on ``[z; zdot]`` (seeded by ``seed``).
 
     The position marginal gives the weights; all A_k are then solved jointly
-    by least squares and projected onto the stable set.
+    by least squares and projected onto the stable set.  With
+    ``lyapunov="learned"`` the packed Lyapunov factor ``U`` joins the
+    parameters at ``U = 0`` (``P = I``, docs/method.md, section 2.11): the
+    same starting model, which the fit then moves in ``P`` and the ``A~_k``
+    jointly.
     """
     d = z.shape[1]
     gmm = GMM(n_components=K, reg_covar=1e-4, random_state=seed).fit(np.hstack([z, zdot]))
@@ -87,6 +94,8 @@ def _initial_params(z, zdot, K, eps, min_std, objective, seed):
         "L": L,
         "N": N,
     }
+    if lyapunov == "learned":
+        params["U"] = np.zeros(d * (d + 1) // 2)  # R = I
     if objective == "likelihood":
         A_s = stability.A_from_chart(L, N, eps)
         Q = _residual_covariances(Wn, A_s, z, zdot) + (4 * CHOL_FLOOR) ** 2 * np.eye(d)
@@ -172,9 +181,15 @@ class StableDS(MixtureDS):
         ``"rmse"``: the mean over points of the per-point RMS velocity error,
         i.e. the LASA benchmark's ``rmse`` metric itself (an L1-type loss
         that lets the points (41) cannot fit weigh in less).
+    lyapunov : {"identity", "learned"}
+        ``"identity"``: the Lyapunov function ``1/2 |x - x_g|^2`` of (41).
+        ``"learned"``: ``(x - x_g)^T P (x - x_g)``, ``P = R^T R`` (``lyapunov_matrix_``,
+        ``det P = 1``) fitted with the ``A_k`` (a P-QLF, as in LPV-DS; docs/method.md,
+        section 2.11): every iterate satisfies ``A_k^T P + P A_k <= -eps P``.
     eps : float
         Stability margin in 1/s: the largest eigenvalue of ``A_k + A_k^T``
-        is at most ``-eps``.
+        is at most ``-eps`` (of ``A~_k + A~_k^T``, ``A~_k = R A_k R^-1``,
+        with a learned ``P``).
     min_std : float
         Floor on the standard deviations of the position marginals
         ``S_k^xx``, as a fraction of the data's RMS distance to the
@@ -238,11 +253,12 @@ class StableDS(MixtureDS):
         The seed the fit used.
     """
 
-    def __init__(self, n_components=5, *, objective="mse", eps=1e-3, min_std=0.05, n_restarts=2,
-                 max_iter=400, max_components=10, max_samples=None, polish_iter=50, convergence=None,
+    def __init__(self, n_components=5, *, objective="mse", lyapunov="identity", eps=1e-3, min_std=0.05,
+                 n_restarts=2, max_iter=400, max_components=10, max_samples=None, polish_iter=50, convergence=None,
                  random_state=0, max_speed=None):
         self.n_components = n_components
         self.objective = objective
+        self.lyapunov = lyapunov
         self.eps = eps
         self.min_std = min_std
         self.n_restarts = n_restarts
@@ -271,13 +287,16 @@ class StableDS(MixtureDS):
         report = self.check_stability()
         if not report.stable:
             raise ValueError(f"the arrays violate the stability condition (41) of a {type(self).__name__} "
-                             f"(max eig of A+A^T = {report.max_sym_eig:.3g} with margin {report.eps:g}, "
+                             f"(under its {report.lyapunov} Lyapunov function: max eig of A+A^T = "
+                             f"{report.max_sym_eig:.3g} with margin {report.eps:g}, "
                              f"|b + A x_g| = {report.max_bias_residual:.3g})")
 
     def _validate(self):
         field.check_max_speed(self.max_speed)
         if self.objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        if self.lyapunov not in LYAPUNOVS:
+            raise ValueError(f"lyapunov must be one of {LYAPUNOVS}, got {self.lyapunov!r}")
         if not (np.isfinite(self.eps) and self.eps > 0):
             raise ValueError(f"eps must be a positive number, got {self.eps}")
         if not (np.isfinite(self.min_std) and self.min_std > 0):
@@ -336,7 +355,8 @@ class StableDS(MixtureDS):
         best, restarts, n_iter = None, [], 0
         eps = float(self.eps)
         for r in range(max(1, int(self.n_restarts))):
-            init = _initial_params(zs, zdots, K, eps, self.min_std, self.objective, seed0 + 7919 * r)
+            init = _initial_params(zs, zdots, K, eps, self.min_std, self.objective, seed0 + 7919 * r,
+                                   self.lyapunov)
             value, params, nit = self._minimize(init, coarse, eps, d, self.max_iter)
             restarts.append(value)
             n_iter += nit
@@ -416,18 +436,23 @@ class StableDS(MixtureDS):
         else:
             Q_inv = np.linalg.inv(prec_Q)
             Q = Q_inv @ np.swapaxes(Q_inv, 1, 2)
+        P_V = None
+        if "U" in params:  # P = R^T R, det 1 (a uniform scaling of the coordinates leaves it unchanged)
+            R_V = stability.lyapunov_from_packed(np.asarray(params["U"], float), d)
+            P_V = stability.sym(R_V.T @ R_V)
         self._set_fitted(np.exp(log_priors), attractor + scale * mu, scale**2 * S, A, attractor,
-                         velocity_covariances=scale**2 * Q)
+                         velocity_covariances=scale**2 * Q, lyapunov_matrix=P_V)
 
     @classmethod
     def from_chart(cls, params, attractor, scale=1.0, eps=1e-3):
         """Build a model directly from chart parameters (scaled coordinates).
 
         Used by the property-based tests and by the ``chart`` exploration of
-        the high level: any finite ``params`` gives a model satisfying (41).
+        the high level: any finite ``params`` gives a model satisfying (41)
+        (with ``U`` in ``params``: under its learned ``P``, section 2.11).
         """
         params = {k: jnp.asarray(v) for k, v in params.items()}
-        model = cls(n_components=int(params["logits"].shape[0]), eps=eps)
+        model = cls(int(params["logits"].shape[0]), eps=eps, lyapunov="learned" if "U" in params else "identity")
         model.eps_ = float(eps)
         attractor = np.asarray(attractor, float)
         d = attractor.shape[0]
@@ -454,5 +479,6 @@ class StableDS(MixtureDS):
         report = self.check_stability()
         if not report.stable:
             raise ModelFileError(
-                f"the StableDS in this file violates the stability condition (41) "
-                f"(max eig of A+A^T = {report.max_sym_eig:.3g}, |b + A x_g| = {report.max_bias_residual:.3g})")
+                f"the StableDS in this file violates the stability condition (41) under its {report.lyapunov} "
+                f"Lyapunov function (max eig of A+A^T = {report.max_sym_eig:.3g}, "
+                f"|b + A x_g| = {report.max_bias_residual:.3g})")

@@ -251,3 +251,26 @@ def test_console_script_error_has_no_traceback(tmp_path):
     assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]  # one line
     assert proc.stderr.startswith("dspolicy: error: unknown LASA shape 'Nope'")
     assert "Traceback" not in proc.stderr
+
+
+def test_fit_with_a_learned_lyapunov_function(capsys, tmp_path):
+    """``--lyapunov learned`` (docs/method.md, section 2.11) on NShape, which moves away from its goal: the file
+    holds P, the A_k satisfy A^T P + P A <= -eps P (SciPy's generalised eigenvalues), and the field fits the
+    demonstrations better than under (41)."""
+    import scipy.linalg
+
+    rmse = {}
+    for lyap in ("identity", "learned"):
+        out = tmp_path / lyap
+        code, stdout, _ = run_cli(capsys, "fit", "--data", "lasa:NShape", "-K", "3", "--max-iter", "60",
+                                  "--restarts", "1", "--lyapunov", lyap, "--out", out)
+        assert code == 0
+        doc = json.loads((out / "model.json").read_text())
+        rmse[lyap] = json.loads((out / "metrics.json").read_text())["rmse"]
+        assert doc["params"]["lyapunov"] == lyap
+    assert doc["format_version"] == 3 and "max eig(A~+A~^T)" in stdout
+    P, A = np.array(doc["lyapunov_matrix"]), np.array(doc["A"])
+    assert np.linalg.det(P) == pytest.approx(1.0, rel=1e-9)
+    for a in A:
+        assert scipy.linalg.eigh(a.T @ P + P @ a, P, eigvals_only=True)[-1] <= -1e-3 + 1e-9
+    assert rmse["learned"] < 0.85 * rmse["identity"]

@@ -110,7 +110,9 @@ def test_fit_report_values(ray_report, linear_model):
     assert (report["model"], report["n_components"], report["n_dims"], report["n_demos"]) == \
         ("StableDS", 1, 2, 2)
     A = linear_model.A_[0]
-    assert report["stability"] == pytest.approx({
+    stab = dict(report["stability"])
+    assert stab.pop("lyapunov") == "identity"  # the test of (41) with V = 1/2 |x - x_g|^2
+    assert stab == pytest.approx({
         "max_sym_eig": float(np.linalg.eigvalsh(A + A.T).max()),  # -2
         "max_bias_residual": float(np.linalg.norm(linear_model.b_[0] + A @ GOAL)),  # 0
         "eps": 1e-3,

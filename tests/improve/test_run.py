@@ -20,6 +20,7 @@ from improve_support import hand_model, oracle_stable, preset_task, small_config
 from dspolicy.improve import ImprovementRun, build_task, initial_step_sizes, stiffness_policy
 from dspolicy.improve.checkpoint import CHECKPOINT_VERSION
 from dspolicy.improve.policy import DSPolicy
+from dspolicy.learn import StableDS
 from dspolicy.learn.modelio import load_model
 
 
@@ -412,3 +413,30 @@ def test_cli_resume_after_kill_9_matches_uninterrupted(tmp_path):
         assert a[key] == b[key], key
     assert (clean / "history.csv").read_text() == (killed / "history.csv").read_text()
 
+
+
+@pytest.mark.parametrize("exploration", ["paper", "chart"])
+def test_a_model_with_a_learned_lyapunov_function_improves_stably_under_its_own_p(tmp_path, exploration):
+    """docs/method.md, section 2.11, Claim 7: every evaluated policy satisfies A^T P + P A <= -eps P (SciPy's
+    generalised eigenvalues, not the library's test), although the matrices need not satisfy (41) itself."""
+    import scipy.linalg
+
+    base = hand_model(d=2, K=3)
+    R = np.array([[2.0, 0.0], [1.5, 0.5]])  # det 1
+    P = R.T @ R
+    A = np.linalg.inv(R) @ base.A_ @ R  # stable under P exactly when base.A_ is under (41)
+    model = StableDS.from_arrays(base.priors_, base.means_x_, base.covariances_x_, A, base.attractor_,
+                                 eps=base.eps_, lyapunov_matrix=P)
+    assert not oracle_stable(A[None], base.eps_).all()  # outside (41): only the learned V proves it stable
+    model.save(tmp_path / "m.json")
+    run = ImprovementRun(build_task(small_config(tmp_path / "m.json")), None, exploration=exploration, updates=4)
+    seen = record(run)
+    res = run.run()
+    assert res["unstable"] == 0
+    eps = run.policy.eps
+    for X in seen:
+        for A_p in run.policy.to_A(X):
+            lam = [scipy.linalg.eigh(a.T @ P + P @ a, P, eigvals_only=True)[-1] for a in A_p]
+            assert max(lam) <= -eps + 1e-8 * (1 + np.abs(A_p).max())
+    out = run.mean_model()
+    assert np.array_equal(out.lyapunov_matrix_, P) and out.check_stability().stable

@@ -19,7 +19,8 @@ from dspolicy.learn.gmm import GMM
 from dspolicy.learn.mixture import MixtureDS, conditional_of_joint, joint_gmm
 from dspolicy.learn.modelio import model_classes
 
-FITTED = {"priors_", "means_x_", "covariances_x_", "A_", "b_", "attractor_", "velocity_covariances_", "speed_A_"}
+FITTED = {"priors_", "means_x_", "covariances_x_", "A_", "b_", "attractor_", "velocity_covariances_", "speed_A_",
+          "lyapunov_matrix_"}
 
 
 def hand_model(priors, means_x, covariances_x, A, b, attractor=None, **kwargs):
@@ -144,7 +145,9 @@ def test_from_arrays_sets_exactly_the_fitted_arrays(random_arrays):
 
 def test_from_arrays_accepts_lists_and_makes_floats():
     m = hand_model([1], [[0, 1]], [[[2, 0], [0, 1]]], [[[-1, 0], [0, -1]]], [[1, 1]])
-    assert all(getattr(m, a).dtype == np.float64 for a in FITTED - {"speed_A_"}) and m.speed_A_ is None
+    optional = {"speed_A_", "lyapunov_matrix_"}
+    assert all(getattr(m, a).dtype == np.float64 for a in FITTED - optional)
+    assert m.speed_A_ is None and m.lyapunov_matrix_ is None
     np.testing.assert_array_equal(m.predict([[1.0, 1.0]]), [[0.0, 0.0]])
 
 

@@ -104,7 +104,7 @@ def test_stable_round_trip_keeps_fit_information(saved, stable_synth3):
 def test_file_layout(name, docs, models):
     doc, model = docs[name], models[name]
     assert doc["format"] == FORMAT == "dspolicy-model"
-    assert FORMAT_VERSION == 2 and doc["format_version"] == 1  # version 2 only for a model with speed_A
+    assert FORMAT_VERSION == 3 and doc["format_version"] == 1  # 2 only with speed_A, 3 with lyapunov_matrix
     assert "speed_A" not in doc
     assert doc["class"] == name
     assert (doc["n_dims"], doc["n_components"]) == (D, K)
@@ -275,7 +275,7 @@ def test_wrong_format(tmp_path, docs):
         load_model(_write(tmp_path, doc))
 
 
-@pytest.mark.parametrize("version", [3, 0, "1", None, True])
+@pytest.mark.parametrize("version", [4, 0, "1", None, True])
 def test_unknown_format_version(tmp_path, docs, version):
     doc = copy.deepcopy(docs["StableDS"])
     doc["format_version"] = version

@@ -187,7 +187,7 @@ def test_report_values_match_the_oracle():
     assert rep.eps == 0.01 and isinstance(rep.eps, float)
     assert rep.stable is False  # the residual 2e-3 is far above the tolerance
     assert rep.as_dict() == {"max_sym_eig": rep.max_sym_eig, "max_bias_residual": rep.max_bias_residual,
-                             "eps": 0.01, "stable": False}
+                             "eps": 0.01, "stable": False, "lyapunov": "identity"}
 
 
 def test_report_bias_tolerance_at_its_boundary():

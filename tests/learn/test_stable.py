@@ -300,7 +300,7 @@ def test_fit_api_with_arrays(synth3_demos, stable_synth3):
     assert est.get_params() == params_before
     new = set(vars(est)) - set(params_before)
     assert new == {"priors_", "means_x_", "covariances_x_", "A_", "b_", "attractor_", "velocity_covariances_", "speed_A_",
-                   "eps_", "objective_value_", "fit_info_", "seed_"}
+                   "lyapunov_matrix_", "eps_", "objective_value_", "fit_info_", "seed_"}
     # attractor: mean of the demos' end points (not the Demonstrations goal, which is 0)
     np.testing.assert_allclose(est.attractor_, X[:, -1].mean(axis=0), rtol=1e-14, atol=1e-15)
     assert_condition_41(est, est.eps)
