@@ -16,7 +16,12 @@ Rows, each fit in a fresh subprocess (so that its compilation is counted and its
 - ``default``: the default path as it is now (one BLAS thread inside the fit; same iterates);
 - ``subsampled``: ``max_samples=M, polish_iter=0``: the fit of every ``ceil(N / M)``-th sample alone,
   evaluated on all samples (the "subsampled fit" of the issue);
-- ``scaled``: ``max_samples=M`` with the default ``polish_iter = 50`` on all samples.
+- ``scaled``: ``max_samples=M`` with the default ``polish_iter = 50`` on all samples;
+- ``scaled, cached``: the same fit in another fresh process, which finds the programs that the ``scaled``
+  row's process compiled in JAX's persistent compilation cache (dspolicy._jax): a fit of a size that this
+  machine has fitted before, in a new process (a new ``dspolicy fit`` command, say).
+
+Every other row starts with an empty cache of its own, so that its compilation is counted.
 
 For ``subsampled`` and ``scaled`` the same fit runs a second time in the same process (``warm_seconds``):
 JAX has compiled the objective for these shapes by then, as in a session that fits many models of one size.
@@ -49,8 +54,8 @@ if ROOT not in sys.path:
 CASES = [
     ("gshape7000", 5, ("baseline", "default", "subsampled", "scaled")),
     ("gshape7000", 20, ("baseline", "default", "subsampled", "scaled")),
-    ("gshape7000", 40, ("baseline", "default", "subsampled", "scaled")),
-    ("gshape100k", 20, ("baseline", "subsampled", "scaled")),
+    ("gshape7000", 40, ("baseline", "default", "subsampled", "scaled", "scaled, cached")),
+    ("gshape100k", 20, ("baseline", "subsampled", "scaled", "scaled, cached")),
 ]
 MAX_SAMPLES = 2000
 TARGETS = {("gshape7000", 40): 4.0, ("gshape100k", 20): 10.0}
@@ -84,7 +89,7 @@ def _child(case, K, row):
 
     X, Xdot = data(case)
     kwargs = {"subsampled": {"max_samples": MAX_SAMPLES, "polish_iter": 0},
-              "scaled": {"max_samples": MAX_SAMPLES}}.get(row, {})
+              "scaled": {"max_samples": MAX_SAMPLES}, "scaled, cached": {"max_samples": MAX_SAMPLES}}.get(row, {})
     if row == "baseline":
         stable.threadpool_limits = lambda **_: contextlib.nullcontext()
     load0 = os.getloadavg()[0]
@@ -113,13 +118,21 @@ def _child(case, K, row):
 
 
 def run(cases=CASES):
+    import tempfile
+
+    from dspolicy._jax import CACHE_ENV
+
     rows = []
+    tmp = tempfile.TemporaryDirectory(prefix="bench-scale-cache-")
     for case, K, names in cases:
         base = None
         for name in names:
+            # an empty cache per row, but "scaled, cached" reads the one that "scaled" wrote
+            cache = os.path.join(tmp.name, f"{case}-{K}-{name.split(',')[0]}")
             p = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", case, str(K), name],
                                capture_output=True, text=True, cwd=ROOT,
-                               env={**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")})
+                               env={**os.environ, CACHE_ENV: cache,
+                                    "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")})
             if p.returncode != 0:
                 raise RuntimeError(f"{case} K={K} {name} failed:\n{p.stderr[-3000:]}")
             r = json.loads(p.stdout.strip().splitlines()[-1])
@@ -130,11 +143,12 @@ def run(cases=CASES):
             target = TARGETS.get((case, K))
             r["target_seconds"] = target
             rows.append(r)
-            print(f"  {case:10s} K={K:2d} {name:10s} n={r['n_samples']:6d} {r['seconds']:6.2f} s "
+            print(f"  {case:10s} K={K:2d} {name:14s} n={r['n_samples']:6d} {r['seconds']:6.2f} s "
                   f"(x{r['speedup'] or 0:.1f}) it {r['n_iter']}+{r['n_polish']} obj {r['objective']:.5f} "
                   f"rmse {r['rmse_train']:.3f} rss +{r['maxrss_growth_mb']:.0f} MB "
                   f"py {r['tracemalloc_peak_mb']:.0f} MB load {r['load_start']:.1f}-{r['load_end']:.1f}",
                   flush=True)
+    tmp.cleanup()  # the caches this run made, and nothing else
     return {"max_samples": MAX_SAMPLES, "upsample_steps_per_demo": UPSAMPLE, "rows": rows,
             "cpus": os.cpu_count()}
 
