@@ -251,6 +251,9 @@ def _data_file(spec):
 def _make_model(args, kind="stable"):
     K = "bic" if args.K is None else args.K
     if kind == "gmr":
+        if args.lyapunov != "identity":
+            raise ArgumentError(f"--lyapunov {args.lyapunov}: the GMR baseline (--model gmr) has no stability "
+                                "condition; use it with the constrained fit (--model stable)")
         return GMRDS(K, random_state=args.seed, max_speed=getattr(args, "max_speed", None))
     return StableDS(K, objective=args.objective, lyapunov=args.lyapunov, eps=args.eps, min_std=args.min_std,
                     n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed,
@@ -431,7 +434,8 @@ def _simulate_settings(args, model):
         raise ValueError(f"--model: the Panda needs a 3-D model; {args.model} is {model.n_dims_}-D")
     rep = model.check_stability(0.0)  # the A_k and, for a field that keeps a speed, its speed_A_
     if not rep.stable and not args.allow_unstable:
-        raise ArgumentError(f"--model: {args.model} is not certified stable (max eig(A_k + A_k^T) = "
+        At = "A~_k" if rep.lyapunov == "learned" else "A_k"  # A~ = R A R^-1 under a learned P (method.md, 2.11)
+        raise ArgumentError(f"--model: {args.model} is not certified stable (max eig({At} + {At}^T) = "
                             f"{rep.max_sym_eig:.3g}, must be < 0, and b_k = -A_k x_g); it may not reach its goal. "
                             f"Pass --allow-unstable to run it anyway")
     if args.start:

@@ -105,7 +105,7 @@ class ExecutedRollouts(RolloutBase):
         """Run every sample that satisfies (41) from every start: ``(theta, A, outcomes)``, ``outcomes`` a
         list (P) of the executor's lists (S), None for a sample not run."""
         theta, A, _ = self._thetas(theta_batch)
-        ok = self.policy.is_stable_A(A) & np.all(np.isfinite(theta), axis=1)
+        ok = self.policy.is_stable(theta)
         idx = np.flatnonzero(ok)
         ran = self.executor([self.policy.with_theta(theta[i]) for i in idx], self.starts, self.n_steps, self.dt)
         outcomes = [None] * theta.shape[0]
@@ -223,7 +223,7 @@ class ExecutedImpedanceRollouts(ExecutedRollouts):
         """Track the target and stiffness of every sample that satisfies (41) from every start: ``(theta, A,
         outcomes)`` as in :meth:`ExecutedRollouts.execute`."""
         theta, A, _ = self._thetas(theta_batch)
-        idx = np.flatnonzero(self.policy.is_stable_A(A) & np.all(np.isfinite(theta), axis=1))
+        idx = np.flatnonzero(self.policy.is_stable(theta))
         outcomes = [None] * theta.shape[0]
         if idx.size:
             X_d, K = self.model_rollouts.desired(theta[idx])

@@ -167,7 +167,7 @@ class DSPolicy:
     attractor : array (d,)
     mode : {"paper", "chart"}
     eps : float
-        Stability margin: ``lambda_max(A_k + A_k^T) <= -eps``.
+        Stability margin: ``lambda_max(A_k + A_k^T) <= -eps`` (of ``A~_k`` under a learned ``P``).
     speed : {"free", "imitated"}
         ``"imitated"``: every policy moves at the speed of ``theta0``'s field
         (see the module docstring).
@@ -433,8 +433,9 @@ class DSPolicy:
         ``b_k = -A_k x_g`` holds by construction.  Non-finite parameters are
         unstable.
         """
-        theta = self._as_batch(theta)
-        return self.is_stable_A(self.to_A(theta)) & np.all(np.isfinite(theta), axis=1)
+        theta = self._as_batch(theta)  # on the A~_k themselves: no round trip through A_k = R^-1 A~_k R
+        with np.errstate(all="ignore"):
+            return stability.holds(self.to_At(theta), self.eps) & np.all(np.isfinite(theta), axis=1)
 
     def is_stable_A(self, A):
         """:meth:`is_stable` for system matrices ``A`` (P, K, d, d) -> bool (P,), under the policy's ``P``."""

@@ -367,7 +367,7 @@ class RolloutBase:
             total=total, components=comps, raw_components=raw_d, components_per_start=per_start,
             total_per_start=total_ps, collided=out["collided"], collision_step=out["collision_step"],
             final=out["final"], goal_error=goal_error, via_point_errors=via_err, finite=finite,
-            stable=self.policy.is_stable_A(A) & np.all(np.isfinite(theta), axis=1))
+            stable=self.policy.is_stable(theta))
 
 
 # --- the kinematic kernels ----------------------------------------------------------------------

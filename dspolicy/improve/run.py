@@ -70,10 +70,12 @@ RUN_FILES = ("config.json", "history.csv", "checkpoint.json", "result.json", "mo
 
 
 def policy_hash(policy):
-    """SHA-256 of what the rollouts of ``policy`` depend on: ``theta0``, the fixed weights and the speed's matrices."""
+    """SHA-256 of what the rollouts of ``policy`` depend on: ``theta0``, the fixed weights, the speed's matrices and a
+    learned Lyapunov function's ``P`` (``A_k = R^-1 A~_k R``)."""
     h = hashlib.sha256()
     speed = () if policy.speed_A is None else (policy.speed_A,)
-    for a in (policy.theta0, *policy.weight_params(), *speed):
+    lyap = () if policy.lyapunov_matrix is None else (policy.lyapunov_matrix,)
+    for a in (policy.theta0, *policy.weight_params(), *speed, *lyap):
         a = np.ascontiguousarray(np.asarray(a, float))
         h.update(str(a.shape).encode())
         h.update(a.tobytes())

@@ -296,6 +296,9 @@ class ModelSection(_Strict):
     def _one_source(self):
         if (self.source is None) == (self.path is None):
             raise ValueError("give exactly one of model.source (data to fit) and model.path (a saved model)")
+        if self.path is not None and self.lyapunov != "identity":
+            raise ValueError(f"model.lyapunov = {self.lyapunov!r} is a setting of the fit (model.source); a saved "
+                             "model (model.path) keeps its own Lyapunov function")
         return self
 
 

@@ -34,11 +34,13 @@ Three formats (:data:`FORMATS`):
     b_k)`` reads: ``name``; ``ds_gmm``, a struct with ``Mu`` (M x K),
     ``Sigma`` (M x M x K), ``Priors`` (1 x K); ``A_k`` (M x M x K); ``b_k``
     (M x K); ``att`` (M x 1); ``constr_type`` and ``P_est``: ``0`` and ``I``
-    for the Lyapunov function ``|x - x_g|^2`` of (41), ``1`` (ds-opt's
-    ``A_k^T P + P A_k < 0`` with ``P`` learned) and the model's ``P`` for a
-    learned one (docs/method.md, section 2.11).  The field is
-    ``sum_k gamma_k(x) (A_k x + b_k)`` in the data's coordinates either way.
-    Free biases are fine here.
+    for the Lyapunov function ``|x - x_g|^2`` of (41); for a learned one
+    (docs/method.md, section 2.11) ``2`` (ds-opt's ``A_k^T P + P A_k < 0``
+    with ``P`` given, a field in the data's coordinates; its ``1`` means a
+    field fitted to data shifted to the origin, which ds-opt's scripts
+    evaluate at ``x - att``) and the model's ``P``, also as ``P_opt``.  The
+    field is ``sum_k gamma_k(x) (A_k x + b_k)`` in the data's coordinates
+    either way.  Free biases are fine here.
 
 ``"json"``
     dspolicy's own model file (:mod:`dspolicy.learn.modelio`), which keeps
@@ -163,9 +165,11 @@ def ds_opt_mat(model, name="dspolicy-model", drop_speed_law=False, drop_max_spee
         "A_k": np.moveaxis(model.A_, 0, -1),
         "b_k": model.b_.T,
         "att": model.attractor_[:, None],
-        "constr_type": 0.0 if model.lyapunov_matrix_ is None else 1.0,
+        "constr_type": 0.0 if model.lyapunov_matrix_ is None else 2.0,
         "P_est": np.eye(d) if model.lyapunov_matrix_ is None else model.lyapunov_matrix_,
     }
+    if model.lyapunov_matrix_ is not None:
+        doc["P_opt"] = model.lyapunov_matrix_
     buf = io.BytesIO()
     scipy.io.savemat(buf, doc, format="5", oned_as="column")
     return buf.getvalue()

@@ -95,11 +95,14 @@ def component_holds(A, eps, P=None):
     ``lambda_max(A_k + A_k^T) <= -eps + tol(A)`` and ``< 0``, with the
     tolerance of the whole model; False where ``A_k`` is not finite.  With
     ``P``: the same test on ``A~_k = R A_k R^-1`` (:func:`to_lyapunov`), i.e.
-    ``A_k^T P + P A_k <= -eps P``.
+    ``A_k^T P + P A_k <= -eps P``, with the tolerance times ``cond(R)``, the
+    factor by which the change of coordinates can amplify round-off.
     """
-    A = to_lyapunov(A, P)
-    lam = sym_eig_max(A)
-    tol = tolerance(A)[..., None]
+    At = to_lyapunov(A, P)
+    lam = sym_eig_max(At)
+    tol = tolerance(At)[..., None]
+    if P is not None:
+        tol = tol * np.linalg.cond(lyapunov_factor(P))
     with np.errstate(invalid="ignore"):
         return (lam <= -float(eps) + tol) & (lam < 0.0)
 
@@ -269,9 +272,11 @@ def check_lyapunov(P, d, what="lyapunov"):
     if P is None:
         return None
     P = np.array(P, float)
-    if P.shape != (d, d) or not np.all(np.isfinite(P)):
-        raise ValueError(f"{what} must be a finite ({d}, {d}) matrix, got shape {P.shape}")
-    if np.max(np.abs(P - P.T)) > 1e-9 * (1.0 + np.max(np.abs(P))):
+    if P.shape != (d, d):
+        raise ValueError(f"{what} must be a ({d}, {d}) matrix, got shape {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise ValueError(f"{what} contains NaN or inf")
+    if np.max(np.abs(P - P.T)) > 1e-9 * np.max(np.abs(P)):
         raise ValueError(f"{what} must be symmetric (max |P - P^T| = {np.max(np.abs(P - P.T)):.3g})")
     P = sym(P)
     try:
@@ -321,13 +326,16 @@ def lyapunov_from_packed(v, d, xp=np):
 
     ``R = D (I + M)``, lower triangular: ``D = diag(exp(r_i - mean(r)))``
     with ``r_i = LYAP_LOG_MAX tanh(raw_i / LYAP_LOG_MAX)``, and ``M`` strictly
-    lower triangular with entries ``LYAP_M_MAX tanh(m_ij / LYAP_M_MAX)``.
-    ``R`` is invertible for any finite parameters, so ``P = R^T R`` is
-    positive definite, with ``det P = 1`` (``V``'s scale is arbitrary) and a
-    bounded condition number; ``v = 0`` gives ``R = I``.
+    lower triangular with entries ``c tanh(m_ij / c)``,
+    ``c = LYAP_M_MAX / max(1, d - 1)``.  ``R`` is invertible for any finite
+    parameters, so ``P = R^T R`` is positive definite, with ``det P = 1``
+    (``V``'s scale is arbitrary) and a condition number bounded for every
+    ``d``: ``|(I + M)^-1|`` grows at most like ``(1 + c)^(d-1) <= e^3``;
+    ``v = 0`` gives ``R = I``.
     """
     Rm = tril_from_packed(v, d, xp)
     r = LYAP_LOG_MAX * xp.tanh(xp.diagonal(Rm, axis1=-2, axis2=-1) / LYAP_LOG_MAX)
     D = xp.exp(r - xp.mean(r, axis=-1, keepdims=True))
-    M = LYAP_M_MAX * xp.tanh(xp.tril(Rm, k=-1) / LYAP_M_MAX)
+    c = LYAP_M_MAX / max(1, d - 1)
+    M = c * xp.tanh(xp.tril(Rm, k=-1) / c)
     return D[..., :, None] * (xp.eye(d) + M)

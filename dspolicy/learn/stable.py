@@ -156,6 +156,11 @@ def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE, n_batches=None):
 # --- the estimator ------------------------------------------------------------
 
 
+def _sym_label(report):
+    """``A+A^T``, or ``A~+A~^T`` (``A~ = R A R^-1``) for a report under a learned ``P``."""
+    return "A~+A~^T (A~ = R A R^-1, R^T R = P)" if report.lyapunov == "learned" else "A+A^T"
+
+
 def _is_int(v, low):
     """Whether ``v`` is a whole number >= ``low`` (an int, or a float with no fraction; not a bool, NaN or inf)."""
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not np.isfinite(v):
@@ -287,7 +292,7 @@ class StableDS(MixtureDS):
         report = self.check_stability()
         if not report.stable:
             raise ValueError(f"the arrays violate the stability condition (41) of a {type(self).__name__} "
-                             f"(under its {report.lyapunov} Lyapunov function: max eig of A+A^T = "
+                             f"(under its {report.lyapunov} Lyapunov function: max eig of {_sym_label(report)} = "
                              f"{report.max_sym_eig:.3g} with margin {report.eps:g}, "
                              f"|b + A x_g| = {report.max_bias_residual:.3g})")
 
@@ -480,5 +485,5 @@ class StableDS(MixtureDS):
         if not report.stable:
             raise ModelFileError(
                 f"the StableDS in this file violates the stability condition (41) under its {report.lyapunov} "
-                f"Lyapunov function (max eig of A+A^T = {report.max_sym_eig:.3g}, "
+                f"Lyapunov function (max eig of {_sym_label(report)} = {report.max_sym_eig:.3g}, "
                 f"|b + A x_g| = {report.max_bias_residual:.3g})")

@@ -274,3 +274,9 @@ def test_fit_with_a_learned_lyapunov_function(capsys, tmp_path):
     for a in A:
         assert scipy.linalg.eigh(a.T @ P + P @ a, P, eigvals_only=True)[-1] <= -1e-3 + 1e-9
     assert rmse["learned"] < 0.85 * rmse["identity"]
+
+
+def test_fit_refuses_a_learned_lyapunov_function_for_the_gmr_baseline(capsys, tmp_path):
+    assert_input_error(capsys, ["fit", "--data", "synthetic", "--model", "gmr", "--lyapunov", "learned",
+                                "--out", tmp_path / "f"], "--lyapunov learned")
+    assert not (tmp_path / "f" / "model.json").exists()

@@ -174,7 +174,8 @@ def test_model_file_refuses_bad_lyapunov_matrix_fields(learned_model):
 
 def test_exports_carry_p(learned_model):
     mat = scipy.io.loadmat(io.BytesIO(ds_opt_mat(learned_model)))
-    assert np.allclose(mat["P_est"], learned_model.lyapunov_matrix_) and float(mat["constr_type"].squeeze()) == 1.0
+    assert np.allclose(mat["P_est"], learned_model.lyapunov_matrix_) and float(mat["constr_type"].squeeze()) == 2.0
+    assert np.allclose(mat["P_opt"], learned_model.lyapunov_matrix_)
     line = [ln for ln in lpvds_yaml(learned_model).splitlines() if ln.startswith("P: ")]
     assert len(line) == 1
     P = np.array(json.loads(line[0][3:])).reshape(2, 2, order="F")
@@ -207,3 +208,29 @@ def test_every_explored_sample_decreases_the_models_v(seed, mode, sigma):
         assert np.all(np.einsum("ni,ij,nj->n", X - model.attractor_, P, v) < 0)
     improved = policy.with_theta(repaired[0])
     assert np.array_equal(improved.lyapunov_matrix_, P) and improved.check_stability().stable
+
+
+@pytest.mark.parametrize("d", [3, 5, 7])
+def test_the_factor_stays_conditioned_and_stable_samples_pass_in_every_dimension(d):
+    """At the bounds of the factor (saturated parameters) cond(P) stays bounded, and the library's own test,
+    with its round-off tolerance, accepts every chart policy and every model made from one."""
+    rng = np.random.default_rng(d)
+    for _ in range(5):
+        R = stability.lyapunov_from_packed(30.0 * rng.normal(size=d * (d + 1) // 2), d)
+        assert np.linalg.cond(R.T @ R) < 1e9  # (e^6)^2 from D, times (I + M)'s own, bounded by e^3 per side
+    params = random_chart(rng, 3, d, scale=30.0)
+    model = StableDS.from_chart(params, attractor=np.zeros(d), eps=1e-2)
+    assert model.check_stability().stable
+    policy = DSPolicy.from_model(model, mode="chart")
+    theta = policy.theta0 + 3.0 * rng.normal(size=(50, policy.n_params))
+    assert policy.is_stable(theta).all()
+    assert model.with_arrays(A=policy.to_A(theta[0])[0]).check_stability().stable
+
+
+def test_a_loaded_model_keeps_its_own_lyapunov_function_in_a_task_config(tmp_path, learned_model):
+    from dspolicy.improve.config import resolve_config
+
+    learned_model.save(tmp_path / "m.json")
+    with pytest.raises(ValueError, match="model.lyapunov = 'learned' is a setting of the fit"):
+        resolve_config({"model": {"path": str(tmp_path / "m.json"), "lyapunov": "learned"},
+                        "task": {"starts": [[1.0, 1.0]], "via_points": [[0.5, 0.5]]}})
