@@ -45,7 +45,8 @@ class ArgumentError(DSPolicyError):
 
 def add_model_args(p, n_components, default_objective="mse", default_restarts=2, max_speed=False):
     """The fit's flags (``fit``, ``benchmark lasa``); ``n_components`` parses ``-K``; ``max_speed``: add
-    ``--max-speed`` (the model's speed limit, docs/method.md, section 2.8)."""
+    ``--max-speed`` (the model's speed limit, docs/method.md, section 2.8) and ``--max-samples`` (long
+    demonstrations, section 2.5)."""
     p.add_argument("--objective", choices=["mse", "likelihood", "rmse"], default=default_objective,
                    help="fit objective (default: %(default)s)")
     p.add_argument("-K", "--K", "--n-components", dest="K", type=n_components, default=None,
@@ -61,6 +62,9 @@ def add_model_args(p, n_components, default_objective="mse", default_restarts=2,
     p.add_argument("--max-iter", type=int, default=400, help="L-BFGS iterations (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     if max_speed:
+        p.add_argument("--max-samples", type=int, default=None, metavar="M",
+                       help="for long demonstrations: initialise and search on every ceil(N/M)-th sample, then "
+                            "refine on all (docs/method.md, section 2.5; default: all samples throughout)")
         p.add_argument("--max-speed", type=float, default=None, metavar="V",
                        help="speed limit of the model's field, in the data's units per second; the fit ignores "
                             "it, predict, simulate, improve and the robot apply it (default: none)")
@@ -73,6 +77,8 @@ def check_model_args(args):
     check_number("--restarts", args.restarts, low=1, integer=True)
     check_number("--max-iter", args.max_iter, low=1, integer=True)
     check_number("--seed", args.seed, low=0, integer=True)
+    if getattr(args, "max_samples", None) is not None:
+        check_number("--max-samples", args.max_samples, low=10, integer=True)
     if getattr(args, "max_speed", None) is not None:
         check_number("--max-speed", args.max_speed, low=0, low_open=True)
 

@@ -257,7 +257,7 @@ def _make_model(args, kind="stable"):
         return GMRDS(K, random_state=args.seed, max_speed=getattr(args, "max_speed", None))
     return StableDS(K, objective=args.objective, lyapunov=args.lyapunov, eps=args.eps, min_std=args.min_std,
                     n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed,
-                    max_speed=getattr(args, "max_speed", None))
+                    max_samples=getattr(args, "max_samples", None), max_speed=getattr(args, "max_speed", None))
 
 
 def _task_doc(args):

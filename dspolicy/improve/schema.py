@@ -280,6 +280,7 @@ class ModelSection(_Strict):
                             WithJsonSchema({"anyOf": [{"type": "integer", "minimum": 1}, {"const": "bic"}]})] = 5
     objective: Literal[OBJECTIVES] = "mse"
     lyapunov: Literal[LYAPUNOVS] = "identity"  # docs/method.md, section 2.11
+    max_samples: Annotated[int, Field(ge=10)] | None = None  # long demonstrations, section 2.5
     subsample: PositiveInt = 1
     demos: Annotated[Any, PlainValidator(_demos),
                      WithJsonSchema({"anyOf": [{"type": "integer", "minimum": 0},

@@ -125,7 +125,8 @@ class Task:
             if progress:
                 progress(f"fitting StableDS (K={m['n_components']}, {m['objective']}) on {self.data.name}")
             model = StableDS(m["n_components"], objective=m["objective"], lyapunov=m.get("lyapunov", "identity"),
-                             eps=m["eps"], random_state=m["random_state"]).fit(self.data)
+                             eps=m["eps"], max_samples=m.get("max_samples"),
+                             random_state=m["random_state"]).fit(self.data)
             model = model if m["scale"] == 1.0 else scaled(model, m["scale"])
             self.model = model.set_params(max_speed=m.get("max_speed"))  # in the task's units (section 2.8)
         if self.n_steps is None:

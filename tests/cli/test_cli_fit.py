@@ -280,3 +280,16 @@ def test_fit_refuses_a_learned_lyapunov_function_for_the_gmr_baseline(capsys, tm
     assert_input_error(capsys, ["fit", "--data", "synthetic", "--model", "gmr", "--lyapunov", "learned",
                                 "--out", tmp_path / "f"], "--lyapunov learned")
     assert not (tmp_path / "f" / "model.json").exists()
+
+
+def test_fit_max_samples_subsamples_the_search_and_is_checked(capsys, tmp_path):
+    """``--max-samples`` (docs/method.md, section 2.5): the search runs on every ceil(N/M)-th sample of the
+    7000 of GShape, and the model file says so."""
+    code, _, _ = run_cli(capsys, "fit", "--data", "lasa:GShape", "-K", "3", "--max-iter", "30", "--restarts", "1",
+                         "--max-samples", "1000", "--out", tmp_path / "f")
+    assert code == 0
+    doc = json.loads((tmp_path / "f" / "model.json").read_text())
+    assert doc["params"]["max_samples"] == 1000
+    assert (doc["state"]["fit_info"]["stride"], doc["state"]["fit_info"]["n_samples"]) == (7, 7000)
+    assert_input_error(capsys, ["fit", "--data", "lasa:GShape", "--max-samples", "5", "--out", tmp_path / "g"],
+                       "--max-samples")
