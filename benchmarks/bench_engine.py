@@ -1,7 +1,7 @@
 """The engine's parallel speed-up: ``compare`` inline, on 1 local Dask worker and on 2, in the same run.
 
 The sweep of ``dspolicy compare --preset viapoint --optimizers xnes,cmaes
---seeds SEEDS --updates UPDATES``: the viapoint preset is fitted once, then
+--seeds SEEDS --updates UPDATES``: the viapoint preset is fitted, then
 its (optimizer, seed) jobs run in per-job run folders (checkpoints after
 every update, as the command writes them), on three engines:
 
@@ -14,16 +14,23 @@ Two sweeps, each on the three engines: that one (``SEEDS`` seeds of two optimize
 one (:data:`LARGE`, 3 optimizers x 10 seeds, 30 jobs), where the engine's fixed cost weighs less.  The
 top-level ratios are the larger sweep's; ``small`` and ``large`` hold both.
 
-Each timing counts everything the command would wait for, cut into its parts: the cluster's start
-(``start_seconds``), the workers' import of JAX and dspolicy (``import_seconds``, run on every worker
-before the sweep; the command pays it inside its first jobs), and the sweep itself (``sweep_seconds``:
-sending the fitted task, the jobs, every JIT compile).  Also per engine: the CPU seconds of the
-processes that ran the jobs (this process inline, else each worker: a worker held to one thread spends
-at most its wall time), and the seconds XLA spent compiling in them (JAX's compile-time events).  The
-documents must be identical (checked).  Two ratios, not to be confused:
+Each engine's row does what the command does after its imports, and pays what a fresh command pays:
+JAX's caches are cleared first (``jax.clear_caches()``: each engine compiles its kernels, the inline run
+too), the local cluster starts in the background (``Engine.start(wait=False)``) while the task is fitted
+(``fit_seconds``), then the row waits for the cluster (``start_seconds``: what of its start the fit did not
+hide), the workers import JAX and dspolicy (``import_seconds``, run on every worker before the sweep; the
+command pays it inside its first jobs), and the sweep runs (``sweep_seconds``: sending the fitted task,
+the jobs, every JIT compile).  Also per engine: the CPU seconds of the processes that ran the jobs (this
+process inline, else each worker: a worker held to one CPU spends at most its wall time), and the
+seconds XLA spent compiling in them (JAX's compile-time events).  The documents must be identical
+(checked).  Two ratios, not to be confused:
 
 - ``speedup_2_vs_1_worker``: 2 workers against 1 worker, the same engine;
 - ``speedup_2_workers_vs_inline``: ``--jobs 2`` against ``--jobs 1`` (target: at least 1.7 on 2 cores).
+
+``command`` times the whole command as a user runs it, ``dspolicy compare`` in a fresh process for
+``--jobs 1`` and ``--jobs 2`` (the larger sweep; Python's start and imports, the fit, the plot included),
+and its ratio ``speedup_jobs2_vs_jobs1``.
 
 The machine's load average is recorded with each timing (a shared machine makes the ratios noisy).
 
@@ -34,12 +41,15 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+
+import jax  # noqa: E402
 
 from dspolicy._engine import Engine  # noqa: E402
 from dspolicy._io import write_json  # noqa: E402
@@ -88,12 +98,18 @@ def _all_stats(engine):
     return engine.client.run(_stats)
 
 
-def _sweep(task, entries, name, jobs, root, cluster=False, seeds=None):
+def _sweep(entries, name, jobs, root, cluster=False, seeds=None):
     seeds = SEEDS if seeds is None else seeds
     out = os.path.join(root, f"{name.replace(' ', '_')}-{len(entries)}x{seeds}")
+    jax.clear_caches()  # this engine compiles what it runs, as a fresh command does (the inline run too)
     t0 = time.perf_counter()
-    with Engine(jobs, cluster=cluster) as engine:
-        started = time.perf_counter() - t0
+    with Engine(jobs, cluster=cluster).start(wait=False) as engine:  # as the command: the cluster starts
+        task = prepare_task(preset("viapoint"))                       # while the task is fitted
+        task.fit(lambda *a: None)
+        fitted = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        engine.start()  # waits for the cluster: what of its start the fit did not hide
+        started = time.perf_counter() - t1
         t1 = time.perf_counter()
         if engine.inline:
             _prepare()
@@ -109,23 +125,45 @@ def _sweep(task, entries, name, jobs, root, cluster=False, seeds=None):
     procs = [{"cpu_seconds": after[p][1] - before[p][1], "compile_seconds": after[p][2] - before[p][2],
               "compiles": after[p][3] - before[p][3], "cpu_per_wall": (after[p][1] - before[p][1]) / swept}
              for p in sorted(after) if p in before]
-    row = {"engine": name, "workers": 0 if engine.inline else jobs, "seconds": total, "start_seconds": started,
-           "import_seconds": imported, "sweep_seconds": swept, "processes": procs,
+    row = {"engine": name, "workers": 0 if engine.inline else jobs, "seconds": total, "fit_seconds": fitted,
+           "start_seconds": started, "import_seconds": imported, "sweep_seconds": swept, "processes": procs,
            "load_1min": os.getloadavg()[0]}
-    print(f"  {name}: {total:.1f} s = start {started:.1f} + imports {imported:.1f} + sweep {swept:.1f} s; "
+    print(f"  {name}: {total:.1f} s = fit {fitted:.1f} + start {started:.1f} + imports {imported:.1f} + sweep "
+          f"{swept:.1f} s; "
           + "; ".join(f"CPU {p['cpu_seconds']:.1f} s (x{p['cpu_per_wall']:.2f} wall), compiles "
                       f"{p['compile_seconds']:.1f} s" for p in procs)
           + f"; load {row['load_1min']:.1f}", flush=True)
     return row, doc
 
 
-def _measure(task, entries_text, seeds, root):
+def _command(entries_text, seeds, root):
+    """``dspolicy compare`` run as a user runs it, in a fresh process, with ``--jobs 1`` then ``--jobs 2``:
+    the wall time of each and their ratio; the two compare.json files must be identical (checked)."""
+    rows, files = [], []
+    for jobs in (1, 2):
+        out = os.path.join(root, f"command-jobs{jobs}")
+        cmd = [sys.executable, "-m", "dspolicy", "compare", "--preset", "viapoint", "--optimizers", entries_text,
+               "--seeds", str(seeds), "--updates", str(UPDATES), "--out", out, "--jobs", str(jobs)]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        rows.append({"jobs": jobs, "seconds": time.perf_counter() - t0, "load_1min": os.getloadavg()[0]})
+        print(f"  dspolicy compare --jobs {jobs}: {rows[-1]['seconds']:.1f} s (load "
+              f"{rows[-1]['load_1min']:.1f})", flush=True)
+        with open(os.path.join(out, "compare.json"), "rb") as fh:
+            files.append(fh.read())
+    assert files[0] == files[1], "--jobs 1 and --jobs 2 wrote different compare.json files"
+    return {"optimizers": entries_text, "seeds": seeds, "runs": rows, "seconds_jobs1": rows[0]["seconds"],
+            "seconds_jobs2": rows[1]["seconds"], "speedup_jobs2_vs_jobs1": rows[0]["seconds"] / rows[1]["seconds"],
+            "identical": True}
+
+
+def _measure(entries_text, seeds, root):
     """The sweep of ``entries_text`` x ``seeds`` on the three engines: its rows and ratios (a dict)."""
     entries = parse_entries(entries_text)
     rows, docs = [], []
     # the workers first: the parent has compiled nothing of the jobs yet either way
     for name, jobs, cluster in (("2 workers", 2, False), ("1 worker", 1, True), ("inline", 1, False)):
-        row, doc = _sweep(task, entries, name, jobs, root, cluster, seeds)
+        row, doc = _sweep(entries, name, jobs, root, cluster, seeds)
         rows.append(row)
         docs.append(doc)
     assert docs[0] == docs[1] == docs[2], "the engines gave different comparisons"
@@ -134,22 +172,25 @@ def _measure(task, entries_text, seeds, root):
     return {"optimizers": entries_text, "seeds": seeds, "jobs": len(entries) * seeds, "engines": rows,
             "seconds_jobs1": t1, "seconds_jobs2": t2, "seconds_1_worker": tw,
             "speedup_2_workers_vs_inline": t1 / t2, "speedup_2_vs_1_worker": tw / t2,
-            "cluster_start_seconds": by["2 workers"]["start_seconds"], "identical": True}
+            "cluster_start_seconds": by["2 workers"]["start_seconds"],
+            "fit_seconds": {r["engine"]: r["fit_seconds"] for r in rows}, "identical": True}
 
 
-def run(seeds=SEEDS, updates=UPDATES, large=True):
-    """Both sweeps (the small one, and :data:`LARGE` unless ``large`` is False); the top-level ratios are the
-    large sweep's when it ran."""
+def run(seeds=SEEDS, updates=UPDATES, large=True, command=True):
+    """Both sweeps (the small one, and :data:`LARGE` unless ``large`` is False), and the whole command on the
+    larger one (unless ``command`` is False); the top-level ratios are the large sweep's when it ran."""
     global SEEDS, UPDATES
     SEEDS, UPDATES = seeds, updates
     load0 = os.getloadavg()[0]
-    task = prepare_task(preset("viapoint"))
-    task.fit(lambda *a: None)
     with tempfile.TemporaryDirectory() as root:
-        small = _measure(task, ENTRIES, SEEDS, root)
-        big = _measure(task, LARGE["entries"], LARGE["seeds"], root) if large else None
+        small = _measure(ENTRIES, SEEDS, root)
+        big = _measure(LARGE["entries"], LARGE["seeds"], root) if large else None
+        whole = None
+        if command:
+            spec = LARGE if large else {"entries": ENTRIES, "seeds": SEEDS}
+            whole = _command(spec["entries"], spec["seeds"], root)
     head = big or small
-    return {"task": "viapoint", "updates": UPDATES, **head, "small": small, "large": big,
+    return {"task": "viapoint", "updates": UPDATES, **head, "small": small, "large": big, "command": whole,
             "speedup_2_workers": head["speedup_2_workers_vs_inline"],  # the name of earlier results
             "target_speedup": 1.7, "cpus": os.cpu_count(),
             "load_average_1min": os.getloadavg()[0], "load_1min_before": load0}
@@ -163,4 +204,8 @@ if __name__ == "__main__":
     print(f"compare {doc['jobs']} jobs: jobs 1 {doc['seconds_jobs1']:.1f} s, 1 worker {doc['seconds_1_worker']:.1f} s, "
           f"jobs 2 {doc['seconds_jobs2']:.1f} s: x{doc['speedup_2_workers_vs_inline']:.2f} against inline, "
           f"x{doc['speedup_2_vs_1_worker']:.2f} against 1 worker (load {doc['load_average_1min']:.1f})")
+    if doc["command"] is not None:
+        c = doc["command"]
+        print(f"dspolicy compare, {doc['jobs']} jobs: --jobs 1 {c['seconds_jobs1']:.1f} s, --jobs 2 "
+              f"{c['seconds_jobs2']:.1f} s: x{c['speedup_jobs2_vs_jobs1']:.2f}")
     write_json(os.path.join(HERE, "results", "engine.json"), doc)

@@ -36,6 +36,13 @@ Progress and cancelling.  A job reports its updates with
 (inline directly, from workers as Dask events).  Cancelled futures (Ctrl-C,
 or the sweep's end) stop their running jobs at their next update.
 
+Starting in the background.  ``start(wait=False)`` starts a local cluster in a
+thread and returns at once, so that the command does its own work meanwhile
+(``compare`` fits its task); the first :meth:`Engine.run` waits for it.  While
+the nanny spawns the workers it sets :data:`THREAD_ENV` in this process's
+environment (and puts it back after), so this process's XLA is started first,
+with its own flags.
+
 Per-worker state.  :func:`worker_cache` builds an object once per worker
 process (a simulator, a compiled model) and hands the same object to every
 later job on that worker.
@@ -49,6 +56,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import threading
 import time
 import uuid
@@ -231,6 +239,8 @@ class Engine:
         self.connect_timeout = float(connect_timeout)
         self.cluster = bool(cluster)
         self.client = self._cluster = None
+        #: a local cluster's start under way in a thread (``start(wait=False)``), and what it ended with
+        self._starting, self._started = None, {}
 
     @property
     def inline(self):
@@ -248,15 +258,26 @@ class Engine:
         return self
 
     def __enter__(self):
-        self.start()
+        if self._starting is None:  # a start already under way (start(wait=False)) goes on in the background
+            self.start()
         return self
 
     def __exit__(self, *exc):
         self.close()
         return False
 
-    def start(self):
-        """Start the local cluster or connect to the scheduler (nothing for an inline engine)."""
+    def start(self, wait=True):
+        """Start the local cluster or connect to the scheduler (nothing for an inline engine); returns ``self``.
+
+        ``wait=False``: a local cluster starts in a background thread, so that the command can do its own
+        work meanwhile (``compare`` fits its task: the 2 s of the workers' start are hidden behind the fit).
+        The first :meth:`run` (or ``start()``) waits for it and raises what the start raised.  A scheduler
+        is connected to at once either way (one that does not answer is found before any work).
+        """
+        if self._starting is not None:
+            if wait:
+                self._wait_started()
+            return self
         if self.inline or self.client is not None:
             return self
         try:
@@ -264,6 +285,14 @@ class Engine:
             from dask.distributed import Client, LocalCluster
         except ImportError:
             raise EngineError(INSTALL_HINT) from None
+        if self.scheduler is None and not wait:
+            jax = sys.modules.get("jax")
+            if jax is not None:  # this process's XLA starts now, with its own flags, not with the workers'
+                jax.devices()    # that the nanny sets in this process's environment around their spawn
+            self._starting = threading.Thread(target=_start_in_thread, daemon=True, name="dspolicy-cluster-start",
+                                              args=(self._started, self._start_local, dask, Client, LocalCluster))
+            self._starting.start()
+            return self
         if self.scheduler is not None:
             self.client = self._connect(Client)
             try:  # a scheduler without workers would leave every job waiting
@@ -275,22 +304,43 @@ class Engine:
                                   f"{self.connect_timeout:g} s ({type(exc).__name__})") from None
             logger.info("connected to %s: %d workers", self.scheduler, self.workers)
             return self
+        self._cluster, self.client = self._start_local(dask, Client, LocalCluster)
+        logger.info("local Dask cluster: %d workers", self.jobs)
+        return self
+
+    def _start_local(self, dask, Client, LocalCluster):
+        """A local cluster of :attr:`jobs` workers and its client: ``(cluster, client)``."""
         env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
         before = {k: os.environ.get(k) for k in env}
         try:  # the nanny sets the variables in this process around the spawn; put ours back afterwards
             with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
-                self._cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs=logging.ERROR,
-                                             preload=[__name__])  # dask_setup: one CPU per worker
-            self.client = Client(self._cluster)
+                cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR,
+                                       preload=[__name__])  # dask_setup: one CPU per worker
+            try:
+                return cluster, Client(cluster)
+            except BaseException:
+                cluster.close()
+                raise
         finally:
             for k, v in before.items():
                 if v is None:
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
-        logger.info("local Dask cluster: %d workers", self.jobs)
-        return self
+
+    def _wait_started(self):
+        """Wait for the start of ``start(wait=False)``; raise its error, else take its cluster and client."""
+        thread, self._starting = self._starting, None
+        if thread is None:
+            return
+        thread.join()
+        got, self._started = self._started, {}
+        if "error" in got:
+            raise got["error"]
+        self._cluster, self.client = got["result"]
+        logger.info("local Dask cluster: %d workers (started in %.1f s, in the background)", self.jobs,
+                    got["seconds"])
 
     def _connect(self, Client):
         """A client of :attr:`scheduler`, within :attr:`connect_timeout` seconds of wall time.
@@ -319,7 +369,11 @@ class Engine:
                           f"{self.connect_timeout:g} s ({why})")
 
     def close(self):
-        """Stop the local cluster, or disconnect from the scheduler."""
+        """Stop the local cluster, or disconnect from the scheduler (a start under way is waited for first)."""
+        try:
+            self._wait_started()
+        except Exception as exc:  # noqa: BLE001 - nothing ran on it: the error is no longer anyone's
+            logger.debug("the local cluster's start failed: %s", exc)
         if self.client is not None:
             self.client.close()
         if self._cluster is not None:
@@ -331,7 +385,7 @@ class Engine:
         """The jobs that can run at once: 1 inline, else the workers' threads."""
         if self.inline:
             return 1
-        if self.client is None:
+        if self.client is None:  # not started, or starting in the background
             return self.jobs
         return max(1, sum(self.client.nthreads().values()))
 
@@ -363,7 +417,7 @@ class Engine:
             When a job's workers died too often; a job's own error is raised as it is.
         """
         items = list(items)
-        if not self.inline and self.client is None:  # started here, closed by close()
+        if not self.inline and self.client is None:  # started here (or waited for), closed by close()
             self.start()
         status = SweepStatus(len(items) + reused, self.workers, reused)
         if on_done is not None:
@@ -474,6 +528,16 @@ class Engine:
             except (AttributeError, ValueError):  # pragma: no cover
                 pass
         return {key: out[key] for key, _ in items}
+
+
+def _start_in_thread(box, start, *args):
+    """The thread of ``Engine.start(wait=False)``: ``start(*args)`` into ``box`` (``"result"`` or ``"error"``)."""
+    t0 = time.perf_counter()
+    try:
+        box["result"] = start(*args)
+    except BaseException as exc:  # noqa: BLE001 - raised in the command's thread, by Engine._wait_started
+        box["error"] = exc
+    box["seconds"] = time.perf_counter() - t0
 
 
 def _next_within(ac, seconds):

@@ -5,7 +5,9 @@ a temporary file with a unique name in the destination's folder, are flushed
 to disk, and the temporary file is renamed over the destination
 (``os.replace``, atomic on POSIX).  A reader, or a process killed half way,
 sees either the old file or the new one, never a mixture, and two processes
-never share a temporary file.
+never share a temporary file.  :class:`WriteBehind` runs such writes in a
+background thread, one batch at a time (a run's checkpoints: the next update
+is computed while the last one's ``fsync`` waits for the disk).
 
 :func:`to_json` turns Python and NumPy values into JSON-able ones, in one of
 two modes:
@@ -38,12 +40,13 @@ import numbers
 import os
 import re
 import secrets
+import threading
 
 import numpy as np
 
 from .exceptions import FileFormatError
 
-__all__ = ["MAX_JSON_DEPTH", "atomic_write", "write_json", "read_json", "parse_json", "to_json", "from_json"]
+__all__ = ["MAX_JSON_DEPTH", "atomic_write", "WriteBehind", "write_json", "read_json", "parse_json", "to_json", "from_json"]
 
 _NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
 
@@ -110,6 +113,54 @@ def atomic_write(path, data):
             os.unlink(tmp)
         raise
     return path
+
+
+class WriteBehind:
+    """:func:`atomic_write` in a background thread, one batch of files at a time, in order.
+
+    ``submit([(path, data), ...])`` waits for the batch before it (and raises its error), then returns
+    while a thread writes the new batch's files, in their order; :meth:`flush` waits for the last batch
+    (and raises its error).  The caller's next step overlaps the write, most of which is waiting for the
+    disk (``fsync``).  Each file is still written atomically; at most one batch (the last submitted) is
+    not yet on disk, and it is once :meth:`flush` returns.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> folder = tempfile.mkdtemp()
+    >>> w = WriteBehind()
+    >>> w.submit([(os.path.join(folder, "a.txt"), "1")])
+    >>> w.submit([(os.path.join(folder, "a.txt"), "2"), (os.path.join(folder, "b.txt"), "3")])
+    >>> w.flush()
+    >>> [open(os.path.join(folder, n)).read() for n in ("a.txt", "b.txt")]
+    ['2', '3']
+    """
+
+    def __init__(self):
+        self._thread, self._error = None, None
+
+    def submit(self, files):
+        """Write ``files`` (``[(path, str or bytes), ...]``) in the background, after the batch before them."""
+        self.flush()
+        # not a daemon: an interpreter that exits waits for the files in flight
+        self._thread = threading.Thread(target=self._write, args=(list(files),), name="dspolicy-write-behind")
+        self._thread.start()
+
+    def _write(self, files):
+        try:
+            for path, data in files:
+                atomic_write(path, data)
+        except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread, by flush()
+            self._error = exc
+
+    def flush(self):
+        """Wait until every submitted file is written; raise the error of a write that failed."""
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join()
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
 
 
 def _float(v, exact):

@@ -129,8 +129,9 @@ def run_compare(args, task, name, entries, out, inputs):
     back and resumes the others from their checkpoints.
     """
     engine = make_engine(args, task.config["run"]["scheduler"])
-    # the engine starts (or connects) before the fit: a scheduler that does not answer is found before any work
-    with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd, engine:
+    # the engine connects before the fit (a scheduler that does not answer is found before any work); a local
+    # cluster starts in the background meanwhile, and the sweep waits for it (its 2 s hidden behind the fit)
+    with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd, engine.start(wait=False):
         task.fit(logger.info)
         n = len(entries) * args.seeds
         where = f"on {engine.scheduler}" if engine.scheduler else f"{engine.jobs} at a time"

@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from dspolicy import _io
 from dspolicy._io import MAX_JSON_DEPTH, atomic_write, from_json, parse_json, read_json, to_json, write_json
 from dspolicy.exceptions import DSPolicyError, FileFormatError
 from dspolicy.optim import XNES, OptimizerStateError, load_state
@@ -125,6 +126,45 @@ def test_atomic_write_failed_write_leaves_no_file(tmp_path, monkeypatch):
         atomic_write(tmp_path / "old.txt", 12345)
     assert (tmp_path / "old.txt").read_text() == "old"
     assert _listing(tmp_path) == ["old.txt"]
+
+
+def test_write_behind_returns_before_the_write_and_flush_waits_for_it(tmp_path, monkeypatch):
+    import threading
+
+    go, real = threading.Event(), _io.atomic_write
+
+    def slow(path, data):  # a disk that takes its time: the write waits until the test lets it go
+        assert go.wait(10), "the write was never let go"
+        return real(path, data)
+
+    monkeypatch.setattr(_io, "atomic_write", slow)
+    w = _io.WriteBehind()
+    w.submit([(tmp_path / "a.txt", "1"), (tmp_path / "b.txt", "2")])
+    assert _listing(tmp_path) == []  # submit returned while its batch still waits
+    go.set()
+    w.flush()
+    assert (tmp_path / "a.txt").read_text() == "1" and (tmp_path / "b.txt").read_text() == "2"
+    assert _listing(tmp_path) == ["a.txt", "b.txt"]
+
+
+def test_write_behind_writes_batches_in_order_and_raises_a_failed_write(tmp_path):
+    w = _io.WriteBehind()
+    path = tmp_path / "a.txt"
+    for i in range(20):
+        w.submit([(path, str(i)), (tmp_path / "b.txt", str(-i))])
+    w.flush()
+    assert path.read_text() == "19" and (tmp_path / "b.txt").read_text() == "-19"
+    (tmp_path / "plain").write_text("x")
+    bad = tmp_path / "plain" / "c.txt"  # a folder that is a file: the write fails, in the thread
+    w.submit([(bad, "1")])
+    with pytest.raises(OSError, match="c.txt"):
+        w.flush()
+    w.flush()  # raised once
+    w.submit([(bad, "1")])
+    with pytest.raises(OSError, match="c.txt"):  # the next submit raises it, and writes nothing of its own
+        w.submit([(path, "new")])
+    w.flush()
+    assert path.read_text() == "19"
 
 
 def test_atomic_write_interrupt_cleans_up(tmp_path, monkeypatch):

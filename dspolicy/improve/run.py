@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-from .._io import atomic_write, to_json, write_json
+from .._io import WriteBehind, to_json, write_json
 from .._rundir import RunDir
 from ..evaluate.imitation import imitation_error, peak_speed
 from ..limits import GIB
@@ -280,6 +280,7 @@ class ImprovementRun:
         self.via_tol, self.goal_tol = task.tolerances()
         self.history = []
         self._text = HistoryText()  # the checkpoint's text, each history row encoded once
+        self._writes = WriteBehind()  # the checkpoints, written while the next update runs
         self.n_rollouts = 0
         self.n_unstable = 0
         self.first_success = None
@@ -374,9 +375,8 @@ class ImprovementRun:
                "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots,
                "restart_finals": [c.tolist() for c in self.restart_finals],
                "best_mean": to_json(self.best_mean, exact=True), "stopped": self.stopped}
-        atomic_write(p["checkpoint.json"], self._text.checkpoint(doc, self.history))
-        if self.history:
-            atomic_write(p["history.csv"], self._text.csv(self.history))
+        files = [(p["checkpoint.json"], self._text.checkpoint(doc, self.history))]
+        self._writes.submit(files + ([(p["history.csv"], self._text.csv(self.history))] if self.history else []))
 
     def resume(self):
         """Open the run folder and load its checkpoint; returns False if there is none (see :meth:`open`)."""
@@ -419,6 +419,7 @@ class ImprovementRun:
         try:
             return self._run(progress)
         finally:
+            self._writes.flush()  # the last update's checkpoint is on disk when run() returns or raises
             if opened_here:  # run() opened the folder, so run() releases it; open() and resume() leave that to close()
                 self.close()
 
@@ -459,6 +460,7 @@ class ImprovementRun:
                 progress(update, updates, row)
             if self.stopped is not None:
                 logger.info("optimizer %s", self.stopped)
+        self._writes.flush()
         return self.finish()
 
     @property

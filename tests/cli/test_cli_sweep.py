@@ -207,6 +207,37 @@ def test_without_dask_parallel_jobs_give_an_install_hint(monkeypatch):
     assert Engine(1).start().run(divmod, [("a", (7, 2))]) == {"a": (3, 1)}  # inline: no Dask needed
 
 
+def test_a_background_start_that_fails_raises_its_error_from_the_first_run(monkeypatch):
+    pytest.importorskip("distributed")
+
+    def boom(self, *dask_parts):
+        raise OSError("no room for workers")
+
+    monkeypatch.setattr(Engine, "_start_local", boom)
+    with Engine(2).start(wait=False) as eng:
+        with pytest.raises(OSError, match="no room for workers"):
+            eng.run(divmod, [("a", (7, 2))])
+        assert eng.client is None
+    with Engine(2).start(wait=False):  # never run: closing it is quiet
+        pass
+
+
+@pytest.mark.slow  # a LocalCluster
+def test_a_local_cluster_started_in_the_background_runs_the_jobs_of_the_same_engine():
+    pytest.importorskip("distributed")
+    before = _thread_env()
+    t0 = time.perf_counter()
+    eng = Engine(2).start(wait=False)
+    returned = time.perf_counter() - t0
+    with eng:
+        assert eng.client is None  # still starting: the caller goes on meanwhile
+        out = eng.run(divmod, [(str(i), (i, 3)) for i in range(6)])
+        assert eng.client is not None and eng.workers == 2
+        assert _thread_env() == before  # the parent's environment is put back
+    assert out == {str(i): divmod(i, 3) for i in range(6)}
+    assert returned < 1.0, f"start(wait=False) took {returned:.2f} s to return"
+
+
 def _die_once(marker):
     """A job that kills its worker process the first time it runs."""
     if not os.path.exists(marker):
