@@ -197,7 +197,10 @@ def run(seeds=SEEDS, updates=UPDATES, large=True, command=True):
 
 
 if __name__ == "__main__":
-    doc = run()
+    sys.path.insert(0, HERE)
+    import bench_engine  # by name: the workers then import its compile listener, rather than get copies of it
+
+    doc = bench_engine.run()
     doc = {"benchmark": "engine", "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                                               "platform": platform.platform()}, **doc}
     print(f"compare {doc['small']['jobs']} jobs: x{doc['small']['speedup_2_workers_vs_inline']:.2f} against inline")

@@ -148,6 +148,10 @@ def _engine_summary(doc):
           f"--jobs 2 {doc['seconds_jobs2']:.1f} s (cluster start {doc['cluster_start_seconds']:.1f} s): "
           f"x{doc['speedup_2_workers_vs_inline']:.2f} against --jobs 1, x{doc['speedup_2_vs_1_worker']:.2f} against "
           f"1 worker, load {doc['load_average_1min']:.1f} on {doc['cpus']} cores")
+    if doc.get("command"):
+        c = doc["command"]
+        print(f"dspolicy compare, {doc['jobs']} jobs, the whole command: --jobs 1 {c['seconds_jobs1']:.1f} s, "
+              f"--jobs 2 {c['seconds_jobs2']:.1f} s: x{c['speedup_jobs2_vs_jobs1']:.2f}")
     return doc
 
 
