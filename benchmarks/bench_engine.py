@@ -30,7 +30,11 @@ seconds XLA spent compiling in them (JAX's compile-time events).  The documents 
 
 ``command`` times the whole command as a user runs it, ``dspolicy compare`` in a fresh process for
 ``--jobs 1`` and ``--jobs 2`` (the larger sweep; Python's start and imports, the fit, the plot included),
-and its ratio ``speedup_jobs2_vs_jobs1``.
+and its ratio ``speedup_jobs2_vs_jobs1``, with an empty persistent compilation cache (dspolicy._jax: the
+first command on a machine); ``command_cached`` runs each of the two again with the cache its first run
+filled (every later command: the workers read the programs instead of compiling them).  The rows in this
+process run with the persistent cache off (``DSPOLICY_JAX_CACHE=off``, set before dspolicy is imported),
+so that their compiles are counted.
 
 The machine's load average is recorded with each timing (a shared machine makes the ratios noisy).
 
@@ -48,6 +52,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+os.environ["DSPOLICY_JAX_CACHE"] = "off"  # this process and its workers compile what they run (see above)
 
 import jax  # noqa: E402
 
@@ -136,18 +141,20 @@ def _sweep(entries, name, jobs, root, cluster=False, seeds=None):
     return row, doc
 
 
-def _command(entries_text, seeds, root):
+def _command(entries_text, seeds, root, tag="cold"):
     """``dspolicy compare`` run as a user runs it, in a fresh process, with ``--jobs 1`` then ``--jobs 2``:
-    the wall time of each and their ratio; the two compare.json files must be identical (checked)."""
+    the wall time of each and their ratio; the two compare.json files must be identical (checked).  Each
+    command has a persistent compilation cache of its own under ``root``, empty for the first ``tag``."""
     rows, files = [], []
     for jobs in (1, 2):
-        out = os.path.join(root, f"command-jobs{jobs}")
+        out = os.path.join(root, f"command-jobs{jobs}-{tag}")
         cmd = [sys.executable, "-m", "dspolicy", "compare", "--preset", "viapoint", "--optimizers", entries_text,
                "--seeds", str(seeds), "--updates", str(UPDATES), "--out", out, "--jobs", str(jobs)]
+        env = {**os.environ, "DSPOLICY_JAX_CACHE": os.path.join(root, f"jax-cache-jobs{jobs}")}
         t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         rows.append({"jobs": jobs, "seconds": time.perf_counter() - t0, "load_1min": os.getloadavg()[0]})
-        print(f"  dspolicy compare --jobs {jobs}: {rows[-1]['seconds']:.1f} s (load "
+        print(f"  dspolicy compare --jobs {jobs} ({tag} cache): {rows[-1]['seconds']:.1f} s (load "
               f"{rows[-1]['load_1min']:.1f})", flush=True)
         with open(os.path.join(out, "compare.json"), "rb") as fh:
             files.append(fh.read())
@@ -185,12 +192,13 @@ def run(seeds=SEEDS, updates=UPDATES, large=True, command=True):
     with tempfile.TemporaryDirectory() as root:
         small = _measure(ENTRIES, SEEDS, root)
         big = _measure(LARGE["entries"], LARGE["seeds"], root) if large else None
-        whole = None
+        whole = cached = None
         if command:
             spec = LARGE if large else {"entries": ENTRIES, "seeds": SEEDS}
             whole = _command(spec["entries"], spec["seeds"], root)
+            cached = _command(spec["entries"], spec["seeds"], root, "cached")
     head = big or small
-    return {"task": "viapoint", "updates": UPDATES, **head, "small": small, "large": big, "command": whole,
+    return {"task": "viapoint", "updates": UPDATES, **head, "small": small, "large": big, "command": whole, "command_cached": cached,
             "speedup_2_workers": head["speedup_2_workers_vs_inline"],  # the name of earlier results
             "target_speedup": 1.7, "cpus": os.cpu_count(),
             "load_average_1min": os.getloadavg()[0], "load_1min_before": load0}
@@ -209,6 +217,7 @@ if __name__ == "__main__":
           f"x{doc['speedup_2_vs_1_worker']:.2f} against 1 worker (load {doc['load_average_1min']:.1f})")
     if doc["command"] is not None:
         c = doc["command"]
-        print(f"dspolicy compare, {doc['jobs']} jobs: --jobs 1 {c['seconds_jobs1']:.1f} s, --jobs 2 "
-              f"{c['seconds_jobs2']:.1f} s: x{c['speedup_jobs2_vs_jobs1']:.2f}")
+        for label, c in (("empty cache", doc["command"]), ("cached", doc["command_cached"])):
+            print(f"dspolicy compare, {doc['jobs']} jobs, {label}: --jobs 1 {c['seconds_jobs1']:.1f} s, --jobs 2 "
+                  f"{c['seconds_jobs2']:.1f} s: x{c['speedup_jobs2_vs_jobs1']:.2f}")
     write_json(os.path.join(HERE, "results", "engine.json"), doc)
