@@ -78,7 +78,11 @@ def arm_engine(args, task):
     kinematic ``improve`` fail).
     """
     arm = hasattr(task.executor, "engine")
-    engine = make_engine(args, (task.config.get("run") or {}).get("scheduler") if arm else None, env=arm)
+    configured = (task.config.get("run") or {}).get("scheduler")
+    if not arm and args.scheduler is None and args.jobs is None and (configured or os.environ.get(SCHEDULER_ENV)):
+        where = "run.scheduler" if configured else f"${SCHEDULER_ENV}"  # one line of at most 80 columns
+        logger.info("improve: %s not used (the %s rollouts run here)", where, task.config["task"]["rollouts"])
+    engine = make_engine(args, configured if arm else None, env=arm)
     if not engine.inline:
         if not arm:
             flag = f"--scheduler {args.scheduler}" if args.scheduler else f"--jobs {args.jobs}"

@@ -137,3 +137,15 @@ def test_compare_bad_input_exits_2_with_one_line(capsys, tmp_path):
     ]:
         assert_input_error(capsys, [*args, "--out", tmp_path / "out"], needle)
     assert not (tmp_path / "out").exists()  # checked before the task is built
+
+
+def test_a_scheduler_of_the_session_is_named_but_not_used_by_a_kinematic_improve(capsys, tmp_path, tiny_config,
+                                                                                 monkeypatch):
+    """$DSPOLICY_SCHEDULER (here one that nobody answers at) serves the sweeps and the arm's rollouts; a kinematic
+    improve runs here, and says that it did not use it."""
+    monkeypatch.setenv("DSPOLICY_SCHEDULER", "tcp://127.0.0.1:1")
+    code, _, stderr = run_cli(capsys, "improve", tiny_config, "--updates", "1", "--no-figures", "--out",
+                              tmp_path / "run")
+    assert code == 0, stderr
+    line = next(ln for ln in stderr.splitlines() if "$DSPOLICY_SCHEDULER not used" in ln)
+    assert "rollouts run here" in line and len(line) <= 80
