@@ -147,6 +147,9 @@ class Task:
         dt, bound = float(t["dt"]), int(self.n_steps_bound)
         policy = DSPolicy.from_model(self.model)
         X = Rollouts(policy, self.starts, dt=dt, n_steps=bound).trajectories(policy.theta0)[0]  # (S, T+1, d)
+        if not np.all(np.isfinite(X)):  # explicit Euler with steps too long for the field's speed (method.md, 2.3)
+            raise ConfigError(f"task.dt: the imitated DS's Euler rollouts from the training starts diverge with steps "
+                              f"of {dt:g} s, too long for the field's speed; use a smaller task.dt")
         arrive = np.atleast_1d(first_arrival(X, np.asarray(self.model.attractor_, float), self.tolerances()[1]))
         arrived = arrive >= 0
         steps = np.where(arrived, arrive, bound)

@@ -440,3 +440,12 @@ def test_a_model_with_a_learned_lyapunov_function_improves_stably_under_its_own_
             assert max(lam) <= -eps + 1e-8 * (1 + np.abs(A_p).max())
     out = run.mean_model()
     assert np.array_equal(out.lyapunov_matrix_, P) and out.check_stability().stable
+
+
+def test_a_time_step_that_makes_the_imitated_ds_diverge_is_a_config_error_naming_task_dt(model_path):
+    """Found by tests/improve/test_schema.py's fuzzing: task.dt = 87 s made the calibration's Euler rollouts
+    overflow and stop with "traj contains NaN values"."""
+    from dspolicy.improve.schema import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^task\.dt: the imitated DS's Euler rollouts .* diverge with steps of 87 s"):
+        build_task(small_config(model_path, dt=87.0))

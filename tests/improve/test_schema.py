@@ -104,7 +104,8 @@ _json = st.recursive(_scalars, lambda inner: st.one_of(st.lists(inner, max_size=
                      max_leaves=12)
 
 _FIELDS = {
-    "model": ["source", "path", "n_components", "objective", "subsample", "demos", "eps", "random_state", "scale"],
+    "model": ["source", "path", "n_components", "objective", "subsample", "demos", "eps", "random_state", "scale",
+              "lyapunov", "max_samples"],
     "task": ["starts", "dt", "n_steps", "via_points", "obstacles", "success", "test_starts", "impedance",
              "tool_spheres"],
     "cost": ["terminal", "via_point", "acceleration", "velocity", "control", "collision", "collision_penalty",
