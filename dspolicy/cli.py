@@ -339,9 +339,9 @@ def cmd_benchmark_lasa(args):
     print(f"  objective={args.objective}, lyapunov={args.lyapunov}")
 
     def progress(i, total, name, row):
+        # at most 80 columns: the DTW distances are in the table at the end
         print(fit_line(f"[{i + 1:2d}/{total}] {name:14.14s} K={row['K']:2d} rmse {row['rmse_train']:5.2f}/"
-                       f"{row['rmse_test']:5.2f} dtwd {row['dtwd_train']:5.0f}/{row['dtwd_test']:5.0f} "
-                       f"conv {row['converged_fraction']:.2f} eig {row['max_sym_eig']:.2g} "
+                       f"{row['rmse_test']:5.2f} conv {row['converged_fraction']:.2f} eig {row['max_sym_eig']:.2g} "
                        f"{row['fit_seconds']:.1f}s"), flush=True)
 
     kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts,
