@@ -22,6 +22,7 @@ from ._rundir import IdentityError, RunDir
 from .evaluate import fit_report
 from .exceptions import DSPolicyError
 from .improve.schema import config_differences
+from .learn.stability import matrix_name
 
 __all__ = ["ArgumentError", "LiveLine", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
            "add_model_args", "check_model_args",
@@ -269,7 +270,7 @@ def fit_to_dir(demos, model, rd, title):
 def summary_line(m):
     """Two lines on a fit, from its ``metrics.json``."""
     s = m["stability"]
-    At = "A~" if s.get("lyapunov") == "learned" else "A"  # under a learned P: A~ = R A R^-1 (method.md, 2.11)
+    At = matrix_name(s.get("lyapunov", "identity"))  # under a learned P: A~ = R A R^-1 (method.md, 2.11)
     return (f"{m['model']} K={m['n_components']} d={m['n_dims']}: rmse {m['rmse']:.3g}, edot {m['edot']:.3g}, "
             f"converged {m['converged_fraction']:.0%},\n  max eig({At}+{At}^T) {s['max_sym_eig']:.3g} "
             f"({'stable' if s['stable'] else 'NOT stable'}), fit {m['fit_seconds']:.2f} s")

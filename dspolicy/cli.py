@@ -55,6 +55,7 @@ from .improve.checkpoint import read_checkpoint
 from .improve.config import prepare_task
 from .improve.run import RUN_FILES
 from .learn import GMRDS, StableDS, load_model, with_goal
+from .learn.stability import matrix_name
 from .limits import SIM_STEPS, check_limit
 
 logger = logging.getLogger("dspolicy.cli")
@@ -434,8 +435,8 @@ def _simulate_settings(args, model):
         raise ValueError(f"--model: the Panda needs a 3-D model; {args.model} is {model.n_dims_}-D")
     rep = model.check_stability(0.0)  # the A_k and, for a field that keeps a speed, its speed_A_
     if not rep.stable and not args.allow_unstable:
-        At = "A~_k" if rep.lyapunov == "learned" else "A_k"  # A~ = R A R^-1 under a learned P (method.md, 2.11)
-        raise ArgumentError(f"--model: {args.model} is not certified stable (max eig({At} + {At}^T) = "
+        At = matrix_name(rep.lyapunov)  # A~ = R A R^-1 under a learned P (method.md, 2.11)
+        raise ArgumentError(f"--model: {args.model} is not certified stable (max eig({At}_k + {At}_k^T) = "
                             f"{rep.max_sym_eig:.3g}, must be < 0, and b_k = -A_k x_g); it may not reach its goal. "
                             f"Pass --allow-unstable to run it anyway")
     if args.start:

@@ -32,6 +32,7 @@ from .._rundir import RunDir, read_job
 from ..data import LASA_SINGLE_PATTERN, load_lasa
 from ..exceptions import DSPolicyError
 from ..learn import StableDS, load_model
+from ..learn.stability import matrix_name
 from . import metrics
 
 logger = logging.getLogger(__name__)
@@ -292,7 +293,7 @@ def markdown_table(doc):
     With a learned Lyapunov function the eigenvalue column is that of ``A~_k + A~_k^T``,
     ``A~_k = R A_k R^-1``, ``R^T R = P`` (docs/method.md, section 2.11).
     """
-    At = "A~" if doc.get("settings", {}).get("lyapunov", "identity") == "learned" else "A"
+    At = matrix_name(doc.get("settings", {}).get("lyapunov", "identity"))
     lines = ["| shape | K | rmse train | rmse test | edot train | edot test | DTWD train | DTWD test "
              f"| converged | max eig({At}+{At}^T) | fit s |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]

@@ -437,10 +437,6 @@ class DSPolicy:
         with np.errstate(all="ignore"):
             return stability.holds(self.to_At(theta), self.eps) & np.all(np.isfinite(theta), axis=1)
 
-    def is_stable_A(self, A):
-        """:meth:`is_stable` for system matrices ``A`` (P, K, d, d) -> bool (P,), under the policy's ``P``."""
-        return stability.holds(A, self.eps, self.lyapunov_matrix)
-
     def project_mean(self, mean):
         """Project a search mean (m,) onto (41), -> (m,).
 

@@ -43,7 +43,7 @@ import numpy as np
 __all__ = ["ROUNDOFF", "StabilityReport", "sym", "skew", "sym_eig_max", "tolerance", "holds", "component_holds",
            "bias_residual", "bias_tied", "report", "strictly_inside", "project", "A_from_chart", "chart_from_A",
            "n_chart_params", "tril_from_packed", "triu1_from_packed", "lyapunov_factor", "to_lyapunov",
-           "from_lyapunov", "check_lyapunov", "lyapunov_from_packed", "LYAP_LOG_MAX", "LYAP_M_MAX"]
+           "from_lyapunov", "check_lyapunov", "lyapunov_from_packed", "matrix_name", "LYAP_LOG_MAX", "LYAP_M_MAX"]
 
 #: relative round-off tolerance of the test: ``tol(A) = ROUNDOFF (1 + max |A|)``
 ROUNDOFF = 1e-9
@@ -266,6 +266,12 @@ def chart_from_A(A, eps, slack=1e-9):
 
 
 # --- the learned quadratic Lyapunov function (P-QLF), docs/method.md, section 2.11 ---------------
+
+def matrix_name(lyapunov):
+    """The name of the matrices a test under ``lyapunov`` ("identity" or "learned") reads: ``A``, or ``A~``
+    (``A~ = R A R^-1``, ``R^T R = P``), for labels such as ``max eig(A~+A~^T)``."""
+    return "A~" if lyapunov == "learned" else "A"
+
 
 def check_lyapunov(P, d, what="lyapunov"):
     """``P`` as a symmetric positive definite (d, d) float array, or None; ValueError naming ``what`` otherwise."""

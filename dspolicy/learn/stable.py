@@ -158,7 +158,8 @@ def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE, n_batches=None):
 
 def _sym_label(report):
     """``A+A^T``, or ``A~+A~^T`` (``A~ = R A R^-1``) for a report under a learned ``P``."""
-    return "A~+A~^T (A~ = R A R^-1, R^T R = P)" if report.lyapunov == "learned" else "A+A^T"
+    At = stability.matrix_name(report.lyapunov)
+    return f"{At}+{At}^T" + (" (A~ = R A R^-1, R^T R = P)" if report.lyapunov == "learned" else "")
 
 
 def _is_int(v, low):
