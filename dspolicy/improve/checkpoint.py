@@ -37,13 +37,17 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
+import re
+
+import numpy as np
 
 from .._io import atomic_write, from_json, read_json, to_json
 from ..exceptions import DSPolicyError
 from ..optim import Optimizer, state_from_dict
 
 __all__ = ["CHECKPOINT_VERSION", "READABLE_VERSIONS", "CheckpointError", "read_checkpoint", "check_sizes", "write_history_csv",
-           "HistoryText"]
+           "CheckpointText"]
 
 #: 2: the checkpoint records the config hash and the model hash (exact resume of the same task only);
 #: 3: and the final means of the restarts so far; 4: and the best mean so far; 5: and the run's stop, with
@@ -172,9 +176,10 @@ def check_sizes(path, ck, n_params):
                               f"{n_params}; the file is damaged")
 
 
-def _columns(history):
-    """The CSV columns of ``history``: the first row's keys, then each key first seen in a later row."""
-    keys = list(history[0])
+def _columns(history, keys=None):
+    """The CSV columns of ``history``: the first row's keys, then each key first seen in a later row (after
+    ``keys``, the columns of the rows before ``history``, when given)."""
+    keys = list(history[0]) if keys is None else list(keys)
     for row in history:
         keys += [k for k in row if k not in keys]
     return keys
@@ -193,41 +198,90 @@ def write_history_csv(path, history):
     atomic_write(path, buf.getvalue())
 
 
-class HistoryText:
-    """The text of ``checkpoint.json`` and ``history.csv`` after every update, each history row encoded once.
+class CheckpointText:
+    """The text of ``checkpoint.json`` and ``history.csv`` after every update, what only grows encoded once.
 
-    A run's history only grows (rows are appended, never changed), so re-encoding all of it after every update,
-    as :func:`write_history_csv` and :func:`~dspolicy._io.write_json` do, made the checkpoints the larger part of
-    a short job's time (quadratic in the updates).  The text is the same, byte for byte (a test checks it).  A
-    history that is not the one seen last (a resumed run's), or that shrank, is encoded afresh.
+    A run's history only grows (rows are appended, never changed), and so do some fields of an optimizer's
+    state (CMA-ES keeps every population and its costs, to replay them on resume: :mod:`dspolicy.optim.cmaes`).
+    Re-encoding all of it after every update, as :func:`write_history_csv` and :func:`~dspolicy._io.write_json`
+    do, made the checkpoints the larger part of a job's time, quadratic in the updates.  Here each history row
+    is encoded once, and each array of the document once per row along its first axis: an array whose leading
+    rows are those of the array last seen at the same place (same dtype and row shape, the same bytes) reuses
+    their text, and only its new rows are encoded.  The text is the plain writers', byte for byte (a test checks it).  A history that is not the one
+    seen last (a resumed run's), or that shrank, and an array that changed, are encoded afresh.
     """
 
     _SENTINEL = "\x00history\x00"
+    #: the placeholders of the history and of the arrays, in the text of the rest of the document
+    _MARKS = re.compile(r'("\\u0000(?:history|array[0-9]+)\\u0000")')
 
     def __init__(self):
         self._of, self._json, self._csv, self._keys, self._header = None, [], [], None, ""
+        #: the place of an array in the document (its keys) -> ((dtype, row shape), bytes of its rows, the texts
+        #: of its rows in chunks, each chunk's rows)
+        self._arrays = {}
 
     def _sync(self, history):
         if self._of is not history or len(history) < len(self._json):
             self._of, self._json, self._csv, self._keys = history, [], [], None
 
+    def _array_text(self, place, a):
+        """The text of ``json.dumps(to_json(a, exact=True))`` for an array of ``ndim >= 1``, its known rows reused.
+
+        Rows along the first axis (a 1-d array's values); the rows not seen before are encoded in one chunk, so
+        that an array that grows by a row per update costs a row, and one that changes costs one encoding.
+        """
+        rows = a.reshape(a.shape[0], math.prod(a.shape[1:]))
+        head = (a.dtype.str, a.shape[1:])
+        known = self._arrays.get(place)
+        chunks, counts = [], []
+        if known is not None and known[0] == head and sum(known[3]) <= len(rows) \
+                and rows[:sum(known[3])].tobytes() == known[1]:
+            chunks, counts = list(known[2]), list(known[3])
+        n = sum(counts)
+        if n < len(rows):  # a row's values are what they are in the whole array's (to_json's rule is per value)
+            chunks.append(json.dumps(to_json(rows[n:].ravel(), exact=True)["__ndarray__"], allow_nan=False)[1:-1])
+            counts.append(len(rows) - n)
+        self._arrays[place] = (head, rows.tobytes(), chunks, counts)
+        return ('{"__ndarray__": [' + ", ".join(t for t in chunks if t) + '], "dtype": ' + json.dumps(a.dtype.str)
+                + ', "shape": ' + json.dumps(list(a.shape)) + "}")
+
     def checkpoint(self, doc, history):
-        """The text of :func:`~dspolicy._io.write_json` ``(doc with "history": history, indent=None, exact)``."""
+        """The text of :func:`~dspolicy._io.write_json` ``(doc with "history": history, indent=None, exact)``.
+
+        ``doc``'s arrays (in its dicts, at any depth) may be given as they are (``state_to_dict(raw=True)``).
+        """
         self._sync(history)
         for row in history[len(self._json):]:
             self._json.append(json.dumps(to_json(row, exact=True), allow_nan=False))
-        text = json.dumps(to_json({**doc, "history": self._SENTINEL}, exact=True), allow_nan=False)
-        marker = json.dumps(self._SENTINEL)
-        if text.count(marker) != 1:
-            raise ValueError("the checkpoint holds the history's placeholder text elsewhere")
-        return text.replace(marker, "[" + ", ".join(self._json) + "]") + "\n"
+        texts = {json.dumps(self._SENTINEL): "[" + ", ".join(self._json) + "]"}
+
+        def swap(d, place):
+            out = {}
+            for k, v in d.items():
+                if isinstance(v, dict):
+                    out[k] = swap(v, place + (k,))
+                elif isinstance(v, np.ndarray) and v.ndim >= 1 and v.dtype.kind in "biuf":
+                    mark = f"\x00array{len(texts)}\x00"
+                    texts[json.dumps(mark)] = self._array_text(place + (k,), v)
+                    out[k] = mark
+                else:
+                    out[k] = v
+            return out
+
+        parts = self._MARKS.split(json.dumps(to_json(swap({**doc, "history": self._SENTINEL}, ()), exact=True),
+                                             allow_nan=False))
+        if sorted(parts[1::2]) != sorted(texts):  # a string of the document that reads as a placeholder
+            raise ValueError("the checkpoint holds a placeholder's text elsewhere")
+        parts[1::2] = [texts[m] for m in parts[1::2]]
+        return "".join(parts) + "\n"
 
     def csv(self, history):
         """The text :func:`write_history_csv` writes for ``history`` (empty for no rows)."""
         self._sync(history)
         if not history:
             return ""
-        keys = _columns(history)
+        keys = _columns(history[len(self._csv):], self._keys) if self._keys else _columns(history)
         if keys != self._keys:  # a new column: every row again
             self._keys, self._csv = keys, []
             buf = io.StringIO(newline="")

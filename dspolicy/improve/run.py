@@ -52,7 +52,7 @@ from .._rundir import RunDir
 from ..evaluate.imitation import imitation_error, peak_speed
 from ..limits import GIB
 from ..optim import make_optimizer, state_to_dict
-from .checkpoint import CHECKPOINT_VERSION, CheckpointError, HistoryText, check_sizes, read_checkpoint
+from .checkpoint import CHECKPOINT_VERSION, CheckpointError, CheckpointText, check_sizes, read_checkpoint
 from .policy import matrix_scale
 from .schema import config_hash
 
@@ -281,7 +281,7 @@ class ImprovementRun:
         self.final_theta = None
         self.via_tol, self.goal_tol = task.tolerances()
         self.history = []
-        self._text = HistoryText()  # the checkpoint's text, each history row encoded once
+        self._text = CheckpointText()  # the checkpoint's text, what only grows encoded once
         self._writes = WriteBehind()  # the checkpoints, written while the next update runs
         self.n_rollouts = 0
         self.n_unstable = 0
@@ -371,7 +371,7 @@ class ImprovementRun:
         # one file, written atomically: the optimizer state and the history always agree
         doc = {"version": CHECKPOINT_VERSION, "config_hash": self.identity, "policy_hash": self.policy_hash,
                "settings": self.settings,
-               "optimizer_state": state_to_dict(self.optimizer.get_state()),
+               "optimizer_state": state_to_dict(self.optimizer.get_state(), raw=True),  # arrays: each row once
                "history": None,  # the rows, lossless (inf costs restore as inf), each encoded once
                "n_rollouts": self.n_rollouts, "n_unstable": self.n_unstable,
                "first_success": self.first_success, "seconds": self.seconds, "snapshots": self.snapshots,

@@ -197,19 +197,22 @@ def _header(state):
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "class": optimizer_class(state).__name__}
 
 
-def state_to_dict(state):
+def state_to_dict(state, raw=False):
     """The JSON-able dictionary of an optimizer state (see the module docstring).
 
     Parameters
     ----------
     state : OptimizerState
+    raw : bool
+        Leave the fields' values as they are (arrays stay arrays), for a writer that encodes them itself
+        into the same text (the checkpoint's, :class:`dspolicy.improve.checkpoint.CheckpointText`).
 
     Returns
     -------
     dict
     """
-    return {**_header(state),
-            "state": {f.name: _encode(getattr(state, f.name)) for f in dataclasses.fields(state)}}
+    enc = (lambda v: v) if raw else _encode
+    return {**_header(state), "state": {f.name: enc(getattr(state, f.name)) for f in dataclasses.fields(state)}}
 
 
 def _state_from_fields(cls_name, fields):
