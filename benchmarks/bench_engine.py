@@ -36,6 +36,14 @@ filled (every later command: the workers read the programs instead of compiling 
 process run with the persistent cache off (``DSPOLICY_JAX_CACHE=off``, set before dspolicy is imported),
 so that their compiles are counted.
 
+``ceiling`` is what this machine allows any engine, with no engine: the larger sweep's jobs, compiled first
+(a warm-up job, not timed), run in one plain process pinned to one CPU and held to one thread
+(:data:`dspolicy._engine.THREAD_ENV`), against the same jobs cut in two halves (every other job) run by two
+such processes at once, one on each CPU, with no Dask between them.  ``speedup`` is the one process's time over
+the slower half's, and ``cpu_inflation`` the CPU seconds the two halves took together over the one process's:
+above 1, the two CPUs slow each other down (shared caches and memory, or a host that shares the cores), a cost
+that no engine can avoid.
+
 The machine's load average is recorded with each timing (a shared machine makes the ratios noisy).
 
     python benchmarks/bench_engine.py     # prints, writes benchmarks/results/engine.json
@@ -43,6 +51,7 @@ The machine's load average is recorded with each timing (a shared machine makes 
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
@@ -164,6 +173,52 @@ def _command(entries_text, seeds, root, tag="cold"):
             "identical": True}
 
 
+def _ceiling_part(entries_text, seeds, index, parts, root):
+    """In a plain process (``--ceiling-part``), pinned to the ``index``-th CPU: the task fitted, one job compiled
+    (not timed), then every ``parts``-th job from ``index`` of the sweep run inline, timed; prints
+    ``{"seconds", "cpu_seconds", "jobs"}``."""
+    from dspolicy._engine import pin_to_one_cpu
+    from dspolicy.improve.compare import job_folder, run_job
+
+    pin_to_one_cpu(index)  # before XLA starts: its threads are made on this CPU
+    task = prepare_task(preset("viapoint"))
+    task.fit(lambda *a: None)
+    entries = parse_entries(entries_text)
+    run_job(task, job_folder(root, f"warmup{index}", 0), entries[0][1], entries[0][2], 10**6, UPDATES)
+    jobs = [(label, opt, mode, seed) for label, opt, mode in entries for seed in range(seeds)][index::parts]
+    t0, c0 = time.perf_counter(), time.process_time()
+    for label, opt, mode, seed in jobs:
+        run_job(task, job_folder(root, f"{label}-part{index}", seed), opt, mode, seed, UPDATES)
+    print(json.dumps({"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+                      "jobs": len(jobs)}))
+
+
+def _ceiling(entries_text, seeds, root):
+    """The machine's own limit (see the module's docstring): one pinned process against two at once, no engine."""
+    from dspolicy._engine import THREAD_ENV
+
+    def start(index, parts):
+        cmd = [sys.executable, os.path.abspath(__file__), "--ceiling-part", entries_text, str(seeds), str(index),
+               str(parts), os.path.join(root, f"ceiling-{parts}")]
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                env={**os.environ, **THREAD_ENV})
+
+    def result(proc):
+        out, _ = proc.communicate()
+        if proc.returncode:
+            raise RuntimeError(f"a ceiling process failed (exit {proc.returncode})")
+        return json.loads(out.strip().splitlines()[-1])
+
+    one = result(start(0, 1))
+    pair = [result(p) for p in [start(0, 2), start(1, 2)]]
+    slower = max(p["seconds"] for p in pair)
+    doc = {"one_process": one, "two_processes": pair, "speedup": one["seconds"] / slower,
+           "cpu_inflation": sum(p["cpu_seconds"] for p in pair) / one["cpu_seconds"], "load_1min": os.getloadavg()[0]}
+    print(f"  no engine: 1 process {one['seconds']:.1f} s, 2 at once {slower:.1f} s: x{doc['speedup']:.2f} (CPU "
+          f"x{doc['cpu_inflation']:.2f}); load {doc['load_1min']:.1f}", flush=True)
+    return doc
+
+
 def _measure(entries_text, seeds, root):
     """The sweep of ``entries_text`` x ``seeds`` on the three engines: its rows and ratios (a dict)."""
     entries = parse_entries(entries_text)
@@ -192,19 +247,23 @@ def run(seeds=SEEDS, updates=UPDATES, large=True, command=True):
     with tempfile.TemporaryDirectory() as root:
         small = _measure(ENTRIES, SEEDS, root)
         big = _measure(LARGE["entries"], LARGE["seeds"], root) if large else None
+        ceiling = _ceiling(*((LARGE["entries"], LARGE["seeds"]) if large else (ENTRIES, SEEDS)), root)
         whole = cached = None
         if command:
             spec = LARGE if large else {"entries": ENTRIES, "seeds": SEEDS}
             whole = _command(spec["entries"], spec["seeds"], root)
             cached = _command(spec["entries"], spec["seeds"], root, "cached")
     head = big or small
-    return {"task": "viapoint", "updates": UPDATES, **head, "small": small, "large": big, "command": whole, "command_cached": cached,
+    return {"task": "viapoint", "updates": UPDATES, **head, "small": small, "large": big, "ceiling": ceiling,
+            "command": whole, "command_cached": cached,
             "speedup_2_workers": head["speedup_2_workers_vs_inline"],  # the name of earlier results
             "target_speedup": 1.7, "cpus": os.cpu_count(),
             "load_average_1min": os.getloadavg()[0], "load_1min_before": load0}
 
 
-if __name__ == "__main__":
+if __name__ == "__main__" and sys.argv[1:2] == ["--ceiling-part"]:
+    _ceiling_part(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6])
+elif __name__ == "__main__":
     sys.path.insert(0, HERE)
     import bench_engine  # by name: the workers then import its compile listener, rather than get copies of it
 
@@ -215,6 +274,8 @@ if __name__ == "__main__":
     print(f"compare {doc['jobs']} jobs: jobs 1 {doc['seconds_jobs1']:.1f} s, 1 worker {doc['seconds_1_worker']:.1f} s, "
           f"jobs 2 {doc['seconds_jobs2']:.1f} s: x{doc['speedup_2_workers_vs_inline']:.2f} against inline, "
           f"x{doc['speedup_2_vs_1_worker']:.2f} against 1 worker (load {doc['load_average_1min']:.1f})")
+    print(f"no engine, the same jobs in 2 plain processes at once: x{doc['ceiling']['speedup']:.2f} (CPU "
+          f"x{doc['ceiling']['cpu_inflation']:.2f})")
     if doc["command"] is not None:
         c = doc["command"]
         for label, c in (("empty cache", doc["command"]), ("cached", doc["command_cached"])):

@@ -43,6 +43,15 @@ the nanny spawns the workers it sets :data:`THREAD_ENV` in this process's
 environment (and puts it back after), so this process's XLA is started first,
 with its own flags.
 
+Forking the workers.  On Linux a local cluster's workers are forked from a
+fork server (``multiprocessing``'s ``forkserver``) that has imported Dask and
+dspolicy once (:data:`WORKER_PRELOAD`), not started and imported one by one:
+on 2 cores their imports competed with the command's own work (measured in
+docs/cluster.md).  JAX is imported there but not started, so each worker's XLA
+still starts in the worker, with :data:`THREAD_ENV`.  The server starts with
+the first local cluster of the process, with that environment; workers started
+later (a dead worker's replacement, another cluster) are spawned as elsewhere.
+
 Per-worker state.  :func:`worker_cache` builds an object once per worker
 process (a simulator, a compiled model) and hands the same object to every
 later job on that worker.
@@ -65,7 +74,7 @@ from . import _jobs
 from .exceptions import DSPolicyError
 
 __all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "sim_job", "split_chunks", "THREAD_ENV",
-           "INSTALL_HINT"]
+           "WORKER_PRELOAD", "INSTALL_HINT"]
 
 logger = logging.getLogger(__name__)
 
@@ -77,6 +86,9 @@ THREAD_ENV = {
     "MKL_NUM_THREADS": "1",
     "OPENBLAS_NUM_THREADS": "1",
 }
+
+#: what the fork server of a local cluster imports before it forks the workers (see the module's docstring)
+WORKER_PRELOAD = ("distributed", "dspolicy._engine", "dspolicy.improve")
 
 INSTALL_HINT = "parallel jobs need Dask: pip install 'dspolicy[cluster]' (or run with --jobs 1)"
 
@@ -313,7 +325,7 @@ class Engine:
         env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
         before = {k: os.environ.get(k) for k in env}
         try:  # the nanny sets the variables in this process around the spawn; put ours back afterwards
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **_fork_server(dask)}):
                 cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR,
                                        preload=[__name__])  # dask_setup: one CPU per worker
@@ -528,6 +540,23 @@ class Engine:
             except (AttributeError, ValueError):  # pragma: no cover
                 pass
         return {key: out[key] for key, _ in items}
+
+
+def _fork_server(dask):
+    """The Dask config that forks a local cluster's workers from a fork server importing :data:`WORKER_PRELOAD`;
+    ``{}`` (spawned workers, Dask's default) where there is none: not Linux, or a Dask without ``get_mp_context``."""
+    import multiprocessing
+
+    if not sys.platform.startswith("linux") or "forkserver" not in multiprocessing.get_all_start_methods():
+        return {}
+    try:
+        from distributed.utils import get_mp_context
+    except ImportError:  # pragma: no cover - another layout of Dask
+        return {}
+    key = "distributed.worker.multiprocessing-method"
+    with dask.config.set({key: "forkserver"}):
+        get_mp_context().set_forkserver_preload(list(WORKER_PRELOAD))  # after Dask's own, which it replaces
+    return {key: "forkserver"}
 
 
 def _start_in_thread(box, start, *args):

@@ -238,6 +238,22 @@ def test_a_local_cluster_started_in_the_background_runs_the_jobs_of_the_same_eng
     assert returned < 1.0, f"start(wait=False) took {returned:.2f} s to return"
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the fork server is Linux's")
+def test_local_workers_are_forked_from_one_server_that_has_not_started_xla():
+    pytest.importorskip("distributed")
+    with Engine(2) as eng:
+        parents = set(eng.client.run(os.getppid).values())
+        started = eng.client.run(_xla_started)
+    assert len(parents) == 1 and os.getpid() not in parents  # one fork server, not this process
+    assert list(started.values()) == [False, False]  # each worker's XLA starts in it, with THREAD_ENV
+
+
+def _xla_started():
+    from jax._src import xla_bridge
+
+    return bool(xla_bridge._backends)
+
+
 def _die_once(marker):
     """A job that kills its worker process the first time it runs."""
     if not os.path.exists(marker):
