@@ -64,6 +64,7 @@ deaths of the same job the sweep stops with an :class:`EngineError`.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import sys
 import threading
@@ -545,8 +546,6 @@ class Engine:
 def _fork_server(dask):
     """The Dask config that forks a local cluster's workers from a fork server importing :data:`WORKER_PRELOAD`;
     ``{}`` (spawned workers, Dask's default) where there is none: not Linux, or a Dask without ``get_mp_context``."""
-    import multiprocessing
-
     if not sys.platform.startswith("linux") or "forkserver" not in multiprocessing.get_all_start_methods():
         return {}
     try:

@@ -51,7 +51,8 @@ DEFERRED = {
     "dspolicy._jobs": {"distributed": "the cluster extra, in a Dask worker only",
                        "distributed.worker": "the cluster extra, in a Dask worker only"},
     "dspolicy._engine": {"dask": "the cluster extra: only --jobs N > 1 and --scheduler need it",
-                         "dask.distributed": "the cluster extra", "distributed.scheduler": "the cluster extra"},
+                         "dask.distributed": "the cluster extra", "distributed.scheduler": "the cluster extra",
+                         "distributed.utils": "the cluster extra"},
     "dspolicy._demo": {"dspolicy.plotting": "matplotlib", "dspolicy.robot": "MuJoCo",
                        "dspolicy.robot.render": "MuJoCo"},
 }
