@@ -278,6 +278,23 @@ def test_a_worker_that_dies_has_its_job_run_again_and_workers_hold_one_thread(tm
     assert (tmp_path / "marker").exists() and pids["die"] != os.getpid()
 
 
+def _die_always():
+    os._exit(1)
+
+
+@pytest.mark.slow  # a LocalCluster whose worker dies, is restarted, and dies again
+def test_a_job_that_kills_its_workers_too_often_stops_the_sweep_with_a_message_naming_it():
+    pytest.importorskip("distributed")
+    import dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), Engine(2) as eng:
+        assert eng.run(divmod, [("ok", (7, 2))]) == {"ok": (3, 1)}
+        with pytest.raises(EngineError, match=r"^job bad: its worker died while running it, too often .*run the "
+                                              r"same command again to continue$"):
+            eng.run(_die_always, [("bad", ())])
+        assert eng.run(divmod, [("after", (9, 4))]) == {"after": (2, 1)}  # the engine still runs jobs
+
+
 def _thread_env_job():
     return _thread_env()
 
