@@ -21,7 +21,7 @@ from ._io import read_json, write_json
 from ._rundir import IdentityError, RunDir
 from .evaluate import fit_report
 from .exceptions import DSPolicyError
-from .improve.schema import config_differences
+from .improve.schema import ConfigError, config_differences
 from .learn.stability import matrix_name
 
 __all__ = ["ArgumentError", "LiveLine", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
@@ -321,6 +321,13 @@ def attach_arm(task):
         from .robot import ArmExecutor, TrackingExecutor  # MuJoCo
 
         task.executor = (TrackingExecutor if t["impedance"] is not None else ArmExecutor).from_config(t)
+        for field, points in (("task.starts", task.starts), ("task.test_starts", task.test_starts),
+                              ("the goal (the model's attractor)", np.reshape(task.goal, (1, -1)))):
+            bad = task.executor.first_unreachable(points) if len(points) else None
+            if bad is not None:  # found before the fit, not by a worker in the middle of the run
+                which = "" if field.startswith("the goal") else f"start {bad[0]} of {len(points)}: "
+                raise ConfigError(f"{field}: {which}{bad[1]}; on the arm (task.rollouts = 'panda') every start and "
+                                  f"the goal must be reachable")
     return task
 
 

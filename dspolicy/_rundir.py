@@ -68,13 +68,22 @@ def read_job(path, version, identity, fields=(), what="a finished job of this sw
     Raises
     ------
     error
-        Naming the file, the version and the identity expected, and ``use another --out``.
+        Naming the file, what is wrong with it (not an object, its version, its identity, a missing field),
+        and ``use another --out``.
     """
     doc = read_json(path)
-    if not isinstance(doc, dict) or doc.get("version") != version or doc.get("identity") != identity \
-            or any(k not in doc for k in fields):
-        raise error(f"{path}: not {what} (version {version}, identity {identity[:12]}); use another --out")
-    return doc
+    if not isinstance(doc, dict):
+        why = "not a JSON object"
+    elif doc.get("version") != version:
+        why = f"version {str(doc.get('version'))[:12]}, this dspolicy writes {version}"
+    elif doc.get("identity") != identity:
+        why = f"made with another config (identity {str(doc.get('identity'))[:12]}, this one {identity[:12]})"
+    else:
+        missing = [k for k in fields if k not in doc]
+        if not missing:
+            return doc
+        why = f"no field {missing[0]!r}"
+    raise error(f"{path}: not {what} ({why}); use another --out")
 
 
 def _same_file(a, b):

@@ -166,8 +166,11 @@ def test_read_job_checks_the_version_the_identity_and_the_fields(tmp_path):
     good = {"version": 1, "identity": "ab" * 32, "record": {"x": 1}}
     path.write_text(json.dumps(good))
     assert read_job(str(path), 1, "ab" * 32, ("record",)) == good
-    for bad in ({**good, "version": 2}, {**good, "identity": "cd" * 32}, {"version": 1, "identity": "ab" * 32}, [1]):
+    for bad, why in (({**good, "version": 2}, r"version 2, this dspolicy writes 1"),
+                     ({**good, "identity": "cd" * 32}, r"made with another config \(identity cdcdcdcdcdcd, this one "
+                                                       r"abababababab\)"),
+                     ({"version": 1, "identity": "ab" * 32}, r"no field 'record'"), ([1], r"not a JSON object")):
         path.write_text(json.dumps(bad))
-        with pytest.raises(RunDirError, match=r"job.json: not a finished job of this sweep \(version 1, identity "
-                                              r"abababababab\); use another --out"):
+        with pytest.raises(RunDirError, match=r"job.json: not a finished job of this sweep \(" + why + r"\); use "
+                                              r"another --out$"):
             read_job(str(path), 1, "ab" * 32, ("record",))

@@ -66,6 +66,22 @@ class SimExecutor:
         """A picklable ``build()`` -> this executor's :class:`PandaSim` (sent to the workers)."""
         return functools.partial(PandaSim, self.scene, base=tuple(float(v) for v in self.base))
 
+    def world(self, points):
+        """Points (n, d) of the task's coordinates in the world's (n, 3): the same points here (a 3-D task's
+        coordinates are the world's); the stiffness task's plane maps them in its executor."""
+        return np.asarray(points, float).reshape(-1, 3)
+
+    def first_unreachable(self, points):
+        """``(i, why)`` for the first of ``points`` (the task's coordinates) that the tool cannot reach pointing
+        down (:meth:`PandaSim.ik` on this process's sim), or None.  For a check before any work: a start out of
+        reach is then found before the fit, not by a worker in the middle of a run."""
+        for i, x in enumerate(self.world(points)):
+            try:
+                self.sim.ik(x)
+            except ValueError as exc:
+                return i, str(exc)
+        return None
+
     def map(self, fn, items, **kw):
         """``fn(sim, items, **kw)``: a list, one result per item, in order; on the engine's workers in chunks
         when there is one, and counted (:attr:`n_rollouts`, :attr:`wall`)."""

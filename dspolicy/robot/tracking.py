@@ -218,6 +218,10 @@ class TrackingExecutor(SimExecutor):
         plane = task["arm"]["plane"]
         return cls(task["arm"]["base"], plane, 2 if plane is not None else 3)
 
+    def world(self, points):
+        """Points (n, d) of the task's coordinates in the world's (n, 3), through the plane of a 2-D task."""
+        return to_world(np.asarray(points, float).reshape(-1, self.d), self.origin, self.E).reshape(-1, 3)
+
     def track(self, X_d, K, force, dt):
         """The samples' targets ``X_d`` (P, S, T+1, d) and stiffness ``K`` (P, S, T, d) under ``force`` (d,), in the
         task's coordinates, at the step ``dt`` (the arm's).

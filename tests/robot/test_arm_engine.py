@@ -63,7 +63,7 @@ except ImportError as exc:  # gymnasium-robotics (the Panda model) missing
     pytest.skip(f"dspolicy.robot unavailable: {exc}", allow_module_level=True)
 
 from dspolicy.cli import main  # noqa: E402
-from dspolicy.improve import DSPolicy  # noqa: E402
+from dspolicy.improve import DSPolicy, Task  # noqa: E402
 from dspolicy.improve.presets import preset  # noqa: E402
 from dspolicy.scenes import PANDA_PLANE  # noqa: E402
 
@@ -221,3 +221,22 @@ def test_improve_refuses_workers_for_the_kinematic_rollouts(capsys, tmp_path):
     err = capsys.readouterr().err
     assert code == 2 and "--jobs 2: only rollouts on the arm (task.rollouts = 'panda') run on workers" in err
     assert not (tmp_path / "v").exists()
+
+
+@pytest.mark.parametrize("field, points, index", [
+    ("starts", [[0.15, 0.0, 0.3], [1.3, 0.0, 0.3]], 1),  # 1.2 m from the shoulder
+    ("test_starts", [[0.2, -0.1, 0.3], [0.2, 0.1, 0.3], [0.3, 0.0, 0.005]], 2),  # under the table
+])
+def test_a_start_out_of_the_arms_reach_is_a_config_error_before_the_fit(capsys, tmp_path, monkeypatch, field, points,
+                                                                        index):
+    doc = json.loads(_config(tmp_path).read_text())
+    doc["task"][field] = points
+    doc["task"].pop("tool_spheres")  # its warning: not used on the arm
+    (tmp_path / "far.json").write_text(json.dumps(doc))
+    fitted = []
+    monkeypatch.setattr(Task, "fit", lambda self, *a, **kw: fitted.append(1))
+    code = main(["improve", str(tmp_path / "far.json"), "--out", str(tmp_path / "far"), "--jobs", "2"])
+    err = capsys.readouterr().err
+    assert code == 2 and fitted == [] and not (tmp_path / "far").exists()
+    assert f"task.{field}: start {index} of {len(points)}: position {points[index]} is outside the Panda's reach" in err
+    assert len(err.strip().splitlines()) == 1, err
