@@ -177,7 +177,7 @@ def _ceiling_part(entries_text, seeds, index, parts, root):
     """In a plain process (``--ceiling-part``), pinned to the ``index``-th CPU: the task fitted, one job compiled
     (not timed), then every ``parts``-th job from ``index`` of the sweep run inline, timed; prints
     ``{"seconds", "cpu_seconds", "jobs"}``."""
-    from dspolicy._engine import pin_to_one_cpu
+    from dspolicy._pinning import pin_to_one_cpu
     from dspolicy.improve.compare import job_folder, run_job
 
     pin_to_one_cpu(index)  # before XLA starts: its threads are made on this CPU

@@ -12,6 +12,7 @@ never the top-level ``dspolicy``; tests/test_layout.py checks it:
 ``dspolicy._version``           ``__version__``, from the package metadata
 ``dspolicy._jobs``              what a running sweep job tells its sweep:
                                 its updates, and whether it was cancelled
+``dspolicy._pinning``           one CPU per local worker: the most idle ones
 ``dspolicy._io``                atomic file writes, the JSON codec
 ``dspolicy._jax``               JAX in 64-bit mode
 ``dspolicy.limits``             the size limits checked before any work

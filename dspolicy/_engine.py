@@ -27,9 +27,9 @@ from whoever starts them (docs/cluster.md).
 Threads, measured (docs/cluster.md): :data:`THREAD_ENV` alone does not hold
 XLA to one thread (its CPU runtime still runs a kernel on a pool as large as
 the CPUs the process may use, and dispatches it from another thread); so a
-local worker is also pinned to one CPU of those the command may use, worker
-``i`` to the ``i``-th (:func:`dask_setup`, Dask's preload hook: before the
-worker runs a job, so before XLA sizes its pool).
+local worker is also pinned to one CPU of those the command may use, before
+it runs a job, so before XLA sizes its pool: worker ``i`` to the ``i``-th of
+the CPUs that were the most idle as the cluster started (:mod:`dspolicy._pinning`).
 
 Progress and cancelling.  A job reports its updates with
 :func:`dspolicy._jobs.job_update`; the counts reach :class:`SweepStatus`
@@ -72,6 +72,7 @@ import time
 import uuid
 
 from . import _jobs
+from ._pinning import idle_cpus, pin_workers
 from .exceptions import DSPolicyError
 
 __all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "sim_job", "split_chunks", "THREAD_ENV",
@@ -123,36 +124,6 @@ def worker_cache(key, build):
     except KeyError:
         obj = _CACHE[key] = build()
         return obj
-
-
-def pin_to_one_cpu(index):
-    """Pin every thread of this process to one CPU of those it may use, the ``index``-th (modulo their number).
-
-    Returns the CPU, or None where the platform cannot (no ``os.sched_setaffinity``: the thread limits
-    of :data:`THREAD_ENV` alone then apply).  XLA sizes its CPU thread pool by the CPUs the process may
-    use when its backend starts, so this must run before the first computation.
-    """
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    allowed = sorted(os.sched_getaffinity(0))
-    cpu = allowed[int(index) % len(allowed)]
-    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else [0]:
-        try:
-            os.sched_setaffinity(int(tid), {cpu})
-        except OSError:  # a thread that has just ended
-            pass
-    return cpu
-
-
-def dask_setup(worker):
-    """Dask's preload hook: a local worker of :class:`Engine` (started with ``preload=["dspolicy._engine"]``)
-    pins itself to one CPU, by its name ``0 .. N-1`` (:func:`pin_to_one_cpu`)."""
-    try:
-        index = int(worker.name)
-    except (TypeError, ValueError):
-        return
-    cpu = pin_to_one_cpu(index)
-    logger.debug("worker %s pinned to CPU %s", worker.name, cpu)
 
 
 def sim_job(key, build, fn, chunk, kw):
@@ -323,15 +294,18 @@ class Engine:
 
     def _start_local(self, dask, Client, LocalCluster):
         """A local cluster of :attr:`jobs` workers and its client: ``(cluster, client)``."""
+        cpus = idle_cpus(self.jobs)  # before the workers' start makes CPUs busy
         env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
         before = {k: os.environ.get(k) for k in env}
         try:  # the nanny sets the variables in this process around the spawn; put ours back afterwards
             with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **_fork_server(dask)}):
                 cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR,
-                                       preload=[__name__])  # dask_setup: one CPU per worker
+                                       preload=["dspolicy._pinning"])  # dask_setup: one CPU per worker
             try:
-                return cluster, Client(cluster)
+                client = Client(cluster)
+                logger.debug("workers pinned to CPUs %s", pin_workers(client, cpus))
+                return cluster, client
             except BaseException:
                 cluster.close()
                 raise

@@ -23,7 +23,7 @@ PKG = ROOT / "dspolicy"
 
 #: the layers, lowest first; a module may import its own layer's package and lower layers only
 LAYERS = [
-    {"exceptions", "_version", "_jobs"},
+    {"exceptions", "_version", "_jobs", "_pinning"},
     {"_io", "_jax", "limits", "_engine"},
     {"data", "_rundir"},
     {"learn", "optim"},

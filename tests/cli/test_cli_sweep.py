@@ -392,3 +392,30 @@ def test_a_suite_whose_tasks_name_two_schedulers_is_refused_before_any_work(caps
     assert code == 2 and "run.scheduler:" in stderr and "a suite runs on one scheduler" in stderr
     assert str(tasks / "a.json") in stderr and "'tcp://127.0.0.1:2'" in stderr
     assert not (tmp_path / "s").exists()
+
+
+def test_the_workers_cpus_are_the_most_idle_ones_ties_to_the_lower_numbers(monkeypatch):
+    from dspolicy import _pinning
+
+    monkeypatch.setattr(_pinning, "allowed_cpus", lambda: [0, 1, 2, 3, 5])
+    # (idle, total) ticks: CPUs 0 and 5 were busy over the window, 1 half busy, 2 and 3 idle
+    snaps = iter([{c: (0, 0) for c in range(6)},
+                  {0: (1, 100), 1: (50, 100), 2: (100, 100), 3: (99, 100), 4: (100, 100), 5: (0, 100)}])
+    monkeypatch.setattr(_pinning, "cpu_times", lambda: next(snaps))
+    monkeypatch.setattr(_pinning.time, "sleep", lambda s: None)
+    assert _pinning.idle_cpus(3) == [1, 2, 3]  # CPU 4 is not ours
+    assert _pinning.idle_cpus(5) == [0, 1, 2, 3, 5]  # as many as ours: all of them, nothing measured
+    snaps = iter([{c: (0, 0) for c in range(6)}, {c: (7, 10) for c in range(6)}])
+    assert _pinning.idle_cpus(2) == [0, 1]  # all alike: the lower numbers
+    monkeypatch.setattr(_pinning, "cpu_times", lambda: {})
+    assert _pinning.idle_cpus(2) is None  # nothing to measure: the preload hook's pinning stays
+
+
+def test_cpu_times_reads_this_machines_cpus():
+    if not os.path.exists("/proc/stat"):
+        pytest.skip("no /proc/stat")
+    from dspolicy import _pinning
+
+    times = _pinning.cpu_times()
+    assert set(_pinning.allowed_cpus()) <= set(times)
+    assert all(0 <= idle <= total for idle, total in times.values())
