@@ -16,7 +16,8 @@ top-level ratios are the larger sweep's; ``small`` and ``large`` hold both.
 
 Each engine's row does what the command does after its imports, and pays what a fresh command pays:
 JAX's caches are cleared first (``jax.clear_caches()``: each engine compiles its kernels, the inline run
-too), the local cluster starts in the background (``Engine.start(wait=False)``) while the task is fitted
+too), the local cluster starts in the background (``Engine.start(wait=False)``; its workers forked from a new
+fork server, which imports Dask, dspolicy and pycma, as a fresh command's first cluster) while the task is fitted
 (``fit_seconds``), then the row waits for the cluster (``start_seconds``: what of its start the fit did not
 hide), the workers import JAX and dspolicy (``import_seconds``, run on every worker before the sweep; the
 command pays it inside its first jobs), and the sweep runs (``sweep_seconds``: sending the fitted task,
@@ -112,12 +113,25 @@ def _all_stats(engine):
     return engine.client.run(_stats)
 
 
+def _stop_fork_server():
+    """Stop this process's multiprocessing fork server, if one runs (dspolicy._engine forks local workers from it):
+    the next local cluster starts a new one, with its imports, as the first cluster of a command does."""
+    import multiprocessing.forkserver
+
+    stop = getattr(multiprocessing.forkserver._forkserver, "_stop", None)  # private, Python 3.8+
+    if stop is not None:
+        stop()
+
+
 def _sweep(entries, name, jobs, root, cluster=False, seeds=None):
     seeds = SEEDS if seeds is None else seeds
     out = os.path.join(root, f"{name.replace(' ', '_')}-{len(entries)}x{seeds}")
     jax.clear_caches()  # this engine compiles what it runs, as a fresh command does (the inline run too)
     t0 = time.perf_counter()
-    with Engine(jobs, cluster=cluster).start(wait=False) as engine:  # as the command: the cluster starts
+    _stop_fork_server()  # each row's cluster forks its workers from a server of its own, as a fresh command's
+    preload = ("cma",) if any(opt == "cmaes" for _, opt, _ in entries) else ()  # as make_engine
+    # as the command: the cluster starts while the task is fitted
+    with Engine(jobs, cluster=cluster, preload=preload).start(wait=False) as engine:
         task = prepare_task(preset("viapoint"))                       # while the task is fitted
         task.fit(lambda *a: None)
         fitted = time.perf_counter() - t0

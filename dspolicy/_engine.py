@@ -210,11 +210,15 @@ class Engine:
     cluster : bool
         A local cluster even for ``jobs=1`` (one worker process): the same engine as ``jobs=N``, to
         measure 1 worker against N (benchmarks/).  Ignored with ``scheduler``.
+    preload : sequence of str
+        Modules that the fork server imports for the jobs, besides :data:`WORKER_PRELOAD` (e.g. ``"cma"`` for
+        CMA-ES jobs: 0.75 s that each worker's first such job would pay); only for the process's first local
+        cluster, whose start forks the server.
 
     Use it as a context manager: the local cluster starts on entry and stops on exit.
     """
 
-    def __init__(self, jobs=1, scheduler=None, *, connect_timeout=10.0, cluster=False):
+    def __init__(self, jobs=1, scheduler=None, *, connect_timeout=10.0, cluster=False, preload=()):
         if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
             raise EngineError(f"jobs: must be an integer >= 1, got {jobs!r}")
         if scheduler is not None and (not isinstance(scheduler, str) or not scheduler.strip()):
@@ -222,6 +226,7 @@ class Engine:
         self.jobs, self.scheduler = jobs, None if scheduler is None else scheduler.strip()
         self.connect_timeout = float(connect_timeout)
         self.cluster = bool(cluster)
+        self.preload = tuple(preload)
         self.client = self._cluster = None
         #: a local cluster's start under way in a thread (``start(wait=False)``), and what it ended with
         self._starting, self._started = None, {}
@@ -298,7 +303,7 @@ class Engine:
         env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
         before = {k: os.environ.get(k) for k in env}
         try:  # the nanny sets the variables in this process around the spawn; put ours back afterwards
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **_fork_server(dask)}):
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **_fork_server(dask, self.preload)}):
                 cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR,
                                        preload=["dspolicy._pinning"])  # dask_setup: one CPU per worker
@@ -517,9 +522,10 @@ class Engine:
         return {key: out[key] for key, _ in items}
 
 
-def _fork_server(dask):
-    """The Dask config that forks a local cluster's workers from a fork server importing :data:`WORKER_PRELOAD`;
-    ``{}`` (spawned workers, Dask's default) where there is none: not Linux, or a Dask without ``get_mp_context``."""
+def _fork_server(dask, preload=()):
+    """The Dask config that forks a local cluster's workers from a fork server importing :data:`WORKER_PRELOAD`
+    and ``preload``; ``{}`` (spawned workers, Dask's default) where there is none: not Linux, or a Dask without
+    ``get_mp_context``."""
     if not sys.platform.startswith("linux") or "forkserver" not in multiprocessing.get_all_start_methods():
         return {}
     try:
@@ -528,7 +534,7 @@ def _fork_server(dask):
         return {}
     key = "distributed.worker.multiprocessing-method"
     with dask.config.set({key: "forkserver"}):
-        get_mp_context().set_forkserver_preload(list(WORKER_PRELOAD))  # after Dask's own, which it replaces
+        get_mp_context().set_forkserver_preload([*WORKER_PRELOAD, *preload])  # after Dask's own: replaced
     return {key: "forkserver"}
 
 

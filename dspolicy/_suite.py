@@ -83,7 +83,7 @@ def cmd_suite(args):
     names = None if args.tasks is None else [s.strip() for s in args.tasks.split(",") if s.strip()]
     tasks = load_suite(args.folder, names)
     engine = make_engine(args, None if args.scheduler is not None or args.jobs is not None
-                         else _configured_scheduler(tasks))
+                         else _configured_scheduler(tasks), entries=entries)
     rd = RunDir(args.out, "suite", SUITE_FILES, inputs=[path for _, path, _ in tasks])
     with rd.open(resume=args.resume, has_run="suite.json"):
         done = _earlier_records(rd) if args.resume else []

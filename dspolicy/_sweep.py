@@ -55,18 +55,20 @@ def scheduler_of(args, configured=None, env=True):
     return configured or (os.environ.get(SCHEDULER_ENV) if env else None) or None
 
 
-def make_engine(args, configured=None, env=True):
+def make_engine(args, configured=None, env=True, entries=()):
     """The engine of ``--jobs`` / ``--scheduler`` (not started); checks the flags first.
 
     ``configured``: the config's ``run.scheduler`` (None: none); ``env``: whether $DSPOLICY_SCHEDULER counts;
-    see :func:`scheduler_of`.
+    see :func:`scheduler_of`.  ``entries``: the sweep's optimizers (:func:`~dspolicy.improve.parse_entries`);
+    local workers of CMA-ES jobs get pycma from their fork server (:class:`~dspolicy._engine.Engine`'s ``preload``).
     """
     check_number("--jobs", args.jobs, low=1, high=max(1, os.cpu_count() or 1), integer=True)
     jobs = 1 if args.jobs is None else args.jobs
     if args.scheduler is not None and jobs != 1:
         raise ArgumentError(f"--jobs {args.jobs} and --scheduler: the scheduler's workers run the jobs; "
                             f"give one of them")
-    return Engine(jobs, scheduler_of(args, configured, env), connect_timeout=5.0).check()
+    preload = ("cma",) if any(opt == "cmaes" for _, opt, _ in entries) else ()
+    return Engine(jobs, scheduler_of(args, configured, env), connect_timeout=5.0, preload=preload).check()
 
 
 def arm_engine(args, task):
@@ -132,7 +134,7 @@ def run_compare(args, task, name, entries, out, inputs):
     A comparison run again with the same command reads its finished jobs
     back and resumes the others from their checkpoints.
     """
-    engine = make_engine(args, task.config["run"]["scheduler"])
+    engine = make_engine(args, task.config["run"]["scheduler"], entries=entries)
     # the engine connects before the fit (a scheduler that does not answer is found before any work); a local
     # cluster starts in the background meanwhile, and the sweep waits for it (its 2 s hidden behind the fit)
     with RunDir(out, "compare", COMPARE_FILES, inputs=inputs).open() as rd, engine.start(wait=False):

@@ -27,8 +27,9 @@ from cli_helpers import run_cli
 from dspolicy import _engine, _jobs
 from dspolicy._engine import Engine, EngineError
 from dspolicy._jobs import job_update
-from dspolicy._sweep import SCHEDULER_ENV, SweepLine, scheduler_of
+from dspolicy._sweep import SCHEDULER_ENV, SweepLine, make_engine, scheduler_of
 from dspolicy.data import make_synthetic
+from dspolicy.improve import parse_entries
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -246,6 +247,27 @@ def test_local_workers_are_forked_from_one_server_that_has_not_started_xla():
         started = eng.client.run(_xla_started)
     assert len(parents) == 1 and os.getpid() not in parents  # one fork server, not this process
     assert list(started.values()) == [False, False]  # each worker's XLA starts in it, with THREAD_ENV
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the fork server is Linux's")
+def test_the_fork_server_imports_the_modules_the_jobs_name():
+    pytest.importorskip("distributed")
+    import multiprocessing.forkserver
+
+    multiprocessing.forkserver._forkserver._stop()  # the first cluster of a process starts its server
+    assert "wave" not in sys.modules  # a module nothing of ours imports
+    with Engine(2, preload=("wave",)) as eng:
+        assert set(eng.client.run(_has_module, "wave").values()) == {True}
+
+
+def test_a_sweep_of_cmaes_jobs_has_its_workers_forked_with_pycma():
+    args = SimpleNamespace(jobs=2, scheduler=None)
+    assert make_engine(args, entries=parse_entries("xnes,cmaes")).preload == ("cma",)
+    assert make_engine(args, entries=parse_entries("xnes,pibb")).preload == ()
+
+
+def _has_module(name):
+    return name in sys.modules
 
 
 def _xla_started():
