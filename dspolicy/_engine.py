@@ -63,6 +63,7 @@ deaths of the same job the sweep stops with an :class:`EngineError`.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -211,9 +212,7 @@ class Engine:
         A local cluster even for ``jobs=1`` (one worker process): the same engine as ``jobs=N``, to
         measure 1 worker against N (benchmarks/).  Ignored with ``scheduler``.
     preload : sequence of str
-        Modules that the fork server imports for the jobs, besides :data:`WORKER_PRELOAD` (e.g. ``"cma"`` for
-        CMA-ES jobs: 0.75 s that each worker's first such job would pay); only for the process's first local
-        cluster, whose start forks the server.
+        Modules the fork server imports for the jobs, besides :data:`WORKER_PRELOAD` (the first local cluster's).
 
     Use it as a context manager: the local cluster starts on entry and stops on exit.
     """
@@ -301,25 +300,19 @@ class Engine:
         """A local cluster of :attr:`jobs` workers and its client: ``(cluster, client)``."""
         cpus = idle_cpus(self.jobs)  # before the workers' start makes CPUs busy
         env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
-        before = {k: os.environ.get(k) for k in env}
-        try:  # the nanny sets the variables in this process around the spawn; put ours back afterwards
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **_fork_server(dask, self.preload)}):
-                cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR,
-                                       preload=["dspolicy._pinning"])  # dask_setup: one CPU per worker
-            try:
-                client = Client(cluster)
-                logger.debug("workers pinned to CPUs %s", pin_workers(client, cpus))
-                return cluster, client
-            except BaseException:
-                cluster.close()
-                raise
-        finally:
-            for k, v in before.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        # the nanny sets the variables in this process around the spawn; ours are put back afterwards
+        with _restored_environ(env), dask.config.set({"distributed.nanny.pre-spawn-environ": env,
+                                                      **_fork_server(dask, self.preload)}):
+            cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR,
+                                   preload=["dspolicy._pinning"])  # dask_setup: one CPU per worker
+        try:
+            client = Client(cluster)
+            logger.debug("workers pinned to CPUs %s", pin_workers(client, cpus))
+            return cluster, client
+        except BaseException:
+            cluster.close()
+            raise
 
     def _wait_started(self):
         """Wait for the start of ``start(wait=False)``; raise its error, else take its cluster and client."""
@@ -520,6 +513,20 @@ class Engine:
             except (AttributeError, ValueError):  # pragma: no cover
                 pass
         return {key: out[key] for key, _ in items}
+
+
+@contextlib.contextmanager
+def _restored_environ(keys):
+    """``with _restored_environ(keys):`` -- this process's environment variables ``keys`` as they were, after."""
+    before = {k: os.environ.get(k) for k in keys}
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _fork_server(dask, preload=()):
