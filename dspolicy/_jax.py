@@ -14,6 +14,8 @@ programs that took at least ``CACHE_MIN_COMPILE_SECONDS`` to compile are
 kept (a few tens of kB each; the directory may be deleted at any time).
 ``DSPOLICY_JAX_CACHE=off`` turns it off; a ``JAX_COMPILATION_CACHE_DIR`` of the user's own is left as it is.  The
 cache changes no result: a program read back is the program JAX compiled.
+
+:func:`to_device` puts NumPy arrays on the device without compiling anything.
 """
 
 import logging
@@ -22,12 +24,13 @@ import stat
 
 import jax
 import jax.flatten_util  # noqa: F401
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 
-__all__ = ["jax", "jnp", "CACHE_ENV", "CACHE_DIR", "cache_dir"]
+__all__ = ["jax", "jnp", "CACHE_ENV", "CACHE_DIR", "cache_dir", "to_device"]
 
 logger = logging.getLogger(__name__)
 
@@ -72,3 +75,18 @@ def _enable_cache():
 
 #: the directory of the persistent compilation cache in use, or None
 CACHE_DIR = _enable_cache()
+
+
+def to_device(a):
+    """An array (NumPy, or anything ``np.asarray`` takes) as a JAX array: the same shape, dtype and values.
+
+    A JAX array is returned as it is.  ``jax.device_put`` copies the buffer;
+    ``jnp.asarray`` of a NumPy array runs a compiled identity program
+    instead (``lax.stage`` in recent JAX), which every new process traces,
+    lowers and compiles once per shape and dtype (about 25 ms each on a CPU,
+    too quick for the persistent cache to keep; eight of them in a
+    ``StableDS`` fit).
+    """
+    if isinstance(a, jax.Array):
+        return a
+    return jax.device_put(np.asarray(a))

@@ -26,7 +26,7 @@ from functools import partial
 
 import numpy as np
 
-from .._jax import jax, jnp
+from .._jax import jax, jnp, to_device
 from ..exceptions import DataError, ModelFileError, NotFittedError
 from . import field, modelio, stability
 from .estimator import Estimator
@@ -268,8 +268,8 @@ class MixtureDS(Estimator):
         float (the speed limit, docs/method.md, section 2.8)."""
         self._check_fitted()
         wp = field.weight_params(self.priors_, self.means_x_, self.covariances_x_)
-        speed = None if self.speed_A_ is None else (jnp.asarray(self.speed_A_), jnp.asarray(self.attractor_))
-        return (field.WeightParams(*(jnp.asarray(a) for a in wp)), jnp.asarray(self.A_), jnp.asarray(self.b_),
+        speed = None if self.speed_A_ is None else (to_device(self.speed_A_), to_device(self.attractor_))
+        return (field.WeightParams(*(to_device(a) for a in wp)), to_device(self.A_), to_device(self.b_),
                 speed, field.check_max_speed(self.max_speed))
 
     def _checked_param(self, key, value):
@@ -309,7 +309,7 @@ class MixtureDS(Estimator):
         Xdot : array, shape (n, d)
         """
         X = self._as_points(X)
-        return np.asarray(_velocity_jit(jnp.asarray(X), *self.kernel_params()))
+        return np.asarray(_velocity_jit(to_device(X), *self.kernel_params()))
 
     def runtime(self):
         """The field for one state in NumPy, for control loops: a :class:`~dspolicy.learn.runtime.FieldRuntime`.
@@ -323,7 +323,7 @@ class MixtureDS(Estimator):
     def weights(self, X):
         """Mixture weights ``w_k(x)``, shape (n, K)."""
         X = self._as_points(X)
-        return np.asarray(_weights_jit(jnp.asarray(X), self.kernel_params()[0]))
+        return np.asarray(_weights_jit(to_device(X), self.kernel_params()[0]))
 
     def simulate(self, x0, dt=0.01, n_steps=1000, method="euler"):
         """Integrate ``xdot = f(x)`` from a batch of starts with a fixed step.
@@ -350,8 +350,8 @@ class MixtureDS(Estimator):
         n_steps = int(n_steps)
         if n_steps < 0:
             raise ValueError(f"n_steps must be >= 0, got {n_steps}")
-        traj = _simulate_jit(jnp.asarray(x0), float(dt), self.kernel_params(), n_steps, method)
-        return np.asarray(jnp.swapaxes(traj, 0, 1))
+        traj = _simulate_jit(to_device(x0), float(dt), self.kernel_params(), n_steps, method)
+        return np.ascontiguousarray(np.swapaxes(np.asarray(traj), 0, 1))
 
     def check_stability(self, eps=None):
         """Report the stability condition (41); see :class:`~dspolicy.learn.stability.StabilityReport`.

@@ -34,7 +34,7 @@ import numpy as np
 import scipy.optimize
 from threadpoolctl import threadpool_limits
 
-from .._jax import jax, jnp
+from .._jax import jax, jnp, to_device
 from ..exceptions import ModelFileError
 from . import field, stability
 from . import objective as obj
@@ -139,7 +139,7 @@ def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE, n_batches=None):
     that samples of different sizes share one compilation.
     """
     if n_batches is None and z.shape[0] <= above:
-        args = (jnp.asarray(z), jnp.asarray(zdot))
+        args = (to_device(z), to_device(zdot))
         return lambda theta, *rest: obj.value_and_grad(theta, *args, *rest)
     zb, mask = obj.batches(z, batch)
     zdb = obj.batches(zdot, batch)[0]
@@ -149,7 +149,7 @@ def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE, n_batches=None):
         zb = np.concatenate([zb, np.broadcast_to(zb[:1], (extra,) + zb.shape[1:])])
         zdb = np.concatenate([zdb, np.broadcast_to(zdb[:1], (extra,) + zdb.shape[1:])])
         mask = np.concatenate([mask, np.zeros((extra, batch))])
-    args = (jnp.asarray(zb), jnp.asarray(zdb), jnp.asarray(mask), n_real, float(obj.mean_speed2(zdot, np)))
+    args = (to_device(zb), to_device(zdb), to_device(mask), n_real, float(obj.mean_speed2(zdot, np)))
     return lambda theta, *rest: obj.value_and_grad_batched(theta, *args, *rest)
 
 
@@ -429,14 +429,14 @@ class StableDS(MixtureDS):
 
     def _set_from_params(self, params, d, scale, attractor, z, zdot):
         """The fitted arrays from chart parameters (scaled coordinates) and the data ``z, zdot``."""
-        params = {k: jnp.asarray(v) for k, v in params.items()}
+        params = {k: to_device(v) for k, v in params.items()}
         eps = getattr(self, "eps_", self.eps)
         log_priors, mu, prec_S, A, prec_Q = (None if a is None else np.asarray(a)
                                              for a in _unpack_jit(params, d, eps, self.min_std))
         P_inv = np.linalg.inv(prec_S)
         S = P_inv @ np.swapaxes(P_inv, 1, 2)  # (P^T P)^-1 = P^-1 P^-T
         if prec_Q is None:  # mse, rmse: residual covariance of each component
-            w = np.asarray(_weights_jit(jnp.asarray(z), field.WeightParams(*(jnp.asarray(a) for a in
+            w = np.asarray(_weights_jit(to_device(z), field.WeightParams(*(to_device(a) for a in
                                                                               (log_priors, mu, prec_S)))))
             Q = _residual_covariances(w, A, z, zdot) + CHOL_FLOOR**2 * np.eye(d)
         else:
@@ -457,7 +457,7 @@ class StableDS(MixtureDS):
         the high level: any finite ``params`` gives a model satisfying (41)
         (with ``U`` in ``params``: under its learned ``P``, section 2.11).
         """
-        params = {k: jnp.asarray(v) for k, v in params.items()}
+        params = {k: to_device(v) for k, v in params.items()}
         model = cls(int(params["logits"].shape[0]), eps=eps, lyapunov="learned" if "U" in params else "identity")
         model.eps_ = float(eps)
         attractor = np.asarray(attractor, float)
