@@ -27,10 +27,13 @@ from __future__ import annotations
 
 import logging
 import numbers
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
 import numpy as np
+import scipy
 import scipy.optimize
 from threadpoolctl import threadpool_limits
 
@@ -43,7 +46,7 @@ from .gmm import GMM
 from .mixture import MixtureDS
 from .objective import CHOL_FLOOR, packed_from_cov, unpack
 
-__all__ = ["StableDS", "OBJECTIVES", "LYAPUNOVS", "unpack"]
+__all__ = ["StableDS", "OBJECTIVES", "LYAPUNOVS", "unpack", "map_restarts", "restart_threads"]
 
 logger = logging.getLogger(__name__)
 
@@ -53,6 +56,7 @@ OBJECTIVES = ("mse", "likelihood", "rmse")
 LYAPUNOVS = ("identity", "learned")
 
 _unpack_jit = jax.jit(unpack, static_argnames=("d",))
+_SCIPY_VERSION = tuple(int(p) for p in scipy.__version__.split(".")[:2])
 _weights_jit = jax.jit(partial(field.weights, xp=jnp))
 
 
@@ -153,6 +157,38 @@ def _evaluator(z, zdot, batch=obj.BATCH, above=obj.BATCH_ABOVE, n_batches=None):
     return lambda theta, *rest: obj.value_and_grad_batched(theta, *args, *rest)
 
 
+def _restart(est, z, zdot, K, eps, evaluate, seed):
+    """One restart of ``est`` (a :class:`StableDS`): EM's initialisation from ``seed`` on ``z, zdot`` (n, d),
+    then L-BFGS on ``evaluate`` (:func:`_evaluator`).  Returns ``(objective, parameter tree, iterations)``."""
+    init = _initial_params(z, zdot, K, eps, est.min_std, est.objective, seed, est.lyapunov)
+    return est._minimize(init, evaluate, eps, z.shape[1], est.max_iter)
+
+
+def restart_threads(n_restarts):
+    """Threads for ``n_restarts`` independent restarts: at most one per CPU this process may use, 1 with a
+    SciPy older than 1.15 (whose Fortran L-BFGS-B is not known to be thread-safe)."""
+    if _SCIPY_VERSION < (1, 15):
+        return 1
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(int(n_restarts), cpus))
+
+
+def map_restarts(fn, seeds):
+    """``[fn(seed) for seed in seeds]``, in that order, on :func:`restart_threads` threads.
+
+    The restarts are independent (each its own EM, its own L-BFGS, no shared
+    state), so the results are the same, bit for bit, on any number of
+    threads; they overlap where one thread waits for XLA or NumPy, which
+    release the GIL (docs/benchmarks.md, "Long demonstrations").
+    """
+    seeds = list(seeds)
+    n = restart_threads(len(seeds))
+    if n == 1:
+        return [fn(s) for s in seeds]
+    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="dspolicy-restart") as pool:
+        return list(pool.map(fn, seeds))
+
+
 # --- the estimator ------------------------------------------------------------
 
 
@@ -202,7 +238,8 @@ class StableDS(MixtureDS):
         attractor.  Wider components give smoother fields that generalise
         better to new demonstrations.
     n_restarts : int
-        Independent initialisations (EM seeds); the best objective wins.
+        Independent initialisations (EM seeds); the best objective wins.  They run on
+        :func:`restart_threads` threads, with the same result on any number.
     max_iter : int
         L-BFGS iterations per restart.
     max_components : int
@@ -360,10 +397,9 @@ class StableDS(MixtureDS):
 
         best, restarts, n_iter = None, [], 0
         eps = float(self.eps)
-        for r in range(max(1, int(self.n_restarts))):
-            init = _initial_params(zs, zdots, K, eps, self.min_std, self.objective, seed0 + 7919 * r,
-                                   self.lyapunov)
-            value, params, nit = self._minimize(init, coarse, eps, d, self.max_iter)
+
+        seeds = [seed0 + 7919 * r for r in range(max(1, int(self.n_restarts)))]
+        for value, params, nit in map_restarts(partial(_restart, self, zs, zdots, K, eps, coarse), seeds):
             restarts.append(value)
             n_iter += nit
             if best is None or value < best[0]:

@@ -141,3 +141,39 @@ def test_bad_settings_are_refused_by_name(field, value):
     X, Xdot = spiral(50)
     with pytest.raises(ValueError, match=field):
         StableDS(**{field: value}).fit(X, Xdot)
+
+
+def test_restart_threads_follow_the_cpus_and_scipy(monkeypatch):
+    monkeypatch.setattr(stable, "_SCIPY_VERSION", (1, 17))
+    monkeypatch.setattr(stable.os, "sched_getaffinity", lambda pid: {0, 3, 5}, raising=False)
+    assert [stable.restart_threads(n) for n in (1, 2, 3, 8)] == [1, 2, 3, 3]
+    monkeypatch.setattr(stable, "_SCIPY_VERSION", (1, 14))  # Fortran L-BFGS-B: one thread
+    assert stable.restart_threads(8) == 1
+
+
+def test_map_restarts_runs_on_threads_and_keeps_the_order(monkeypatch):
+    import threading
+
+    monkeypatch.setattr(stable, "restart_threads", lambda n: 3)
+    started, names = threading.Barrier(3, timeout=10), []
+
+    def fn(seed):
+        started.wait()  # returns only when three calls run at once: a sequential map would time out here
+        names.append(threading.current_thread().name)
+        return seed * 10
+
+    assert stable.map_restarts(fn, [4, 1, 7]) == [40, 10, 70]
+    assert len(set(names)) == 3
+
+
+def test_restarts_on_threads_give_the_sequential_fit_bit_for_bit(monkeypatch):
+    X, Xdot = spiral(500)
+    kw = dict(n_components=3, n_restarts=3, max_iter=30, random_state=2)
+    monkeypatch.setattr(stable, "restart_threads", lambda n: 1)
+    seq = StableDS(**kw).fit(X, Xdot)
+    monkeypatch.setattr(stable, "restart_threads", lambda n: n)
+    par = StableDS(**kw).fit(X, Xdot)
+    assert par.fit_info_["restarts"] == seq.fit_info_["restarts"] and len(seq.fit_info_["restarts"]) == 3
+    assert len(set(seq.fit_info_["restarts"])) == 3  # three different restarts, so an order mix-up would show
+    for name in ("priors_", "means_x_", "covariances_x_", "A_", "b_", "velocity_covariances_"):
+        assert getattr(par, name).tobytes() == getattr(seq, name).tobytes(), name
