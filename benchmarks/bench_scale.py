@@ -27,9 +27,11 @@ For ``subsampled`` and ``scaled`` the same fit runs a second time in the same pr
 JAX has compiled the objective for these shapes by then, as in a session that fits many models of one size.
 
 Reported per row: fit seconds, L-BFGS iterations, the objective on all samples, the train rmse (the LASA
-metric, ``dspolicy.evaluate.metrics.rmse``, on all samples, in mm/s), the peak of Python's allocations
-during the fit (``tracemalloc``: NumPy's arrays) and the growth of the process's peak resident memory
-(``ru_maxrss``, which also sees XLA's buffers), and ``os.getloadavg()`` at the start and end.  Ratios are
+metric, ``dspolicy.evaluate.metrics.rmse``, on all samples, in mm/s), the growth of the process's peak
+resident memory during the timed fit (``ru_maxrss``, which also sees XLA's buffers), the peak of Python's
+allocations (``tracemalloc``: NumPy's arrays) during one more fit of the same data in the same process,
+untimed (``tracemalloc`` slows every allocation, so no timed fit runs under it), and
+``os.getloadavg()`` at the start and end.  Ratios are
 against ``baseline`` of the same case, measured in the same run: the machine is shared.
 
     python benchmarks/bench_scale.py          # prints, writes benchmarks/results/scale.json
@@ -94,18 +96,21 @@ def _child(case, K, row):
         stable.threadpool_limits = lambda **_: contextlib.nullcontext()
     load0 = os.getloadavg()[0]
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    tracemalloc.start()
     t0 = time.perf_counter()
     model = stable.StableDS(K, **kwargs).fit(X, Xdot)
     seconds = time.perf_counter() - t0
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     warm = None
     if row in ("subsampled", "scaled"):  # the same fit again in this process: compiled, so without JAX's compilation
         t0 = time.perf_counter()
         stable.StableDS(K, **kwargs).fit(X, Xdot)
         warm = time.perf_counter() - t0
+    # NumPy's peak in one more fit, untimed: tracemalloc slows every Python allocation (the timed fit of
+    # K = 40 on 7000 samples took 1-2 s longer under it), so it stays out of the fits that are timed
+    tracemalloc.start()
+    stable.StableDS(K, **kwargs).fit(X, Xdot)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
     Xs, Vs = X.reshape(-1, X.shape[-1]), Xdot.reshape(-1, X.shape[-1])
     stab = model.check_stability()
     print(json.dumps({
