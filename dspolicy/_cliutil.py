@@ -26,7 +26,7 @@ from .learn.stability import matrix_name
 
 __all__ = ["ArgumentError", "LiveLine", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
            "add_model_args", "check_model_args",
-           "check_output_file", "vector3", "fit_line", "figure",
+           "check_output_file", "vector3", "fit_line", "wrap_parts", "figure",
            "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES", "n_components_type", "ROBOT_INSTALL",
            "missing_robot_package", "needs_robot"]
 
@@ -183,6 +183,22 @@ def fit_line(text, width=LINE):
     return text if len(text) <= width else text[: width - 3] + "..."
 
 
+def wrap_parts(first, parts, width=LINE, indent="  "):
+    """``first`` and ``parts`` joined by ``", "`` on as many lines as ``width`` needs, broken between parts
+    (the next lines indented), each line at most ``width`` (:func:`fit_line`); one string.
+
+    For result lines (a comparison's optimizer, a suite's), which must not lose their last numbers to a cut.
+    """
+    lines, line = [], first
+    for part in parts:
+        if len(line) + 2 + len(part) <= width:
+            line += ", " + part
+        else:
+            lines.append(line + ",")
+            line = indent + part
+    return "\n".join(fit_line(text, width) for text in [*lines, line])
+
+
 def _best(row):
     """``best COST``: the best mean policy's cost so far (``cost_best_mean``, what ``optimizer.result =
     "best"`` returns; a success beats a lower failing cost), then ``growing NN%`` while the obstacles grow."""
@@ -198,6 +214,17 @@ class LiveLine:
     The base of :class:`Progress` and of the sweeps' progress (``dspolicy._sweep.SweepLine``).
     """
 
+    #: whether a terminal's line was left without its newline (the last :meth:`show` was not ``last``)
+    drawn = False
+
+    @staticmethod
+    def end():
+        """End a line left open on the terminal (Ctrl-C in the middle of a sweep), so that what is printed
+        next starts on a line of its own."""
+        if LiveLine.drawn:
+            print(file=sys.stderr, flush=True)
+            LiveLine.drawn = False
+
     def __init__(self):
         self.tty = sys.stderr.isatty()
         self.width = min(LINE, shutil.get_terminal_size((80, 24)).columns - 1) if self.tty else LINE
@@ -207,6 +234,7 @@ class LiveLine:
         :meth:`show` draws it again."""
         if self.tty:
             print("\r" + " " * self.width + "\r", end="", file=sys.stderr, flush=True)
+            LiveLine.drawn = False
 
     def show(self, line, last, plain):
         """Draw ``line`` (cut to the width); ``last`` ends it with a newline; ``plain``: whether a
@@ -214,6 +242,7 @@ class LiveLine:
         line = fit_line(line, self.width)
         if self.tty:  # padded, so that a shorter line clears the longer one before it
             print("\r" + line.ljust(self.width), end="\n" if last else "", file=sys.stderr, flush=True)
+            LiveLine.drawn = not last
         elif plain or last:
             print(line, file=sys.stderr, flush=True)
 

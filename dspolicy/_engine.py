@@ -34,7 +34,11 @@ the CPUs that were the most idle as the cluster started (:mod:`dspolicy._pinning
 Progress and cancelling.  A job reports its updates with
 :func:`dspolicy._jobs.job_update`; the counts reach :class:`SweepStatus`
 (inline directly, from workers as Dask events).  Cancelled futures (Ctrl-C,
-or the sweep's end) stop their running jobs at their next update.
+or the sweep's end) stop their running jobs at their next update.  Ctrl-C on a
+terminal reaches every process of the foreground group, the local workers
+too: they ignore it (:func:`dask_setup`, their preload hook), so that the
+command alone handles it, cancels the jobs and closes the cluster, instead of
+each worker dying with a traceback of its own.
 
 Starting in the background.  ``start(wait=False)`` starts a local cluster in a
 thread and returns at once, so that the command does its own work meanwhile
@@ -67,6 +71,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import signal
 import sys
 import threading
 import time
@@ -305,7 +310,11 @@ class Engine:
                                                       **_fork_server(dask, self.preload)}):
             cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR,
-                                   preload=["dspolicy._pinning"])  # dask_setup: one CPU per worker
+                                   # the scheduler's HTTP server (no dashboard) on a free port of this host,
+                                   # not Dask's 8787, where another cluster on the machine makes it warn
+                                   scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                                   # dask_setup: one CPU per worker; the workers leave Ctrl-C to the command
+                                   preload=["dspolicy._pinning", "dspolicy._engine"])
         try:
             client = Client(cluster)
             logger.debug("workers pinned to CPUs %s", pin_workers(client, cpus))
@@ -543,6 +552,13 @@ def _fork_server(dask, preload=()):
     with dask.config.set({key: "forkserver"}):
         get_mp_context().set_forkserver_preload([*WORKER_PRELOAD, *preload])  # after Dask's own: replaced
     return {key: "forkserver"}
+
+
+def dask_setup(worker):
+    """Dask's preload hook of a local worker of the engine: ignore SIGINT (the module's docstring, "Progress
+    and cancelling"); the command's process cancels the jobs and stops the worker."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _start_in_thread(box, start, *args):

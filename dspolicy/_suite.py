@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import os
 
-from ._cliutil import check_number, fit_line
+from ._cliutil import check_number, fit_line, wrap_parts
 from ._io import atomic_write, read_json, write_json
 from ._rundir import RunDir
 from ._sweep import SweepLine, add_engine_args, make_engine
@@ -119,7 +119,7 @@ def cmd_suite(args):
     for label, s in doc["summary"]["overall"].items():
         med = "none" if s["rollouts_median"] is None else f"{s['rollouts_median']:g}"
         ratio = "-" if s["imitation_ratio_median"] is None else f"{s['imitation_ratio_median']:.2f}"
-        print(fit_line(f"{label}: {s['success_rate']:.0%} of {s['runs']} succeed, median {med} rollouts, "
-                       f"imitation x{ratio}, unstable {s['unstable']}"))
+        print(wrap_parts(f"{label}: {s['success_rate']:.0%} of {s['runs']} succeed",
+                         [f"median {med} rollouts", f"imitation x{ratio}", f"unstable {s['unstable']}"]))
     print(f"wrote {args.out}/suite.json, suite.md" + ("" if args.no_figure else ", suite.png"))
     return 0

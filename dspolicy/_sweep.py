@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import os
 
-from ._cliutil import ArgumentError, LiveLine, check_number, fit_line
+from ._cliutil import ArgumentError, LiveLine, check_number, fit_line, wrap_parts
 from ._engine import Engine
 from ._io import write_json
 from ._rundir import RunDir
@@ -147,11 +147,12 @@ def run_compare(args, task, name, entries, out, inputs):
 
         def on_entry(label, s):
             med = "none" if s["median"] is None else f"{s['median']:g} (IQR {s['q1']:g}-{s['q3']:g})"
-            ratio = "" if s["imitation_ratio_median"] is None else f", imitation x{s['imitation_ratio_median']:.2f}"
+            parts = [f"rollouts to success {med}", f"final cost {s['final_cost_median']:.4g}"]
+            if s["imitation_ratio_median"] is not None:
+                parts.append(f"imitation x{s['imitation_ratio_median']:.2f}")
             if s["speed_ratio_median"] is not None:
-                ratio += f", speed x{s['speed_ratio_median']:.2f}"
-            print(fit_line(f"{label}: success {s['success_rate']:.0%}, rollouts to success {med}, "
-                           f"final cost {s['final_cost_median']:.4g}{ratio}"))
+                parts.append(f"speed x{s['speed_ratio_median']:.2f}")
+            print(wrap_parts(f"{label}: success {s['success_rate']:.0%}", parts))
 
         doc = compare(task, entries, args.seeds, updates=args.updates, on_entry=on_entry, out=out,
                       engine=engine, on_job=SweepLine("compare", _describe_job))

@@ -23,6 +23,7 @@ from ._cliutil import (
     FIT_FILES,
     RENDER_FPS,
     ArgumentError,
+    LiveLine,
     Progress,
     add_model_args,
     attach_arm,
@@ -562,6 +563,7 @@ def main(argv=None):
         print(f"dspolicy: error: {error_message(exc)}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     except KeyboardInterrupt:
+        LiveLine.end()  # a progress line left open on the terminal
         hint = {"improve": "; continue with the same command and --resume",
                 "compare": "; the same command continues it (finished jobs are kept)"}.get(args.command, "")
         print(f"dspolicy: interrupted{hint}", file=sys.stderr)

@@ -19,6 +19,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from types import SimpleNamespace
 
 import pytest
@@ -402,6 +403,37 @@ def test_worker_jobs_report_updates_and_stop_when_the_sweep_is_interrupted(tmp_p
         t0 = time.monotonic()  # and the workers are free for the next sweep
         assert eng.run(_counting_job, [("after", (str(tmp_path / "after"), 3, 0.0))]) == {"after": 3}
         assert time.monotonic() - t0 < 10
+
+
+def _sigint_handler():
+    return signal.getsignal(signal.SIGINT) is signal.SIG_IGN, os.getpid()
+
+
+@pytest.mark.slow  # a LocalCluster of 2 workers
+def test_local_workers_leave_ctrl_c_to_the_command_and_do_not_claim_dasks_dashboard_port(tmp_path):
+    """Ctrl-C on a terminal reaches the workers too (one process group): they ignore it, so that only the
+    command answers it (no worker dies with a traceback); and a second cluster on the machine (port 8787
+    taken) starts without Dask's "Port 8787 is already in use" warning."""
+    pytest.importorskip("distributed")
+    taken = socket.socket()
+    try:
+        taken.bind(("127.0.0.1", 8787))
+        taken.listen()
+    except OSError:  # another cluster on this machine holds it already: the same situation
+        pass
+    try:
+        with warnings.catch_warnings(record=True) as caught, Engine(2) as eng:
+            warnings.simplefilter("always")
+            before = eng.client.run(_sigint_handler)
+            assert [ignored for ignored, _ in before.values()] == [True, True]
+            for _, pid in before.values():
+                os.kill(pid, signal.SIGINT)
+            time.sleep(1.0)
+            assert eng.client.run(_sigint_handler) == before  # the same two workers, alive
+            assert eng.run(_counting_job, [("after", (str(tmp_path / "after"), 2, 0.0))]) == {"after": 2}
+        assert not [w for w in caught if "already in use" in str(w.message)]
+    finally:
+        taken.close()
 
 
 def test_a_suite_whose_tasks_name_two_schedulers_is_refused_before_any_work(capsys, tmp_path, sweep_config):

@@ -8,7 +8,8 @@ import os
 
 import pytest
 
-from dspolicy._cliutil import ArgumentError, LiveLine, Progress, check_number, check_output_file, fit_line, vector3
+from dspolicy._cliutil import (ArgumentError, LiveLine, Progress, check_number, check_output_file, fit_line, vector3,
+                               wrap_parts)
 
 
 @pytest.mark.parametrize("flag, value, kw, needle", [
@@ -92,3 +93,27 @@ def test_a_live_line_clears_itself_on_a_terminal_only(capsys):
     line.tty = False
     line.clear()
     assert capsys.readouterr().err == ""
+
+
+def test_result_lines_wrap_between_their_parts_and_lose_no_number():
+    parts = ["rollouts to success 96 (IQR 94-96)", "final cost 22.02", "imitation x12.44", "speed x3.95"]
+    text = wrap_parts("xnes-paper: success 100%", parts)
+    lines = text.splitlines()
+    assert len(lines) == 2 and all(len(line) <= 79 for line in lines)
+    assert "..." not in text and all(p in text for p in parts)  # a cut (fit_line) dropped the speed ratio
+    assert lines[1] == "  imitation x12.44, speed x3.95"
+    assert wrap_parts("a: 1", ["b 2", "c 3"]) == "a: 1, b 2, c 3"  # one line when it fits
+
+
+def test_ctrl_c_in_a_sweep_ends_the_open_progress_line_first(capsys):
+    line = LiveLine()
+    line.tty, line.width = True, 20
+    line.show("compare: 1/4 done", last=False, plain=False)
+    capsys.readouterr()
+    LiveLine.end()
+    assert capsys.readouterr().err == "\n"  # "dspolicy: interrupted" then starts on its own line
+    LiveLine.end()
+    line.show("compare: 4/4 done", last=True, plain=False)
+    capsys.readouterr()
+    LiveLine.end()
+    assert capsys.readouterr().err == ""  # nothing left open: no blank line
