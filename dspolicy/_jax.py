@@ -12,7 +12,8 @@ rollouts; 2-3 s each on a CPU): the compiled programs are kept in
 it finds there, so a directory that others may write to is not used).  Only
 programs that took at least ``CACHE_MIN_COMPILE_SECONDS`` to compile are
 kept (a few tens of kB each; the directory may be deleted at any time).
-``DSPOLICY_JAX_CACHE=off`` turns it off; a ``JAX_COMPILATION_CACHE_DIR`` of the user's own is left as it is.  The
+A ``$DSPOLICY_JAX_CACHE`` that is not such a directory (one that others may
+write to, a file) is refused with a warning.  ``DSPOLICY_JAX_CACHE=off`` turns it off; a ``JAX_COMPILATION_CACHE_DIR`` of the user's own is left as it is.  The
 cache changes no result: a program read back is the program JAX compiled.
 
 :func:`to_device` puts NumPy arrays on the device without compiling anything.
@@ -66,7 +67,10 @@ def _enable_cache():
     if path is None or jax.config.jax_compilation_cache_dir:
         return None
     if not _private_dir(path):
-        logger.debug("JAX compilation cache off: %s is not a private, writable directory", path)
+        # asked for by name: say so (at import, before any handler: Python's last resort prints it on stderr)
+        log = logger.warning if os.environ.get(CACHE_ENV) is not None else logger.debug
+        log("%s=%s: not used, the JAX compilation cache is off: not a directory of this user that only this "
+            "user may write (JAX runs the programs it finds there)", CACHE_ENV, path)
         return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)

@@ -53,6 +53,19 @@ def test_a_directory_that_others_may_write_to_is_not_used(tmp_path):
     assert _private_dir(str(fresh)) and (fresh.stat().st_mode & 0o777) == 0o700
 
 
+@pytest.mark.slow  # a fresh interpreter importing JAX
+def test_a_cache_directory_asked_for_by_name_and_refused_is_a_warning_not_silence(tmp_path):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    env = {**os.environ, CACHE_ENV: str(shared)}
+    out = subprocess.run([sys.executable, "-c", "from dspolicy._jax import CACHE_DIR; print(CACHE_DIR)"], env=env,
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["None"]
+    assert f"{CACHE_ENV}={shared}: not used, the JAX compilation cache is off" in out.stderr
+    assert not os.listdir(shared)
+
+
 @pytest.mark.slow  # three fresh interpreters, each importing JAX and compiling a small fit
 def test_a_second_process_reads_the_first_ones_programs_and_gets_the_same_model(tmp_path):
     cache = tmp_path / "cache"

@@ -108,8 +108,9 @@ def resolve_seed(random_state):
     return int(random_state)
 
 
-def resolve_n_components(n_components, Z, max_components, random_state):
-    """An int K, or ``"bic"``: K chosen by the BIC of EM on samples ``Z``."""
+def resolve_n_components(n_components, Z, max_components, random_state, sampled=None):
+    """An int K, or ``"bic"``: K chosen by the BIC of EM on samples ``Z``; ``sampled = (max_samples, stride, n)``:
+    ``Z`` is every ``stride``-th of ``n`` samples, by ``max_samples`` (named in the error of a K above their number)."""
     n = Z.shape[0]
     if isinstance(n_components, str):
         if n_components.lower() != "bic":
@@ -120,5 +121,7 @@ def resolve_n_components(n_components, Z, max_components, random_state):
     if K < 1:
         raise ValueError(f"n_components must be >= 1, got {K}")
     if K > n:
-        raise DataError(f"more components ({K}) than samples ({n})")
+        why = "" if sampled is None else (f": max_samples={sampled[0]} keeps every {sampled[1]}-th of the "
+                                          f"{sampled[2]}; raise it or lower n_components")
+        raise DataError(f"more components ({K}) than samples ({n}{why})")
     return K

@@ -393,8 +393,8 @@ class StableDS(MixtureDS):
             B = zs.shape[0]
             n_b = -(-z.shape[0] // B)
             full, coarse = (_evaluator(a, b, batch=B, n_batches=n_b) for a, b in ((z, zdot), (zs, zdots)))
-        K = resolve_n_components(self.n_components, np.hstack([zs, zdots]), self.max_components, seed0)
-
+        K = resolve_n_components(self.n_components, np.hstack([zs, zdots]), self.max_components, seed0,
+                                 sampled=None if stride == 1 else (self.max_samples, stride, z.shape[0]))
         best, restarts, n_iter = None, [], 0
         eps = float(self.eps)
 

@@ -170,6 +170,13 @@ def test_fit_refuses_more_components_than_samples(cls):
         cls(6).fit(X, V)
 
 
+def test_more_components_than_max_samples_keeps_names_max_samples():
+    X, V = _good(n_demos=2, n=100)
+    with pytest.raises(ValueError, match=r"more components \(30\) than samples \(20: max_samples=20 keeps every "
+                                         r"10-th of the 200; raise it or lower n_components\)"):
+        StableDS(30, max_samples=20).fit(X, V)
+
+
 @pytest.mark.parametrize("cls", [StableDS, GMRDS])
 def test_fit_refuses_bad_n_components(cls):
     X, V = _good()
