@@ -70,7 +70,14 @@ All public functions take and return NumPy arrays; JAX is used inside, in
 
 from ._version import __version__
 from .data import Demonstrations, load_lasa
-from .exceptions import DataError, DSPolicyError, ModelFileError, NotFittedError, OutlierDemoWarning
+from .exceptions import (
+    DataError,
+    DSPolicyError,
+    ModelFileError,
+    NoisyVelocityWarning,
+    NotFittedError,
+    OutlierDemoWarning,
+)
 from .learn import GMRDS, StabilityReport, StableDS, load_model, with_goal
 
 __all__ = [
@@ -86,5 +93,6 @@ __all__ = [
     "ModelFileError",
     "NotFittedError",
     "OutlierDemoWarning",
+    "NoisyVelocityWarning",
     "__version__",
 ]

@@ -49,6 +49,7 @@ from ._suite import add_suite_parser, cmd_suite
 from ._sweep import add_engine_args, arm_engine, make_engine, run_compare
 from ._version import __version__
 from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
+from .data.quality import warn_noisy_velocities
 from .evaluate import lasa_benchmark, reproduction_settings
 from .exceptions import DSPolicyError
 from .improve import ConfigError, ImprovementRun, load_config, parse_entries, preset
@@ -242,6 +243,7 @@ def _load_data(args):
             raise ArgumentError(f"--smooth: {exc}") from None
     if args.trim_rest:
         demos = demos.trim_rest()
+    warn_noisy_velocities(demos)
     return demos
 
 

@@ -50,3 +50,7 @@ class NotFittedError(RuntimeError, AttributeError):
 
 class OutlierDemoWarning(UserWarning):
     """A demonstration ends far from where the others end."""
+
+
+class NoisyVelocityWarning(UserWarning):
+    """The velocities of demonstrations look like noise (:mod:`dspolicy.data.quality`)."""

@@ -74,6 +74,7 @@ import numpy as np
 
 from .._io import read_json
 from ..data import Demonstrations, load_demonstrations
+from ..data.quality import warn_noisy_velocities
 from ..exceptions import DSPolicyError
 from ..learn import StableDS, load_model, scaled
 from ..limits import GIB, LimitError, check_limit
@@ -292,6 +293,8 @@ def _model_data(m):
             raise ConfigError(f"model.demos: index {bad[0]} is out of range; {source} has demonstrations "
                               f"0..{demos.n_demos - 1}")
         demos = demos.select(m["demos"])
+    if source != "bucket":
+        warn_noisy_velocities(demos)
     K = m["n_components"]
     n_samples = demos.n_demos * demos.n_steps
     if K != "bic" and K > n_samples:

@@ -8,8 +8,16 @@ import os
 
 import pytest
 
-from dspolicy._cliutil import (ArgumentError, LiveLine, Progress, check_number, check_output_file, fit_line, vector3,
-                               wrap_parts)
+from dspolicy._cliutil import (
+    ArgumentError,
+    LiveLine,
+    Progress,
+    check_number,
+    check_output_file,
+    fit_line,
+    vector3,
+    wrap_parts,
+)
 
 
 @pytest.mark.parametrize("flag, value, kw, needle", [
