@@ -261,7 +261,9 @@ class CheckpointText:
             for k, v in d.items():
                 if isinstance(v, dict):
                     out[k] = swap(v, place + (k,))
-                elif isinstance(v, np.ndarray) and v.ndim >= 1 and v.dtype.kind in "biuf":
+                elif type(v) is np.ndarray and v.ndim >= 1 and v.dtype.kind in "biuf" and v.dtype.itemsize <= 8:
+                    # (not a subclass, a matrix's rows are not its values; not a long double, whose values
+                    # to_json keeps as they are unless the whole array has a non-finite one)
                     mark = f"\x00array{len(texts)}\x00"
                     texts[json.dumps(mark)] = self._array_text(place + (k,), v)
                     out[k] = mark
@@ -271,8 +273,8 @@ class CheckpointText:
 
         parts = self._MARKS.split(json.dumps(to_json(swap({**doc, "history": self._SENTINEL}, ()), exact=True),
                                              allow_nan=False))
-        if sorted(parts[1::2]) != sorted(texts):  # a string of the document that reads as a placeholder
-            raise ValueError("the checkpoint holds a placeholder's text elsewhere")
+        if sorted(parts[1::2]) != sorted(texts):  # a string of the document reads as a placeholder: the plain text
+            return json.dumps(to_json({**doc, "history": history}, exact=True), allow_nan=False) + "\n"
         parts[1::2] = [texts[m] for m in parts[1::2]]
         return "".join(parts) + "\n"
 

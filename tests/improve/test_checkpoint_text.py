@@ -9,6 +9,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -105,3 +106,20 @@ def test_a_cmaes_checkpoint_encodes_each_population_once(monkeypatch):
     assert opt.get_state().hist_x.shape[0] == 20
     # each population of hist_x (a row of n x m values) once: 20 encodings, not 1 + 2 + ... + 20 = 210
     assert sum(1 for shape in encoded if shape == (n * m,)) == 20
+
+
+@pytest.mark.filterwarnings("ignore:the matrix subclass:PendingDeprecationWarning")
+def test_a_document_that_holds_a_placeholders_text_is_written_as_the_plain_writer_writes_it(tmp_path):
+    """A string (or key) of the document that reads as one of the placeholders, of an array or of the history,
+    and arrays that are not encoded row by row (a matrix, long doubles) give the plain text, not an error."""
+    text = CheckpointText()
+    history = [{"update": 1, "cost_best": math.inf}]
+    grown = np.array([[math.inf, 1.0]], dtype=np.longdouble)
+    for doc in ({"version": 5, "history": None, "note": "\x00array1\x00", "x": np.array([1.0, 2.0])},
+                {"version": 5, "history": None, "s": {"\x00history\x00": 1, "x": np.zeros((2, 0))}},
+                {"version": 5, "history": None, "s": {"x": np.ones(3), "y": 'a"\x00array9\x00'}},
+                {"version": 5, "history": None, "m": np.matrix([[1.0, 2.0]]), "g": grown},
+                {"version": 5, "history": None, "m": np.matrix([[1.0, 2.0], [3.0, 4.0]]),
+                 "g": np.vstack([grown, [[2.0, 3.0]]])}):
+        write_json(tmp_path / "c.json", {**doc, "history": history}, indent=None, exact=True)
+        assert text.checkpoint(doc, history) == (tmp_path / "c.json").read_text()
