@@ -73,7 +73,7 @@ import time
 import uuid
 
 from . import _jobs
-from ._pinning import idle_cpus, pin_workers
+from ._pinning import idle_cpus, worker_env
 from .exceptions import DSPolicyError
 
 __all__ = ["Engine", "EngineError", "SweepStatus", "worker_cache", "sim_job", "split_chunks", "THREAD_ENV",
@@ -298,17 +298,20 @@ class Engine:
 
     def _start_local(self, dask, Client, LocalCluster):
         """A local cluster of :attr:`jobs` workers and its client: ``(cluster, client)``."""
-        cpus = idle_cpus(self.jobs)  # before the workers' start makes CPUs busy
-        env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
+        # the CPUs before the workers' start makes them busy; in the nanny's environment of each worker (and of
+        # its replacement), and in this process's, where the nanny reads it, whatever this process had
+        pinning = worker_env(idle_cpus(self.jobs))
+        env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV, **pinning}
         # the nanny sets the variables in this process around the spawn; ours are put back afterwards
         with _restored_environ(env), dask.config.set({"distributed.nanny.pre-spawn-environ": env,
                                                       **_fork_server(dask, self.preload)}):
+            os.environ.update(pinning)
             cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR,
                                    preload=["dspolicy._pinning"])  # dask_setup: one CPU per worker
         try:
             client = Client(cluster)
-            logger.debug("workers pinned to CPUs %s", pin_workers(client, cpus))
+            logger.debug("workers pinned to CPUs %s", pinning)
             return cluster, client
         except BaseException:
             cluster.close()

@@ -2,15 +2,15 @@
 
 XLA sizes its CPU thread pool by the CPUs a process may use when its backend
 starts, so a worker held to one thread by :data:`dspolicy._engine.THREAD_ENV`
-is also pinned to one CPU, before its first job:
-
-- as it starts, by Dask's preload hook (:func:`dask_setup`): worker ``i``
-  (its name) to the ``i``-th CPU the command may use;
-- then, once the cluster is up and before any job, by the engine
-  (:func:`pin_workers`): to the ``i``-th of the CPUs that were the most idle
-  just before the cluster started (:func:`idle_cpus`), so that two commands
-  on one machine do not both put their workers on CPUs 0 .. N-1.  A worker that
-  replaces a dead one keeps the first pinning.
+is also pinned to one CPU, before its first job, by Dask's preload hook
+(:func:`dask_setup`): worker ``i`` (its name) to the ``i``-th of the CPUs the
+engine chose for its cluster, the most idle just before the cluster started
+(:func:`idle_cpus`), so that two commands on one machine do not both put
+their workers on CPUs 0 .. N-1.  The engine hands them to the workers in
+their environment (:data:`CPUS_ENV`, :func:`worker_env`), so that a worker
+that replaces a dead one gets its predecessor's CPU, not the ``i``-th of all
+(another worker's, perhaps).  Without them (none measured), worker ``i`` gets
+the ``i``-th CPU the command may use.
 
 Where the platform cannot pin (no ``os.sched_setaffinity``), nothing is
 pinned and the thread limits alone apply.  Pinning does not change results.
@@ -22,9 +22,12 @@ import logging
 import os
 import time
 
-__all__ = ["pin_to_one_cpu", "dask_setup", "idle_cpus", "pin_workers", "cpu_times"]
+__all__ = ["CPUS_ENV", "pin_to_one_cpu", "dask_setup", "idle_cpus", "worker_env", "cpu_times"]
 
 logger = logging.getLogger(__name__)
+
+#: the environment variable that gives a local worker its cluster's CPUs (``"2,3"``; empty: those it may use)
+CPUS_ENV = "DSPOLICY_WORKER_CPUS"
 
 
 def allowed_cpus():
@@ -54,13 +57,22 @@ def pin_to_one_cpu(index, cpus=None):
 
 def dask_setup(worker):
     """Dask's preload hook: a local worker of the engine (started with ``preload=["dspolicy._pinning"]``)
-    pins itself to one CPU, by its name ``0 .. N-1`` (:func:`pin_to_one_cpu`)."""
+    pins itself to one CPU, by its name ``0 .. N-1``, of those in :data:`CPUS_ENV` (:func:`pin_to_one_cpu`)."""
     try:
         index = int(worker.name)
     except (TypeError, ValueError):
         return
-    cpu = pin_to_one_cpu(index)
+    try:
+        cpus = [int(c) for c in os.environ.get(CPUS_ENV, "").split(",") if c.strip()]
+    except ValueError:
+        cpus = None
+    cpu = pin_to_one_cpu(index, cpus)
     logger.debug("worker %s pinned to CPU %s", worker.name, cpu)
+
+
+def worker_env(cpus):
+    """The environment that hands a cluster's workers ``cpus`` (:data:`CPUS_ENV`; None: those they may use)."""
+    return {CPUS_ENV: ",".join(str(int(c)) for c in cpus or ())}
 
 
 def cpu_times():
@@ -99,20 +111,3 @@ def idle_cpus(n, window=0.1):
     idle = {c: (after[c][0] - before[c][0]) / max(1, after[c][1] - before[c][1])
             for c in allowed if c in before and c in after}
     return sorted(sorted(allowed, key=lambda c: -idle.get(c, 0.0))[:n])  # stable: ties keep the lower numbers
-
-
-def _pin_by_name(cpus, dask_worker=None):
-    """On a worker (``client.run``): :func:`pin_to_one_cpu` by the worker's name among ``cpus``."""
-    try:
-        index = int(dask_worker.name)
-    except (AttributeError, TypeError, ValueError):
-        return None
-    return pin_to_one_cpu(index, cpus)
-
-
-def pin_workers(client, cpus):
-    """Pin each worker of ``client`` (named ``0 .. N-1``) to the CPU of its number in ``cpus`` (None: leave them
-    as their preload hook pinned them); ``{address: cpu}``."""
-    if not cpus:
-        return {}
-    return client.run(_pin_by_name, list(cpus))

@@ -441,3 +441,28 @@ def test_cpu_times_reads_this_machines_cpus():
     times = _pinning.cpu_times()
     assert set(_pinning.allowed_cpus()) <= set(times)
     assert all(0 <= idle <= total for idle, total in times.values())
+
+
+def _affinity_after_dying_once(marker):
+    """A job that kills its worker the first time it runs; the second time, on the replacement (or another
+    worker), its CPUs."""
+    if not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)
+    return sorted(os.sched_getaffinity(0))
+
+
+@pytest.mark.slow  # a LocalCluster, and a worker restarted by its nanny
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="pinning to a chosen CPU needs two CPUs")
+def test_a_worker_that_replaces_a_dead_one_is_pinned_to_the_cpu_the_engine_chose(tmp_path, monkeypatch):
+    """The engine gave its one worker the last of the CPUs (as if it were the most idle); the worker that
+    replaces it after it dies gets that CPU too, not the first one (which another command's workers, or a
+    sibling, may hold)."""
+    pytest.importorskip("distributed")
+    last = sorted(os.sched_getaffinity(0))[-1]
+    monkeypatch.setattr(_engine, "idle_cpus", lambda n: [last])
+    with Engine(1, cluster=True) as eng:
+        assert list(eng.client.run(os.sched_getaffinity, 0).values()) == [{last}]
+        out = eng.run(_affinity_after_dying_once, [("die", (str(tmp_path / "marker"),))])
+    assert (tmp_path / "marker").exists() and out == {"die": [last]}
