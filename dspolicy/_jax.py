@@ -80,13 +80,15 @@ CACHE_DIR = _enable_cache()
 def to_device(a):
     """An array (NumPy, or anything ``np.asarray`` takes) as a JAX array: the same shape, dtype and values.
 
-    A JAX array is returned as it is.  ``jax.device_put`` copies the buffer;
-    ``jnp.asarray`` of a NumPy array runs a compiled identity program
-    instead (``lax.stage`` in recent JAX), which every new process traces,
-    lowers and compiles once per shape and dtype (about 25 ms each on a CPU,
-    too quick for the persistent cache to keep; eight of them in a
-    ``StableDS`` fit).
+    A JAX array is returned as it is.  ``jnp.asarray`` of a NumPy array runs
+    a compiled identity program (``lax.stage`` in recent JAX), which every new
+    process traces, lowers and compiles once per shape and dtype (about 25 ms
+    each on a CPU, too quick for the persistent cache to keep; eight of them
+    in a ``StableDS`` fit); ``jax.device_put`` compiles nothing, but on a CPU
+    it may keep a large NumPy array's own buffer (no copy), so that changing
+    the array in place afterwards would change the JAX array.  So it is given
+    a copy, which nothing else holds.
     """
     if isinstance(a, jax.Array):
         return a
-    return jax.device_put(np.asarray(a))
+    return jax.device_put(np.array(a, copy=True))

@@ -60,3 +60,12 @@ def test_to_device_compiles_nothing_where_a_jitted_function_does():
     assert _compile_events(lambda: to_device(a).block_until_ready()) == []
     compiled = _compile_events(lambda: jax.jit(lambda x: x * 2.0 + 1.0)(a).block_until_ready())
     assert compiled  # the listener sees a compilation when there is one
+
+
+def test_a_numpy_array_changed_after_to_device_leaves_the_jax_array_as_it_was():
+    """On a CPU ``jax.device_put`` keeps a large NumPy array's own buffer; to_device must not share it."""
+    for n in (3, 1000, 1 << 17, 1 << 20):  # small ones are copied by JAX itself, large ones were shared
+        a = np.zeros(n)
+        out = to_device(a)
+        a[0] = 5.0
+        assert float(out[0]) == 0.0, n
