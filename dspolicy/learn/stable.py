@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import numbers
 import os
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
@@ -161,7 +162,12 @@ def _restart(est, z, zdot, K, eps, evaluate, seed):
     """One restart of ``est`` (a :class:`StableDS`): EM's initialisation from ``seed`` on ``z, zdot`` (n, d),
     then L-BFGS on ``evaluate`` (:func:`_evaluator`).  Returns ``(objective, parameter tree, iterations)``."""
     init = _initial_params(z, zdot, K, eps, est.min_std, est.objective, seed, est.lyapunov)
-    return est._minimize(init, evaluate, eps, z.shape[1], est.max_iter)
+
+    def checked(*args):  # on a thread of map_restarts: stopped there when another restart fails
+        _check_stop()
+        return evaluate(*args)
+
+    return est._minimize(init, checked, eps, z.shape[1], est.max_iter)
 
 
 def restart_threads(n_restarts):
@@ -173,20 +179,55 @@ def restart_threads(n_restarts):
     return max(1, min(int(n_restarts), cpus))
 
 
+#: the stop of the restarts that run on this thread (map_restarts), checked by each objective evaluation
+_RESTARTS = threading.local()
+
+
+class _Stopped(Exception):
+    """A restart on a thread, stopped because another failed or the caller was interrupted."""
+
+
+def _check_stop():
+    """Raise :class:`_Stopped` in a restart whose :func:`map_restarts` is stopping (the others' error, Ctrl-C)."""
+    stop = getattr(_RESTARTS, "stop", None)
+    if stop is not None and stop.is_set():
+        raise _Stopped()
+
+
+def _stoppable(fn, stop, seed):
+    """``fn(seed)`` on a thread of :func:`map_restarts`, stopped at its next objective evaluation by ``stop``."""
+    if stop.is_set():
+        raise _Stopped()
+    _RESTARTS.stop = stop
+    try:
+        return fn(seed)
+    finally:
+        _RESTARTS.stop = None
+
+
 def map_restarts(fn, seeds):
     """``[fn(seed) for seed in seeds]``, in that order, on :func:`restart_threads` threads.
 
     The restarts are independent (each its own EM, its own L-BFGS, no shared
     state), so the results are the same, bit for bit, on any number of
     threads; they overlap where one thread waits for XLA or NumPy, which
-    release the GIL (docs/benchmarks.md, "Long demonstrations").
+    release the GIL (docs/benchmarks.md, "Long demonstrations").  When one
+    fails, or the caller is interrupted (Ctrl-C) while it waits, the others
+    stop at their next objective evaluation (:func:`_restart`), and
+    the error is raised: not after every L-BFGS still running has ended.
     """
     seeds = list(seeds)
     n = restart_threads(len(seeds))
     if n == 1:
         return [fn(s) for s in seeds]
+    stop = threading.Event()
     with ThreadPoolExecutor(max_workers=n, thread_name_prefix="dspolicy-restart") as pool:
-        return list(pool.map(fn, seeds))
+        futures = [pool.submit(_stoppable, fn, stop, s) for s in seeds]
+        try:
+            return [f.result() for f in futures]
+        except BaseException:
+            stop.set()  # before the pool's exit waits for its threads
+            raise
 
 
 # --- the estimator ------------------------------------------------------------

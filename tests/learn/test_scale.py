@@ -6,6 +6,8 @@ the mean squared velocity error computed here from ``predict``; stability is
 judged with ``eigvalsh``; memory is read off XLA's compiled buffers, not timed.
 """
 
+import time
+
 import numpy as np
 import pytest
 
@@ -177,3 +179,34 @@ def test_restarts_on_threads_give_the_sequential_fit_bit_for_bit(monkeypatch):
     assert len(set(seq.fit_info_["restarts"])) == 3  # three different restarts, so an order mix-up would show
     for name in ("priors_", "means_x_", "covariances_x_", "A_", "b_", "velocity_covariances_"):
         assert getattr(par, name).tobytes() == getattr(seq, name).tobytes(), name
+
+
+def test_a_restart_that_fails_stops_the_others_on_threads(monkeypatch):
+    """A restart's error (or Ctrl-C in the caller) stops the restarts still running on the other threads at their
+    next objective evaluation, rather than waiting for their L-BFGS to end (which a long fit makes minutes)."""
+    import threading
+
+    X, Xdot = spiral(2000)
+    monkeypatch.setattr(stable, "restart_threads", lambda n: n)
+    from dspolicy.learn.fitdata import resolve_seed
+
+    real_init, real_min, done, minimizing = stable._initial_params, StableDS._minimize, [], threading.Event()
+
+    def init(*args):
+        if args[6] == resolve_seed(0):  # the first restart's seed: it fails once the other one minimizes
+            assert minimizing.wait(30)
+            time.sleep(0.2)
+            raise RuntimeError("restart 0 failed")
+        return real_init(*args)
+
+    def minimize(self, *args):
+        minimizing.set()
+        out = real_min(self, *args)
+        done.append(1)
+        return out
+
+    monkeypatch.setattr(stable, "_initial_params", init)
+    monkeypatch.setattr(StableDS, "_minimize", minimize)
+    with pytest.raises(RuntimeError, match="restart 0 failed"):
+        StableDS(n_components=6, n_restarts=2, max_iter=5000, random_state=0).fit(X, Xdot)
+    assert done == []  # the other restart was stopped, not run to its end
