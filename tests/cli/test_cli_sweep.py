@@ -498,3 +498,18 @@ def test_a_worker_that_replaces_a_dead_one_is_pinned_to_the_cpu_the_engine_chose
         assert list(eng.client.run(os.sched_getaffinity, 0).values()) == [{last}]
         out = eng.run(_affinity_after_dying_once, [("die", (str(tmp_path / "marker"),))])
     assert (tmp_path / "marker").exists() and out == {"die": [last]}
+
+
+@pytest.mark.slow  # two LocalClusters
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="pinning to a chosen CPU needs two CPUs")
+def test_a_second_cluster_of_the_process_pins_its_workers_to_its_own_choice(monkeypatch):
+    """The fork server keeps the environment of the process's first cluster; a later cluster's choice of CPUs
+    and THREAD_ENV reach its workers all the same."""
+    pytest.importorskip("distributed")
+    first, last = sorted(os.sched_getaffinity(0))[0], sorted(os.sched_getaffinity(0))[-1]
+    for cpu in (first, last):
+        monkeypatch.setattr(_engine, "idle_cpus", lambda n, cpu=cpu: [cpu])
+        with Engine(1, cluster=True) as eng:
+            assert list(eng.client.run(os.sched_getaffinity, 0).values()) == [{cpu}]
+            assert list(eng.run(_thread_env_job, [("env", ())]).values()) == [_engine.THREAD_ENV]
