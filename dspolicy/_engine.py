@@ -52,9 +52,10 @@ fork server (``multiprocessing``'s ``forkserver``) that has imported Dask and
 dspolicy once (:data:`WORKER_PRELOAD`), not started and imported one by one:
 on 2 cores their imports competed with the command's own work (measured in
 docs/cluster.md).  JAX is imported there but not started, so each worker's XLA
-still starts in the worker, with :data:`THREAD_ENV`.  The server starts with
-the first local cluster of the process, with that environment; workers started
-later (a dead worker's replacement, another cluster) are spawned as elsewhere.
+still starts in the worker, with :data:`THREAD_ENV` (Dask's nanny sets it in
+the worker too).  The server starts with the first local cluster of the
+process, with its imports; a later cluster forks its workers from the same
+server, and a dead worker's replacement is spawned, as elsewhere.
 
 Per-worker state.  :func:`worker_cache` builds an object once per worker
 process (a simulator, a compiled model) and hands the same object to every
