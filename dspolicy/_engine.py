@@ -99,6 +99,12 @@ THREAD_ENV = {
 #: what the fork server of a local cluster imports before it forks the workers (see the module's docstring)
 WORKER_PRELOAD = ("distributed", "dspolicy._engine", "dspolicy.improve")
 
+#: a local cluster: one thread a worker, no dashboard; the HTTP server on a free port (8787 may be another cluster's,
+#: and Dask warns); the preload hooks (``dask_setup``): one CPU a worker, and the workers leave Ctrl-C to the command
+LOCAL_CLUSTER = {"threads_per_worker": 1, "processes": True, "dashboard_address": None, "silence_logs": logging.ERROR,
+                 "scheduler_kwargs": {"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                 "preload": ["dspolicy._pinning", "dspolicy._engine"]}
+
 INSTALL_HINT = "parallel jobs need Dask: pip install 'dspolicy[cluster]' (or run with --jobs 1)"
 
 _CACHE = {}
@@ -312,13 +318,7 @@ class Engine:
         with _restored_environ(env), dask.config.set({"distributed.nanny.pre-spawn-environ": env,
                                                       **_fork_server(dask, self.preload)}):
             os.environ.update(pinning)
-            cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR,
-                                   # the scheduler's HTTP server (no dashboard) on a free port of this host,
-                                   # not Dask's 8787, where another cluster on the machine makes it warn
-                                   scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
-                                   # dask_setup: one CPU per worker; the workers leave Ctrl-C to the command
-                                   preload=["dspolicy._pinning", "dspolicy._engine"])
+            cluster = LocalCluster(n_workers=self.jobs, **LOCAL_CLUSTER)
         try:
             client = Client(cluster)
             logger.debug("workers pinned to CPUs %s", pinning)
