@@ -46,7 +46,8 @@ import numpy as np
 
 from .exceptions import FileFormatError
 
-__all__ = ["MAX_JSON_DEPTH", "atomic_write", "WriteBehind", "write_json", "read_json", "parse_json", "to_json", "from_json"]
+__all__ = ["MAX_JSON_DEPTH", "atomic_write", "WriteBehind", "write_json", "read_json", "parse_json", "to_json",
+           "from_json"]
 
 _NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
 

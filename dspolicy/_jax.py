@@ -13,8 +13,10 @@ it finds there, so a directory that others may write to is not used).  Only
 programs that took at least ``CACHE_MIN_COMPILE_SECONDS`` to compile are
 kept (a few tens of kB each; the directory may be deleted at any time).
 A ``$DSPOLICY_JAX_CACHE`` that is not such a directory (one that others may
-write to, a file) is refused with a warning.  ``DSPOLICY_JAX_CACHE=off`` turns it off; a ``JAX_COMPILATION_CACHE_DIR`` of the user's own is left as it is.  The
-cache changes no result: a program read back is the program JAX compiled.
+write to, a file) is refused with a warning.  ``DSPOLICY_JAX_CACHE=off``
+turns it off; a ``JAX_COMPILATION_CACHE_DIR`` of the user's own is left as
+it is.  The cache changes no result: a program read back is the program JAX
+compiled.
 
 :func:`to_device` puts NumPy arrays on the device without compiling anything.
 """

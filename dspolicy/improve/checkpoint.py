@@ -207,8 +207,9 @@ class CheckpointText:
     do, made the checkpoints the larger part of a job's time, quadratic in the updates.  Here each history row
     is encoded once, and each array of the document once per row along its first axis: an array whose leading
     rows are those of the array last seen at the same place (same dtype and row shape, the same bytes) reuses
-    their text, and only its new rows are encoded.  The text is the plain writers', byte for byte (a test checks it).  A history that is not the one
-    seen last (a resumed run's), or that shrank, and an array that changed, are encoded afresh.
+    their text, and only its new rows are encoded.  The text is the plain writers', byte for byte (a test
+    checks it).  A history that is not the one seen last (a resumed run's), or that shrank, and an array that
+    changed, are encoded afresh.
     """
 
     _SENTINEL = "\x00history\x00"
@@ -218,7 +219,7 @@ class CheckpointText:
     def __init__(self):
         self._of, self._json, self._csv, self._keys, self._header = None, [], [], None, ""
         #: the place of an array in the document (its keys) -> ((dtype, row shape), bytes of its rows, the texts
-        #: of its rows in chunks, each chunk's rows)
+        #: of its rows in chunks, its number of rows)
         self._arrays = {}
 
     def _sync(self, history):
@@ -234,15 +235,12 @@ class CheckpointText:
         rows = a.reshape(a.shape[0], math.prod(a.shape[1:]))
         head = (a.dtype.str, a.shape[1:])
         known = self._arrays.get(place)
-        chunks, counts = [], []
-        if known is not None and known[0] == head and sum(known[3]) <= len(rows) \
-                and rows[:sum(known[3])].tobytes() == known[1]:
-            chunks, counts = list(known[2]), list(known[3])
-        n = sum(counts)
+        chunks, n = [], 0  # the texts of the first n rows
+        if known is not None and known[0] == head and known[3] <= len(rows) and rows[:known[3]].tobytes() == known[1]:
+            chunks, n = list(known[2]), known[3]
         if n < len(rows):  # a row's values are what they are in the whole array's (to_json's rule is per value)
             chunks.append(json.dumps(to_json(rows[n:].ravel(), exact=True)["__ndarray__"], allow_nan=False)[1:-1])
-            counts.append(len(rows) - n)
-        self._arrays[place] = (head, rows.tobytes(), chunks, counts)
+        self._arrays[place] = (head, rows.tobytes(), chunks, len(rows))
         return ('{"__ndarray__": [' + ", ".join(t for t in chunks if t) + '], "dtype": ' + json.dumps(a.dtype.str)
                 + ', "shape": ' + json.dumps(list(a.shape)) + "}")
 
