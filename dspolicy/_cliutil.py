@@ -350,11 +350,11 @@ def attach_arm(task):
         from .robot import ArmExecutor, TrackingExecutor  # MuJoCo
 
         task.executor = (TrackingExecutor if t["impedance"] is not None else ArmExecutor).from_config(t)
-        for field, points in (("task.starts", task.starts), ("task.test_starts", task.test_starts),
-                              ("the goal (the model's attractor)", np.reshape(task.goal, (1, -1)))):
+        for field, points, starts in (("task.starts", task.starts, True), ("task.test_starts", task.test_starts, True),
+                                      ("the goal (the model's attractor)", np.reshape(task.goal, (1, -1)), False)):
             bad = task.executor.first_unreachable(points) if len(points) else None
             if bad is not None:  # found before the fit, not by a worker in the middle of the run
-                which = "" if field.startswith("the goal") else f"start {bad[0]} of {len(points)}: "
+                which = f"start {bad[0]} of {len(points)}: " if starts else ""
                 raise ConfigError(f"{field}: {which}{bad[1]}; on the arm (task.rollouts = 'panda') every start and "
                                   f"the goal must be reachable")
     return task
