@@ -73,6 +73,7 @@ from .data import Demonstrations, load_lasa
 from .exceptions import (
     DataError,
     DSPolicyError,
+    LongDemonstrationWarning,
     ModelFileError,
     NoisyVelocityWarning,
     NotFittedError,
@@ -93,6 +94,7 @@ __all__ = [
     "ModelFileError",
     "NotFittedError",
     "OutlierDemoWarning",
+    "LongDemonstrationWarning",
     "NoisyVelocityWarning",
     "__version__",
 ]

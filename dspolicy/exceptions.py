@@ -54,3 +54,8 @@ class OutlierDemoWarning(UserWarning):
 
 class NoisyVelocityWarning(UserWarning):
     """The velocities of demonstrations look like noise (:mod:`dspolicy.data.quality`)."""
+
+
+class LongDemonstrationWarning(UserWarning):
+    """A fit on all of many samples, where ``max_samples`` would be many times faster
+    (:class:`~dspolicy.learn.stable.StableDS`)."""

@@ -26,6 +26,7 @@ from __future__ import annotations
 from functools import partial
 
 import numpy as np
+import scipy.special
 
 from .._jax import jax, jnp
 from . import field, stability
@@ -50,7 +51,7 @@ RAW_MAX = 5.0
 M_MAX = 10.0
 
 
-def _prec_from_packed(v, d, floor):
+def _prec_from_packed(v, d, floor, xp=jnp):
     """Precision factors ``P = D (I + M)`` from packed parameters (..., d(d+1)/2).
 
     ``S = (P^T P)^-1``.  ``D`` is diagonal with entries
@@ -58,13 +59,13 @@ def _prec_from_packed(v, d, floor):
     above about ``floor`` (components cannot collapse onto a point) and
     below ``floor + exp(RAW_MAX)``; ``M`` is strictly lower triangular with
     entries ``M_MAX tanh(m / M_MAX)``.  Any finite parameters give a
-    well-conditioned positive definite ``S``.
+    well-conditioned positive definite ``S``.  ``xp``: ``jax.numpy`` or ``numpy``.
     """
-    Pm = stability.tril_from_packed(v, d, jnp)
-    raw = jnp.minimum(jnp.diagonal(Pm, axis1=-2, axis2=-1), RAW_MAX)
-    D = 1.0 / (floor + jnp.exp(raw))
-    M = M_MAX * jnp.tanh(jnp.tril(Pm, k=-1) / M_MAX)
-    return D[..., :, None] * (jnp.eye(d) + M)
+    Pm = stability.tril_from_packed(v, d, xp)
+    raw = xp.minimum(xp.diagonal(Pm, axis1=-2, axis2=-1), RAW_MAX)
+    D = 1.0 / (floor + xp.exp(raw))
+    M = M_MAX * xp.tanh(xp.tril(Pm, k=-1) / M_MAX)
+    return D[..., :, None] * (xp.eye(d) + M)
 
 
 def packed_from_cov(S, floor):
@@ -82,7 +83,7 @@ def packed_from_cov(S, floor):
     return out[..., rows, cols]
 
 
-def unpack(params, d, eps, min_std):
+def unpack(params, d, eps, min_std, xp=jnp):
     """Model arrays from a parameter tree (scaled, goal-centred coordinates).
 
     ``params`` is a dict with ``logits`` (K,), ``mu`` (K, d), ``P`` and ``R``
@@ -93,14 +94,16 @@ def unpack(params, d, eps, min_std):
     (:func:`~dspolicy.learn.stability.lyapunov_from_packed`); the chart then
     gives ``A~_k`` and ``A_k = R_V^-1 A~_k R_V``.  Returns
     ``log_priors, mu, prec_S, A, prec_Q`` (``prec_Q`` is None without ``R``).
+    ``xp``: ``jax.numpy`` (the objectives, traced) or ``numpy`` (the fitted model's
+    arrays, once per fit, where a compilation would cost more than it saves).
     """
-    log_priors = jax.nn.log_softmax(params["logits"])
-    prec_S = _prec_from_packed(params["P"], d, min_std)
-    A = stability.A_from_chart(params["L"], params["N"], eps, jnp)
+    log_priors = (scipy.special.log_softmax if xp is np else jax.nn.log_softmax)(params["logits"])
+    prec_S = _prec_from_packed(params["P"], d, min_std, xp)
+    A = stability.A_from_chart(params["L"], params["N"], eps, xp)
     if "U" in params:
-        R_V = stability.lyapunov_from_packed(params["U"], d, jnp)
-        A = jnp.linalg.inv(R_V) @ A @ R_V
-    prec_Q = _prec_from_packed(params["R"], d, CHOL_FLOOR) if "R" in params else None
+        R_V = stability.lyapunov_from_packed(params["U"], d, xp)
+        A = xp.linalg.inv(R_V) @ A @ R_V
+    prec_Q = _prec_from_packed(params["R"], d, CHOL_FLOOR, xp) if "R" in params else None
     return log_priors, params["mu"], prec_S, A, prec_Q
 
 

@@ -30,6 +30,7 @@ import numbers
 import os
 import threading
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
@@ -38,8 +39,8 @@ import scipy
 import scipy.optimize
 from threadpoolctl import threadpool_limits
 
-from .._jax import jax, jnp, to_device
-from ..exceptions import ModelFileError
+from .._jax import to_device
+from ..exceptions import LongDemonstrationWarning, ModelFileError
 from . import field, stability
 from . import objective as obj
 from .fitdata import as_fit_data, demo_positions, resolve_n_components, resolve_seed, rms_radius
@@ -56,9 +57,12 @@ OBJECTIVES = ("mse", "likelihood", "rmse")
 #: ``(x - x_g)^T P (x - x_g)`` (docs/method.md, section 2.11)
 LYAPUNOVS = ("identity", "learned")
 
-_unpack_jit = jax.jit(unpack, static_argnames=("d",))
+#: a fit of more samples than this with ``max_samples=None`` warns
+#: (:class:`~dspolicy.exceptions.LongDemonstrationWarning`) that ``max_samples=SUGGESTED_MAX_SAMPLES``
+#: would be many times faster (docs/benchmarks.md, "Long demonstrations")
+LONG_FIT = 8192
+SUGGESTED_MAX_SAMPLES = 2000
 _SCIPY_VERSION = tuple(int(p) for p in scipy.__version__.split(".")[:2])
-_weights_jit = jax.jit(partial(field.weights, xp=jnp))
 
 
 # --- initialisation -------------------------------------------------------------
@@ -228,6 +232,18 @@ def map_restarts(fn, seeds):
         except BaseException:
             stop.set()  # before the pool's exit waits for its threads
             raise
+
+
+def _warn_long(n, max_samples):
+    """Warn when ``n`` samples are fitted all at every stage (``max_samples`` None) and ``n > LONG_FIT``."""
+    if max_samples is None and n > LONG_FIT:
+        M = SUGGESTED_MAX_SAMPLES
+        msg = (f"StableDS: a fit on all {n} samples at every stage (max_samples=None) is slow; max_samples={M} "
+               f"fits 1 sample in {-(-n // M)} and then refines on all: about 12x faster at 100,000 samples, within 1% "
+               f"of the rmse (dspolicy fit --max-samples {M}, or model.max_samples in a task; docs/benchmarks.md, "
+               f"\"Long demonstrations\")")
+        logger.debug(msg)
+        warnings.warn(msg, LongDemonstrationWarning, stacklevel=4)
 
 
 # --- the estimator ------------------------------------------------------------
@@ -426,6 +442,7 @@ class StableDS(MixtureDS):
         z = (X - attractor) / scale
         zdot = Xdot / scale
         seed0 = resolve_seed(self.random_state)
+        _warn_long(z.shape[0], self.max_samples)
         stride = 1 if self.max_samples is None else -(-z.shape[0] // int(self.max_samples))
         zs, zdots = z[::stride], zdot[::stride]  # every stride-th sample: each demonstration evenly
         if stride == 1:
@@ -506,15 +523,14 @@ class StableDS(MixtureDS):
 
     def _set_from_params(self, params, d, scale, attractor, z, zdot):
         """The fitted arrays from chart parameters (scaled coordinates) and the data ``z, zdot``."""
-        params = {k: to_device(v) for k, v in params.items()}
+        # in NumPy: once per fit, where compiling these programs would cost more than running them
+        params = {k: np.asarray(v, float) for k, v in params.items()}
         eps = getattr(self, "eps_", self.eps)
-        log_priors, mu, prec_S, A, prec_Q = (None if a is None else np.asarray(a)
-                                             for a in _unpack_jit(params, d, eps, self.min_std))
+        log_priors, mu, prec_S, A, prec_Q = unpack(params, d, eps, self.min_std, np)
         P_inv = np.linalg.inv(prec_S)
         S = P_inv @ np.swapaxes(P_inv, 1, 2)  # (P^T P)^-1 = P^-1 P^-T
         if prec_Q is None:  # mse, rmse: residual covariance of each component
-            w = np.asarray(_weights_jit(to_device(z), field.WeightParams(*(to_device(a) for a in
-                                                                              (log_priors, mu, prec_S)))))
+            w = field.weights(z, field.WeightParams(log_priors, mu, prec_S), np)
             Q = _residual_covariances(w, A, z, zdot) + CHOL_FLOOR**2 * np.eye(d)
         else:
             Q_inv = np.linalg.inv(prec_Q)
@@ -534,7 +550,7 @@ class StableDS(MixtureDS):
         the high level: any finite ``params`` gives a model satisfying (41)
         (with ``U`` in ``params``: under its learned ``P``, section 2.11).
         """
-        params = {k: to_device(v) for k, v in params.items()}
+        params = {k: np.asarray(v, float) for k, v in params.items()}
         model = cls(int(params["logits"].shape[0]), eps=eps, lyapunov="learned" if "U" in params else "identity")
         model.eps_ = float(eps)
         attractor = np.asarray(attractor, float)

@@ -210,3 +210,20 @@ def test_a_restart_that_fails_stops_the_others_on_threads(monkeypatch):
     with pytest.raises(RuntimeError, match="restart 0 failed"):
         StableDS(n_components=6, n_restarts=2, max_iter=5000, random_state=0).fit(X, Xdot)
     assert done == []  # the other restart was stopped, not run to its end
+
+
+def test_a_long_fit_on_all_samples_warns_and_names_max_samples():
+    import warnings
+
+    from dspolicy.exceptions import LongDemonstrationWarning
+
+    X, Xdot = spiral(stable.LONG_FIT + 1)
+    kw = dict(n_components=1, n_restarts=1, max_iter=1, polish_iter=0)
+    with pytest.warns(LongDemonstrationWarning, match=f"all {stable.LONG_FIT + 1} samples.*max_samples=2000 fits 1 "
+                      "sample in 5 .*--max-samples 2000") as record:
+        StableDS(**kw).fit(X, Xdot)
+    assert record[0].filename == __file__  # points at the caller's fit, not into the library
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LongDemonstrationWarning)
+        StableDS(max_samples=2000, **kw).fit(X, Xdot)  # subsampled: no warning
+        StableDS(**kw).fit(X[:stable.LONG_FIT], Xdot[:stable.LONG_FIT])  # not long

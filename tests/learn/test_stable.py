@@ -152,6 +152,23 @@ def test_unpack_A_has_margin_for_any_shape(tree):
     _check_unpack(tree)
 
 
+@settings(max_examples=25, deadline=None)
+@given(chart_trees(p_range=5.0), st.integers(0, 2**31 - 1))
+def test_unpack_in_numpy_gives_the_traced_unpack(tree, seed):
+    """The fitted model's arrays come from ``unpack(..., xp=np)``, the objective's from the traced one:
+    the same model to round-off, with a learned Lyapunov factor and velocity noise factors too."""
+    params, _, _, eps = tree
+    K, d = params["mu"].shape
+    rng = np.random.default_rng(seed)
+    params = {**params, "U": rng.normal(size=d * (d + 1) // 2), "R": rng.normal(size=(K, d * (d + 1) // 2))}
+    ours = unpack({k: np.asarray(v, float) for k, v in params.items()}, d, eps, 0.05, np)
+    traced = _unpack(params, d, eps, 0.05)
+    assert all(isinstance(a, np.ndarray) for a in ours)
+    for name, a, b in zip(("log_priors", "mu", "prec_S", "A", "prec_Q"), ours, traced):
+        b = np.asarray(b)
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12 * (1 + np.abs(b).max()), err_msg=name)
+
+
 # --------------------------------------------------------------------------
 # from_arrays and with_arrays refuse what breaks (41)
 # --------------------------------------------------------------------------
