@@ -14,6 +14,7 @@ import contextlib
 import logging
 import os
 import sys
+import textwrap
 import warnings
 
 import numpy as np
@@ -21,6 +22,7 @@ import numpy as np
 from . import scenes
 from ._cliutil import (
     FIT_FILES,
+    LINE,
     RENDER_FPS,
     ArgumentError,
     LiveLine,
@@ -78,8 +80,10 @@ class _Parser(argparse.ArgumentParser):
 class _CLIFormatter(logging.Formatter):
     def format(self, record):
         msg = record.getMessage()
-        if record.levelno >= logging.WARNING:
-            return f"dspolicy: {record.levelname.lower()}: {msg}"
+        if record.levelno >= logging.WARNING:  # on lines of an 80-column terminal, the next ones indented
+            return "\n".join(textwrap.fill(line, LINE, subsequent_indent="  ", break_long_words=False,
+                                           break_on_hyphens=False)
+                             for line in f"dspolicy: {record.levelname.lower()}: {msg}".splitlines())
         return msg
 
 

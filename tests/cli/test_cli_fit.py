@@ -145,9 +145,12 @@ def test_outlier_demo_is_warned_by_name(capsys, tmp_path):
     code, _, stderr = run_cli(capsys, "-q", "fit", "--data", path, "-K", "99", "--out", tmp_path / "o")
     assert code == 2
     lines = stderr.strip().splitlines()
-    assert len(lines) == 2 and "Traceback" not in stderr  # -q keeps warnings and errors
-    assert lines[0].startswith("dspolicy: warning: demo 2 ends")
-    assert lines[1].startswith("dspolicy: error:") and "more components" in lines[1]
+    assert "Traceback" not in stderr  # -q keeps warnings and errors
+    # the warning on lines of an 80-column terminal, the next ones indented; then the error
+    assert lines[0].startswith("dspolicy: warning: demo 2 ends") and len(lines) >= 3
+    assert all(len(line) <= 79 for line in lines[:-1]) and all(line.startswith("  ") for line in lines[1:-1])
+    assert "drop it with select()" in " ".join(line.strip() for line in lines[:-1])
+    assert lines[-1].startswith("dspolicy: error:") and "more components" in lines[-1]
 
 
 def _bad_inputs(tmp_path):
