@@ -15,6 +15,8 @@ import pytest
 # headless rendering (software EGL) for every test that renders, whichever module imports MuJoCo first
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from jax import monitoring
+
 from dspolicy import GMRDS, StableDS
 from dspolicy.data import load_lasa, make_synthetic
 
@@ -77,3 +79,30 @@ def synth3_demos():
 def stable_synth3(small_stable_fit):
     """StableDS (mse, K=3, eps=1e-2) fitted on ``make_synthetic(d=3)`` data."""
     return small_stable_fit(3, "mse", SMALL_K)
+
+
+def _compile_events(fn):
+    """The names of JAX's compilation events (tracing, lowering, XLA) while ``fn()`` runs."""
+    events = []
+
+    def listen(name, secs, **kw):
+        if name.startswith("/jax/core/compile/"):
+            events.append(name)
+
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        fn()
+    finally:
+        unregister = getattr(monitoring, "unregister_event_duration_listener", None)
+        if unregister is not None:
+            unregister(listen)
+        else:  # older JAX
+            from jax._src import monitoring as _m
+            _m._unregister_event_duration_listener_by_callback(listen)
+    return events
+
+
+@pytest.fixture
+def compile_events():
+    """``compile_events(fn)``: the names of JAX's compilation events (its own monitoring) while ``fn()`` runs."""
+    return _compile_events

@@ -6,30 +6,8 @@ compiled" is JAX's own monitoring events, checked to count a compilation on a ji
 
 import numpy as np
 import pytest
-from jax import monitoring
 
 from dspolicy._jax import jax, to_device
-
-
-def _compile_events(fn):
-    """The names of JAX's compilation events (tracing, lowering, XLA) while ``fn()`` runs."""
-    events = []
-
-    def listen(name, secs, **kw):
-        if name.startswith("/jax/core/compile/"):
-            events.append(name)
-
-    monitoring.register_event_duration_secs_listener(listen)
-    try:
-        fn()
-    finally:
-        unregister = getattr(monitoring, "unregister_event_duration_listener", None)
-        if unregister is not None:
-            unregister(listen)
-        else:  # older JAX
-            from jax._src import monitoring as _m
-            _m._unregister_event_duration_listener_by_callback(listen)
-    return events
 
 
 @pytest.mark.parametrize("a", [
@@ -54,11 +32,11 @@ def test_a_jax_array_is_returned_as_it_is():
     assert to_device(x) is x
 
 
-def test_to_device_compiles_nothing_where_a_jitted_function_does():
+def test_to_device_compiles_nothing_where_a_jitted_function_does(compile_events):
     shape = (37, 3, 5)  # a shape nothing else in the tests uses
     a = np.random.default_rng(0).normal(size=shape)
-    assert _compile_events(lambda: to_device(a).block_until_ready()) == []
-    compiled = _compile_events(lambda: jax.jit(lambda x: x * 2.0 + 1.0)(a).block_until_ready())
+    assert compile_events(lambda: to_device(a).block_until_ready()) == []
+    compiled = compile_events(lambda: jax.jit(lambda x: x * 2.0 + 1.0)(a).block_until_ready())
     assert compiled  # the listener sees a compilation when there is one
 
 

@@ -227,3 +227,11 @@ def test_a_long_fit_on_all_samples_warns_and_names_max_samples():
         warnings.simplefilter("error", LongDemonstrationWarning)
         StableDS(max_samples=2000, **kw).fit(X, Xdot)  # subsampled: no warning
         StableDS(**kw).fit(X[:stable.LONG_FIT], Xdot[:stable.LONG_FIT])  # not long
+
+
+def test_a_fit_compiles_its_objective_and_nothing_else(compile_events):
+    """A new process pays one XLA compilation per fit: the objective's (cached on disk, dspolicy._jax).  The data
+    go to JAX without a program (to_device), and the fitted model's arrays come from NumPy (unpack(xp=np))."""
+    X, Xdot = spiral(613)  # shapes no other test fits
+    events = compile_events(lambda: StableDS(n_components=4, n_restarts=2, max_iter=3).fit(X, Xdot))
+    assert events.count("/jax/core/compile/backend_compile_duration") == 1, events
