@@ -6,7 +6,7 @@ that numbers from a shared, noisy machine stay comparable.
     python benchmarks/run.py            # everything
     python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
                                         # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine,
-                                        # arm_stiffness, arm_engine, scale
+                                        # arm_stiffness, arm_engine, scale, scale_ways
 """
 
 from __future__ import annotations
@@ -187,6 +187,9 @@ BENCHMARKS = {
     "arm_engine": bench_arm_engine,
     # StableDS on long demonstrations (7000 and 100,000 samples) against today's path (issue 13, docs/benchmarks.md)
     "scale": lambda: print(__import__("bench_scale").markdown(_script("scale", "bench_scale"))),
+    # the untried ways in to a faster StableDS fit: fixed-weights statistics, a convex warm start of the A_k,
+    # other initial weights, against today's initialisation (issue 13, docs/benchmarks.md, "Long demonstrations")
+    "scale_ways": lambda: print(__import__("bench_ways").markdown(_script("scale_ways", "bench_ways"))),
     # the learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)
     "panda_stiffness": lambda: _script("panda_stiffness", "bench_panda_stiffness"),
     # the stiffness task learned with rollouts on the simulated Panda, cold and warm (docs/robot.md)
