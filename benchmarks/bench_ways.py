@@ -394,10 +394,8 @@ def run(quick=False):
         ref = stable._initial_params(z[::stride], zdot[::stride], K, 1e-3, 0.05, "mse", 0)
         assert all(np.array_equal(init[k], ref[k]) for k in ref), "the script's today differs from the library's"
         # part 1: all samples, the weights of the initial model
-        lp, mu, prec, A, _ = (None if a is None else np.asarray(a) for a in
-                              stable._unpack_jit({k: to_device(v) for k, v in init.items()}, 2, 1e-3, 0.05))
-        W = np.asarray(stable._weights_jit(to_device(z), stable.field.WeightParams(*(to_device(a) for a in
-                                                                                      (lp, mu, prec)))))
+        lp, mu, prec, A, _ = obj.unpack(init, 2, 1e-3, 0.05, np)
+        W = stable.field.weights(z, stable.field.WeightParams(lp, mu, prec), np)
         ev = stable._evaluator(z, zdot, batch=-(-z.shape[0] // stride), n_batches=stride)
         theta, lay = obj.flatten(init), obj.layout(init)
         doc["statistics"].append(measure_statistics(case, K, W, z, zdot, A,
