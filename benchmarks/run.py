@@ -63,8 +63,7 @@ def bench_gradient():
 
     def numpy_objective(t):
         p = {k: np.asarray(v) for k, v in objective.unflatten(t, layout).items()}
-        log_priors, mu, prec, A, _ = (np.asarray(a) if a is not None else None
-                                      for a in objective.unpack(p, d, eps, min_std))
+        log_priors, mu, prec, A, _ = objective.unpack(p, d, eps, min_std, np)
         y = np.einsum("kij,nkj->nki", prec, z[:, None, :] - mu[None])
         logp = (log_priors - 0.5 * np.sum(y * y, axis=-1)
                 + np.sum(np.log(np.diagonal(prec, axis1=1, axis2=2)), axis=1))

@@ -93,8 +93,8 @@ __all__ = [
     "DataError",
     "ModelFileError",
     "NotFittedError",
-    "OutlierDemoWarning",
     "LongDemonstrationWarning",
     "NoisyVelocityWarning",
+    "OutlierDemoWarning",
     "__version__",
 ]

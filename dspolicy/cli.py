@@ -81,9 +81,10 @@ class _CLIFormatter(logging.Formatter):
     def format(self, record):
         msg = record.getMessage()
         if record.levelno >= logging.WARNING:  # on lines of an 80-column terminal, the next ones indented
-            return "\n".join(textwrap.fill(line, LINE, subsequent_indent="  ", break_long_words=False,
-                                           break_on_hyphens=False)
-                             for line in f"dspolicy: {record.levelname.lower()}: {msg}".splitlines())
+            lines = f"dspolicy: {record.levelname.lower()}: {msg}".splitlines()
+            return "\n".join(textwrap.fill(line, LINE, initial_indent="" if i == 0 else "  ", subsequent_indent="  ",
+                                           break_long_words=False, break_on_hyphens=False)
+                             for i, line in enumerate(lines))
         return msg
 
 

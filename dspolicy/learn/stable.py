@@ -60,7 +60,7 @@ LYAPUNOVS = ("identity", "learned")
 #: a fit of more samples than this with ``max_samples=None`` warns
 #: (:class:`~dspolicy.exceptions.LongDemonstrationWarning`) that ``max_samples=SUGGESTED_MAX_SAMPLES``
 #: would be many times faster (docs/benchmarks.md, "Long demonstrations")
-LONG_FIT = 8192
+LONG_FIT = obj.BATCH_ABOVE  # where the objective goes to batches: a long fit
 SUGGESTED_MAX_SAMPLES = 2000
 _SCIPY_VERSION = tuple(int(p) for p in scipy.__version__.split(".")[:2])
 
@@ -239,9 +239,9 @@ def _warn_long(n, max_samples):
     if max_samples is None and n > LONG_FIT:
         M = SUGGESTED_MAX_SAMPLES
         msg = (f"StableDS: a fit on all {n} samples at every stage (max_samples=None) is slow; max_samples={M} "
-               f"fits 1 sample in {-(-n // M)} and then refines on all: about 12x faster at 100,000 samples, within 1% "
-               f"of the rmse (dspolicy fit --max-samples {M}, or model.max_samples in a task; docs/benchmarks.md, "
-               f"\"Long demonstrations\")")
+               f"fits 1 sample in {-(-n // M)}, then refines on all: many times faster, within 1% of the rmse at "
+               f"100,000 samples (dspolicy fit --max-samples {M}, or model.max_samples in a task; "
+               f"docs/benchmarks.md, \"Long demonstrations\")")
         logger.debug(msg)
         warnings.warn(msg, LongDemonstrationWarning, stacklevel=4)
 
@@ -303,12 +303,12 @@ class StableDS(MixtureDS):
         Largest K tried by BIC.
     max_samples : int or None
         For long demonstrations (docs/method.md, section 2.5, "Long
-        demonstrations").  None (the default): every stage uses all samples.
-        An int ``M``: when there are ``N > M`` samples, the initialisations,
-        the BIC and the restarts' L-BFGS run on every ``ceil(N / M)``-th
-        sample, and the winner is then refined on all samples for
-        ``polish_iter`` iterations; ``objective_value_`` is the objective
-        on all samples.
+        demonstrations").  None (the default): every stage uses all samples
+        (a :class:`~dspolicy.exceptions.LongDemonstrationWarning` above ``LONG_FIT``).
+        An int ``M``: when there are ``N > M`` samples, the initialisations, the BIC
+        and the restarts' L-BFGS run on every ``ceil(N / M)``-th sample, and the winner
+        is then refined on all samples for ``polish_iter`` iterations;
+        ``objective_value_`` is the objective on all samples.
     polish_iter : int >= 0
         L-BFGS iterations on all samples after the subsampled restarts (only
         with ``max_samples``).
@@ -546,8 +546,8 @@ class StableDS(MixtureDS):
     def from_chart(cls, params, attractor, scale=1.0, eps=1e-3):
         """Build a model directly from chart parameters (scaled coordinates).
 
-        Used by the property-based tests and by the ``chart`` exploration of
-        the high level: any finite ``params`` gives a model satisfying (41)
+        Used by the property-based tests (the high level's ``chart`` exploration
+        builds its A_k with the same chart): any finite ``params`` gives a model satisfying (41)
         (with ``U`` in ``params``: under its learned ``P``, section 2.11).
         """
         params = {k: np.asarray(v, float) for k, v in params.items()}

@@ -220,18 +220,46 @@ def test_a_long_fit_on_all_samples_warns_and_names_max_samples():
     X, Xdot = spiral(stable.LONG_FIT + 1)
     kw = dict(n_components=1, n_restarts=1, max_iter=1, polish_iter=0)
     with pytest.warns(LongDemonstrationWarning, match=f"all {stable.LONG_FIT + 1} samples.*max_samples=2000 fits 1 "
-                      "sample in 5 .*--max-samples 2000") as record:
+                      "sample in 5, .*--max-samples 2000") as record:
         StableDS(**kw).fit(X, Xdot)
-    assert record[0].filename == __file__  # points at the caller's fit, not into the library
+    ours = [w for w in record if issubclass(w.category, LongDemonstrationWarning)]
+    assert len(ours) == 1 and ours[0].filename == __file__  # points at the caller's fit, not into the library
     with warnings.catch_warnings():
         warnings.simplefilter("error", LongDemonstrationWarning)
         StableDS(max_samples=2000, **kw).fit(X, Xdot)  # subsampled: no warning
         StableDS(**kw).fit(X[:stable.LONG_FIT], Xdot[:stable.LONG_FIT])  # not long
 
 
-def test_a_fit_compiles_its_objective_and_nothing_else(compile_events):
-    """A new process pays one XLA compilation per fit: the objective's (cached on disk, dspolicy._jax).  The data
-    go to JAX without a program (to_device), and the fitted model's arrays come from NumPy (unpack(xp=np))."""
-    X, Xdot = spiral(613)  # shapes no other test fits
-    events = compile_events(lambda: StableDS(n_components=4, n_restarts=2, max_iter=3).fit(X, Xdot))
-    assert events.count("/jax/core/compile/backend_compile_duration") == 1, events
+_ONE_COMPILATION = """
+import json, sys
+sys.path.insert(0, {here!r})
+from conftest import _compile_events
+from test_scale import spiral
+from dspolicy.learn.stable import StableDS
+X, Xdot = spiral(613)
+counts = []
+for K, kw in ((4, {{}}), (5, {{"objective": "likelihood"}}), (6, {{"lyapunov": "learned"}}), (7, {{"max_samples": 300}})):
+    events = _compile_events(lambda: StableDS(n_components=K, n_restarts=2, max_iter=3, **kw).fit(X, Xdot))
+    counts.append(events.count("/jax/core/compile/backend_compile_duration"))
+print(json.dumps(counts))
+"""
+
+
+def test_a_fit_compiles_its_objective_and_nothing_else():
+    """A fit (without the convergence check, whose reproductions compile the rollout) pays one XLA compilation
+    per new shape: the objective's (kept on disk, dspolicy._jax).  The data go to JAX without a program
+    (to_device), and the fitted model's arrays come from NumPy (unpack(xp=np)).  In a fresh process, so that no
+    other test has compiled these shapes; each fit has a K of its own, so a program that depends on (K, d) only
+    (as a jitted unpack would) is new for each."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    code = _ONE_COMPILATION.format(here=here)
+    env = {**os.environ, "DSPOLICY_JAX_CACHE": "off",
+           "PYTHONPATH": os.path.dirname(here) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 1, 1, 1]
