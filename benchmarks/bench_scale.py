@@ -57,7 +57,7 @@ CASES = [
     ("gshape7000", 5, ("baseline", "default", "subsampled", "scaled")),
     ("gshape7000", 20, ("baseline", "default", "subsampled", "scaled")),
     ("gshape7000", 40, ("baseline", "default", "subsampled", "scaled", "scaled, cached")),
-    ("gshape100k", 20, ("baseline", "subsampled", "scaled", "scaled, cached")),
+    ("gshape100k", 20, ("baseline", "default", "subsampled", "scaled", "scaled, cached")),
 ]
 MAX_SAMPLES = 2000
 TARGETS = {("gshape7000", 40): 4.0, ("gshape100k", 20): 10.0}

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import functools
 import importlib.util
+import logging
 import math
 import os
 import shutil
@@ -29,6 +30,8 @@ __all__ = ["ArgumentError", "LiveLine", "Progress", "error_message", "simulate_d
            "check_output_file", "vector3", "fit_line", "wrap_parts", "figure",
            "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES", "n_components_type", "ROBOT_INSTALL",
            "missing_robot_package", "needs_robot"]
+
+logger = logging.getLogger(__name__)
 
 #: the files that ``dspolicy fit`` and ``dspolicy simulate`` write in their folders
 FIT_FILES = ("model.json", "metrics.json", "figure.png")
@@ -287,6 +290,7 @@ def fit_to_dir(demos, model, rd, title):
     t0 = time.perf_counter()
     model.fit(demos)
     seconds = time.perf_counter() - t0
+    logger.info("fitted in %.1f s; reproducing the %d demonstrations and scoring them", seconds, demos.n_demos)
     metrics_doc, traj = fit_report(model, demos)
     metrics_doc["fit_seconds"] = seconds
     metrics_doc["data"] = demos.name

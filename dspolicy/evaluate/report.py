@@ -6,7 +6,36 @@ import numpy as np
 
 from . import metrics
 
-__all__ = ["reproduction_settings", "fit_report"]
+__all__ = ["reproduction_settings", "fit_report", "DTW_MAX_CELLS", "dtw_stride", "bounded_dtw"]
+
+#: DTW of a reproduction against its demonstration is exact up to this many cells (n m, about 0.3 s);
+#: longer pairs are compared on every s-th sample of both (:func:`dtw_stride`)
+DTW_MAX_CELLS = 10_000_000
+
+
+def dtw_stride(n, m, max_cells=DTW_MAX_CELLS):
+    """The stride ``s`` that brings a DTW of ``n`` against ``m`` samples to at most ``max_cells`` cells.
+
+    ``s = 1`` (exact) when ``n m <= max_cells``, else ``ceil(sqrt(n m / max_cells))``; the distance is then
+    ``s`` times the DTW of every ``s``-th sample of both (their last samples kept), an approximation of the
+    sum over all samples (each kept sample stands for ``s`` of them): a long recording (1 kHz) is scored in
+    a fraction of a second instead of minutes, as the cost of an exact DTW grows as ``n m``.
+    """
+    return 1 if n * m <= max_cells else int(np.ceil(np.sqrt(n * m / max_cells)))
+
+
+def _strided(a, s):
+    """Every ``s``-th row of ``a`` (n, d), and its last row."""
+    if s == 1:
+        return a
+    return a[::s] if (len(a) - 1) % s == 0 else np.vstack([a[::s], a[-1:]])
+
+
+def bounded_dtw(a, b, max_cells=DTW_MAX_CELLS):
+    """DTW distance of ``a`` (n, d) and ``b`` (m, d): exact up to ``max_cells`` cells, else ``s`` times that of
+    every ``s``-th sample of both (``s``: :func:`dtw_stride`)."""
+    s = dtw_stride(len(a), len(b), max_cells)
+    return s * metrics.dtw_distance(_strided(a, s), _strided(b, s))
 
 
 def reproduction_settings(demos):
@@ -40,8 +69,9 @@ def fit_report(model, demos):
     -------
     report : dict
         ``rmse``, ``edot`` (velocities at the demonstration points),
-        ``dtwd_mean`` and, for ``d >= 2``, ``sea_mean`` (reproductions, cut
-        at their arrival), ``converged_fraction``, ``final_distance_max``,
+        ``dtwd_mean`` (exact up to :data:`DTW_MAX_CELLS`, then on every
+        ``dtw_stride``-th sample, :func:`dtw_stride`) and, for ``d >= 2``, ``sea_mean``
+        (reproductions, cut at their arrival), ``converged_fraction``, ``final_distance_max``,
         the ``stability`` report (41) and the ``reproduction`` settings.
     traj : ndarray (n_demos, n_steps + 1, d)
         The reproductions.
@@ -60,7 +90,8 @@ def fit_report(model, demos):
         "n_demos": demos.n_demos,
         "rmse": metrics.rmse(pred, Xdot),
         "edot": metrics.edot(pred, Xdot),
-        "dtwd_mean": float(np.mean([metrics.dtw_distance(r, g) for r, g in zip(trimmed, refs)])),
+        "dtwd_mean": float(np.mean([bounded_dtw(r, g) for r, g in zip(trimmed, refs)])),
+        "dtw_stride": max(dtw_stride(len(r), len(g)) for r, g in zip(trimmed, refs)),
         "converged_fraction": metrics.converged_fraction(traj, goal, tol),
         "reproduction": {"dt": dt, "n_steps": n_steps, "tol": tol},
         "final_distance_max": float(np.max(np.linalg.norm(traj[:, -1] - goal, axis=1))),

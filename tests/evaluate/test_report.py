@@ -172,3 +172,23 @@ def test_fit_report_gmrds_with_a_displaced_fixed_point():
     assert report["stability"]["max_sym_eig"] == pytest.approx(np.linalg.eigvalsh(A[0] + A[0].T).max())
     assert report["stability"]["max_bias_residual"] == pytest.approx(abs(b[0, 0] + A[0, 0, 0] * g), rel=1e-12)
     assert report["stability"]["stable"] is False
+
+
+def test_bounded_dtw_is_exact_up_to_its_cells_and_close_beyond():
+    """Closed form: two straight lines ``delta`` apart, sampled alike, have DTW ``n delta`` (the diagonal, every
+    cell ``delta``).  Above the bound, every s-th sample of both (and the last) times s: ``s k delta`` with ``k``
+    the samples kept, within ``s / n`` of the exact value."""
+    from dspolicy.evaluate.report import DTW_MAX_CELLS, bounded_dtw, dtw_stride
+
+    n, delta = 3001, 0.3
+    a = np.stack([np.linspace(0.0, 1.0, n), np.zeros(n)], axis=1)
+    b = a + np.array([0.0, delta])
+    assert dtw_stride(n, n) == 1 and n * n <= DTW_MAX_CELLS
+    assert bounded_dtw(a, b) == pytest.approx(n * delta, rel=1e-12)
+    s = dtw_stride(n, n, max_cells=n * n // 9 + 1)
+    assert s == 3
+    k = len(range(0, n, s)) + (0 if (n - 1) % s == 0 else 1)
+    assert bounded_dtw(a, b, max_cells=n * n // 9 + 1) == pytest.approx(s * k * delta, rel=1e-12)
+    assert abs(s * k - n) <= s
+    # a pair too long for an exact DTW in a report (30000 x 10000 samples) is scored on a stride of 6
+    assert dtw_stride(30_000, 10_000) == 6
