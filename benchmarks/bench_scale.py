@@ -21,7 +21,9 @@ Rows, each fit in a fresh subprocess (so that its compilation is counted and its
   row's process compiled in JAX's persistent compilation cache (dspolicy._jax): a fit of a size that this
   machine has fitted before, in a new process (a new ``dspolicy fit`` command, say).
 
-Every other row starts with an empty cache of its own, so that its compilation is counted.
+Every other row starts with an empty cache of its own, so that its compilation is counted.  After the rows,
+the ``scaled`` fit of K = 40 on 7000 samples runs ``FIRST_FIT_REPEATS`` more times, each in a fresh process
+with an empty cache (``first_fit_repeats``): the first fit of that size on a machine, the 4-s target.
 
 For ``subsampled`` and ``scaled`` the same fit runs a second time in the same process (``warm_seconds``):
 JAX has compiled the objective for these shapes by then, as in a session that fits many models of one size.
@@ -60,6 +62,9 @@ CASES = [
     ("gshape100k", 20, ("baseline", "default", "subsampled", "scaled", "scaled, cached")),
 ]
 MAX_SAMPLES = 2000
+#: the ``scaled`` fit of K = 40 on 7000 samples, repeated this many more times, each with an empty cache (the
+#: first fit of that size on a machine: the target of 4 s without the compilation cache)
+FIRST_FIT_REPEATS = 4
 TARGETS = {("gshape7000", 40): 4.0, ("gshape100k", 20): 10.0}
 UPSAMPLE = 14286
 
@@ -122,10 +127,21 @@ def _child(case, K, row):
         "maxrss_growth_mb": (rss1 - rss0) / 1024, "load_start": load0, "load_end": os.getloadavg()[0]}))
 
 
-def run(cases=CASES):
-    import tempfile
-
+def _fit_in_child(case, K, name, cache):
+    """One row's fit in a fresh process whose JAX compilation cache is the directory ``cache``."""
     from dspolicy._jax import CACHE_ENV
+
+    p = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", case, str(K), name],
+                       capture_output=True, text=True, cwd=ROOT,
+                       env={**os.environ, CACHE_ENV: cache,
+                            "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")})
+    if p.returncode != 0:
+        raise RuntimeError(f"{case} K={K} {name} failed:\n{p.stderr[-3000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def run(cases=CASES, first_fit_repeats=FIRST_FIT_REPEATS):
+    import tempfile
 
     rows = []
     tmp = tempfile.TemporaryDirectory(prefix="bench-scale-cache-")
@@ -133,14 +149,7 @@ def run(cases=CASES):
         base = None
         for name in names:
             # an empty cache per row, but "scaled, cached" reads the one that "scaled" wrote
-            cache = os.path.join(tmp.name, f"{case}-{K}-{name.split(',')[0]}")
-            p = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", case, str(K), name],
-                               capture_output=True, text=True, cwd=ROOT,
-                               env={**os.environ, CACHE_ENV: cache,
-                                    "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")})
-            if p.returncode != 0:
-                raise RuntimeError(f"{case} K={K} {name} failed:\n{p.stderr[-3000:]}")
-            r = json.loads(p.stdout.strip().splitlines()[-1])
+            r = _fit_in_child(case, K, name, os.path.join(tmp.name, f"{case}-{K}-{name.split(',')[0]}"))
             if name == "baseline":
                 base = r
             r["speedup"] = base["seconds"] / r["seconds"] if base else None
@@ -153,9 +162,16 @@ def run(cases=CASES):
                   f"rmse {r['rmse_train']:.3f} rss +{r['maxrss_growth_mb']:.0f} MB "
                   f"py {r['tracemalloc_peak_mb']:.0f} MB load {r['load_start']:.1f}-{r['load_end']:.1f}",
                   flush=True)
+    # the first fit of K = 40 on 7000 samples on a machine, again: each in a fresh process with an empty cache
+    repeats = [_fit_in_child("gshape7000", 40, "scaled", os.path.join(tmp.name, f"first-fit-{i}"))
+               for i in range(first_fit_repeats)]
+    for r in repeats:
+        print(f"  gshape7000 K=40 scaled, again   {r['seconds']:6.2f} s  load {r['load_start']:.1f}-{r['load_end']:.1f}",
+              flush=True)
     tmp.cleanup()  # the caches this run made, and nothing else
     return {"max_samples": MAX_SAMPLES, "upsample_steps_per_demo": UPSAMPLE, "rows": rows,
-            "cpus": os.cpu_count()}
+            "first_fit_repeats": [{k: r[k] for k in ("seconds", "objective", "load_start", "load_end")}
+                                  for r in repeats], "cpus": os.cpu_count()}
 
 
 def markdown(doc):
