@@ -115,17 +115,20 @@ def _initial_params(z, zdot, K, eps, min_std, objective, seed, lyapunov="identit
 def _residual_covariances(w, A, z, zdot, batch=obj.BATCH):
     """Weighted covariance of each component's residual ``zdot - A_k z``.
 
-    ``w`` (n, K) responsibilities, ``A`` (K, d, d), ``z, zdot`` (n, d);
-    returns (K, d, d): ``sum_n w_nk r_nk r_nk^T / sum_n w_nk``, summed over
-    batches of ``batch`` samples (the largest array is (batch, K, d)).
+    ``w``: the responsibilities (n, K), or the :class:`~dspolicy.learn.field.WeightParams` whose weights
+    are to be taken, batch by batch; ``A`` (K, d, d), ``z, zdot`` (n, d).  Returns (K, d, d):
+    ``sum_n w_nk r_nk r_nk^T / sum_n w_nk``, summed over batches of ``batch`` samples (the largest
+    array is (batch, K, d), whatever n).
     """
     K, d = A.shape[0], z.shape[1]
-    acc = np.zeros((K, d, d))
+    acc, total = np.zeros((K, d, d)), np.zeros(K)
     for i in range(0, z.shape[0], batch):
+        wb = field.weights(z[i:i + batch], w, np) if isinstance(w, field.WeightParams) else w[i:i + batch]
         resid = zdot[i:i + batch, None, :] - np.einsum("kij,nj->nki", A, z[i:i + batch])  # (n, K, d)
         R = np.swapaxes(resid, 0, 1)  # (K, n, d)
-        acc += np.swapaxes(R * w[i:i + batch].T[:, :, None], 1, 2) @ R
-    return acc / (w.sum(0)[:, None, None] + 1e-12)
+        acc += np.swapaxes(R * wb.T[:, :, None], 1, 2) @ R
+        total += wb.sum(0)
+    return acc / (total[:, None, None] + 1e-12)
 
 
 def _neighbourhood(starts, X, radii=(0.05, 0.1)):
@@ -530,8 +533,8 @@ class StableDS(MixtureDS):
         P_inv = np.linalg.inv(prec_S)
         S = P_inv @ np.swapaxes(P_inv, 1, 2)  # (P^T P)^-1 = P^-1 P^-T
         if prec_Q is None:  # mse, rmse: residual covariance of each component
-            w = field.weights(z, field.WeightParams(log_priors, mu, prec_S), np)
-            Q = _residual_covariances(w, A, z, zdot) + CHOL_FLOOR**2 * np.eye(d)
+            wp = field.WeightParams(log_priors, mu, prec_S)  # the weights batch by batch: memory flat in N
+            Q = _residual_covariances(wp, A, z, zdot) + CHOL_FLOOR**2 * np.eye(d)
         else:
             Q_inv = np.linalg.inv(prec_Q)
             Q = Q_inv @ np.swapaxes(Q_inv, 1, 2)

@@ -263,3 +263,26 @@ def test_a_fit_compiles_its_objective_and_nothing_else():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 1, 1, 1]
+
+
+def test_the_models_velocity_covariances_take_the_weights_batch_by_batch():
+    """``Q_k`` of an mse fit (the weighted residual covariances) from the weights' parameters, batch by batch:
+    the same as from the (n, K) weights computed at once, and NumPy's peak far below the (n, K, d) arrays that
+    computing all weights at once builds."""
+    import tracemalloc
+
+    from dspolicy.learn import field
+
+    rng = np.random.default_rng(3)
+    n, K, d = 80_000, 6, 2
+    z, zdot = rng.normal(size=(n, d)), rng.normal(size=(n, d))
+    wp = field.WeightParams(np.log(np.full(K, 1.0 / K)), rng.normal(size=(K, d)),
+                            np.tile(np.eye(d), (K, 1, 1)) * rng.uniform(0.5, 2.0, size=(K, 1, 1)))
+    A = -np.tile(np.eye(d), (K, 1, 1))
+    ref = stable._residual_covariances(field.weights(z, wp, np), A, z, zdot)
+    tracemalloc.start()
+    out = stable._residual_covariances(wp, A, z, zdot, batch=2048)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-14)
+    assert peak < n * K * d * 8 / 4, peak  # a quarter of one (n, K, d) float array, whatever n
