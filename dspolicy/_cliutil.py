@@ -285,8 +285,12 @@ def figure(path, model, demos, traj, title):
         raise ValueError(f"nothing to draw for a {model.n_dims_}-D model without --data")
 
 
-def fit_to_dir(demos, model, rd, title):
-    """Fit ``model`` on ``demos``; write ``model.json``, ``metrics.json``, ``figure.png`` in the open RunDir ``rd``."""
+def fit_to_dir(demos, model, rd, title, preprocessing=None):
+    """Fit ``model`` on ``demos``; write ``model.json``, ``metrics.json``, ``figure.png`` in the open RunDir ``rd``.
+
+    ``preprocessing``: what was done to the data before (``--subsample``, ``--smooth``, ``--trim-rest``), kept in
+    ``metrics.json`` so that two fits of one source with other preprocessing can be told apart.
+    """
     t0 = time.perf_counter()
     model.fit(demos)
     seconds = time.perf_counter() - t0
@@ -294,6 +298,8 @@ def fit_to_dir(demos, model, rd, title):
     metrics_doc, traj = fit_report(model, demos)
     metrics_doc["fit_seconds"] = seconds
     metrics_doc["data"] = demos.name
+    if preprocessing is not None:
+        metrics_doc["preprocessing"] = dict(preprocessing)
     model.save(rd.path("model.json"))
     write_json(rd.path("metrics.json"), metrics_doc)
     figure(rd.path("figure.png"), model, demos, traj, title)

@@ -60,6 +60,7 @@ def assert_metrics_are_the_fit_report(out, demos, **extra):
     expected.pop("fit_seconds", None)
     assert metrics.pop("fit_seconds") > 0
     assert metrics.pop("data") == demos.name
+    assert metrics.pop("preprocessing") == extra.pop("preprocessing", {"subsample": 1, "smooth": 0, "trim_rest": False})
     assert_json_close(metrics, json.loads(json.dumps(expected)))
     for k, v in extra.items():
         assert metrics[k] == v, k
@@ -296,3 +297,13 @@ def test_fit_max_samples_subsamples_the_search_and_is_checked(capsys, tmp_path):
     assert (doc["state"]["fit_info"]["stride"], doc["state"]["fit_info"]["n_samples"]) == (7, 7000)
     assert_input_error(capsys, ["fit", "--data", "lasa:GShape", "--max-samples", "5", "--out", tmp_path / "g"],
                        "--max-samples")
+
+
+def test_fit_keeps_the_preprocessing_in_metrics_json(tmp_path, capsys):
+    """Two fits of one source with other preprocessing are told apart by their metrics.json."""
+    code, _, _ = run_cli(capsys, "-q", "fit", "--data", EXAMPLE_CSV, "-K", "2", "--max-iter", "5", "--restarts", "1",
+                         "--smooth", "5", "--subsample", "2", "--out", tmp_path / "o")
+    assert code == 0
+    demos = load_demonstrations(EXAMPLE_CSV).subsample(2).smooth(window=5)
+    assert_metrics_are_the_fit_report(tmp_path / "o", demos,
+                                      preprocessing={"subsample": 2, "smooth": 5, "trim_rest": False})
