@@ -110,7 +110,7 @@ def _add_data_args(p, required=True):
                    help="lasa:NAME, synthetic[:Nd], or a .csv / .npz file (see docs/data_format.md)")
     p.add_argument("--subsample", type=int, default=1, help="keep every N-th sample (default: 1)")
     p.add_argument("--smooth", type=int, default=0, metavar="WINDOW",
-                   help="Savitzky-Golay smoothing window in samples (default: off)")
+                   help="Savitzky-Golay smoothing window in samples, odd (default: 0, off)")
     p.add_argument("--trim-rest", action="store_true", help="trim the resting tail of each demo")
 
 
@@ -242,6 +242,10 @@ def _load_data(args):
                                 f"demonstration; use 1..{max(1, demos.n_steps // 2)}")
         demos = demos.subsample(args.subsample)
     if args.smooth:
+        if args.smooth > int(demos.lengths.min()):
+            logger.warning("--smooth %d is longer than the shortest demonstration (%d samples): the window is cut to "
+                           "each demonstration that short, which bends its whole path and moves its end point",
+                           args.smooth, int(demos.lengths.min()))
         try:
             demos = demos.smooth(window=args.smooth)
         except ValueError as exc:

@@ -307,3 +307,13 @@ def test_fit_keeps_the_preprocessing_in_metrics_json(tmp_path, capsys):
     demos = load_demonstrations(EXAMPLE_CSV).subsample(2).smooth(window=5)
     assert_metrics_are_the_fit_report(tmp_path / "o", demos,
                                       preprocessing={"subsample": 2, "smooth": 5, "trim_rest": False})
+
+
+def test_a_smoothing_window_longer_than_a_demonstration_warns(tmp_path, capsys):
+    n = int(load_demonstrations(EXAMPLE_CSV).lengths.min())
+    window = n + 1 if n % 2 == 0 else n + 2  # odd, above the shortest demonstration
+    code, _, stderr = run_cli(capsys, "fit", "--data", EXAMPLE_CSV, "-K", "2", "--max-iter", "5", "--restarts", "1",
+                              "--smooth", str(window), "--out", tmp_path / "o")
+    assert code == 0
+    text = " ".join(line.strip() for line in stderr.splitlines())
+    assert f"--smooth {window} is longer than the shortest demonstration ({n} samples)" in text
