@@ -242,10 +242,11 @@ def _load_data(args):
                                 f"demonstration; use 1..{max(1, demos.n_steps // 2)}")
         demos = demos.subsample(args.subsample)
     if args.smooth:
-        if args.smooth > int(demos.lengths.min()):
+        shortest = int(demos.lengths.min())
+        if args.smooth > shortest:
             logger.warning("--smooth %d is longer than the shortest demonstration (%d samples): the window is cut to "
                            "each demonstration that short, which bends its whole path and moves its end point",
-                           args.smooth, int(demos.lengths.min()))
+                           args.smooth, shortest)
         try:
             demos = demos.smooth(window=args.smooth)
         except ValueError as exc:

@@ -293,8 +293,7 @@ def _model_data(m):
             raise ConfigError(f"model.demos: index {bad[0]} is out of range; {source} has demonstrations "
                               f"0..{demos.n_demos - 1}")
         demos = demos.select(m["demos"])
-    if source != "bucket":
-        warn_noisy_velocities(demos)
+    warn_noisy_velocities(demos)
     K = m["n_components"]
     n_samples = demos.n_demos * demos.n_steps
     if K != "bic" and K > n_samples:

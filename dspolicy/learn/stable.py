@@ -540,7 +540,7 @@ class StableDS(MixtureDS):
             Q = Q_inv @ np.swapaxes(Q_inv, 1, 2)
         P_V = None
         if "U" in params:  # P = R^T R, det 1 (a uniform scaling of the coordinates leaves it unchanged)
-            R_V = stability.lyapunov_from_packed(np.asarray(params["U"], float), d)
+            R_V = stability.lyapunov_from_packed(params["U"], d)
             P_V = stability.sym(R_V.T @ R_V)
         self._set_fitted(np.exp(log_priors), attractor + scale * mu, scale**2 * S, A, attractor,
                          velocity_covariances=scale**2 * Q, lyapunov_matrix=P_V)
@@ -553,8 +553,7 @@ class StableDS(MixtureDS):
         builds its A_k with the same chart): any finite ``params`` gives a model satisfying (41)
         (with ``U`` in ``params``: under its learned ``P``, section 2.11).
         """
-        params = {k: np.asarray(v, float) for k, v in params.items()}
-        model = cls(int(params["logits"].shape[0]), eps=eps, lyapunov="learned" if "U" in params else "identity")
+        model = cls(int(np.shape(params["logits"])[0]), eps=eps, lyapunov="learned" if "U" in params else "identity")
         model.eps_ = float(eps)
         attractor = np.asarray(attractor, float)
         d = attractor.shape[0]
