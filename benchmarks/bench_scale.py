@@ -64,7 +64,7 @@ CASES = [
 MAX_SAMPLES = 2000
 #: the ``scaled`` fit of K = 40 on 7000 samples, repeated this many more times, each with an empty cache (the
 #: first fit of that size on a machine: the target of 4 s without the compilation cache)
-FIRST_FIT_REPEATS = 4
+FIRST_FIT_REPEATS = 9
 TARGETS = {("gshape7000", 40): 4.0, ("gshape100k", 20): 10.0}
 UPSAMPLE = 14286
 
@@ -184,6 +184,13 @@ def markdown(doc):
                      f"x{r['speedup']:.1f} | {'' if r.get('warm_seconds') is None else format(r['warm_seconds'], '.2f')} | {it} | {r['objective']:.5f} | {r['rmse_train']:.3f} | "
                      f"{r['maxrss_growth_mb']:.0f} | {r['tracemalloc_peak_mb']:.0f} | "
                      f"{r['load_start']:.1f}-{r['load_end']:.1f} |")
+    first = [r["seconds"] for r in doc["rows"] if (r["case"], r["K"], r["row"]) == ("gshape7000", 40, "scaled")]
+    first += [r["seconds"] for r in doc.get("first_fit_repeats", [])]
+    if first:
+        target = TARGETS[("gshape7000", 40)]
+        lines.append(f"\nfirst fits of K = 40 on 7000 samples, empty cache: {len(first)}, median "
+                     f"{np.median(first):.2f} s, {sum(t <= target for t in first)} of {len(first)} within {target:g} s "
+                     f"({', '.join(f'{t:.2f}' for t in first)})")
     return "\n".join(lines)
 
 

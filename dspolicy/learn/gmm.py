@@ -45,7 +45,20 @@ def mvn_logpdf(X, mean, covariance):
     return -0.5 * np.sum(Y * Y, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * D * LOG_2PI
 
 
-def component_log_densities(X, priors, means, covariances):
+def _workspace(work, n, K, D):
+    """``work`` (an array of at least n K D floats) as the scratch array (n K D,), or a new one if None.
+
+    EM's iterations reuse one: a new (n, K, D) array in every step cost more than the arithmetic on it
+    (docs/benchmarks.md, "Long demonstrations"), and the values are the same bit for bit.
+    """
+    if work is None:
+        return np.empty(n * K * D)
+    if work.dtype != np.float64 or work.size < n * K * D or not work.flags.c_contiguous:
+        raise ValueError(f"work must be a C-contiguous float64 array of at least {n * K * D} values")
+    return work.reshape(-1)[: n * K * D]
+
+
+def component_log_densities(X, priors, means, covariances, work=None):
     """``log pi_k + log N(x_n; mu_k, Sigma_k)`` for every sample and component.
 
     Parameters
@@ -54,6 +67,8 @@ def component_log_densities(X, priors, means, covariances):
     priors : array, shape (K,)
     means : array, shape (K, D)
     covariances : array, shape (K, D, D)
+    work : array of float64, at least n K D values, optional
+        Scratch memory, overwritten (EM passes the same one in every iteration); None allocates one.
 
     Returns
     -------
@@ -66,7 +81,8 @@ def component_log_densities(X, priors, means, covariances):
     P = np.linalg.inv(L)  # lower-triangular precision factors: Sigma_k^-1 = P_k^T P_k
     # P_k (x_n - mu_k) for all n and k as one matrix product, (n, K, D); the (K, n, D) triangular
     # solve it replaces was 4x slower at K = 40 (docs/benchmarks.md, "Long demonstrations")
-    Y = (X @ P.reshape(K * D, D).T).reshape(n, K, D) - np.einsum("kij,kj->ki", P, means)[None]
+    Y = np.matmul(X, P.reshape(K * D, D).T, out=_workspace(work, n, K, D).reshape(n, K * D)).reshape(n, K, D)
+    Y -= np.einsum("kij,kj->ki", P, means)[None]
     log_det = np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
     with np.errstate(divide="ignore"):
         log_priors = np.log(priors)
@@ -172,17 +188,19 @@ class GMM:
         ll_old = -np.inf
         ll = -np.inf
         it = 0
+        n, D = X.shape
+        work = np.empty((2, n * resp.shape[1] * D))  # the two scratch arrays that every iteration reuses
         for it in range(1, self.max_iter + 1):
-            priors, means, covs = _m_step(X, resp, self.reg_covar)
-            logp = component_log_densities(X, priors, means, covs)
+            priors, means, covs = _m_step(X, resp, self.reg_covar, work)
+            logp = component_log_densities(X, priors, means, covs, work[0])
             log_norm = _logsumexp_rows(logp)
             ll = float(np.mean(log_norm))
-            resp = np.exp(logp - log_norm[:, None])
+            resp = np.exp(np.subtract(logp, log_norm[:, None], out=logp), out=logp)
             if abs(ll - ll_old) < self.tol:
                 break
             ll_old = ll
-        priors, means, covs = _m_step(X, resp, self.reg_covar)
-        ll = float(np.mean(_logsumexp_rows(component_log_densities(X, priors, means, covs))))
+        priors, means, covs = _m_step(X, resp, self.reg_covar, work)
+        ll = float(np.mean(_logsumexp_rows(component_log_densities(X, priors, means, covs, work[0]))))
         return priors, means, covs, ll, it
 
     def score_samples(self, X):
@@ -204,13 +222,18 @@ class GMM:
         return float(-2.0 * np.sum(self.score_samples(X)) + n_parameters(self.n_components, D) * np.log(n))
 
 
-def _m_step(X, resp, reg_covar):
+def _m_step(X, resp, reg_covar, work=None):
+    """Priors, means and covariances of the responsibilities ``resp`` (n, K); ``work``: None, or scratch
+    memory of 2 n K D floats (two rows, as EM's), overwritten."""
     n, D = X.shape
+    K = resp.shape[1]
     nk = resp.sum(axis=0) + 10.0 * np.finfo(float).eps
     priors = nk / n
     means = (resp.T @ X) / nk[:, None]
-    diff = X[None, :, :] - means[:, None, :]  # (K, n, D)
-    covs = np.swapaxes(diff * resp.T[:, :, None], 1, 2) @ diff / nk[:, None, None]
+    w0, w1 = (None, None) if work is None else (work[0], work[1])
+    diff = np.subtract(X[None, :, :], means[:, None, :], out=_workspace(w0, n, K, D).reshape(K, n, D))
+    weighted = np.multiply(diff, resp.T[:, :, None], out=_workspace(w1, n, K, D).reshape(K, n, D))
+    covs = np.swapaxes(weighted, 1, 2) @ diff / nk[:, None, None]
     covs += reg_covar * np.eye(D)
     return priors, means, covs
 

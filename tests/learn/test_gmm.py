@@ -313,3 +313,31 @@ def test_row_logsumexp_matches_scipy_with_zero_priors():
     a[:, 2] = -np.inf  # a component with prior 0
     a[5, :5] = -np.inf  # a row with one finite entry
     np.testing.assert_allclose(gmm_module._logsumexp_rows(a), logsumexp(a, axis=1), rtol=1e-14, atol=1e-12)
+
+
+def test_em_scratch_memory_changes_no_bit(blobs):
+    """EM reuses two scratch arrays in every iteration (docs/benchmarks.md, "Long demonstrations"): the
+    result equals, bit for bit, EM written out with new arrays in every step (the loop before them)."""
+    rng = np.random.default_rng(4)
+    X = np.hstack([blobs, rng.normal(size=(blobs.shape[0], 2))])  # D = 4, as the fit's [z; zdot]
+    g = GMM(n_components=7, max_iter=25, tol=0.0, reg_covar=1e-4, random_state=2).fit(X)
+    resp = gmm_module._kmeans_pp_responsibilities(X, 7, np.random.default_rng(2))
+    for _ in range(25):
+        priors, means, covs = gmm_module._m_step(X, resp, 1e-4)
+        logp = component_log_densities(X, priors, means, covs)
+        resp = np.exp(logp - gmm_module._logsumexp_rows(logp)[:, None])
+    priors, means, covs = gmm_module._m_step(X, resp, 1e-4)
+    for got, want in ((g.priors_, priors), (g.means_, means), (g.covariances_, covs)):
+        np.testing.assert_array_equal(got, want)
+    work = np.full((2, X.shape[0] * 7 * 4 + 3), np.nan)  # larger than needed, and dirty
+    for a, b in zip(gmm_module._m_step(X, resp, 1e-4, work), (priors, means, covs)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(component_log_densities(X, priors, means, covs, work[0]),
+                                  component_log_densities(X, priors, means, covs))
+
+
+@pytest.mark.parametrize("work", [np.empty(10), np.empty(1000, dtype=np.float32), np.empty((40, 50))[:, ::2]])
+def test_scratch_memory_too_small_or_wrong_is_refused(work):
+    X = np.zeros((50, 2))
+    with pytest.raises(ValueError, match="work must be a C-contiguous float64 array of at least 500"):
+        component_log_densities(X, np.full(5, 0.2), np.zeros((5, 2)), np.tile(np.eye(2), (5, 1, 1)), work)
