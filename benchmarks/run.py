@@ -6,7 +6,7 @@ that numbers from a shared, noisy machine stay comparable.
     python benchmarks/run.py            # everything
     python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
                                         # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine,
-                                        # arm_stiffness, arm_engine, scale, scale_ways
+                                        # arm_stiffness, arm_engine, scale, scale_ways, bic
 """
 
 from __future__ import annotations
@@ -189,6 +189,9 @@ BENCHMARKS = {
     # the untried ways in to a faster StableDS fit: fixed-weights statistics, a convex warm start of the A_k,
     # other initial weights, against today's initialisation (issue 13, docs/benchmarks.md, "Long demonstrations")
     "scale_ways": lambda: print(__import__("bench_ways").markdown(_script("scale_ways", "bench_ways"))),
+    # the K that n_components="bic" picks on each LASA shape, against its cap (docs/benchmarks.md, "BIC on
+    # trajectories")
+    "bic": lambda: print(__import__("bench_bic").markdown(_script("bic", "bench_bic"))),
     # the learned stiffness policy on the simulated Panda against fixed stiffness (docs/stiffness.md)
     "panda_stiffness": lambda: _script("panda_stiffness", "bench_panda_stiffness"),
     # the stiffness task learned with rollouts on the simulated Panda, cold and warm (docs/robot.md)

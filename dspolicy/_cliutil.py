@@ -26,7 +26,7 @@ from .improve.schema import ConfigError, config_differences
 from .learn.stability import matrix_name
 
 __all__ = ["ArgumentError", "LiveLine", "Progress", "error_message", "simulate_dirs", "RENDER_FPS", "check_number",
-           "add_model_args", "check_model_args",
+           "add_model_args", "check_model_args", "max_components_kwargs",
            "check_output_file", "vector3", "fit_line", "wrap_parts", "figure",
            "fit_to_dir", "summary_line", "FIT_FILES", "SIM_FILES", "n_components_type", "ROBOT_INSTALL",
            "missing_robot_package", "needs_robot"]
@@ -55,6 +55,8 @@ def add_model_args(p, n_components, default_objective="mse", default_restarts=2,
                    help="fit objective (default: %(default)s)")
     p.add_argument("-K", "--K", "--n-components", dest="K", type=n_components, default=None,
                    help="number of Gaussians, or 'bic' (default: bic for fit, 10 for benchmark)")
+    p.add_argument("--max-components", type=int, default=None, metavar="N",
+                   help="with -K bic: the largest K that BIC tries (default: 10; 15 for --model gmr)")
     p.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
                    help="Lyapunov function of the stability condition: |x - x_g|^2, or (x - x_g)^T P (x - x_g) with P "
                         "fitted too (docs/method.md, section 2.11; default: %(default)s)")
@@ -74,6 +76,11 @@ def add_model_args(p, n_components, default_objective="mse", default_restarts=2,
                             "it, predict, simulate, improve and the robot apply it (default: none)")
 
 
+def max_components_kwargs(args):
+    """``{"max_components": N}`` from ``--max-components``, or ``{}`` (the model's own default)."""
+    return {} if args.max_components is None else {"max_components": args.max_components}
+
+
 def check_model_args(args):
     """Every check of :func:`add_model_args`'s flags, before any work."""
     check_number("--eps", args.eps, low=0, low_open=True)
@@ -81,6 +88,7 @@ def check_model_args(args):
     check_number("--restarts", args.restarts, low=1, integer=True)
     check_number("--max-iter", args.max_iter, low=1, integer=True)
     check_number("--seed", args.seed, low=0, integer=True)
+    check_number("--max-components", args.max_components, low=1, integer=True)
     if getattr(args, "max_samples", None) is not None:
         check_number("--max-samples", args.max_samples, low=10, integer=True)
     if getattr(args, "max_speed", None) is not None:

@@ -37,6 +37,7 @@ from ._cliutil import (
     figure,
     fit_line,
     fit_to_dir,
+    max_components_kwargs,
     n_components_type,
     needs_robot,
     simulate_dirs,
@@ -80,12 +81,12 @@ class _Parser(argparse.ArgumentParser):
 class _CLIFormatter(logging.Formatter):
     def format(self, record):
         msg = record.getMessage()
-        if record.levelno >= logging.WARNING:  # on lines of an 80-column terminal, the next ones indented
-            lines = f"dspolicy: {record.levelname.lower()}: {msg}".splitlines()
-            return "\n".join(textwrap.fill(line, LINE, initial_indent="" if i == 0 else "  ", subsequent_indent="  ",
-                                           break_long_words=False, break_on_hyphens=False)
-                             for i, line in enumerate(lines))
-        return msg
+        if record.levelno >= logging.WARNING:
+            msg = f"dspolicy: {record.levelname.lower()}: {msg}"
+        # on the lines of an 80-column terminal, the next ones indented (a line that fits is left as it is)
+        return "\n".join(line if len(line) <= LINE else textwrap.fill(
+            line, LINE, initial_indent="" if i == 0 else "  ", subsequent_indent="  ", break_long_words=False,
+            break_on_hyphens=False) for i, line in enumerate(msg.splitlines()))
 
 
 def _configure_logging(verbose, quiet):
@@ -268,9 +269,9 @@ def _make_model(args, kind="stable"):
         if args.lyapunov != "identity":
             raise ArgumentError(f"--lyapunov {args.lyapunov}: the GMR baseline (--model gmr) has no stability "
                                 "condition; use it with the constrained fit (--model stable)")
-        return GMRDS(K, random_state=args.seed, max_speed=getattr(args, "max_speed", None))
+        return GMRDS(K, random_state=args.seed, max_speed=getattr(args, "max_speed", None), **max_components_kwargs(args))
     return StableDS(K, objective=args.objective, lyapunov=args.lyapunov, eps=args.eps, min_std=args.min_std,
-                    n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed,
+                    n_restarts=args.restarts, max_iter=args.max_iter, random_state=args.seed, **max_components_kwargs(args),
                     max_samples=getattr(args, "max_samples", None), max_speed=getattr(args, "max_speed", None))
 
 
@@ -360,7 +361,7 @@ def cmd_benchmark_lasa(args):
                        f"{row['fit_seconds']:.1f}s"), flush=True)
 
     kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts,
-                  lyapunov=args.lyapunov)
+                  lyapunov=args.lyapunov, **max_components_kwargs(args))
     with make_engine(args) as engine:
         result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
                         seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot),

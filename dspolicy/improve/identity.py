@@ -20,16 +20,16 @@ RESULT_FREE = ("limits", "run")
 def result_view(cfg):
     """The part of a resolved config that decides a run's result: without :data:`RESULT_FREE` and
     ``optimizer.updates``, and without the keys that still hold the value meaning "as before they existed"
-    (``model.max_speed = None``; ``model.lyapunov = "identity"``; ``model.max_samples = None``; ``task.rollouts`` and ``task.arm`` with the model's rollouts; ``task.arm.plane =
+    (``model.max_speed = None``; ``model.lyapunov = "identity"``; ``model.max_samples = None``; ``model.max_components = 10``; ``task.rollouts`` and ``task.arm`` with the model's rollouts; ``task.arm.plane =
     None``, a 3-D task).  The one home of these rules: :func:`config_hash` and :func:`config_differences` use it.
     """
     fixed = {k: v for k, v in cfg.items() if k not in RESULT_FREE}
     if "optimizer" in fixed:
         fixed["optimizer"] = {k: v for k, v in fixed["optimizer"].items() if k != "updates"}
     model = fixed.get("model") or {}
-    drop = {k for k, v in (("max_speed", None), ("lyapunov", "identity"), ("max_samples", None))
+    drop = {k for k, v in (("max_speed", None), ("lyapunov", "identity"), ("max_samples", None), ("max_components", 10))
             if k in model and model[k] == v}
-    if drop:  # no speed limit, the identity Lyapunov function, all samples: as before they existed
+    if drop:  # no speed limit, the identity Lyapunov function, all samples, BIC up to 10: as before they existed
         fixed["model"] = {k: v for k, v in model.items() if k not in drop}
     task = fixed.get("task") or {}
     if task.get("rollouts", "model") == "model":  # the model's rollouts: as before task.rollouts

@@ -281,6 +281,7 @@ class ModelSection(_Strict):
     objective: Literal[OBJECTIVES] = "mse"
     lyapunov: Literal[LYAPUNOVS] = "identity"  # docs/method.md, section 2.11
     max_samples: Annotated[int, Field(ge=10)] | None = None  # long demonstrations, section 2.5
+    max_components: PositiveInt = 10  # the largest K that n_components = "bic" tries
     subsample: PositiveInt = 1
     demos: Annotated[Any, PlainValidator(_demos),
                      WithJsonSchema({"anyOf": [{"type": "integer", "minimum": 0},

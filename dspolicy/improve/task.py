@@ -125,7 +125,7 @@ class Task:
             if progress:
                 progress(f"fitting StableDS (K={m['n_components']}, {m['objective']}) on {self.data.name}")
             model = StableDS(m["n_components"], objective=m["objective"], lyapunov=m.get("lyapunov", "identity"),
-                             eps=m["eps"], max_samples=m.get("max_samples"),
+                             eps=m["eps"], max_samples=m.get("max_samples"), max_components=m.get("max_components", 10),
                              random_state=m["random_state"]).fit(self.data)
             model = model if m["scale"] == 1.0 else scaled(model, m["scale"])
             self.model = model.set_params(max_speed=m.get("max_speed"))  # in the task's units (section 2.8)
@@ -191,7 +191,7 @@ class Task:
         """
         o, t = self.config["optimizer"], self.config["task"]
         K = self.model.n_components_ if self.model is not None else self.config["model"]["n_components"]
-        K = 10 if K == "bic" else int(K)  # StableDS's max_components for "bic"
+        K = self.config["model"].get("max_components", 10) if K == "bic" else int(K)  # "bic" tries at most that
         d, P, T = self.d, int(o["popsize"]), int(self.n_steps or self.n_steps_bound)
         S, S_all = len(self.starts), len(self.starts) + len(self.test_starts)
         J = len(self.via_points) + len(self.obstacles) if not t["impedance"] and o["local_width"] > 0 else 0

@@ -6,6 +6,7 @@ Shared by :class:`~dspolicy.learn.mixture.GMRDS` and
 
 from __future__ import annotations
 
+import logging
 import numbers
 
 import numpy as np
@@ -15,6 +16,8 @@ from ..exceptions import DataError
 from .gmm import select_n_components_bic
 
 __all__ = ["as_fit_data", "demo_positions", "resolve_n_components", "resolve_seed", "rms_radius"]
+
+logger = logging.getLogger(__name__)
 
 
 def demo_positions(X):
@@ -110,12 +113,25 @@ def resolve_seed(random_state):
 
 def resolve_n_components(n_components, Z, max_components, random_state, sampled=None):
     """An int K, or ``"bic"``: K chosen by the BIC of EM on samples ``Z``; ``sampled = (max_samples, stride, n)``:
-    ``Z`` is every ``stride``-th of ``n`` samples, by ``max_samples`` (named in the error of a K above their number)."""
+    ``Z`` is every ``stride``-th of ``n`` samples, by ``max_samples`` (named in the error of a K above their number).
+
+    Logs the K that BIC chose, and when it is ``max_components`` itself (fewer than the samples), that BIC was
+    still falling there: on densely sampled trajectories, the rule (docs/method.md, section 2.1).
+    """
     n = Z.shape[0]
     if isinstance(n_components, str):
         if n_components.lower() != "bic":
             raise ValueError(f"n_components must be an int or 'bic', got {n_components!r}")
+        if not (isinstance(max_components, numbers.Integral) and max_components >= 1):
+            raise ValueError(f"max_components must be an integer >= 1, got {max_components!r}")
         K, _ = select_n_components_bic(Z, max_components, random_state=random_state)
+        if K == max_components < n:  # a notice, not a warning: on trajectories it is the rule (docs/method.md, 2.1)
+            logger.info("K = %d by BIC, the most it tries (max_components = %d): on densely sampled trajectories "
+                        "BIC keeps choosing more Gaussians (neighbouring samples are not independent), so K is in "
+                        "effect max_components; choose K or the cap yourself (dspolicy fit -K or --max-components; "
+                        "model.n_components or model.max_components in a task)", K, K)
+        else:
+            logger.info("K = %d by BIC (of 1..%d)", K, max_components)
         return K
     K = int(n_components)
     if K < 1:

@@ -88,6 +88,11 @@ def test_resolved_config_has_every_field_and_a_stable_hash():
                             "limits": {"memory_gib": 16}, "run": {"scheduler": " tcp://head:8786 "}})
     assert more["run"]["scheduler"] == "tcp://head:8786"
     assert config_hash(more) == config_hash(cfg)  # nor is the scheduler
+    # model.max_components at its default is a run made before it existed (whose saved config lacks it)
+    old = {**cfg, "model": {k: v for k, v in cfg["model"].items() if k != "max_components"}}
+    assert cfg["model"]["max_components"] == 10 and config_hash(old) == config_hash(cfg)
+    capped = validate_config({"model": {"source": "lasa:Sine", "n_components": "bic", "max_components": 12}})
+    assert config_hash(capped) != config_hash(validate_config({"model": {"source": "lasa:Sine", "n_components": "bic"}}))
     for change in ({"task": {"n_steps": 999}}, {"optimizer": {"seed": 1}}, {"cost": {"terminal": 2.0}},
                    {"task": {"via_points": [[1.0, 2.0]]}}, {"optimizer": {"result": "final"}},
                    {"optimizer": {"speed": "free"}}):
@@ -105,7 +110,7 @@ _json = st.recursive(_scalars, lambda inner: st.one_of(st.lists(inner, max_size=
 
 _FIELDS = {
     "model": ["source", "path", "n_components", "objective", "subsample", "demos", "eps", "random_state", "scale",
-              "lyapunov", "max_samples"],
+              "lyapunov", "max_samples", "max_components"],
     "task": ["starts", "dt", "n_steps", "via_points", "obstacles", "success", "test_starts", "impedance",
              "tool_spheres"],
     "cost": ["terminal", "via_point", "acceleration", "velocity", "control", "collision", "collision_penalty",

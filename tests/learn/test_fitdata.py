@@ -7,6 +7,8 @@ run through ``StableDS.fit`` and ``GMRDS.fit``, which must refuse them before
 any fitting.
 """
 
+import logging
+
 import numpy as np
 import pytest
 
@@ -152,6 +154,49 @@ def test_resolve_n_components_bic_is_the_bic_choice():
     assert resolve_n_components("BIC", Z, 5, 3) == K
 
 
+def _blobs(n_blobs, n=60, seed=4):
+    rng = np.random.default_rng(seed)
+    return np.concatenate([rng.normal(size=(n, 2)) + [12.0 * i, 0.0] for i in range(n_blobs)])
+
+
+def test_bic_at_its_cap_says_so(caplog):
+    """Five separated blobs, BIC up to 3: it picks 3, the cap, where BIC is still falling, and the log says that
+    K is in effect max_components; up to 8 it picks 5 (an independent count: the blobs), below its cap."""
+    Z = _blobs(5)
+    with caplog.at_level(logging.INFO, logger="dspolicy.learn.fitdata"):
+        assert resolve_n_components("bic", Z, 3, 0) == 3
+        assert resolve_n_components("bic", Z, 8, 0) == 5
+        assert resolve_n_components("bic", Z[:3], 5, 0) <= 3  # a cap above the samples is not BIC's choice
+    msgs = [r.getMessage() for r in caplog.records]
+    assert len(msgs) == 3
+    assert msgs[0].startswith("K = 3 by BIC, the most it tries (max_components = 3)")
+    assert "--max-components" in msgs[0]
+    assert msgs[1] == "K = 5 by BIC (of 1..8)"
+    assert "the most it tries" not in msgs[2]
+
+
+def test_bic_at_its_cap_is_said_by_dspolicy_fit(tmp_path, capsys):
+    """The notice on the command line, on the lines of an 80-column terminal, and --max-components reaches
+    the fit: 5 blobs in [x; xdot], BIC up to 3."""
+    from dspolicy.cli import main
+
+    Z = _blobs(5, n=40)
+    V = np.concatenate([np.random.default_rng(i).normal(size=(40, 2)) + [-3.0, 3.0 * (i % 2)] for i in range(5)])
+    path = tmp_path / "blobs.npz"
+    np.savez(path, positions=Z[None], velocities=V[None], dt=0.01)
+    assert main(["fit", "--data", str(path), "--max-components", "3", "--max-iter", "2", "--out",
+                 str(tmp_path / "run")]) == 0
+    err = capsys.readouterr().err
+    assert "K = 3 by BIC, the most it tries (max_components = 3)" in err
+    assert max(len(line) for line in err.splitlines()) <= 79
+
+
+@pytest.mark.parametrize("bad", [0, 2.5, "10", None])
+def test_bic_refuses_a_bad_max_components(bad):
+    with pytest.raises(ValueError, match="max_components must be an integer >= 1"):
+        resolve_n_components("bic", np.zeros((10, 2)), bad, 0)
+
+
 @pytest.mark.parametrize("bad, error, match", [
     (0, ValueError, "n_components must be >= 1"),
     (-2, ValueError, "n_components must be >= 1"),
@@ -184,3 +229,15 @@ def test_fit_refuses_bad_n_components(cls):
         cls(0).fit(X, V)
     with pytest.raises(ValueError, match="n_components"):
         cls("aic").fit(X, V)
+
+
+def test_bic_on_a_dense_trajectory_stops_at_its_cap():
+    """docs/method.md, section 2.1: on LASA's 7 x 1000 samples BIC is still falling at K = 10 (here: Sine, the
+    data of the README's dspolicy fit): the samples of a trajectory are not independent."""
+    from dspolicy.data import load_lasa
+    from dspolicy.learn.gmm import select_n_components_bic
+
+    X, Xdot, goal = as_fit_data(load_lasa("Sine"), None, None)
+    s = rms_radius(X, goal)
+    K, bics = select_n_components_bic(np.hstack([(X - goal) / s, Xdot / s]), 10, random_state=0)
+    assert K == 10 and bics[-1] < bics[-2]
