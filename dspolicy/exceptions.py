@@ -59,4 +59,3 @@ class NoisyVelocityWarning(UserWarning):
 class LongDemonstrationWarning(UserWarning):
     """A fit on all of many samples, where ``max_samples`` would be many times faster
     (:class:`~dspolicy.learn.stable.StableDS`)."""
-

@@ -1,5 +1,5 @@
 """The docs show what the commands wrote: docs/improvement.md the tables of ``dspolicy suite`` (docs/suite),
-docs/benchmarks.md the LASA summaries of benchmarks/results."""
+docs/benchmarks.md the LASA, scale and BIC tables of benchmarks/results."""
 
 from __future__ import annotations
 
@@ -40,3 +40,18 @@ def test_benchmarks_md_holds_the_lasa_summary_tables_of_the_results_files():
     for name in ("lasa", "lasa_mse", "lasa_learned", "lasa_mse_learned", "lasa_likelihood", "lasa_likelihood_learned"):
         doc = json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())
         assert markdown_table(doc).split("\n\n", 1)[1] in md, name
+
+
+def test_benchmarks_md_holds_the_scale_and_bic_tables_of_the_results_files():
+    """The tables of "Long demonstrations" and "BIC on trajectories" are those of the committed results."""
+    import importlib
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        md = (ROOT / "docs" / "benchmarks.md").read_text()
+        for name, module in (("scale", "bench_scale"), ("bic", "bench_bic")):
+            doc = json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())
+            assert importlib.import_module(module).markdown(doc).split("\n\n")[0] in md, name
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
