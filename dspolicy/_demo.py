@@ -53,7 +53,7 @@ def cmd_demo(args):
         rd.check(fresh=True)
     demos = load_lasa(args.shape).subsample(2)
     print(f"dspolicy demo: learning a stable DS from the LASA '{args.shape}' shape "
-          f"({demos.n_demos} demos x {demos.n_steps} samples)")
+          f"({demos.size_text})")
     model = StableDS(10, objective="rmse", n_restarts=1, random_state=0,
                      convergence={"dt": 0.01, "n_steps": 3000, "tol": 0.1})
     with parts[0][0].open(fresh=True) as rd:

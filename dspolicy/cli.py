@@ -306,8 +306,7 @@ def cmd_fit(args):
     demos = _load_data(args)
     model = _make_model(args, args.model)
     with RunDir(args.out, "fit", FIT_FILES, inputs=[_data_file(args.data)]).open() as rd:
-        logger.info("fitting %s to %s: %d demos x %d steps, d=%d", type(model).__name__, demos.name,
-                    demos.n_demos, demos.n_steps, demos.n_dims)
+        logger.info("fitting %s to %s: %s", type(model).__name__, demos.name, demos.size_text)
         m = fit_to_dir(demos, model, rd, f"{type(model).__name__} on {demos.name}",
                        {"subsample": args.subsample, "smooth": args.smooth, "trim_rest": bool(args.trim_rest)})
     print(summary_line(m))

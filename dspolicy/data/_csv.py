@@ -120,7 +120,7 @@ def load_csv(path, name: str | None = None, goal=None) -> Demonstrations:
     except DataError as e:
         msg = str(e)
         raise DataError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
-    logger.info("loaded %s: %d demos x %d samples, %d-D", path, demos.n_demos, demos.n_steps, demos.n_dims)
+    logger.info("loaded %s: %s", path, demos.size_text)
     return demos
 
 

@@ -83,8 +83,7 @@ def _load_lasa_cached(name: str) -> Demonstrations:
     vel = np.stack([np.asarray(dm.vel, dtype=np.float64).T for dm in shape.demos])
     t = np.stack([np.asarray(dm.t, dtype=np.float64).reshape(-1) for dm in shape.demos])
     demos = Demonstrations(pos, vel, times=t, name=name)
-    logger.info("loaded LASA shape %s: %d demos x %d samples, %d-D", name, demos.n_demos, demos.n_steps,
-                demos.n_dims)
+    logger.info("loaded LASA shape %s: %s", name, demos.size_text)
     return demos
 
 

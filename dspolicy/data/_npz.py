@@ -131,7 +131,7 @@ def load_npz(path) -> Demonstrations:
         )
     except DataError as e:
         raise DataError(f"{path}: {e}") from None
-    logger.info("loaded %s: %d demos x %d samples, %d-D", path, demos.n_demos, demos.n_steps, demos.n_dims)
+    logger.info("loaded %s: %s", path, demos.size_text)
     return demos
 
 

@@ -1,11 +1,9 @@
 """The container of demonstrated trajectories, :class:`Demonstrations`.
 
-Notation: ``n_demos`` demonstrations of ``n_i`` samples each (the *valid*
-part of demo ``i``), in ``d`` dimensions; ``n_steps = max_i n_i``.  Arrays
-are padded to ``n_steps`` by holding the end point with velocity 0, and the
-padded times continue with the demo's median step.  Every constructor goes
-through one path, :meth:`Demonstrations._build`, which takes the valid parts
-as lists, checks them and pads them once.
+Notation: ``n_demos`` demonstrations of ``n_i`` samples each (the *valid* part of demo ``i``), in ``d``
+dimensions; ``n_steps = max_i n_i``.  Arrays are padded to ``n_steps`` by holding the end point with velocity 0,
+and the padded times continue with the demo's median step.  Every constructor goes through one path,
+:meth:`Demonstrations._build`, which takes the valid parts as lists, checks them and pads them once.
 
 Units are whatever the user's data uses (LASA: millimetres, mm/s, seconds).
 """
@@ -100,11 +98,8 @@ def check_bounded(a, what):
     big = np.abs(a) > MAX_ABS_VALUE
     if np.any(big):
         idx = np.unravel_index(int(np.argmax(big)), a.shape)
-        at = ""
-        if len(idx) == 2:
-            at = f" at sample {idx[0]}, coordinate {idx[1] + 1}"
-        elif len(idx) == 1:
-            at = f" at sample {idx[0]}" if what.endswith("times") else f" in coordinate {idx[0] + 1}"
+        one = (f" at sample {idx[0]}" if what.endswith("times") else f" in coordinate {idx[0] + 1}") if len(idx) == 1 else ""
+        at = f" at sample {idx[0]}, coordinate {idx[1] + 1}" if len(idx) == 2 else one
         raise DataError(f"{what}: value {float(a[idx])!r}{at} is too large; values must be at most "
                         f"{MAX_ABS_VALUE:g} in magnitude (rescale the data, or subtract an offset)")
 
@@ -127,8 +122,7 @@ def _check_demo(i, p, t):
 
 def _check_time_args(dt, times):
     if (dt is None) == (times is None):
-        raise DataError("give either dt (a constant time step) or times" if dt is None
-                        else "give dt or times, not both")
+        raise DataError("give either dt (a constant time step) or times" if dt is None else "give dt or times, not both")
 
 
 def _lengths(lengths, n_demos, n_steps):
@@ -439,6 +433,13 @@ class Demonstrations:
         """Last valid sample of each demo, ndarray (n_demos, d)."""
         return self.positions[np.arange(self.n_demos), self.lengths - 1].copy()
 
+    @property
+    def size_text(self) -> str:
+        """``"7 demos x 1000 samples, 2-D"``; uneven: ``"6 demos of 6000-10000 samples (48000 in all), 3-D"``."""
+        lo, hi = int(self.lengths.min()), int(self.lengths.max())
+        n = f"x {hi} samples" if lo == hi else f"of {lo}-{hi} samples ({int(self.lengths.sum())} in all)"
+        return f"{self.n_demos} demos {n}, {self.n_dims}-D"
+
     def __len__(self) -> int:
         return self.n_demos
 
@@ -545,8 +546,7 @@ class Demonstrations:
             if m < MIN_SAMPLES:
                 raise DataError(f"subsample(step={step}) leaves demo {i} with only {m} samples; "
                                 f"at least {MIN_SAMPLES} are needed")
-        return self._from_parts([p[::s] for p in P], [v[::s] for v in V], [t[::s] for t in T], self.goal,
-                                self.name)
+        return self._from_parts([p[::s] for p in P], [v[::s] for v in V], [t[::s] for t in T], self.goal, self.name)
 
     def trim_rest(self, speed_tol=None):
         """Remove the resting tail of each demo.

@@ -696,3 +696,14 @@ def test_outlier_warning_names_demo():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Demonstrations.from_list([demos[2]], dt=0.1)
+
+
+def test_size_text_says_the_lengths_not_the_padded_length():
+    """The loaders' and ``dspolicy fit``'s line: uneven demonstrations by their range and total, not by the
+    padded ``n_steps`` of the longest."""
+    t = np.linspace(0.0, 1.0, 50)
+    even = Demonstrations(np.stack([np.c_[t, t, t] - 1.0, 2.0 * (np.c_[t, t, t] - 1.0)]), dt=0.02)
+    assert even.size_text == "2 demos x 50 samples, 3-D"
+    uneven = Demonstrations.from_list([np.c_[t[-n:], t[-n:] ** 2] for n in (6, 50, 20)], dt=0.02)  # one end
+    assert uneven.n_steps == 50
+    assert uneven.size_text == "3 demos of 6-50 samples (76 in all), 2-D"
