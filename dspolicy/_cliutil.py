@@ -89,6 +89,8 @@ def check_model_args(args):
     check_number("--max-iter", args.max_iter, low=1, integer=True)
     check_number("--seed", args.seed, low=0, integer=True)
     check_number("--max-components", args.max_components, low=1, integer=True)
+    if args.max_components is not None and args.K not in (None, "bic"):
+        raise ArgumentError(f"--max-components: the cap of -K bic; with -K {args.K} it has nothing to do (drop one)")
     if getattr(args, "max_samples", None) is not None:
         check_number("--max-samples", args.max_samples, low=10, integer=True)
     if getattr(args, "max_speed", None) is not None:

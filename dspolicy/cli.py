@@ -126,7 +126,8 @@ def build_parser():
     parser = _Parser(prog="dspolicy", description="Stable dynamical-system policies learned from demonstrations, "
                      "improved by natural evolution strategies, run on a simulated Franka Panda.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug output")
-    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress or notes: warnings, errors and "
+                        "the results only")
     parser.add_argument("--version", action="version", version=f"dspolicy {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 

@@ -126,10 +126,11 @@ def resolve_n_components(n_components, Z, max_components, random_state, sampled=
             raise ValueError(f"max_components must be an integer >= 1, got {max_components!r}")
         K, _ = select_n_components_bic(Z, max_components, random_state=random_state)
         if K == max_components < n:  # a notice, not a warning: on trajectories it is the rule (docs/method.md, 2.1)
-            logger.info("K = %d by BIC, the most it tries (max_components = %d): on densely sampled trajectories "
-                        "BIC keeps choosing more Gaussians (neighbouring samples are not independent), so K is in "
-                        "effect max_components; choose K or the cap yourself (dspolicy fit -K or --max-components; "
-                        "model.n_components or model.max_components in a task)", K, K)
+            logger.info("K = %d by BIC, the most it tries (max_components = %d). On densely sampled trajectories "
+                        "BIC keeps falling up to any cap (neighbouring samples are not independent), so this K is "
+                        "not the data's choice, and more Gaussians need not fit better: compare a few K (dspolicy "
+                        "fit -K N, model.n_components in a task) by the rmse and DTW of the fit's metrics, or "
+                        "cross-validate them (README, GridSearchCV)", K, K)
         else:
             logger.info("K = %d by BIC (of 1..%d)", K, max_components)
         return K

@@ -242,9 +242,9 @@ def _warn_long(n, max_samples):
     if max_samples is None and n > LONG_FIT:
         M = SUGGESTED_MAX_SAMPLES
         msg = (f"StableDS: a fit on all {n} samples at every stage (max_samples=None) is slow; max_samples={M} "
-               f"fits 1 sample in {-(-n // M)}, then refines on all: many times faster, within 1% of the rmse at "
-               f"100,000 samples (dspolicy fit --max-samples {M}, or model.max_samples in a task; "
-               f"docs/benchmarks.md, \"Long demonstrations\")")
+               f"fits 1 sample in {-(-n // M)}, then refines on all: many times faster (on the 100,000-sample "
+               f"recording of docs/benchmarks.md, \"Long demonstrations\", 4-6x and within 1% of the rmse; "
+               f"dspolicy fit --max-samples {M}, or model.max_samples in a task)")
         logger.debug(msg)
         warnings.warn(msg, LongDemonstrationWarning, stacklevel=4)
 

@@ -170,7 +170,7 @@ def test_bic_at_its_cap_says_so(caplog):
     msgs = [r.getMessage() for r in caplog.records]
     assert len(msgs) == 3
     assert msgs[0].startswith("K = 3 by BIC, the most it tries (max_components = 3)")
-    assert "--max-components" in msgs[0]
+    assert "not the data's choice" in msgs[0] and "dspolicy fit -K N" in msgs[0]
     assert msgs[1] == "K = 5 by BIC (of 1..8)"
     assert "the most it tries" not in msgs[2]
 
@@ -189,6 +189,8 @@ def test_bic_at_its_cap_is_said_by_dspolicy_fit(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "K = 3 by BIC, the most it tries (max_components = 3)" in err
     assert max(len(line) for line in err.splitlines()) <= 79
+    code = main(["fit", "--data", str(path), "-K", "3", "--max-components", "5", "--out", str(tmp_path / "r2")])
+    assert code == 2 and "--max-components: the cap of -K bic; with -K 3 it has nothing to do" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("bad", [0, 2.5, "10", None])
