@@ -239,10 +239,10 @@ def _load_data(args):
     _check_data_args(args)
     demos = load_demonstrations(args.data)
     if args.subsample > 1:
-        if args.subsample >= demos.n_steps:
-            raise ArgumentError(f"--subsample: {args.subsample} would leave one sample of the {demos.n_steps} per "
-                                f"demonstration; use 1..{max(1, demos.n_steps // 2)}")
-        demos = demos.subsample(args.subsample)
+        try:
+            demos = demos.subsample(args.subsample)
+        except DSPolicyError as exc:  # a step that leaves a demonstration too few samples
+            raise ArgumentError(f"--subsample: {exc}") from None
     if args.smooth:
         shortest = int(demos.lengths.min())
         if args.smooth > shortest:
@@ -255,7 +255,6 @@ def _load_data(args):
             raise ArgumentError(f"--smooth: {exc}") from None
     if args.trim_rest:
         demos = demos.trim_rest()
-    warn_noisy_velocities(demos)
     return demos
 
 
@@ -305,6 +304,7 @@ def _override(doc, section, values):
 def cmd_fit(args):
     check_model_args(args)
     demos = _load_data(args)
+    warn_noisy_velocities(demos)  # its advice is the fit's (plot draws what it is given)
     model = _make_model(args, args.model)
     with RunDir(args.out, "fit", FIT_FILES, inputs=[_data_file(args.data)]).open() as rd:
         logger.info("fitting %s to %s: %s", type(model).__name__, demos.name, demos.size_text)

@@ -543,9 +543,9 @@ class Demonstrations:
         P, V, T = self._parts()
         for i, p in enumerate(P):
             m = -(-p.shape[0] // s)
-            if m < MIN_SAMPLES:
-                raise DataError(f"subsample(step={step}) leaves demo {i} with only {m} samples; "
-                                f"at least {MIN_SAMPLES} are needed")
+            if m < MIN_SAMPLES:  # the largest step that keeps MIN_SAMPLES of the shortest demo
+                raise DataError(f"a step of {step} leaves demo {i} ({p.shape[0]} samples) with only {m}; at least {MIN_SAMPLES} "
+                                f"are needed: use a step of at most {(min(len(q) for q in P) - 1) // (MIN_SAMPLES - 1)}")
         return self._from_parts([p[::s] for p in P], [v[::s] for v in V], [t[::s] for t in T], self.goal, self.name)
 
     def trim_rest(self, speed_tol=None):

@@ -88,7 +88,7 @@ def warn_noisy_velocities(demos):
         w = smoothing_window(demos.dt)
         msg = (f"{demos.name!r}: the velocities of {len(noisy)} of {demos.n_demos} demonstrations look like noise "
                f"(sample to sample they change by {np.max(r[noisy]):.2g} of their size, a smooth motion by under 0.2); "
-               f"smooth the positions first: dspolicy fit --smooth {w}, or Demonstrations.smooth({w}) (0.1 s)")
+               f"smooth the positions first: dspolicy fit --smooth {w}, or Demonstrations.smooth({w}) (a window of 0.1 s)")
         logger.debug(msg)
         warnings.warn(msg, NoisyVelocityWarning, stacklevel=2)
     return r

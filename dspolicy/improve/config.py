@@ -283,10 +283,10 @@ def _model_data(m):
     except OSError as exc:
         raise ConfigError(f"model.source: cannot read {source}: {exc.strerror or exc}") from None
     if m["subsample"] > 1:
-        if m["subsample"] >= demos.n_steps:
-            raise ConfigError(f"model.subsample: {m['subsample']} would leave one sample of the "
-                              f"{demos.n_steps} per demonstration; use 1..{max(1, demos.n_steps // 2)}")
-        demos = demos.subsample(m["subsample"])
+        try:
+            demos = demos.subsample(m["subsample"])
+        except DSPolicyError as exc:  # a step that leaves a demonstration too few samples
+            raise ConfigError(f"model.subsample: {exc}") from None
     if m["demos"] is not None:
         bad = [i for i in m["demos"] if i >= demos.n_demos]
         if bad:

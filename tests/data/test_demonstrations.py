@@ -707,3 +707,12 @@ def test_size_text_says_the_lengths_not_the_padded_length():
     uneven = Demonstrations.from_list([np.c_[t[-n:], t[-n:] ** 2] for n in (6, 50, 20)], dt=0.02)  # one end
     assert uneven.n_steps == 50
     assert uneven.size_text == "3 demos of 6-50 samples (76 in all), 2-D"
+
+
+def test_subsample_too_coarse_names_the_largest_step_that_works():
+    t = np.linspace(0.0, 1.0, 50)
+    d = Demonstrations.from_list([np.c_[t[-n:], t[-n:] ** 2] for n in (50, 6)], dt=0.02)
+    with pytest.raises(DataError, match=r"a step of 3 leaves demo 1 \(6 samples\) with only 2; at least 3 are "
+                                        r"needed: use a step of at most 2"):
+        d.subsample(3)
+    assert d.subsample(2).lengths.tolist() == [25, 3]  # the step it names works
