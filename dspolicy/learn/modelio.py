@@ -237,5 +237,8 @@ def load_model(path):
     except OSError as exc:
         raise ModelFileError(f"cannot read model file {path}: {exc.strerror or exc}") from None
     except FileFormatError as exc:
+        if os.path.splitext(path)[1].lower() in (".csv", ".npz"):  # the data, given where its model was asked for
+            raise ModelFileError(f"{path}: demonstrations, not a model file; fit a model on them first "
+                                 f"(dspolicy fit --data {path})") from None
         raise ModelFileError(f"{path}: corrupt model file ({exc.reason})") from None
     return model_from_dict(doc, where=path)

@@ -511,3 +511,12 @@ def test_corrupt_files_name_the_file_in_one_line(tmp_path, saved):
     assert _load_error(p) == f"{p}: corrupt model file (not UTF-8 text (byte 0xe9 at offset 15))"
     p.write_text("[" * 100000 + "]" * 100000)  # a RecursionError of json before
     assert "corrupt model file (nested too deeply" in _load_error(p)
+
+
+@pytest.mark.parametrize("name, content", [("demos.csv", b"demo,t,x1,x2\n0,0,1,2\n"), ("demos.npz", b"PK\x03\x04\x00\xff")])
+def test_loading_demonstrations_as_a_model_says_what_they_are(tmp_path, name, content):
+    p = tmp_path / name
+    p.write_bytes(content)
+    with pytest.raises(ModelFileError, match=rf"demos\.{name[-3:]}: demonstrations, not a model file; fit a model on "
+                                             rf"them first \(dspolicy fit --data .*{name}\)"):
+        load_model(p)
