@@ -28,7 +28,7 @@ from ._cliutil import (
 )
 from ._io import write_json
 from ._rundir import RunDir
-from .data import load_lasa
+from .data import load_lasa, size_text
 from .improve import ImprovementRun, preset
 from .improve.config import prepare_task
 from .improve.run import RUN_FILES
@@ -53,7 +53,7 @@ def cmd_demo(args):
         rd.check(fresh=True)
     demos = load_lasa(args.shape).subsample(2)
     print(f"dspolicy demo: learning a stable DS from the LASA '{args.shape}' shape "
-          f"({demos.size_text})")
+          f"({size_text(demos)})")
     model = StableDS(10, objective="rmse", n_restarts=1, random_state=0,
                      convergence={"dt": 0.01, "n_steps": 3000, "tol": 0.1})
     with parts[0][0].open(fresh=True) as rd:

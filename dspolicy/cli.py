@@ -51,7 +51,7 @@ from ._rundir import RunDir
 from ._suite import add_suite_parser, cmd_suite
 from ._sweep import add_engine_args, arm_engine, make_engine, run_compare
 from ._version import __version__
-from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa
+from .data import LASA_SINGLE_PATTERN, load_demonstrations, load_lasa, size_text
 from .data.quality import warn_noisy_velocities
 from .evaluate import lasa_benchmark, reproduction_settings
 from .exceptions import DSPolicyError
@@ -307,7 +307,7 @@ def cmd_fit(args):
     warn_noisy_velocities(demos)  # its advice is the fit's (plot draws what it is given)
     model = _make_model(args, args.model)
     with RunDir(args.out, "fit", FIT_FILES, inputs=[_data_file(args.data)]).open() as rd:
-        logger.info("fitting %s to %s: %s", type(model).__name__, demos.name, demos.size_text)
+        logger.info("fitting %s to %s: %s", type(model).__name__, demos.name, size_text(demos))
         m = fit_to_dir(demos, model, rd, f"{type(model).__name__} on {demos.name}",
                        {"subsample": args.subsample, "smooth": args.smooth, "trim_rest": bool(args.trim_rest)})
     print(summary_line(m))

@@ -55,3 +55,26 @@ def test_benchmarks_md_holds_the_scale_and_bic_tables_of_the_results_files():
             assert importlib.import_module(module).markdown(doc).split("\n\n")[0] in md, name
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
+
+
+def test_the_outward_fraction_separates_the_shapes_where_a_learned_p_helps():
+    """docs/benchmarks.md, "When to learn P": the counts and means quoted there, from the committed results
+    of the LASA protocol with and without a learned P and the data's outward fraction."""
+    import numpy as np
+
+    from dspolicy.data import load_lasa
+    from dspolicy.evaluate.metrics import OUTWARD_HINT, outward_fraction
+
+    res = {name: json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())["shapes"]
+           for name in ("lasa", "lasa_learned")}
+    high, low = [], []
+    for shape in res["lasa"]:
+        d = load_lasa(shape)
+        (high if outward_fraction(*d.stacked(), d.goal) >= OUTWARD_HINT else low).append(shape)
+
+    def counts(shapes, split):
+        a, b = ([res[n][shape][f"rmse_{split}"] for shape in shapes] for n in ("lasa", "lasa_learned"))
+        return len(shapes), sum(y < x for x, y in zip(a, b)), round(np.mean(a), 2), round(np.mean(b), 2)
+
+    assert counts(high, "train") == (18, 18, 3.67, 2.55) and counts(high, "test") == (18, 16, 5.66, 4.66)
+    assert counts(low, "train") == (8, 7, 2.11, 1.90) and counts(low, "test") == (8, 2, 3.72, 4.79)

@@ -21,7 +21,7 @@ from ._csv import load_csv, save_csv
 from ._lasa import LASA_NAMES, LASA_SINGLE_PATTERN, load_lasa
 from ._npz import NPZ_FORMAT_VERSION, load_npz, save_npz
 from ._synthetic import make_synthetic
-from .demonstrations import MIN_SAMPLES, Demonstrations
+from .demonstrations import MIN_SAMPLES, Demonstrations, size_text
 from .sources import load_demonstrations
 
 __all__ = [
@@ -37,4 +37,5 @@ __all__ = [
     "make_synthetic",
     "save_csv",
     "save_npz",
+    "size_text",
 ]

@@ -13,7 +13,7 @@ import numpy as np
 
 from .._io import atomic_write
 from ..exceptions import DataError
-from .demonstrations import MAX_ABS_VALUE, MIN_SAMPLES, Demonstrations
+from .demonstrations import MAX_ABS_VALUE, MIN_SAMPLES, Demonstrations, size_text
 
 __all__ = ["load_csv", "save_csv"]
 
@@ -120,7 +120,7 @@ def load_csv(path, name: str | None = None, goal=None) -> Demonstrations:
     except DataError as e:
         msg = str(e)
         raise DataError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
-    logger.info("loaded %s: %s", path, demos.size_text)
+    logger.info("loaded %s: %s", path, size_text(demos))
     return demos
 
 

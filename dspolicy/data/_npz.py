@@ -11,7 +11,7 @@ import numpy as np
 
 from .._io import atomic_write
 from ..exceptions import DataError
-from .demonstrations import Demonstrations
+from .demonstrations import Demonstrations, size_text
 
 __all__ = ["NPZ_FORMAT_VERSION", "load_npz", "save_npz"]
 
@@ -131,7 +131,7 @@ def load_npz(path) -> Demonstrations:
         )
     except DataError as e:
         raise DataError(f"{path}: {e}") from None
-    logger.info("loaded %s: %s", path, demos.size_text)
+    logger.info("loaded %s: %s", path, size_text(demos))
     return demos
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..exceptions import DataError, OutlierDemoWarning
 
-__all__ = ["Demonstrations", "MIN_SAMPLES", "OUTLIER_FRACTION", "MAX_ABS_VALUE"]
+__all__ = ["Demonstrations", "MIN_SAMPLES", "OUTLIER_FRACTION", "MAX_ABS_VALUE", "size_text"]
 
 logger = logging.getLogger(__name__)
 
@@ -62,12 +62,16 @@ def as_float_array(a, what):
 
 
 def finite_difference(pos, t):
-    """Velocities of one demo, (n, d) positions and (n,) times -> (n, d).
-
-    Second-order central differences inside, second-order one-sided
-    differences at both ends (``np.gradient(..., edge_order=2)``).
-    """
+    """Velocities of one demo, (n, d) positions and (n,) times -> (n, d): second-order central differences
+    inside, second-order one-sided differences at both ends (``np.gradient(..., edge_order=2)``)."""
     return np.gradient(pos, t, axis=0, edge_order=2 if pos.shape[0] >= 3 else 1)
+
+
+def size_text(demos) -> str:
+    """``"7 demos x 1000 samples, 2-D"``; uneven: ``"6 demos of 6000-10000 samples (48000 in all), 3-D"``."""
+    lo, hi = int(demos.lengths.min()), int(demos.lengths.max())
+    n = f"x {hi} samples" if lo == hi else f"of {lo}-{hi} samples ({int(demos.lengths.sum())} in all)"
+    return f"{demos.n_demos} demos {n}, {demos.n_dims}-D"
 
 
 def _times_from_dt(dt, n):
@@ -432,13 +436,6 @@ class Demonstrations:
     def end_points(self) -> np.ndarray:
         """Last valid sample of each demo, ndarray (n_demos, d)."""
         return self.positions[np.arange(self.n_demos), self.lengths - 1].copy()
-
-    @property
-    def size_text(self) -> str:
-        """``"7 demos x 1000 samples, 2-D"``; uneven: ``"6 demos of 6000-10000 samples (48000 in all), 3-D"``."""
-        lo, hi = int(self.lengths.min()), int(self.lengths.max())
-        n = f"x {hi} samples" if lo == hi else f"of {lo}-{hi} samples ({int(self.lengths.sum())} in all)"
-        return f"{self.n_demos} demos {n}, {self.n_dims}-D"
 
     def __len__(self) -> int:
         return self.n_demos

@@ -34,11 +34,17 @@ __all__ = [
     "first_arrival",
     "trim_at_arrival",
     "converged_fraction",
+    "outward_fraction",
+    "OUTWARD_HINT",
 ]
 
 #: Added to ``|pred| * |ref|`` in :func:`edot` so that zero vectors give
 #: ``cos = 0`` (an error of 1) instead of a division by zero.
 EDOT_EPS = 1e-12
+
+#: an :func:`outward_fraction` from which a learned Lyapunov function is worth trying (docs/benchmarks.md,
+#: "A learned Lyapunov function": on each of the 18 LASA shapes at or above it, it lowered the training rmse)
+OUTWARD_HINT = 0.1
 
 # Upper bound on the number of cost-matrix cells held at once by
 # :func:`dtw_distance` (256 KiB of float64 per buffer: cache-sized).
@@ -175,6 +181,38 @@ def edot(pred, ref) -> float:
     norms = np.linalg.norm(p, axis=1) * np.linalg.norm(r, axis=1)
     cos = dot / (norms + EDOT_EPS)
     return float(np.mean(np.abs(1.0 - cos)))
+
+
+def outward_fraction(X, Xdot, goal) -> float:
+    """The share of the demonstrated speed that points away from the goal, ``sqrt(mean u_n^2 / mean |xdot_n|^2)``.
+
+    ``u_n = max(0, (x_n - x_g) . xdot_n / |x_n - x_g|)`` is the outward radial speed at sample ``n``.  A field
+    that satisfies (41) with ``V = 1/2 |x - x_g|^2`` never moves away from the goal, so at every sample its
+    error is at least ``u_n``: this is the part of the data that no such model can follow (docs/method.md,
+    sections 2.3 and 2.11), 0 for motions that only approach the goal.  Samples at the goal count ``u_n = 0``.
+
+    Parameters
+    ----------
+    X, Xdot : array_like, shape (n, d)
+        Positions and velocities.
+    goal : array_like, shape (d,)
+
+    Returns
+    -------
+    float
+        In ``[0, 1]``; 0 if every velocity is zero.
+    """
+    x, v = _as_float_array(X, "X", 2, finite=True), _as_float_array(Xdot, "Xdot", 2, finite=True)
+    _check_same_shape(x, v, "X", "Xdot")
+    _check_nonempty(x, "X")
+    g = np.asarray(goal, float)
+    if g.shape != (x.shape[1],) or not np.all(np.isfinite(g)):
+        raise ValueError(f"goal must be a finite array of shape ({x.shape[1]},), got shape {g.shape}")
+    r = x - g
+    dist = np.linalg.norm(r, axis=1)
+    u = np.maximum(np.einsum("ij,ij->i", r, v), 0.0) / np.where(dist > 0, dist, 1.0)
+    ms = float(np.mean(np.sum(v * v, axis=1)))
+    return float(np.sqrt(np.mean(u * u) / ms)) if ms > 0 else 0.0
 
 
 # --------------------------------------------------------------------------

@@ -72,7 +72,8 @@ def fit_report(model, demos):
         ``dtwd_mean`` (exact up to :data:`DTW_MAX_CELLS`, then on every
         ``dtw_stride``-th sample, :func:`dtw_stride`) and, for ``d >= 2``, ``sea_mean``
         (reproductions, cut at their arrival), ``converged_fraction``, ``final_distance_max``,
-        the ``stability`` report (41) and the ``reproduction`` settings.
+        the ``stability`` report (41), the ``reproduction`` settings and the data's ``outward_fraction``
+        (:func:`~dspolicy.evaluate.metrics.outward_fraction`, at the model's attractor).
     traj : ndarray (n_demos, n_steps + 1, d)
         The reproductions.
     """
@@ -96,6 +97,7 @@ def fit_report(model, demos):
         "reproduction": {"dt": dt, "n_steps": n_steps, "tol": tol},
         "final_distance_max": float(np.max(np.linalg.norm(traj[:, -1] - goal, axis=1))),
         "stability": model.check_stability().as_dict(),
+        "outward_fraction": metrics.outward_fraction(X, Xdot, goal),
     }
     if demos.n_dims >= 2:
         result["sea_mean"] = float(np.mean([metrics.swept_error_area(r, g) for r, g in zip(trimmed, refs)]))

@@ -317,3 +317,23 @@ def test_a_smoothing_window_longer_than_a_demonstration_warns(tmp_path, capsys):
     assert code == 0
     text = " ".join(line.strip() for line in stderr.splitlines())
     assert f"--smooth {window} is longer than the shortest demonstration ({n} samples)" in text
+
+
+def test_fit_suggests_a_learned_p_where_the_data_move_away_from_the_goal(tmp_path, capsys):
+    """NShape: 29% of its speed points away from the goal (metrics.json); the identity fit says so and names
+    --lyapunov learned, which does not repeat it."""
+    from cli_helpers import run_cli
+
+    code, out, _ = run_cli(capsys, "fit", "--data", "lasa:NShape", "--subsample", "10", "-K", "3", "--max-iter",
+                           "5", "--out", tmp_path / "a")
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert code == 0 and m["outward_fraction"] == pytest.approx(0.29, abs=0.01)
+    assert "note: 29% of the demonstrated speed points away from the goal" in out and "--lyapunov learned" in out
+    note = out[out.index("note:"):].splitlines()[:3]  # its lines; the 'wrote' line after holds tmp_path
+    assert note[-1].startswith("  ") and max(len(line) for line in note) <= 79
+    code, out, _ = run_cli(capsys, "fit", "--data", "lasa:NShape", "--subsample", "10", "-K", "3", "--max-iter",
+                           "5", "--lyapunov", "learned", "--out", tmp_path / "b")
+    assert code == 0 and "note:" not in out
+    code, out, _ = run_cli(capsys, "fit", "--data", "lasa:Sine", "--subsample", "10", "-K", "3", "--max-iter",
+                           "5", "--out", tmp_path / "c")
+    assert code == 0 and "note:" not in out  # Sine: 1%

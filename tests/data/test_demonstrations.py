@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.signal import savgol_filter
 
-from dspolicy.data import MIN_SAMPLES, Demonstrations
+from dspolicy.data import MIN_SAMPLES, Demonstrations, size_text
 from dspolicy.data.demonstrations import MAX_ABS_VALUE
 from dspolicy.exceptions import DataError, OutlierDemoWarning
 
@@ -703,10 +703,10 @@ def test_size_text_says_the_lengths_not_the_padded_length():
     padded ``n_steps`` of the longest."""
     t = np.linspace(0.0, 1.0, 50)
     even = Demonstrations(np.stack([np.c_[t, t, t] - 1.0, 2.0 * (np.c_[t, t, t] - 1.0)]), dt=0.02)
-    assert even.size_text == "2 demos x 50 samples, 3-D"
+    assert size_text(even) == "2 demos x 50 samples, 3-D"
     uneven = Demonstrations.from_list([np.c_[t[-n:], t[-n:] ** 2] for n in (6, 50, 20)], dt=0.02)  # one end
     assert uneven.n_steps == 50
-    assert uneven.size_text == "3 demos of 6-50 samples (76 in all), 2-D"
+    assert size_text(uneven) == "3 demos of 6-50 samples (76 in all), 2-D"
 
 
 def test_subsample_too_coarse_names_the_largest_step_that_works():

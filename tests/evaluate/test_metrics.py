@@ -436,3 +436,36 @@ def test_errors_are_dspolicy_errors():
 
     with pytest.raises(DataError):
         rmse(np.zeros((3, 2)), np.zeros((3, 3)))
+
+
+# --------------------------------------------------------------------------
+# outward_fraction
+# --------------------------------------------------------------------------
+
+
+def test_outward_fraction_closed_forms():
+    goal = np.array([1.0, -2.0])
+    ang = np.linspace(0.0, 2 * np.pi, 40, endpoint=False)
+    r = np.c_[np.cos(ang), np.sin(ang)] * 3.0
+    X = goal + r
+    assert metrics.outward_fraction(X, -0.7 * r, goal) == 0.0  # straight at the goal
+    assert metrics.outward_fraction(X, 0.7 * r, goal) == pytest.approx(1.0, rel=1e-12)  # straight away
+    tangent = np.c_[-r[:, 1], r[:, 0]]
+    assert metrics.outward_fraction(X, tangent, goal) == pytest.approx(0.0, abs=1e-12)  # around it
+    # half the samples away at speed 2, half towards at speed 2: sqrt((0.5 * 4) / 4)
+    V = np.where((np.arange(40) % 2 == 0)[:, None], 1.0, -1.0) * 2.0 * r / 3.0
+    assert metrics.outward_fraction(X, V, goal) == pytest.approx(np.sqrt(0.5), rel=1e-12)
+    # 45 degrees off the outward radius: the radial part is cos 45
+    rot = np.array([[np.cos(np.pi / 4), -np.sin(np.pi / 4)], [np.sin(np.pi / 4), np.cos(np.pi / 4)]])
+    assert metrics.outward_fraction(X, r @ rot.T, goal) == pytest.approx(np.cos(np.pi / 4), rel=1e-12)
+
+
+def test_outward_fraction_edge_cases_and_errors():
+    X = np.array([[0.0, 0.0], [1.0, 0.0]])
+    assert metrics.outward_fraction(X, np.array([[5.0, 5.0], [1.0, 0.0]]), np.zeros(2)) == pytest.approx(
+        np.sqrt(0.5 * 1.0 / (0.5 * (50.0 + 1.0))))  # a sample at the goal counts 0
+    assert metrics.outward_fraction(X, np.zeros((2, 2)), np.zeros(2)) == 0.0
+    with pytest.raises(ValueError, match=r"goal must be a finite array of shape \(2,\)"):
+        metrics.outward_fraction(X, X, np.zeros(3))
+    with pytest.raises(ValueError, match="Xdot"):
+        metrics.outward_fraction(X, np.zeros((3, 2)), np.zeros(2))
