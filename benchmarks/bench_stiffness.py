@@ -131,7 +131,13 @@ def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, 
         okk = [j for j in range(len(grid)) if np.all(rg.via_point_errors[j] <= tol) and rg.goal_error[j, 0] <= tol]
         comp["smallest_successful_constant_k"] = float(grid[okk[0]]) if okk else None
         comp["smallest_successful_constant"] = _summary(rg, okk[0], tol, ro, Xg[okk[0]]) if okk else None
+        comp["successful_constant_k"] = [float(grid[j]) for j in okk]
         out[f"constant_{label}"] = comp
+    # how far the DS's own path x_d (independent of the stiffness) passes from each via-point
+    xds = ro.trajectories(np.stack([theta0, final]), return_desired=True)[1][:, 0]
+    out["desired_path_via_distance_mm"] = {
+        label: [1e3 * float(np.min(np.linalg.norm(xd - v, axis=1))) for v in S["via"]]
+        for label, xd in (("initial", xds[0]), ("learned", xds[1]))}
     # does stiffness rise early and fall near the goal?
     kprof = np.linalg.norm(ro.stiffness_profiles(final[None])[0, 0], axis=1)
     T = len(kprof)
@@ -140,6 +146,7 @@ def run(updates=None, popsize=None, seed=0, sigma0=None, sigma0_stiffness=None, 
     out["learned_stiffness_first_last"] = [float(kprof[0]), float(kprof[-1])]
     ky = ro.stiffness_profiles(final[None])[0, 0, :, -1]
     out["stiffness_profile_y_every_500ms"] = [float(v) for v in ky[:: max(1, round(0.5 / ro.dt))]]
+    out["stiffness_profile_y_min"] = {"k": float(ky.min()), "t": float(np.argmin(ky) * ro.dt)}
     out["history"] = history
     if figures:
         out["figures"] = make_figures({**S, "ro": ro}, history, snapshots, final, grid)
@@ -238,7 +245,8 @@ def full():
     w = run(seed=0, figures=False, force={"type": "window", "force": [0.0, 8.0], "t_start": 0.0, "t_end": 3.0})
     out["force_window_0_3s"] = {k: w[k] for k in ("learned", "rollouts_to_success", "unstable",
                                                  "learned_stiffness_thirds", "learned_stiffness_first_last")}
-    out["force_window_0_3s"]["stiffness_profile_y_every_500ms"] = w["stiffness_profile_y_every_500ms"]
+    for k in ("stiffness_profile_y_every_500ms", "stiffness_profile_y_min"):
+        out["force_window_0_3s"][k] = w[k]
     return out
 
 
