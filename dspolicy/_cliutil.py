@@ -318,20 +318,20 @@ def fit_to_dir(demos, model, rd, title, preprocessing=None):
     return metrics_doc
 
 
-def summary_line(m):
-    """Two lines on a fit, from its ``metrics.json``; more when the data move away from the goal where the
-    fit's Lyapunov function cannot (:data:`~dspolicy.evaluate.metrics.OUTWARD_HINT`)."""
+def summary_line(m, hint=True):
+    """Two lines on a fit, from its ``metrics.json``; with ``hint`` (``dspolicy fit``), a note when the data move
+    away from the goal where the fit's Lyapunov function cannot (:data:`~dspolicy.evaluate.metrics.OUTWARD_HINT`)."""
     s = m["stability"]
     At = matrix_name(s.get("lyapunov", "identity"))  # under a learned P: A~ = R A R^-1 (method.md, 2.11)
     out = (f"{m['model']} K={m['n_components']} d={m['n_dims']}: rmse {m['rmse']:.3g}, edot {m['edot']:.3g}, "
            f"converged {m['converged_fraction']:.0%},\n  max eig({At}+{At}^T) {s['max_sym_eig']:.3g} "
            f"({'stable' if s['stable'] else 'NOT stable'}), fit {m['fit_seconds']:.2f} s")
-    if m["model"] == "StableDS" and s.get("lyapunov", "identity") == "identity" and \
+    if hint and m["model"] == "StableDS" and s.get("lyapunov", "identity") == "identity" and \
             m.get("outward_fraction", 0.0) >= OUTWARD_HINT:
         out += "\n" + textwrap.fill(
             f"note: {m['outward_fraction']:.0%} of the demonstrated speed points away from the goal, which no field "
-            "stable under |x - x_g|^2 can follow; --lyapunov learned fits the Lyapunov function too and lifts that "
-            "limit (docs/method.md, section 2.11)", LINE, subsequent_indent="  ", break_on_hyphens=False)
+            "stable under |x - x_g|^2 can follow; --lyapunov learned fits the Lyapunov function too, which relaxes "
+            "that limit (docs/method.md, section 2.11)", LINE, subsequent_indent="  ", break_on_hyphens=False)
     return out
 
 

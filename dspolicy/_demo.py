@@ -58,7 +58,7 @@ def cmd_demo(args):
                      convergence={"dt": 0.01, "n_steps": 3000, "tol": 0.1})
     with parts[0][0].open(fresh=True) as rd:
         m = fit_to_dir(demos, model, rd, f"StableDS on LASA {args.shape}")
-    print(summary_line(m))
+    print(summary_line(m, hint=False))  # the demo has no --lyapunov
     print(f"wrote {args.out}/model.json, {args.out}/metrics.json, {args.out}/figure.png")
 
     out = parts[1][1]

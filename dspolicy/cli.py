@@ -79,12 +79,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 class _CLIFormatter(logging.Formatter):
-    def format(self, record):
+    def format(self, record):  # on an 80-column terminal, the next lines indented
         msg = record.getMessage()
         if record.levelno >= logging.WARNING:
             msg = f"dspolicy: {record.levelname.lower()}: {msg}"
-        # on the lines of an 80-column terminal, the next ones indented (a line that fits is left as it is)
-        return "\n".join(line if len(line) <= LINE else textwrap.fill(
+        note = record.levelno < logging.WARNING  # kept: a note naming a path (not split at its spaces), a table
+        return "\n".join(line if len(line) <= LINE or note and (os.sep in msg or line[:1].isspace() or "|" in line) else textwrap.fill(
             line, LINE, initial_indent="" if i == 0 else "  ", subsequent_indent="  ", break_long_words=False,
             break_on_hyphens=False) for i, line in enumerate(msg.splitlines()))
 
@@ -126,8 +126,8 @@ def build_parser():
     parser = _Parser(prog="dspolicy", description="Stable dynamical-system policies learned from demonstrations, "
                      "improved by natural evolution strategies, run on a simulated Franka Panda.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug output")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress or notes: warnings, errors and "
-                        "the results only")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress: warnings, errors and the "
+                        "results only")
     parser.add_argument("--version", action="version", version=f"dspolicy {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -148,6 +148,7 @@ def build_parser():
     bsub = p.add_subparsers(dest="benchmark", required=True)
     b = bsub.add_parser("lasa", help="the LASA handwriting benchmark, ds-opt protocol")
     add_model_args(b, n_components_type, default_objective="rmse", default_restarts=1)
+    b.set_defaults(K=10)  # -K's default for the benchmark (add_model_args' None is bic, fit's)
     b.add_argument("--repetitions", type=int, default=1, help="fits per shape (default: %(default)s)")
     b.add_argument("--shapes", default=None, help="comma-separated subset of shapes (default: all 26)")
     b.add_argument("--json", default=None, metavar="PATH", help="write the results as JSON")
@@ -349,9 +350,8 @@ def cmd_benchmark_lasa(args):
             raise ArgumentError(f"--shapes: expected comma-separated LASA shape names, got {args.shapes!r}")
         for s in shapes:
             load_lasa(s)  # validates the name before any fitting
-    K = 10 if args.K is None else args.K
     n = len(shapes or LASA_SINGLE_PATTERN)
-    print(f"LASA benchmark (ds-opt protocol): {n} shapes, K={K}, repetitions={args.repetitions}")
+    print(f"LASA benchmark (ds-opt protocol): {n} shapes, K={args.K}, repetitions={args.repetitions}")
     print(f"  objective={args.objective}, lyapunov={args.lyapunov}")
 
     def progress(i, total, name, row):
@@ -363,7 +363,7 @@ def cmd_benchmark_lasa(args):
     kwargs = dict(eps=args.eps, min_std=args.min_std, max_iter=args.max_iter, n_restarts=args.restarts,
                   lyapunov=args.lyapunov, **max_components_kwargs(args))
     with make_engine(args) as engine:
-        result = lb.run(shapes, objective=args.objective, n_components=K, repetitions=args.repetitions,
+        result = lb.run(shapes, objective=args.objective, n_components=args.K, repetitions=args.repetitions,
                         seed=args.seed, model_kwargs=kwargs, progress=progress, keep_models=bool(args.plot),
                         engine=engine, out=args.out)
     doc, kept = result if args.plot else (result, None)

@@ -122,17 +122,17 @@ def resolve_n_components(n_components, Z, max_components, random_state, sampled=
     if isinstance(n_components, str):
         if n_components.lower() != "bic":
             raise ValueError(f"n_components must be an int or 'bic', got {n_components!r}")
-        if not (isinstance(max_components, numbers.Integral) and max_components >= 1):
+        if isinstance(max_components, bool) or not (isinstance(max_components, numbers.Integral) and max_components >= 1):
             raise ValueError(f"max_components must be an integer >= 1, got {max_components!r}")
         K, _ = select_n_components_bic(Z, max_components, random_state=random_state)
         if K == max_components < n:  # a notice, not a warning: on trajectories it is the rule (docs/method.md, 2.1)
             logger.info("K = %d by BIC, the most it tries (max_components = %d). On densely sampled trajectories "
-                        "BIC keeps falling up to any cap (neighbouring samples are not independent), so this K is "
+                        "BIC often stops at the cap (neighbouring samples are not independent), so this K may be "
                         "not the data's choice, and more Gaussians need not fit better: compare a few K (dspolicy "
                         "fit -K N, model.n_components in a task) by the rmse and DTW of the fit's metrics, or "
                         "cross-validate them (README, GridSearchCV)", K, K)
         else:
-            logger.info("K = %d by BIC (of 1..%d)", K, max_components)
+            logger.info("K = %d by BIC (of 1..%d)", K, min(int(max_components), n))
         return K
     K = int(n_components)
     if K < 1:

@@ -48,7 +48,7 @@ def mvn_logpdf(X, mean, covariance):
 def _workspace(work, n, K, D):
     """``work`` (an array of at least n K D floats) as the scratch array (n K D,), or a new one if None.
 
-    EM's iterations reuse one: a new (n, K, D) array in every step cost more than the arithmetic on it
+    EM's iterations reuse two: a new (n, K, D) array in every step cost more than the arithmetic on it
     (docs/benchmarks.md, "Long demonstrations"), and the values are the same bit for bit.
     """
     if work is None:

@@ -47,6 +47,8 @@ def test_demo_end_to_end_and_again(capsys, tmp_path):
     assert metrics["converged_fraction"] == 1.0 and metrics["n_components"] == 10
     assert_stable_model_file(out / "model.json", eps=1e-3)
     assert f"rmse {metrics['rmse']:.3g}" in stdout
+    # GShape's outward fraction (0.12) is above the hint's, but the demo has no --lyapunov to suggest
+    assert metrics["outward_fraction"] > 0.1 and "--lyapunov" not in stdout
 
     # part 2: the via-point task
     via = json.loads((out / "viapoint" / "result.json").read_text())

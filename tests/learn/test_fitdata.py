@@ -188,7 +188,9 @@ def test_bic_at_its_cap_is_said_by_dspolicy_fit(tmp_path, capsys):
                  str(tmp_path / "run")]) == 0
     err = capsys.readouterr().err
     assert "K = 3 by BIC, the most it tries (max_components = 3)" in err
-    assert max(len(line) for line in err.splitlines()) <= 79
+    lines = err[err.index("K = 3 by BIC"):].splitlines()
+    notice = lines[:1] + [line for line in lines[1:1 + 6] if line.startswith("  ")]
+    assert len(notice) >= 3 and max(len(line) for line in notice) <= 79  # the 'loaded PATH' line is kept whole
     code = main(["fit", "--data", str(path), "-K", "3", "--max-components", "5", "--out", str(tmp_path / "r2")])
     assert code == 2 and "--max-components: the cap of -K bic; with -K 3 it has nothing to do" in capsys.readouterr().err
 

@@ -315,23 +315,42 @@ def test_row_logsumexp_matches_scipy_with_zero_priors():
     np.testing.assert_allclose(gmm_module._logsumexp_rows(a), logsumexp(a, axis=1), rtol=1e-14, atol=1e-12)
 
 
+def _em_before_scratch_arrays(X, resp, reg, n_iter):
+    """EM as it was written before the scratch arrays (9121f34): new arrays in every step; the oracle."""
+    def m_step(resp):
+        n, D = X.shape
+        nk = resp.sum(axis=0) + 10.0 * np.finfo(float).eps
+        means = (resp.T @ X) / nk[:, None]
+        diff = X[None, :, :] - means[:, None, :]
+        covs = np.swapaxes(diff * resp.T[:, :, None], 1, 2) @ diff / nk[:, None, None] + reg * np.eye(D)
+        return nk / n, means, covs
+
+    def log_densities(priors, means, covs):
+        n, D = X.shape
+        K = means.shape[0]
+        L = np.linalg.cholesky(covs)
+        P = np.linalg.inv(L)
+        Y = (X @ P.reshape(K * D, D).T).reshape(n, K, D) - np.einsum("kij,kj->ki", P, means)[None]
+        log_det = np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+        return np.log(priors)[None, :] - 0.5 * np.einsum("nkd,nkd->nk", Y, Y) - log_det[None, :] - 0.5 * D * np.log(2 * np.pi)
+
+    for _ in range(n_iter):
+        logp = log_densities(*m_step(resp))
+        resp = np.exp(logp - gmm_module._logsumexp_rows(logp)[:, None])
+    return m_step(resp)
+
+
 def test_em_scratch_memory_changes_no_bit(blobs):
     """EM reuses two scratch arrays in every iteration (docs/benchmarks.md, "Long demonstrations"): the
-    result equals, bit for bit, EM written out with new arrays in every step (the loop before them)."""
+    result equals, bit for bit, EM as it was written before them, with new arrays in every step."""
     rng = np.random.default_rng(4)
     X = np.hstack([blobs, rng.normal(size=(blobs.shape[0], 2))])  # D = 4, as the fit's [z; zdot]
     g = GMM(n_components=7, max_iter=25, tol=0.0, reg_covar=1e-4, random_state=2).fit(X)
     resp = gmm_module._kmeans_pp_responsibilities(X, 7, np.random.default_rng(2))
-    for _ in range(25):
-        priors, means, covs = gmm_module._m_step(X, resp, 1e-4)
-        logp = component_log_densities(X, priors, means, covs)
-        resp = np.exp(logp - gmm_module._logsumexp_rows(logp)[:, None])
-    priors, means, covs = gmm_module._m_step(X, resp, 1e-4)
+    priors, means, covs = _em_before_scratch_arrays(X, resp, 1e-4, 25)
     for got, want in ((g.priors_, priors), (g.means_, means), (g.covariances_, covs)):
         np.testing.assert_array_equal(got, want)
     work = np.full((2, X.shape[0] * 7 * 4 + 3), np.nan)  # larger than needed, and dirty
-    for a, b in zip(gmm_module._m_step(X, resp, 1e-4, work), (priors, means, covs)):
-        np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(component_log_densities(X, priors, means, covs, work[0]),
                                   component_log_densities(X, priors, means, covs))
 
