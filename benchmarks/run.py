@@ -6,7 +6,8 @@ that numbers from a shared, noisy machine stay comparable.
     python benchmarks/run.py            # everything
     python benchmarks/run.py gradient   # one of: gradient, rollouts, runtime, lasa, coco, robot,
                                         # stiffness, panda_bucket, panda_stiffness, arm_bucket, engine,
-                                        # arm_stiffness, arm_engine, scale, scale_ways, bic
+                                        # arm_stiffness, arm_engine, scale, scale_ways, bic,
+                                        # first_fit
 """
 
 from __future__ import annotations
@@ -189,6 +190,9 @@ BENCHMARKS = {
     # the untried ways in to a faster StableDS fit: fixed-weights statistics, a convex warm start of the A_k,
     # other initial weights, against today's initialisation (issue 13, docs/benchmarks.md, "Long demonstrations")
     "scale_ways": lambda: print(__import__("bench_ways").markdown(_script("scale_ways", "bench_ways"))),
+    # the first fit of K = 40 on 7000 samples against the code when issue 13 was filed, in alternating pairs
+    # (issue 13's target: x5.1; docs/benchmarks.md, "Long demonstrations")
+    "first_fit": lambda: print(__import__("bench_first_fit").summary(_script("first_fit", "bench_first_fit"))),
     # the K that n_components="bic" picks on each LASA shape, against its cap (docs/benchmarks.md, "BIC on
     # trajectories")
     "bic": lambda: print(__import__("bench_bic").markdown(_script("bic", "bench_bic"))),

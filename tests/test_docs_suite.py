@@ -43,7 +43,8 @@ def test_benchmarks_md_holds_the_lasa_summary_tables_of_the_results_files():
 
 
 def test_benchmarks_md_holds_the_scale_and_bic_tables_of_the_results_files():
-    """The tables of "Long demonstrations" and "BIC on trajectories" are those of the committed results."""
+    """The tables (and the first-fit line) of "Long demonstrations" and "BIC on trajectories" are those of the
+    committed results."""
     import importlib
     import sys
 
@@ -53,6 +54,8 @@ def test_benchmarks_md_holds_the_scale_and_bic_tables_of_the_results_files():
         for name, module in (("scale", "bench_scale"), ("bic", "bench_bic")):
             doc = json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())
             assert importlib.import_module(module).markdown(doc).split("\n\n")[0] in md, name
+        doc = json.loads((ROOT / "benchmarks" / "results" / "first_fit.json").read_text())
+        assert importlib.import_module("bench_first_fit").summary(doc) in md
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
 

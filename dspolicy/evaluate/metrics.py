@@ -187,9 +187,11 @@ def outward_fraction(X, Xdot, goal) -> float:
     """The share of the demonstrated speed that points away from the goal, ``sqrt(mean u_n^2 / mean |xdot_n|^2)``.
 
     ``u_n = max(0, (x_n - x_g) . xdot_n / |x_n - x_g|)`` is the outward radial speed at sample ``n``.  A field
-    that satisfies (41) with ``V = 1/2 |x - x_g|^2`` never moves away from the goal, so at every sample its
-    error is at least ``u_n``: this is the part of the data that no such model can follow (docs/method.md,
-    sections 2.3 and 2.11), 0 for motions that only approach the goal.  Samples at the goal count ``u_n = 0``.
+    that satisfies (41) with ``V = 1/2 |x - x_g|^2`` never moves away from the goal, so at every sample the
+    norm of its error is at least ``u_n``, and the RMS of its error norms at least this fraction of the RMS
+    speed: the part of the data that no such model can follow (docs/method.md, sections 2.3 and 2.11; not
+    directly a bound on :func:`rmse`, a mean of per-point RMS over coordinates).  0 for motions that only
+    approach the goal; samples at the goal count ``u_n = 0``.
 
     Parameters
     ----------
