@@ -125,10 +125,10 @@ def resolve_n_components(n_components, Z, max_components, random_state, sampled=
         if isinstance(max_components, bool) or not (isinstance(max_components, numbers.Integral) and max_components >= 1):
             raise ValueError(f"max_components must be an integer >= 1, got {max_components!r}")
         K, _ = select_n_components_bic(Z, max_components, random_state=random_state)
-        if K == max_components < n:  # a notice, not a warning: on trajectories it is the rule (docs/method.md, 2.1)
+        if K == max_components < n:  # a notice, not a warning: on trajectories it is common (docs/method.md, 2.1)
             logger.info("K = %d by BIC, the most it tries (max_components = %d). On densely sampled trajectories "
-                        "BIC often stops at the cap (neighbouring samples are not independent), so this K may be "
-                        "not the data's choice, and more Gaussians need not fit better: compare a few K (dspolicy "
+                        "BIC often stops at the cap (neighbouring samples are not independent), so this K may not "
+                        "be the data's choice, and more Gaussians need not fit better: compare a few K (dspolicy "
                         "fit -K N, model.n_components in a task) by the rmse and DTW of the fit's metrics, or "
                         "cross-validate them (README, GridSearchCV)", K, K)
         else:

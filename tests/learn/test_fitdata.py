@@ -170,7 +170,7 @@ def test_bic_at_its_cap_says_so(caplog):
     msgs = [r.getMessage() for r in caplog.records]
     assert len(msgs) == 3
     assert msgs[0].startswith("K = 3 by BIC, the most it tries (max_components = 3)")
-    assert "not the data's choice" in msgs[0] and "dspolicy fit -K N" in msgs[0]
+    assert "may not be the data's choice" in msgs[0] and "dspolicy fit -K N" in msgs[0]
     assert msgs[1] == "K = 5 by BIC (of 1..8)"
     assert "the most it tries" not in msgs[2]
 
