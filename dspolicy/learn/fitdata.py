@@ -115,8 +115,8 @@ def resolve_n_components(n_components, Z, max_components, random_state, sampled=
     """An int K, or ``"bic"``: K chosen by the BIC of EM on samples ``Z``; ``sampled = (max_samples, stride, n)``:
     ``Z`` is every ``stride``-th of ``n`` samples, by ``max_samples`` (named in the error of a K above their number).
 
-    Logs the K that BIC chose, and when it is ``max_components`` itself (fewer than the samples), that BIC was
-    still falling there: on densely sampled trajectories, the rule (docs/method.md, section 2.1).
+    Logs the K that BIC chose, and when it is ``max_components`` itself (fewer than the samples), that BIC
+    stopped at its cap: on densely sampled trajectories a common case (docs/method.md, section 2.1).
     """
     n = Z.shape[0]
     if isinstance(n_components, str):
@@ -124,15 +124,15 @@ def resolve_n_components(n_components, Z, max_components, random_state, sampled=
             raise ValueError(f"n_components must be an int or 'bic', got {n_components!r}")
         if isinstance(max_components, bool) or not (isinstance(max_components, numbers.Integral) and max_components >= 1):
             raise ValueError(f"max_components must be an integer >= 1, got {max_components!r}")
-        K, _ = select_n_components_bic(Z, max_components, random_state=random_state)
-        if K == max_components < n:  # a notice, not a warning: on trajectories it is common (docs/method.md, 2.1)
+        K, bics = select_n_components_bic(Z, max_components, random_state=random_state)  # K = 1..len(bics) tried
+        if K == len(bics) < n:  # a notice, not a warning: on trajectories it is common (docs/method.md, 2.1)
             logger.info("K = %d by BIC, the most it tries (max_components = %d). On densely sampled trajectories "
                         "BIC often stops at the cap (neighbouring samples are not independent), so this K may not "
                         "be the data's choice, and more Gaussians need not fit better: compare a few K (dspolicy "
                         "fit -K N, model.n_components in a task) by the rmse and DTW of the fit's metrics, or "
                         "cross-validate them (README, GridSearchCV)", K, K)
         else:
-            logger.info("K = %d by BIC (of 1..%d)", K, min(int(max_components), n))
+            logger.info("K = %d by BIC (of 1..%d)", K, len(bics))
         return K
     K = int(n_components)
     if K < 1:
